@@ -1,0 +1,101 @@
+"""Build the Pinocchio model and the MuJoCo ``MjSpec`` of one arm from the same URDF.
+
+Both builders start from :func:`kinbi.robots.urdf.prepare_urdf`'s text. On top of the URDF
+they add the same things to both engines:
+
+* a TCP frame (Pinocchio ``OP_FRAME`` / MuJoCo site) named :data:`TCP_FRAME` at
+  ``ArmSpec.T_parent_tcp`` in the ``ee_parent`` link;
+* the arm joints' armature (Pinocchio ``model.armature``, MuJoCo ``joint.armature``), so the
+  two joint-space mass matrices agree;
+
+and to MuJoCo only: joint damping, one torque actuator per arm joint (``ctrlrange`` = the
+URDF effort limit) and one position actuator on the first gripper joint.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
+from kinbi.robots.spec import TCP_FRAME, ArmSpec
+from kinbi.robots.urdf import prepare_urdf
+
+GRIPPER_ACTUATOR = "gripper"
+
+
+def _check_joints(spec: ArmSpec, model: pin.Model) -> None:
+    movable = [n for n in model.names[1:]]
+    for joint in (*spec.arm_joints, *spec.gripper_joints):
+        if joint not in movable:
+            raise UnknownNameError(f"joint of arm {spec.name!r}", joint, movable)
+
+
+def frame_id(model: pin.Model, name: str) -> int:
+    """Id of frame ``name``, preferring the BODY frame where a joint frame shares the name."""
+    if model.existFrame(name, pin.FrameType.BODY):
+        return model.getFrameId(name, pin.FrameType.BODY)
+    if not model.existFrame(name):
+        raise FrameNotFoundError(name, [f.name for f in model.frames][1:])
+    return next(i for i, f in enumerate(model.frames) if f.name == name)
+
+
+def build_arm_pinocchio(spec: ArmSpec) -> pin.Model:
+    """Pinocchio model of one arm, base at the URDF root, with the TCP frame added."""
+    prepared = prepare_urdf(spec.urdf_path)
+    model = pin.buildModelFromXML(prepared.xml)
+    if not model.existFrame(spec.ee_parent):
+        raise FrameNotFoundError(spec.ee_parent, [f.name for f in model.frames][1:])
+    _check_joints(spec, model)
+    parent_id = frame_id(model, spec.ee_parent)
+    parent = model.frames[parent_id]
+    model.addFrame(pin.Frame(TCP_FRAME, parent.parentJoint, parent_id,
+                             parent.placement * spec.T_parent_tcp, pin.FrameType.OP_FRAME))
+    for name in spec.arm_joints:
+        model.armature[model.joints[model.getJointId(name)].idx_v] = spec.armature
+    if spec.has_gripper:
+        model.armature[model.joints[model.getJointId(spec.gripper_joints[0])].idx_v] = (
+            spec.gripper_armature)
+    return model
+
+
+def build_arm_mjspec(spec: ArmSpec) -> mujoco.MjSpec:
+    """MuJoCo spec of one arm with TCP site, joint properties and actuators."""
+    prepared = prepare_urdf(spec.urdf_path)
+    mj = mujoco.MjSpec.from_string(prepared.xml)
+    mj.modelname = spec.name
+    body = mj.body(spec.ee_parent)
+    if body is None:
+        raise FrameNotFoundError(spec.ee_parent, [b.name for b in mj.bodies])
+    body.add_site(name=TCP_FRAME, pos=list(spec.tcp_pos), quat=list(spec.tcp_quat),
+                  size=[0.005, 0.005, 0.005], rgba=[1.0, 0.2, 0.2, 0.8], group=4)
+    effort = _effort_limits(spec)
+    for name in spec.arm_joints:
+        joint = mj.joint(name)
+        joint.armature = spec.armature
+        joint.damping = [spec.damping, 0.0, 0.0]
+        limit = effort[name]
+        mj.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                        ctrllimited=1, ctrlrange=[-limit, limit])
+    if spec.has_gripper:
+        actuated = mj.joint(spec.gripper_joints[0])
+        actuated.armature = spec.gripper_armature
+        lo, hi = sorted((spec.gripper_open, spec.gripper_closed))
+        if hi <= lo:
+            raise ConfigError(f"arm {spec.name!r}: gripper_open equals gripper_closed")
+        act = mj.add_actuator(name=GRIPPER_ACTUATOR, target=spec.gripper_joints[0],
+                              trntype=mujoco.mjtTrn.mjTRN_JOINT, ctrllimited=1,
+                              ctrlrange=[lo, hi])
+        act.set_to_position(kp=spec.gripper_kp, kv=spec.gripper_kv)
+    return mj
+
+
+def _effort_limits(spec: ArmSpec) -> dict[str, float]:
+    """URDF effort limit of each arm joint [N m] (infinite becomes 1e3)."""
+    model = pin.buildModelFromXML(prepare_urdf(spec.urdf_path).xml)
+    out = {}
+    for name in spec.arm_joints:
+        limit = float(model.effortLimit[model.joints[model.getJointId(name)].idx_v])
+        out[name] = limit if np.isfinite(limit) and limit > 0 else 1e3
+    return out

@@ -1,0 +1,180 @@
+"""Arm descriptions (:class:`ArmSpec`) and the arm registry.
+
+An :class:`ArmSpec` names everything kinbi needs to know about an arm beyond its URDF: the
+end-effector (TCP) frame, which joints form the arm and which the gripper, the home
+configuration, and the actuator and joint properties used in MuJoCo.
+
+Every registered arm's TCP frame follows one convention so that pose actions transfer across
+arm types: +z is the approach direction (out of the gripper) and +y the closing direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
+from kinbi.robots.urdf import prepare_urdf, robots_dir
+
+TCP_FRAME = "tcp"
+"""Name of the TCP frame kinbi adds to every arm (a Pinocchio frame and a MuJoCo site)."""
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """One arm type.
+
+    Attributes:
+        name: registry name.
+        urdf: URDF path, relative to example-robot-data's robots folder or absolute.
+        ee_parent: URDF link (or frame) the TCP is rigidly attached to.
+        tcp_pos: TCP position in ``ee_parent`` [m], shape (3,).
+        tcp_quat: TCP orientation in ``ee_parent`` as a wxyz quaternion, shape (4,).
+        arm_joints: the torque-controlled joints, base to tip.
+        gripper_joints: gripper joints; the first is actuated, the others follow it through
+            the URDF's ``<mimic>`` (a MuJoCo equality). Empty for an arm without gripper.
+        gripper_open: value of the actuated gripper joint when fully open [m or rad].
+        gripper_closed: value of the actuated gripper joint when fully closed.
+        home: arm joint configuration used as start and null-space posture [rad].
+        armature: reflected rotor inertia added to each arm joint [kg m^2], in both engines.
+        damping: viscous joint damping of the arm joints in MuJoCo [N m s/rad].
+        gripper_kp: position gain of the gripper actuator [N/m or N m/rad].
+        gripper_kv: velocity gain of the gripper actuator.
+        gripper_armature: armature of the actuated gripper joint (keeps kp stiff but stable
+            at a 2 ms step).
+    """
+
+    name: str
+    urdf: str
+    ee_parent: str
+    arm_joints: tuple[str, ...]
+    home: tuple[float, ...]
+    tcp_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tcp_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    gripper_joints: tuple[str, ...] = ()
+    gripper_open: float = 0.0
+    gripper_closed: float = 0.0
+    armature: float = 0.1
+    damping: float = 0.5
+    gripper_kp: float = 1000.0
+    gripper_kv: float = 10.0
+    gripper_armature: float = 0.0
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        if len(self.home) != len(self.arm_joints):
+            raise ConfigError(
+                f"arm {self.name!r}: home has {len(self.home)} values for "
+                f"{len(self.arm_joints)} arm joints"
+            )
+        if self.armature < 0 or self.damping < 0 or self.gripper_kp < 0:
+            raise ConfigError(f"arm {self.name!r}: armature, damping and gripper_kp must be >= 0")
+        quat = np.asarray(self.tcp_quat, dtype=float)
+        if quat.shape != (4,) or abs(np.linalg.norm(quat) - 1.0) > 1e-9:
+            raise ConfigError(f"arm {self.name!r}: tcp_quat must be a unit wxyz quaternion")
+
+    @property
+    def urdf_path(self) -> Path:
+        """Absolute path of the URDF."""
+        path = Path(self.urdf)
+        return path if path.is_absolute() else robots_dir() / path
+
+    @property
+    def has_gripper(self) -> bool:
+        return bool(self.gripper_joints)
+
+    @property
+    def T_parent_tcp(self) -> pin.SE3:
+        """TCP pose in the ``ee_parent`` frame."""
+        w, x, y, z = self.tcp_quat
+        return pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(self.tcp_pos))
+
+    @classmethod
+    def from_urdf(cls, urdf: str | Path, ee: str, name: str | None = None) -> ArmSpec:
+        """Describe an arbitrary URDF: arm joints are the movable joints from the root to ``ee``.
+
+        The home pose is the middle of each joint's range (zero for unbounded joints).
+        Raises :class:`FrameNotFoundError` naming the URDF's frames if ``ee`` is absent.
+        """
+        prepared = prepare_urdf(urdf)
+        model = pin.buildModelFromXML(prepared.xml)
+        if not model.existFrame(ee):
+            raise FrameNotFoundError(ee, [f.name for f in model.frames if f.name != "universe"])
+        from kinbi.robots.loader import frame_id
+
+        joint_id = model.frames[frame_id(model, ee)].parentJoint
+        chain = [j for j in model.supports[joint_id] if j != 0]
+        names = tuple(model.names[j] for j in chain)
+        home = []
+        for j in chain:
+            iq = model.joints[j].idx_q
+            lo, hi = model.lowerPositionLimit[iq], model.upperPositionLimit[iq]
+            home.append(float((lo + hi) / 2) if np.isfinite(lo) and np.isfinite(hi) else 0.0)
+        return cls(name=name or Path(urdf).stem, urdf=str(Path(urdf).resolve()), ee_parent=ee,
+                   arm_joints=names, home=tuple(home))
+
+
+PANDA = ArmSpec(
+    name="panda",
+    urdf="panda_description/urdf/panda.urdf",
+    ee_parent="panda_hand_tcp",
+    arm_joints=tuple(f"panda_joint{i}" for i in range(1, 8)),
+    home=(0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398),
+    gripper_joints=("panda_finger_joint1", "panda_finger_joint2"),
+    gripper_open=0.04,
+    gripper_closed=0.0,
+    armature=0.1,
+    damping=0.5,
+    description="Franka Emika Panda, 7 DoF, parallel two-finger gripper",
+)
+
+Z1 = ArmSpec(
+    name="z1",
+    urdf="z1_description/urdf/z1.urdf",
+    ee_parent="gripperStator",
+    # between the jaws, 11 cm ahead of the stator; z (approach) along the stator's x axis
+    tcp_pos=(0.11, 0.0, 0.0),
+    tcp_quat=(0.7071067811865476, 0.0, 0.7071067811865476, 0.0),
+    arm_joints=tuple(f"joint{i}" for i in range(1, 7)),
+    home=(0.0, 1.2, -1.0, -0.2, 0.0, 0.0),
+    gripper_joints=("jointGripper",),
+    gripper_open=-1.5707,
+    gripper_closed=0.0,
+    armature=0.05,
+    damping=0.3,
+    gripper_armature=0.01,
+    gripper_kv=5.0,
+    description="Unitree Z1, 6 DoF, one moving jaw",
+)
+
+_ARMS: dict[str, ArmSpec] = {}
+
+
+def register_arm(spec: ArmSpec, *, overwrite: bool = False) -> ArmSpec:
+    """Add an arm to the registry and return it."""
+    if spec.name in _ARMS and not overwrite:
+        raise ConfigError(f"arm {spec.name!r} is already registered")
+    _ARMS[spec.name] = spec
+    return spec
+
+
+def get_arm(name: str | ArmSpec) -> ArmSpec:
+    """Return the registered arm ``name`` (an :class:`ArmSpec` passes through)."""
+    if isinstance(name, ArmSpec):
+        return name
+    try:
+        return _ARMS[name]
+    except KeyError:
+        raise UnknownNameError("robot", name, _ARMS) from None
+
+
+def list_arms() -> list[str]:
+    """Names of all registered arms."""
+    return sorted(_ARMS)
+
+
+register_arm(PANDA)
+register_arm(Z1)
