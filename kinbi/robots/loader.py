@@ -8,7 +8,7 @@ they add the same things to both engines:
 * the arm joints' armature (Pinocchio ``model.armature``, MuJoCo ``joint.armature``), so the
   two joint-space mass matrices agree;
 
-and to MuJoCo only: joint damping, one torque actuator per arm joint (``ctrlrange`` = the
+and to MuJoCo only: joint damping and friction, one torque actuator per arm joint (``ctrlrange`` = the
 URDF effort limit) and one position actuator on the first gripper joint.
 """
 
@@ -70,11 +70,14 @@ def build_arm_mjspec(spec: ArmSpec) -> mujoco.MjSpec:
         raise FrameNotFoundError(spec.ee_parent, [b.name for b in mj.bodies])
     body.add_site(name=TCP_FRAME, pos=list(spec.tcp_pos), quat=list(spec.tcp_quat),
                   size=[0.005, 0.005, 0.005], rgba=[1.0, 0.2, 0.2, 0.8], group=4)
+    _exclude_gripper_self_contacts(mj, spec)
     effort = _effort_limits(spec)
     for name in spec.arm_joints:
         joint = mj.joint(name)
         joint.armature = spec.armature
         joint.damping = [spec.damping, 0.0, 0.0]
+        if spec.frictionloss is not None:
+            joint.frictionloss = spec.frictionloss
         limit = effort[name]
         mj.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                         ctrllimited=1, ctrlrange=[-limit, limit])
@@ -89,6 +92,14 @@ def build_arm_mjspec(spec: ArmSpec) -> mujoco.MjSpec:
                               ctrlrange=[lo, hi])
         act.set_to_position(kp=spec.gripper_kp, kv=spec.gripper_kv)
     return mj
+
+
+def _exclude_gripper_self_contacts(mj: mujoco.MjSpec, spec: ArmSpec) -> None:
+    """Exclude contacts among the bodies the gripper joints move (e.g. two closed fingers)."""
+    gripper_bodies = [mj.joint(name).parent.name for name in spec.gripper_joints]
+    for i, a in enumerate(gripper_bodies):
+        for b in gripper_bodies[i + 1:]:
+            mj.add_exclude(bodyname1=a, bodyname2=b)
 
 
 def _effort_limits(spec: ArmSpec) -> dict[str, float]:

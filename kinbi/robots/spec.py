@@ -41,6 +41,8 @@ class ArmSpec:
         home: arm joint configuration used as start and null-space posture [rad].
         armature: reflected rotor inertia added to each arm joint [kg m^2], in both engines.
         damping: viscous joint damping of the arm joints in MuJoCo [N m s/rad].
+        frictionloss: dry joint friction of the arm joints in MuJoCo [N m]; ``None`` keeps
+            the URDF's ``<dynamics friction>``.
         gripper_kp: position gain of the gripper actuator [N/m or N m/rad].
         gripper_kv: velocity gain of the gripper actuator.
         gripper_armature: armature of the actuated gripper joint (keeps kp stiff but stable
@@ -59,6 +61,7 @@ class ArmSpec:
     gripper_closed: float = 0.0
     armature: float = 0.1
     damping: float = 0.5
+    frictionloss: float | None = None
     gripper_kp: float = 1000.0
     gripper_kv: float = 10.0
     gripper_armature: float = 0.0
@@ -139,12 +142,15 @@ Z1 = ArmSpec(
     tcp_pos=(0.11, 0.0, 0.0),
     tcp_quat=(0.7071067811865476, 0.0, 0.7071067811865476, 0.0),
     arm_joints=tuple(f"joint{i}" for i in range(1, 7)),
-    home=(0.0, 1.2, -1.0, -0.2, 0.0, 0.0),
+    home=(0.0, 1.34, -1.42, 0.99, 0.0, 0.0),
     gripper_joints=("jointGripper",),
     gripper_open=-1.5707,
     gripper_closed=0.0,
     armature=0.05,
     damping=0.3,
+    # The URDF's 1-2 N m of dry friction stalls a compliant OSC several mm short of its
+    # target; kinbi models a back-drivable Z1 with 0.05 N m.
+    frictionloss=0.05,
     gripper_armature=0.01,
     gripper_kv=5.0,
     description="Unitree Z1, 6 DoF, one moving jaw",

@@ -1,0 +1,168 @@
+"""PoseTracker: PoseTargets in, actuator commands out, at every 500 Hz physics substep.
+
+A tracker owns one backend (``osc`` or ``ik``) and one gripper controller per arm. Once per
+control step (20 Hz) :meth:`PoseTracker.set_targets` validates and stores the targets and
+advances the rate-limited gripper commands; at every substep :meth:`PoseTracker.apply`
+writes the arm torques into ``data.ctrl``. :meth:`PoseTracker.step` does one whole control
+step: targets, then ``n_substeps`` × (apply, ``mj_step``).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from kinbi.errors import UnknownNameError
+from kinbi.ik.gripper import GripperController
+from kinbi.ik.lie import angle_between
+from kinbi.ik.targets import PoseTargets
+from kinbi.robots.binding import RigBinding
+from kinbi.robots.rig import SIDES, RigKinematics
+
+SUBSTEPS = 25
+"""Physics substeps per control step: 500 Hz physics under a 20 Hz policy."""
+
+
+class TrackerBackend(abc.ABC):
+    """Turns TCP targets into arm torques. One instance controls both arms."""
+
+    name: str
+
+    @abc.abstractmethod
+    def reset(self, q: np.ndarray) -> None:
+        """Forget internal state; the arms are at configuration q (nq,)."""
+
+    @abc.abstractmethod
+    def set_targets(self, p_des: np.ndarray, R_des: np.ndarray, q: np.ndarray,
+                    v: np.ndarray) -> IKResidual | None:
+        """Store targets, positions (2, 3) and rotations (2, 3, 3), at state q (nq,), v (nv,)."""
+
+    @abc.abstractmethod
+    def torques(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Arm torques (n_left + n_right,) [N m] at state q (nq,), v (nv,)."""
+
+
+class IKResidual(NamedTuple):
+    """How far the IK solution is from the targets after the solver's iterations.
+
+    Attributes:
+        position: per arm (left, right) position residual [m], shape (2,).
+        rotation: per arm rotation residual [rad], shape (2,).
+        reached: per arm, both residuals within the backend's tolerance, shape (2,).
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray
+    reached: np.ndarray
+
+
+class TrackResult(NamedTuple):
+    """Outcome of one control step.
+
+    Attributes:
+        position_error: per arm |p_des − p| at the end of the step [m], shape (2,).
+        rotation_error: per arm geodesic angle to the target at the end [rad], shape (2,).
+        gripper_command: per arm rate-limited gripper command in [-1, 1], shape (2,).
+        ik: the IK residual for the ``ik`` backend, ``None`` for ``osc``.
+    """
+
+    position_error: np.ndarray
+    rotation_error: np.ndarray
+    gripper_command: np.ndarray
+    ik: IKResidual | None
+
+
+def make_backend(name: str, kin: RigKinematics, **options) -> TrackerBackend:
+    """Build a backend by name: ``osc`` (options: an OSCConfig as ``config``) or ``ik``."""
+    if name == "osc":
+        from kinbi.ik.osc import OSCBackend
+
+        return OSCBackend(kin, **options)
+    if name == "ik":
+        from kinbi.ik.diffik import DiffIKBackend
+
+        return DiffIKBackend(kin, **options)
+    raise UnknownNameError("tracker backend", name, BACKENDS)
+
+
+BACKENDS = ("osc", "ik")
+
+
+class PoseTracker:
+    """Tracks PoseTargets with one backend on a compiled MuJoCo model that holds the rig.
+
+    Attributes:
+        kin: the rig's Pinocchio side.
+        binding: index maps between MuJoCo and Pinocchio.
+        backend: the ``osc`` or ``ik`` backend.
+        grippers: per side, the gripper controller (``None`` for an arm without gripper).
+    """
+
+    def __init__(self, model: mujoco.MjModel, kin: RigKinematics,
+                 backend: str | TrackerBackend = "osc"):
+        self.model = model
+        self.kin = kin
+        self.binding = RigBinding(model, kin)
+        self.backend = backend if isinstance(backend, TrackerBackend) else make_backend(backend, kin)
+        self.grippers = {s: GripperController(kin.arms[s].spec) if kin.arms[s].spec.has_gripper
+                         else None for s in SIDES}
+        self.targets: PoseTargets | None = None
+        self._p = np.zeros((2, 3))
+        self._R = np.tile(np.eye(3), (2, 1, 1))
+        self._last_ik: IKResidual | None = None
+
+    def reset(self, data: mujoco.MjData, gripper: float = -1.0) -> None:
+        """Reset the backend and grippers to the state in ``data``; hold the current poses."""
+        q = self.binding.q(data)
+        self.backend.reset(q)
+        for side, g in self.grippers.items():
+            if g is not None:
+                g.reset(gripper)
+                data.ctrl[self.binding.gripper_ctrl[side]] = g.joint_target()
+        self.set_targets(PoseTargets.hold(self.kin.tcp_poses(q), {s: gripper for s in SIDES}),
+                         data)
+
+    def set_targets(self, targets: PoseTargets, data: mujoco.MjData) -> IKResidual | None:
+        """Set the targets for the next control step and advance the gripper commands."""
+        if not isinstance(targets, PoseTargets):
+            raise TypeError(f"targets must be PoseTargets, got {type(targets).__name__}")
+        self.targets = targets
+        for i, side in enumerate(SIDES):
+            self._p[i] = targets[side].T_world_tcp.translation
+            self._R[i] = targets[side].T_world_tcp.rotation
+            g = self.grippers[side]
+            if g is not None:
+                data.ctrl[self.binding.gripper_ctrl[side]] = g.update(targets[side].gripper)
+        b = self.binding
+        self._last_ik = self.backend.set_targets(self._p, self._R, b.q(data), b.v(data))
+        return self._last_ik
+
+    def apply(self, data: mujoco.MjData) -> None:
+        """Write arm torques for the current state into ``data.ctrl`` (one substep)."""
+        b = self.binding
+        data.ctrl[b.arm_ctrl_all] = self.backend.torques(data.qpos[b.qpos_idx],
+                                                         data.qvel[b.qvel_idx])
+
+    def step(self, data: mujoco.MjData, targets: PoseTargets,
+             n_substeps: int = SUBSTEPS) -> TrackResult:
+        """One control step: set ``targets``, then ``n_substeps`` × (apply, mj_step)."""
+        ik = self.set_targets(targets, data)
+        model, apply = self.model, self.apply
+        for _ in range(n_substeps):
+            apply(data)
+            mujoco.mj_step(model, data)
+        return self.result(data, ik)
+
+    def result(self, data: mujoco.MjData, ik: IKResidual | None = None) -> TrackResult:
+        """Tracking errors of the current state against the current targets."""
+        assert self.targets is not None
+        tcp = self.kin.tcp_poses(self.binding.q(data))
+        pos = np.array([np.linalg.norm(self.targets[s].T_world_tcp.translation - tcp[s].translation)
+                        for s in SIDES])
+        rot = np.array([angle_between(self.targets[s].T_world_tcp.rotation, tcp[s].rotation)
+                        for s in SIDES])
+        grip = np.array([g.command if g is not None else 0.0 for g in self.grippers.values()])
+        return TrackResult(pos, rot, grip, ik if ik is not None else self._last_ik)
