@@ -14,18 +14,19 @@ b = C(q, q̇) q̇ + g(q) the Coriolis and gravity torques (``pinocchio.nonLinear
 Both arms are computed together: one Pinocchio model holds both, so each Pinocchio call
 serves both arms, and the per-arm blocks are stacked block-diagonally (J: 12 × n_a).
 
-Speed: the pose error Δx and the bias b are recomputed at every physics substep from a
-fresh forward kinematics. J, M, Λ and N change slowly with q and are recomputed every
-``dynamics_period`` substeps (default 25: once per control step). Between recomputations the
-control law is affine in the fresh quantities,
+Speed: a Python call costs 1-3 µs here, so the 500 Hz path makes as few as possible.
+Every ``dynamics_period`` substeps (default 25: once per control step, and always at the
+first substep after new targets) the controller recomputes, at the current q, the exact
+pose error Δx₀, J, M, Λ and N. Between recomputations it uses the first-order pose error
+Δx ≈ Δx₀ − J (q − q₀), which makes the control law affine in (q, q̇) plus the bias,
 
-    τ = A Δx − B q̇ − C q + c + b,   A = Jᵀ Λ Kp,   B = Kd Jᵀ Λ J + kd_n Nᵀ M,
-                                    C = kp_n Nᵀ M,  c = C q₀,
+    τ = −(A J + C) q − B q̇ + (A (Δx₀ + J q₀) + C q_posture) + b(q, q̇),
+    A = Jᵀ Λ Kp,   B = Kd Jᵀ Λ J + kd_n Nᵀ M,   C = kp_n Nᵀ M,
 
-and one (n × (12 + nv + nq)) product evaluates it for both arms. At rest the result is the
-exact OSC (the steady state has zero pose error: J̄ᵀ annihilates the null-space term);
-``tests/ik/test_osc.py`` checks that the transient matches ``dynamics_period=1``, the
-textbook every-substep OSC.
+so one matrix–vector product per substep, with the bias b recomputed by Pinocchio at every
+substep, gives both arms' torques. With ``dynamics_period=1`` this is exactly the
+textbook OSC above; ``tests/ik/test_osc.py`` and ``kinbi bench control`` measure that the
+default tracks the same (final errors equal, transients within a fraction of a mm).
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ class OperationalSpaceController(TrackerBackend):
     name = "osc"
 
     def __init__(self, kin: RigKinematics, config: OSCConfig = OSCConfig()):
+        if kin.model.nq != kin.model.nv:
+            raise ConfigError("the OSC needs 1-DoF joints (nq == nv)")
         self.config = config
         self.model = kin.model
         self.data = kin.model.createData()
@@ -106,8 +109,17 @@ class OperationalSpaceController(TrackerBackend):
         self.posture = np.concatenate([np.asarray(kin.arms[s].spec.home) for s in SIDES])
         self.Lambda = np.zeros((12, 12))
         self.null_M = np.zeros((n, n))
-        self._gain = np.zeros((n, 12 + self.model.nv + self.model.nq))
-        self._offset = np.zeros(n)
+        nv, nq = self.model.nv, self.model.nq
+        # x = (q̇ (nv), q (nq), b (nv), 1); G = [G_v, G_q, S, c] with S selecting arm joints
+        self._x_v = slice(0, nv)
+        self._x_q = slice(nv, nv + nq)
+        self._x_b = slice(nv + nq, 2 * nv + nq)
+        self._x = np.zeros(2 * nv + nq + 1)
+        self._x[-1] = 1.0
+        self._gain = np.zeros((n, 2 * nv + nq + 1))
+        self._gain[np.arange(n), self._x_b.start + self.arm_dofs] = 1.0
+        self._ix_arm = np.ix_(self.arm_dofs, self.arm_dofs)
+        self._lower = np.tril_indices(n, -1)
         self._count = 0
         self._kp, self._kd = config.kp, config.kd_value
         self._nkp, self._nkd = config.null_kp, config.null_kd_value
@@ -121,52 +133,56 @@ class OperationalSpaceController(TrackerBackend):
         """TCP targets in the world: positions (2, 3) [m], rotations (2, 3, 3); left, right."""
         self.p_des[:] = p_des
         self.R_des[:] = R_des
+        self._count = 0  # re-linearise at the next substep
 
     def set_posture(self, q_arms: np.ndarray) -> None:
         """Null-space posture q₀ of both arms, shape (n_left + n_right,) [rad]."""
         self.posture[:] = q_arms
-        self._offset = self._nkp * self.null_M @ self.posture
+        self._count = 0
 
-    def _update_dynamics(self, q: np.ndarray) -> None:
-        """Recompute J, M, Λ, N and the gain matrix [A, −B, −C] and offset c at q (nq,)."""
-        model, data, dofs, J = self.model, self.data, self.arm_dofs, self.J
+    def _linearise(self, q: np.ndarray) -> None:
+        """Exact Δx₀, J, M, Λ, N at q (nq,) and the gain matrix G of :meth:`torques`."""
+        model, data, dofs, J, err = self.model, self.data, self.arm_dofs, self.J, self.err
         pin.computeJointJacobians(model, data, q)
         for i in (0, 1):
+            fid = self.frames[i]
+            oMf = pin.updateFramePlacement(model, data, fid)
+            err[6 * i:6 * i + 3] = self.p_des[i] - oMf.translation
+            err[6 * i + 3:6 * i + 6] = pin.log3(self.R_des[i] @ oMf.rotation.T)
             J[6 * i:6 * i + 6, self._cols[i]] = pin.getFrameJacobian(
-                model, data, self.frames[i], LWA)[:, self._src[i]]
-        M_full = pin.crba(model, data, q)
-        M = np.triu(M_full)[np.ix_(dofs, dofs)]
-        M = M + np.triu(M, 1).T
+                model, data, fid, LWA)[:, self._src[i]]
+        M = pin.crba(model, data, q)[self._ix_arm]  # upper triangle filled by Pinocchio
+        M[self._lower] = M.T[self._lower]
         M_inv = np.linalg.inv(M)
-        Lambda = np.linalg.pinv(J @ M_inv @ J.T, rcond=self.config.rcond, hermitian=True)
+        # Λ = (J M⁻¹ Jᵀ)⁺, eigenvalues below rcond · max cut (singular directions get no force)
+        w, V = np.linalg.eigh(J @ M_inv @ J.T)
+        Lambda = (V * np.where(w > self.config.rcond * w[-1], 1.0 / w, 0.0)) @ V.T
         JtL = J.T @ Lambda
         null_M = (np.eye(self._n) - (M_inv @ JtL) @ J).T @ M
-        nv, nq = model.nv, model.nq
+        A = self._kp * JtL
+        C = self._nkp * null_M
         gain = self._gain
-        gain[:, :12] = self._kp * JtL
-        gain[:, 12:] = 0.0
-        gain[:, 12 + dofs] = -(self._kd * JtL @ J + self._nkd * null_M)
-        gain[:, 12 + nv + dofs] = -self._nkp * null_M
-        assert gain.shape[1] == 12 + nv + nq
-        self._offset = self._nkp * null_M @ self.posture
+        gain[:, self._x_v.start + dofs] = -(self._kd * JtL @ J + self._nkd * null_M)
+        gain[:, self._x_q.start + dofs] = -(A @ J + C)
+        gain[:, -1] = A @ (err + J @ q[dofs]) + C @ self.posture
         self.Lambda, self.null_M = Lambda, null_M
 
     def torques(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Arm joint torques (n_left + n_right,) [N m] for the two-arm state q (nq,), v (nv,)."""
+        """Arm joint torques (n_left + n_right,) [N m] for the two-arm state q (nq,), v (nv,).
+
+        Evaluates τ = G x with x = (q̇ (nv), q (nq), b (nv), 1), b from Pinocchio.
+        """
         if self._count % self.config.dynamics_period == 0:
-            self._update_dynamics(q)
+            self._linearise(q)
         self._count += 1
-        model, data, err = self.model, self.data, self.err
+        x = self._x
+        x[self._x_v] = v
+        x[self._x_q] = q
         if self.config.coriolis:
-            bias = pin.nonLinearEffects(model, data, q, v)
+            x[self._x_b] = pin.nonLinearEffects(self.model, self.data, q, v)
         else:
-            bias = pin.computeGeneralizedGravity(model, data, q)
-        pin.forwardKinematics(model, data, q)
-        for i in (0, 1):
-            oMf = pin.updateFramePlacement(model, data, self.frames[i])
-            err[6 * i:6 * i + 3] = self.p_des[i] - oMf.translation
-            err[6 * i + 3:6 * i + 6] = pin.log3(self.R_des[i] @ oMf.rotation.T)
-        return self._gain @ np.concatenate((err, v, q)) + self._offset + bias[self.arm_dofs]
+            x[self._x_b] = pin.computeGeneralizedGravity(self.model, self.data, q)
+        return self._gain @ x
 
 
 OSCBackend = OperationalSpaceController

@@ -143,8 +143,8 @@ class PoseTracker:
     def apply(self, data: mujoco.MjData) -> None:
         """Write arm torques for the current state into ``data.ctrl`` (one substep)."""
         b = self.binding
-        data.ctrl[b.arm_ctrl_all] = self.backend.torques(data.qpos[b.qpos_idx],
-                                                         data.qvel[b.qvel_idx])
+        data.ctrl[b.arm_ctrl_all] = self.backend.torques(data.qpos[b.qpos_sel],
+                                                         data.qvel[b.qvel_sel])
 
     def step(self, data: mujoco.MjData, targets: PoseTargets,
              n_substeps: int = SUBSTEPS) -> TrackResult:

@@ -28,6 +28,13 @@ def _id(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
     return i
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice when it is a contiguous ascending range (a cheaper view)."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 class RigBinding:
     """Where the rig's coordinates, actuators and TCP sites sit in a MuJoCo model.
 
@@ -38,6 +45,9 @@ class RigBinding:
         arm_ctrl_all: both sides' arm actuators, left then right, shape (n_left + n_right,).
         gripper_ctrl: per side, the gripper actuator id (-1 if the arm has none).
         tcp_site: per side, the TCP site id.
+        qpos_sel, qvel_sel: ``qpos_idx``/``qvel_idx`` as a slice where contiguous; indexing
+            with a slice gives a view into MuJoCo's memory (hot path only: it changes
+            with the next ``mj_step``).
     """
 
     def __init__(self, model: mujoco.MjModel, kin: RigKinematics):
@@ -64,6 +74,8 @@ class RigBinding:
                 if spec.has_gripper else -1)
             self.tcp_site[side] = _id(model, mujoco.mjtObj.mjOBJ_SITE, f"{side}/{TCP_FRAME}")
         self.arm_ctrl_all = np.concatenate([self.arm_ctrl[s] for s in SIDES])
+        self.qpos_sel = _as_slice(self.qpos_idx)
+        self.qvel_sel = _as_slice(self.qvel_idx)
 
     def q(self, data: mujoco.MjData) -> np.ndarray:
         """Pinocchio configuration read from MuJoCo, shape (nq,)."""
