@@ -10,6 +10,8 @@ which MuJoCo's position actuator tracks with τ = kp (q_des − q) − kv q̇ (k
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from kinbi.errors import InvalidTargetError
@@ -37,10 +39,11 @@ class GripperController:
 
     def update(self, target: float) -> float:
         """Move the command toward ``target`` by at most ``rate``; return the joint target."""
-        if not np.isfinite(target):
+        target = float(target)
+        if not math.isfinite(target):
             raise InvalidTargetError("gripper command is NaN or inf")
-        step = float(np.clip(target - self.command, -self.rate, self.rate))
-        self.command = float(np.clip(self.command + step, -1.0, 1.0))
+        step = min(max(target - self.command, -self.rate), self.rate)
+        self.command = min(max(self.command + step, -1.0), 1.0)
         return self.joint_target()
 
     def joint_target(self) -> float:

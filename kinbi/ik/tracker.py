@@ -130,12 +130,12 @@ class PoseTracker:
         if not isinstance(targets, PoseTargets):
             raise TypeError(f"targets must be PoseTargets, got {type(targets).__name__}")
         self.targets = targets
-        for i, side in enumerate(SIDES):
-            self._p[i] = targets[side].T_world_tcp.translation
-            self._R[i] = targets[side].T_world_tcp.rotation
+        for i, (side, target) in enumerate(((SIDES[0], targets.left), (SIDES[1], targets.right))):
+            self._p[i] = target.T_world_tcp.translation
+            self._R[i] = target.T_world_tcp.rotation
             g = self.grippers[side]
             if g is not None:
-                data.ctrl[self.binding.gripper_ctrl[side]] = g.update(targets[side].gripper)
+                data.ctrl[self.binding.gripper_ctrl[side]] = g.update(target.gripper)
         b = self.binding
         self._last_ik = self.backend.set_targets(self._p, self._R, b.q(data), b.v(data))
         return self._last_ik

@@ -149,6 +149,7 @@ class RigKinematics:
         model: both arms in one model, names prefixed ``left/`` and ``right/``; its joint
             order is left arm, left gripper, right arm, right gripper as in the URDFs.
         arms: per side, an :class:`ArmIndex` into ``model``.
+        data: scratch Pinocchio data of ``model`` (used by :meth:`tcp_poses`).
     """
 
     def __init__(self, rig: BimanualRig):
@@ -163,6 +164,7 @@ class RigKinematics:
             self.arm_models[side] = _append(pin.Model(), arm, base)
             model = _append(model, _prefixed(arm, f"{side}/"), base)
         self.model = model
+        self.data = model.createData()
         for side in SIDES:
             spec = rig.mount(side).arm
 
@@ -187,9 +189,9 @@ class RigKinematics:
 
     def tcp_poses(self, q: np.ndarray) -> dict[str, pin.SE3]:
         """World TCP pose of each arm for the two-arm configuration ``q`` (nq,)."""
-        data = self.model.createData()
-        pin.framesForwardKinematics(self.model, data, q)
-        return {side: pin.SE3(data.oMf[a.tcp_frame]) for side, a in self.arms.items()}
+        pin.forwardKinematics(self.model, self.data, q)
+        return {side: pin.updateFramePlacement(self.model, self.data, a.tcp_frame).copy()
+                for side, a in self.arms.items()}
 
 
 def _append(parent: pin.Model, child: pin.Model, T_parent_child: pin.SE3) -> pin.Model:
