@@ -50,6 +50,7 @@ class DiffIKConfig:
         damping: Levenberg–Marquardt damping of the QP.
         collision_avoidance: add arm–arm and arm–table distance constraints.
         min_distance: smallest allowed distance between checked geoms [m].
+        collision_gain: fraction of the gap to ``min_distance`` one iteration may close.
         detection_distance: distance below which a pair enters the QP [m].
         velocity_scale: fraction of the URDF joint velocity limits used.
         tolerance_position, tolerance_rotation: residual under which a target counts as
@@ -64,8 +65,9 @@ class DiffIKConfig:
     posture_cost: float = 1e-3
     damping: float = 1e-5
     collision_avoidance: bool = True
-    min_distance: float = 0.02
-    detection_distance: float = 0.1
+    min_distance: float = 0.03
+    collision_gain: float = 0.5
+    detection_distance: float = 0.15
     velocity_scale: float = 1.0
     tolerance_position: float = 1e-3
     tolerance_rotation: float = np.deg2rad(0.5)
@@ -125,6 +127,7 @@ class DiffIKBackend(TrackerBackend):
             for name in kin.arms[side].spec.arm_joints:
                 j = pm.joints[pm.getJointId(f"{side}/{name}")]
                 velocities[f"{side}/{name}"] = config.velocity_scale * float(pm.velocityLimit[j.idx_v])
+        self._dt = CONTROL_DT / config.iterations
         self.limits: list = [mink.ConfigurationLimit(scene), mink.VelocityLimit(scene, velocities)]
         if config.collision_avoidance:
             left, right = _arm_geoms(scene, "left", 2), _arm_geoms(scene, "right", 2)
@@ -133,16 +136,19 @@ class DiffIKBackend(TrackerBackend):
             if table >= 0:
                 pairs.append((_arm_geoms(scene, "left", 3) + _arm_geoms(scene, "right", 3),
                               [table]))
+            # mink's damper bound reads G Δq <= gain (d - d_min) / dt while Δq is a
+            # displacement; passing gain · dt makes each iteration close at most
+            # ``collision_gain`` of the gap, as the velocity-damper formulation intends.
             self.limits.append(mink.CollisionAvoidanceLimit(
-                scene, pairs, minimum_distance_from_collisions=config.min_distance,
-                collision_detection_distance=config.detection_distance))
+                scene, pairs, gain=config.collision_gain * self._dt,
+                minimum_distance_from_collisions=config.min_distance,
+                collision_detection_distance=config.detection_distance, broadphase=False))
         # controller state
         self.pin_data = pm.createData()
         self.arm_dofs = np.concatenate([kin.arms[s].arm_v for s in SIDES])
         self.q_des = kin.home_q()
         self.v_des = np.zeros(pm.nv)
         self.M = np.eye(len(self.arm_dofs))
-        self._dt = CONTROL_DT / config.iterations
         self._kp, self._kd = config.kp, config.kd_value
 
     def reset(self, q: np.ndarray) -> None:

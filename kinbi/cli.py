@@ -1,0 +1,175 @@
+"""The ``kinbi`` command.
+
+    kinbi robots list
+    kinbi robots check NAME | --urdf PATH --ee FRAME   [--json FILE]
+    kinbi bench control [--backend osc|ik] [--arm NAME] [--solver daqp|osqp] [--json FILE]
+
+User errors (unknown names, bad files, impossible settings) print one line on stderr and exit
+with status 2; a failed check exits with status 1.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+import tyro
+
+from kinbi.errors import KinbiError, UnknownNameError
+
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+
+def _write_json(path: Path | None, payload: dict) -> None:
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    tmp.replace(path)  # atomic: an existing file is never left half-written
+
+
+@dataclass(frozen=True)
+class RobotsList:
+    """List the registered arms."""
+
+    def run(self) -> int:
+        from kinbi.robots.spec import get_arm, list_arms
+
+        for name in list_arms():
+            spec = get_arm(name)
+            print(f"{name:8s} {len(spec.arm_joints)} joints, tcp on {spec.ee_parent}: "
+                  f"{spec.description}")
+        return 0
+
+
+@dataclass(frozen=True)
+class RobotsCheck:
+    """Pinocchio-vs-MuJoCo parity: FK of every link, Jacobian vs finite differences, gravity."""
+
+    name: tyro.conf.Positional[str | None] = None
+    """registered arm name (or use --urdf and --ee)"""
+    urdf: Path | None = None
+    """any URDF (example-robot-data meshes are resolved)"""
+    ee: str | None = None
+    """end-effector frame of --urdf"""
+    base_poses: int = 4
+    configurations: int = 10
+    seed: int = 0
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.robots.check import FK_TOL, GRAVITY_TOL, JACOBIAN_TOL, check_arm
+        from kinbi.robots.spec import ArmSpec, get_arm
+
+        if (self.name is None) == (self.urdf is None):
+            raise KinbiError("give either a registered arm NAME or --urdf PATH --ee FRAME")
+        if self.urdf is not None:
+            if self.ee is None:
+                raise KinbiError("--urdf needs --ee FRAME (the end-effector frame)")
+            spec = ArmSpec.from_urdf(self.urdf, self.ee)
+        else:
+            spec = get_arm(self.name)
+        if self.base_poses < 1 or self.configurations < 1:
+            raise KinbiError("--base-poses and --configurations must be >= 1")
+        report = check_arm(spec, self.base_poses, self.configurations, self.seed)
+        n = report.base_poses * report.configurations
+        print(f"{spec.name}: {n} configurations x {report.links} links, random base poses")
+        print(f"  FK (every link) max error      {report.fk_error:.2e}  (tol {FK_TOL:.0e})")
+        print(f"  Jacobian vs finite differences {report.jacobian_fd_error:.2e}  "
+              f"(tol {JACOBIAN_TOL:.0e})")
+        print(f"  Jacobian Pinocchio vs MuJoCo   {report.jacobian_mujoco_error:.2e}")
+        print(f"  gravity torque vs qfrc_bias    {report.gravity_error:.2e}  "
+              f"(tol {GRAVITY_TOL:.0e})")
+        print(f"  mass matrix vs mj_fullM        {report.mass_matrix_error:.2e}")
+        print("  OK" if report.ok else "  FAILED")
+        _write_json(self.json, report.to_dict())
+        return 0 if report.ok else EXIT_FAILED
+
+
+@dataclass(frozen=True)
+class BenchControl:
+    """Bimanual control steps per second (two arms, a table, 25 substeps per step)."""
+
+    backend: str = "osc"
+    """osc or ik"""
+    arm: str = "panda"
+    solver: str = "daqp"
+    """QP solver of the ik backend: daqp or osqp"""
+    steps: int = 400
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.bench.control import ControlBenchConfig, bench_control
+        from kinbi.ik.diffik import SOLVERS
+        from kinbi.ik.tracker import BACKENDS
+        from kinbi.robots.spec import get_arm
+
+        if self.backend not in BACKENDS:
+            raise UnknownNameError("tracker backend", self.backend, BACKENDS)
+        if self.solver not in SOLVERS:
+            raise UnknownNameError("QP solver", self.solver, SOLVERS)
+        get_arm(self.arm)
+        if self.steps < 1:
+            raise KinbiError("--steps must be >= 1")
+        result = bench_control(ControlBenchConfig(arm=self.arm, backend=self.backend,
+                                                  solver=self.solver, steps=self.steps))
+        label = self.backend + (f" ({self.solver})" if self.backend == "ik" else "")
+        sub = result["per_substep_us"]
+        err = result["tracking_error"]
+        print(f"{self.arm} x2, {label}: {result['steps_per_second']:.0f} control steps/s "
+              f"({result['real_time_factor']:.1f}x real time)")
+        print(f"  per substep: controller {sub['controller']:.1f} us, "
+              f"physics {sub['physics']:.1f} us; per step: targets "
+              f"{result['per_step_us']['set_targets']:.0f} us")
+        print(f"  tracking a moving figure eight: {err['position_mean_mm']:.2f} mm, "
+              f"{err['rotation_mean_deg']:.2f} deg mean lag")
+        _write_json(self.json, result)
+        return 0
+
+
+COMMANDS: dict[tuple[str, ...], type] = {
+    ("robots", "list"): RobotsList,
+    ("robots", "check"): RobotsCheck,
+    ("bench", "control"): BenchControl,
+}
+
+
+def _usage() -> str:
+    lines = ["usage: kinbi COMMAND [OPTIONS]   (kinbi COMMAND --help for options)", ""]
+    for words, cls in COMMANDS.items():
+        doc = (cls.__doc__ or "").strip().splitlines()[0]
+        lines.append(f"  kinbi {' '.join(words):16s} {doc}")
+    return "\n".join(lines)
+
+
+def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]]:
+    for n in (2, 1):
+        words = tuple(argv[:n])
+        if words in COMMANDS:
+            return words, argv[n:]
+    known = sorted({" ".join(w) for w in COMMANDS})
+    raise UnknownNameError("command", " ".join(argv[:2]), known)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``kinbi`` console script; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else EXIT_USAGE
+    warnings.filterwarnings("ignore", module="qpsolvers")
+    try:
+        words, rest = _resolve(argv)
+        command = tyro.cli(COMMANDS[words], args=rest, prog=f"kinbi {' '.join(words)}")
+        return command.run()
+    except KinbiError as exc:
+        print(f"kinbi: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

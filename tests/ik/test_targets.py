@@ -1,0 +1,77 @@
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from kinbi.errors import InvalidTargetError
+from kinbi.ik.lie import random_pose
+from kinbi.ik.targets import (
+    ACTION_DIM, DELTA_POS_SCALE, DELTA_ROT_SCALE, ArmTarget, PoseTargets, delta_to_targets,
+    targets_to_delta,
+)
+
+
+@pytest.fixture
+def tcp(rng):
+    return {"left": random_pose(rng), "right": random_pose(rng)}
+
+
+def test_delta_action_round_trip(rng, tcp):
+    for _ in range(50):
+        a = rng.uniform(-1, 1, size=ACTION_DIM)
+        # rotation vectors beyond pi are not unique: keep |Δr| < pi
+        assert DELTA_ROT_SCALE * np.sqrt(3) < np.pi
+        targets = delta_to_targets(a, tcp)
+        assert np.allclose(targets_to_delta(targets, tcp), a, atol=1e-10)
+
+
+def test_delta_action_scales(tcp):
+    a = np.zeros(ACTION_DIM)
+    a[0], a[5], a[6] = 1.0, -1.0, 0.5
+    targets = delta_to_targets(a, tcp)
+    left = targets.left.T_world_tcp
+    assert np.allclose(left.translation - tcp["left"].translation, [DELTA_POS_SCALE, 0, 0])
+    assert np.allclose(pin.log3(left.rotation @ tcp["left"].rotation.T), [0, 0, -DELTA_ROT_SCALE])
+    assert targets.left.gripper == 0.5 and targets.right.gripper == 0.0
+    assert np.allclose(targets.right.T_world_tcp.homogeneous, tcp["right"].homogeneous)
+
+
+def test_targets_to_delta_does_not_clip(tcp):
+    far = PoseTargets.hold({s: pin.SE3(T.rotation, T.translation + [0.1, 0, 0])
+                            for s, T in tcp.items()})
+    a = targets_to_delta(far, tcp)
+    assert np.isclose(a[0], 2.0) and np.isclose(a[7], 2.0)
+
+
+def test_pose_target_array_round_trip(rng, tcp):
+    targets = PoseTargets(ArmTarget(tcp["left"], 0.3), ArmTarget(tcp["right"], -0.7))
+    array = targets.to_array()
+    assert array.shape == (2, 8)
+    back = PoseTargets.from_array(array)
+    for side in ("left", "right"):
+        assert np.allclose(back[side].T_world_tcp.homogeneous, targets[side].T_world_tcp.homogeneous)
+        assert back[side].gripper == targets[side].gripper
+
+
+@pytest.mark.parametrize("action", [
+    np.zeros(13), np.zeros((2, 7)), np.full(14, np.nan), np.full(14, 1.5),
+])
+def test_bad_delta_actions(action, tcp):
+    with pytest.raises(InvalidTargetError):
+        delta_to_targets(action, tcp)
+
+
+def test_bad_targets_fail_before_the_simulator():
+    with pytest.raises(InvalidTargetError, match="NaN"):
+        ArmTarget(pin.SE3(np.eye(3), np.array([0.0, np.nan, 0.0])))
+    shear = np.eye(3)
+    shear[0, 1] = 0.5
+    bad = pin.SE3.Identity()
+    bad.rotation = shear
+    with pytest.raises(InvalidTargetError, match="not a rotation"):
+        ArmTarget(bad)
+    with pytest.raises(InvalidTargetError, match="gripper"):
+        ArmTarget(pin.SE3.Identity(), 1.5)
+    with pytest.raises(InvalidTargetError, match="gripper"):
+        ArmTarget(pin.SE3.Identity(), float("nan"))
+    with pytest.raises(InvalidTargetError, match="shape"):
+        PoseTargets.from_array(np.zeros((2, 7)))

@@ -1,0 +1,64 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from kinbi.cli import main
+
+
+def test_robots_list(capsys):
+    assert main(["robots", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "panda" in out and "z1" in out
+
+
+def test_robots_check_passes_and_writes_json(tmp_path, capsys):
+    path = tmp_path / "check.json"
+    assert main(["robots", "check", "z1", "--base-poses", "1", "--configurations", "3",
+                 "--json", str(path)]) == 0
+    report = json.loads(path.read_text())
+    assert report["ok"] and report["fk_error"] < 1e-9
+
+
+def test_robots_check_any_urdf(capsys):
+    from kinbi.robots.urdf import robots_dir
+
+    urdf = robots_dir() / "ur_description/urdf/ur5_robot.urdf"
+    assert main(["robots", "check", "--urdf", str(urdf), "--ee", "tool0", "--base-poses", "1",
+                 "--configurations", "2"]) == 0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["robots", "check", "kuka"], "unknown robot 'kuka'; valid: panda, z1"),
+    (["robots", "check"], "give either"),
+    (["bench", "control", "--backend", "mpc"], "unknown tracker backend 'mpc'; valid: ik, osc"),
+    (["bench", "control", "--solver", "cvxopt"], "unknown QP solver"),
+    (["fly"], "unknown command"),
+])
+def test_user_errors_print_one_line_and_exit_2(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_missing_ee_frame_names_the_frames(capsys):
+    from kinbi.robots.urdf import robots_dir
+
+    urdf = robots_dir() / "panda_description/urdf/panda.urdf"
+    assert main(["robots", "check", "--urdf", str(urdf), "--ee", "flange"]) == 2
+    assert "panda_hand_tcp" in capsys.readouterr().err
+
+
+def test_bench_control_json(tmp_path):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "control", "--steps", "20", "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    assert result["steps_per_second"] > 0 and result["mujoco_warnings"] == 0
+    assert set(result["per_substep_us"]) == {"controller", "physics"}
+
+
+def test_console_script_runs():
+    out = subprocess.run([sys.executable, "-m", "kinbi.cli", "robots", "list"],
+                         capture_output=True, text=True, check=True)
+    assert "panda" in out.stdout
