@@ -15,6 +15,7 @@ import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+
 import tyro
 
 from kinbi.errors import KinbiError, UnknownNameError
@@ -99,6 +100,8 @@ class BenchControl:
     arm: str = "panda"
     solver: str = "daqp"
     """QP solver of the ik backend: daqp or osqp"""
+    dynamics_period: int = 25
+    """osc: substeps between exact re-evaluations of the law (1: textbook OSC)"""
     steps: int = 400
     json: Path | None = None
 
@@ -113,10 +116,11 @@ class BenchControl:
         if self.solver not in SOLVERS:
             raise UnknownNameError("QP solver", self.solver, SOLVERS)
         get_arm(self.arm)
-        if self.steps < 1:
-            raise KinbiError("--steps must be >= 1")
-        result = bench_control(ControlBenchConfig(arm=self.arm, backend=self.backend,
-                                                  solver=self.solver, steps=self.steps))
+        if self.steps < 1 or self.dynamics_period < 1:
+            raise KinbiError("--steps and --dynamics-period must be >= 1")
+        result = bench_control(ControlBenchConfig(
+            arm=self.arm, backend=self.backend, solver=self.solver, steps=self.steps,
+            dynamics_period=self.dynamics_period))
         label = self.backend + (f" ({self.solver})" if self.backend == "ik" else "")
         sub = result["per_substep_us"]
         err = result["tracking_error"]

@@ -31,6 +31,7 @@ class ControlBenchConfig:
     solver: str = "daqp"
     steps: int = 400
     warmup: int = 20
+    dynamics_period: int = 25
 
 
 def _make(config: ControlBenchConfig):
@@ -42,6 +43,11 @@ def _make(config: ControlBenchConfig):
         from kinbi.ik.diffik import DiffIKBackend, DiffIKConfig
 
         backend = DiffIKBackend(kin, DiffIKConfig(solver=config.solver))
+    elif config.backend == "osc":
+        from kinbi.ik.osc import OperationalSpaceController, OSCConfig
+
+        backend = OperationalSpaceController(kin, OSCConfig(
+            dynamics_period=config.dynamics_period))
     else:
         backend = make_backend(config.backend, kin)
     tracker = PoseTracker(model, kin, backend)
@@ -88,6 +94,7 @@ def bench_control(config: ControlBenchConfig = ControlBenchConfig()) -> dict:
         "arm": config.arm,
         "backend": config.backend,
         "solver": config.solver if config.backend == "ik" else None,
+        "dynamics_period": config.dynamics_period if config.backend == "osc" else None,
         "steps": config.steps,
         "substeps_per_step": SUBSTEPS,
         "steps_per_second": config.steps / elapsed,

@@ -93,7 +93,8 @@ def _arm_geoms(model: mujoco.MjModel, side: str, skip_bodies: int) -> list[int]:
     bodies = [b for b in range(model.nbody) if model.body(b).name.startswith(prefix)]
     keep = set(bodies[skip_bodies:])
     return [g for g in range(model.ngeom)
-            if model.geom_bodyid[g] in keep and (model.geom_contype[g] or model.geom_conaffinity[g])]
+            if model.geom_bodyid[g] in keep
+            and (model.geom_contype[g] or model.geom_conaffinity[g])]
 
 
 class DiffIKBackend(TrackerBackend):
@@ -126,7 +127,8 @@ class DiffIKBackend(TrackerBackend):
         for side in SIDES:
             for name in kin.arms[side].spec.arm_joints:
                 j = pm.joints[pm.getJointId(f"{side}/{name}")]
-                velocities[f"{side}/{name}"] = config.velocity_scale * float(pm.velocityLimit[j.idx_v])
+                limit = float(pm.velocityLimit[j.idx_v])
+                velocities[f"{side}/{name}"] = config.velocity_scale * limit
         self._dt = CONTROL_DT / config.iterations
         self.limits: list = [mink.ConfigurationLimit(scene), mink.VelocityLimit(scene, velocities)]
         if config.collision_avoidance:
@@ -142,7 +144,7 @@ class DiffIKBackend(TrackerBackend):
             self.limits.append(mink.CollisionAvoidanceLimit(
                 scene, pairs, gain=config.collision_gain * self._dt,
                 minimum_distance_from_collisions=config.min_distance,
-                collision_detection_distance=config.detection_distance, broadphase=False))
+                collision_detection_distance=config.detection_distance))
         # controller state
         self.pin_data = pm.createData()
         self.arm_dofs = np.concatenate([kin.arms[s].arm_v for s in SIDES])

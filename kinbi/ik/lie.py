@@ -19,7 +19,8 @@ def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a unit wxyz quaternion (4,); the quaternion is normalised."""
     q = np.asarray(quat_wxyz, dtype=float)
     if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
-        raise InvalidTargetError(f"expected a finite non-zero wxyz quaternion of shape (4,), got {q}")
+        raise InvalidTargetError(
+            f"expected a finite non-zero wxyz quaternion of shape (4,), got {q}")
     q = q / np.linalg.norm(q)
     return pin.Quaternion(q[0], q[1], q[2], q[3]).toRotationMatrix()
 

@@ -106,7 +106,8 @@ class PoseTracker:
         self.model = model
         self.kin = kin
         self.binding = RigBinding(model, kin)
-        self.backend = backend if isinstance(backend, TrackerBackend) else make_backend(backend, kin)
+        self.backend = (backend if isinstance(backend, TrackerBackend)
+                        else make_backend(backend, kin))
         self.grippers = {s: GripperController(kin.arms[s].spec) if kin.arms[s].spec.has_gripper
                          else None for s in SIDES}
         self.targets: PoseTargets | None = None

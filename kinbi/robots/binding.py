@@ -24,7 +24,8 @@ class BindingError(KinbiError):
 def _id(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
     i = mujoco.mj_name2id(model, obj, name)
     if i < 0:
-        raise BindingError(f"MuJoCo model has no {obj.name.removeprefix('mjOBJ_').lower()} {name!r}")
+        kind = obj.name.removeprefix("mjOBJ_").lower()
+        raise BindingError(f"MuJoCo model has no {kind} {name!r}")
     return i
 
 

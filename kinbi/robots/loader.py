@@ -8,8 +8,9 @@ they add the same things to both engines:
 * the arm joints' armature (Pinocchio ``model.armature``, MuJoCo ``joint.armature``), so the
   two joint-space mass matrices agree;
 
-and to MuJoCo only: joint damping and friction, one torque actuator per arm joint (``ctrlrange`` = the
-URDF effort limit) and one position actuator on the first gripper joint.
+and to MuJoCo only: joint damping and friction, one torque actuator per arm joint
+(``ctrlrange`` = the URDF effort limit) and one position actuator on the first gripper joint,
+and contact exclusions between the gripper's own moving bodies.
 """
 
 from __future__ import annotations

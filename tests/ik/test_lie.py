@@ -4,8 +4,17 @@ import pytest
 
 from kinbi.errors import InvalidTargetError
 from kinbi.ik.lie import (
-    angle_between, check_pose, check_rotation, matrix_to_quat, pose, pose_to_vec,
-    quat_to_matrix, random_rotation, rotation_error, so3_exp, so3_log,
+    angle_between,
+    check_pose,
+    check_rotation,
+    matrix_to_quat,
+    pose,
+    pose_to_vec,
+    quat_to_matrix,
+    random_rotation,
+    rotation_error,
+    so3_exp,
+    so3_log,
 )
 
 

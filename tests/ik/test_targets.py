@@ -5,7 +5,12 @@ import pytest
 from kinbi.errors import InvalidTargetError
 from kinbi.ik.lie import random_pose
 from kinbi.ik.targets import (
-    ACTION_DIM, DELTA_POS_SCALE, DELTA_ROT_SCALE, ArmTarget, PoseTargets, delta_to_targets,
+    ACTION_DIM,
+    DELTA_POS_SCALE,
+    DELTA_ROT_SCALE,
+    ArmTarget,
+    PoseTargets,
+    delta_to_targets,
     targets_to_delta,
 )
 
@@ -48,7 +53,8 @@ def test_pose_target_array_round_trip(rng, tcp):
     assert array.shape == (2, 8)
     back = PoseTargets.from_array(array)
     for side in ("left", "right"):
-        assert np.allclose(back[side].T_world_tcp.homogeneous, targets[side].T_world_tcp.homogeneous)
+        assert np.allclose(back[side].T_world_tcp.homogeneous,
+                           targets[side].T_world_tcp.homogeneous)
         assert back[side].gripper == targets[side].gripper
 
 
