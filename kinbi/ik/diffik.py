@@ -157,6 +157,15 @@ class DiffIKBackend(TrackerBackend):
         self.q_des = np.array(q, dtype=float)
         self.v_des[:] = 0.0
 
+    def get_state(self) -> np.ndarray:
+        """The joint reference and its velocity, (2 nq,)."""
+        return np.concatenate([self.q_des, self.v_des])
+
+    def set_state(self, state: np.ndarray) -> None:
+        n = len(self.q_des)
+        self.q_des = np.array(state[:n])
+        self.v_des = np.array(state[n:2 * n])
+
     def _set_ik_q(self, q: np.ndarray) -> None:
         full = self.configuration.q.copy()
         full[self.ik_binding.qpos_idx] = q

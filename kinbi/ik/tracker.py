@@ -44,6 +44,13 @@ class TrackerBackend(abc.ABC):
     def torques(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Arm torques (n_left + n_right,) [N m] at state q (nq,), v (nv,)."""
 
+    def get_state(self) -> np.ndarray:
+        """Internal state that carries over between control steps (empty by default)."""
+        return np.zeros(0)
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Restore :meth:`get_state`."""
+
 
 class IKResidual(NamedTuple):
     """How far the IK solution is from the targets after the solver's iterations.
@@ -125,6 +132,17 @@ class PoseTracker:
                 data.ctrl[self.binding.gripper_ctrl[side]] = g.joint_target()
         self.set_targets(PoseTargets.hold(self.kin.tcp_poses(q), {s: gripper for s in SIDES}),
                          data)
+
+    def get_state(self) -> np.ndarray:
+        """Gripper commands (2,) then the backend's state: what a stored episode needs."""
+        grip = [g.command if g is not None else 0.0 for g in self.grippers.values()]
+        return np.concatenate([grip, self.backend.get_state()])
+
+    def set_state(self, state: np.ndarray) -> None:
+        for i, g in enumerate(self.grippers.values()):
+            if g is not None:
+                g.command = float(state[i])
+        self.backend.set_state(np.asarray(state[2:], dtype=float))
 
     def set_targets(self, targets: PoseTargets, data: mujoco.MjData) -> IKResidual | None:
         """Set the targets for the next control step and advance the gripper commands."""

@@ -1,0 +1,9 @@
+"""Bimanual tasks: ``make_task(name, **options)`` and ``list_tasks()``.
+
+Importing this package registers every built-in task.
+"""
+
+from kinbi.tasks import lift  # noqa: F401  (registers lift, lift_rotated)
+from kinbi.tasks.registry import list_tasks, make_task, register_task
+
+__all__ = ["list_tasks", "make_task", "register_task"]

@@ -1,0 +1,277 @@
+"""BimanualTask: a gymnasium environment around one task definition.
+
+A task is two pieces composed, not inherited: a :class:`TaskDef` says what is on the table
+(objects, randomisation, observations, success, the expert's plan) and
+:class:`BimanualTask` runs it — scene building, the rig, the PoseTracker, actions,
+observations, state capture — the same way for every task.
+
+Timing: one ``step`` is one 20 Hz control step of 25 physics substeps at 500 Hz.
+
+Actions (``action_mode``):
+    ``delta``: the thesis's delta action, (14,) in [-1, 1] (left then right: Δp̃, Δr̃, g̃);
+        values outside are clipped and counted in ``info["action_clipped"]``.
+    ``pose``: PoseTargets as a (2, 8) array (per arm position, wxyz quaternion, gripper) or a
+        :class:`~kinbi.ik.targets.PoseTargets`.
+
+Observations: a dict of float64 arrays in the world frame: per arm ``{side}_pos`` (3),
+``{side}_quat`` (4, wxyz), ``{side}_gripper`` (1, -1 open … +1 closed), plus the task's
+object observations. :meth:`BimanualTask.poses` gives every observed pose as SE(3) with its
+features, for pose-based policies.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, NamedTuple
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from kinbi.errors import ConfigError, InvalidTargetError, UnknownNameError
+from kinbi.ik.lie import matrix_to_quat
+from kinbi.ik.targets import ACTION_DIM, PoseTargets, check_delta_action, delta_to_targets
+from kinbi.ik.tracker import BACKENDS, PoseTracker
+from kinbi.robots.rig import SIDES, BimanualRig
+from kinbi.tasks.scene import TableSpec, build_scene
+
+ACTION_MODES = ("delta", "pose")
+CONTROL_DT = 0.05
+"""Control period [s] (20 Hz)."""
+
+
+class PoseFeature(NamedTuple):
+    """An observed pose and the features that go with it (e.g. the gripper state)."""
+
+    T_world: pin.SE3
+    features: np.ndarray
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Options every task accepts.
+
+    Attributes:
+        arm: registered arm type of both arms.
+        backend: PoseTracker backend, ``osc`` or ``ik``.
+        action_mode: ``delta`` or ``pose``.
+        horizon: episode length in control steps (``None``: the task's default).
+        joint_noise: std of the Gaussian noise on the initial arm joints [rad].
+        global_transform: moves the rig and every task object (the world frame stays).
+    """
+
+    arm: str = "panda"
+    backend: str = "osc"
+    action_mode: str = "delta"
+    horizon: int | None = None
+    joint_noise: float = 0.02
+    global_transform: pin.SE3 = field(default_factory=pin.SE3.Identity)
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise UnknownNameError("tracker backend", self.backend, BACKENDS)
+        if self.action_mode not in ACTION_MODES:
+            raise UnknownNameError("action mode", self.action_mode, ACTION_MODES)
+        if self.horizon is not None and self.horizon < 1:
+            raise ConfigError(f"horizon must be >= 1, got {self.horizon}")
+        if not self.joint_noise >= 0:
+            raise ConfigError(f"joint_noise must be >= 0, got {self.joint_noise}")
+        if not isinstance(self.global_transform, pin.SE3):
+            raise ConfigError("global_transform must be a pinocchio.SE3")
+
+
+class TaskDef(abc.ABC):
+    """What one task puts on the table and how it is judged (see the module docstring).
+
+    Object poses are drawn in the task frame ``T_world_task`` (the rig frame: identity
+    unless a global transform is applied) and mapped to the world through it.
+    """
+
+    name: ClassVar[str]
+    horizon: ClassVar[int] = 200
+    layout: ClassVar[str] = "opposed"
+    table: ClassVar[TableSpec] = TableSpec()
+
+    @abc.abstractmethod
+    def build(self, spec: mujoco.MjSpec) -> None:
+        """Add the task's objects to the scene."""
+
+    @abc.abstractmethod
+    def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator,
+                  T_world_task: pin.SE3) -> None:
+        """Place the objects for a new episode (after the arms are set)."""
+
+    @abc.abstractmethod
+    def observe(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """Object observations in the world frame (float64 arrays)."""
+
+    @abc.abstractmethod
+    def poses(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, PoseFeature]:
+        """Every observed object pose as SE(3) plus features."""
+
+    @abc.abstractmethod
+    def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        """Whether the task is solved in the current state."""
+
+    @abc.abstractmethod
+    def plan(self, env: BimanualTask) -> list:
+        """Waypoints of the scripted expert for the episode just reset (see expert.py)."""
+
+
+class BimanualTask(gym.Env):
+    """A task definition run as a gymnasium environment (see the module docstring)."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, task: TaskDef, config: TaskConfig = TaskConfig(),
+                 render_mode: str | None = None):
+        if render_mode not in (None, "rgb_array"):
+            raise UnknownNameError("render mode", str(render_mode), ("rgb_array",))
+        self.task = task
+        self.config = config
+        self.render_mode = render_mode
+        self.horizon = config.horizon if config.horizon is not None else task.horizon
+        self.rig = BimanualRig.make(config.arm, layout=task.layout).transformed(
+            config.global_transform)
+        spec = build_scene(self.rig, task.table)
+        task.build(spec)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.kin = self.rig.build_kinematics()
+        self.tracker = PoseTracker(self.model, self.kin, config.backend)
+        self.binding = self.tracker.binding
+        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self._steps = 0
+        self._renderer: mujoco.Renderer | None = None
+        self._home_reset(np.random.default_rng(0))
+        sample = self._observe()
+        self.observation_space = gym.spaces.Dict({
+            k: gym.spaces.Box(-np.inf, np.inf, shape=v.shape, dtype=np.float64)
+            for k, v in sample.items()})
+        if config.action_mode == "delta":
+            self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float64)
+        else:
+            low = np.tile(np.r_[np.full(3, -2.0), np.full(4, -1.0), -1.0], (2, 1))
+            self.action_space = gym.spaces.Box(low, -low, dtype=np.float64)
+
+    # ----------------------------------------------------------------- episode
+    def _home_reset(self, rng: np.random.Generator) -> None:
+        model, data, kin = self.model, self.data, self.kin
+        mujoco.mj_resetData(model, data)
+        q = kin.home_q()
+        for arm in kin.arms.values():
+            q[arm.arm_q] += rng.normal(0.0, self.config.joint_noise, size=len(arm.arm_q))
+            q[arm.arm_q] = np.clip(q[arm.arm_q], kin.model.lowerPositionLimit[arm.arm_q],
+                                   kin.model.upperPositionLimit[arm.arm_q])
+        self.binding.set_q(data, q)
+        self.task.randomize(model, data, rng, self.rig.T_world_rig)
+        mujoco.mj_forward(model, data)
+        self.tracker.reset(data)
+        self._steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._home_reset(self.np_random)
+        return self._observe(), {"success": self.task.success(self.model, self.data)}
+
+    def step(self, action):
+        targets, clipped = self._targets(action)
+        result = self.tracker.step(self.data, targets)
+        # mj_step leaves positions and contacts of the state before its last integration;
+        # observe (and judge success on) the state that the step produced
+        mujoco.mj_forward(self.model, self.data)
+        self._steps += 1
+        success = self.task.success(self.model, self.data)
+        truncated = self._steps >= self.horizon and not success
+        info = {"success": success, "action_clipped": clipped, "steps": self._steps,
+                "tracking_error": result.position_error.copy()}
+        if result.ik is not None:
+            info["ik_reached"] = result.ik.reached.copy()
+        return self._observe(), float(success), success, truncated, info
+
+    def _targets(self, action) -> tuple[PoseTargets, int]:
+        if self.config.action_mode == "pose":
+            if isinstance(action, PoseTargets):
+                return action, 0
+            return PoseTargets.from_array(np.asarray(action, dtype=float)), 0
+        a = check_delta_action(action)
+        clipped = int(np.count_nonzero(np.abs(a) > 1.0))
+        return delta_to_targets(np.clip(a, -1.0, 1.0), self.tcp_poses()), clipped
+
+    # ------------------------------------------------------------ observation
+    def tcp_poses(self) -> dict[str, pin.SE3]:
+        """Current world TCP pose of each arm."""
+        return self.kin.tcp_poses(self.binding.q(self.data))
+
+    def gripper_states(self) -> dict[str, float]:
+        """Opening of each gripper from its finger position: -1 open … +1 closed."""
+        q = self.binding.q(self.data)
+        out = {}
+        for side in SIDES:
+            g = self.tracker.grippers[side]
+            out[side] = g.state(float(q[self.kin.arms[side].gripper_q[0]])) if g else 0.0
+        return out
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        obs: dict[str, np.ndarray] = {}
+        tcp, grip = self.tcp_poses(), self.gripper_states()
+        for side in SIDES:
+            obs[f"{side}_pos"] = tcp[side].translation.copy()
+            obs[f"{side}_quat"] = matrix_to_quat(tcp[side].rotation)
+            obs[f"{side}_gripper"] = np.array([grip[side]])
+        for key, value in self.task.observe(self.model, self.data).items():
+            obs[key] = np.asarray(value, dtype=np.float64)
+        return obs
+
+    def observe(self) -> dict[str, np.ndarray]:
+        """The current observation (what ``reset``/``step`` return)."""
+        return self._observe()
+
+    def poses(self) -> dict[str, PoseFeature]:
+        """Every observed pose as SE(3) plus features (TCPs carry the gripper state)."""
+        tcp, grip = self.tcp_poses(), self.gripper_states()
+        out = {f"{s}_tcp": PoseFeature(tcp[s], np.array([grip[s]])) for s in SIDES}
+        out.update(self.task.poses(self.model, self.data))
+        return out
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> np.ndarray:
+        """Full physics state (MuJoCo ``mjSTATE_INTEGRATION``), tracker state and step count."""
+        size = mujoco.mj_stateSize(self.model, self._state_spec)
+        physics = np.empty(size)
+        mujoco.mj_getState(self.model, self.data, physics, self._state_spec)
+        return np.concatenate([physics, self.tracker.get_state(), [self._steps]])
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Restore a state from :meth:`get_state`; observations then match exactly."""
+        state = np.asarray(state, dtype=float)
+        size = mujoco.mj_stateSize(self.model, self._state_spec)
+        n_tracker = len(self.tracker.get_state())
+        if state.shape != (size + n_tracker + 1,) or not np.all(np.isfinite(state)):
+            raise InvalidTargetError(
+                f"state must be a finite vector of length {size + n_tracker + 1} for this "
+                f"task, got shape {state.shape}")
+        mujoco.mj_setState(self.model, self.data, state[:size], self._state_spec)
+        mujoco.mj_forward(self.model, self.data)
+        self.tracker.set_state(state[size:size + n_tracker])
+        self._steps = int(state[-1])
+
+    # ----------------------------------------------------------------- render
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, 480, 640)
+        self._renderer.update_scene(self.data, camera="overview")
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

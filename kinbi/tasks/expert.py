@@ -1,0 +1,202 @@
+"""Waypoint experts (thesis section 6.1, algorithm 6.1, eq. 6.1).
+
+A plan is a list of :class:`Waypoint`, each giving both arms a TCP pose and a gripper state
+(-1 open, +1 closed). The expert turns the current waypoint into a delta action with a
+P-controller clipped to the action range,
+
+    a = ( clip((p_wp − p) / 0.05),  clip(Log(R_wp Rᵀ) / 0.5),  g_wp ),
+
+the gripper applied at once; a waypoint counts as reached when both TCPs are within its
+tolerances (and it has been held for ``min_steps``). A waypoint with an ``update`` is
+recomputed from the current state at every step (precise insertions). Before an episode
+runs, :class:`PlanChecker` solves every waypoint with mink (joint limits, arm–arm collision
+avoidance) so that an infeasible plan is reported instead of executed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from kinbi.errors import KinbiError
+from kinbi.ik.lie import angle_between, check_pose, rotation_error
+from kinbi.ik.targets import ACTION_DIM, ARM_ACTION_DIM, DELTA_POS_SCALE, DELTA_ROT_SCALE
+from kinbi.robots.rig import SIDES
+
+if TYPE_CHECKING:
+    from kinbi.tasks.base import BimanualTask
+
+
+class InfeasiblePlanError(KinbiError):
+    """A waypoint cannot be reached within joint limits without arm–arm collision."""
+
+
+@dataclass(frozen=True)
+class ArmWaypoint:
+    """One arm's part of a waypoint: TCP pose in the world and gripper state (-1 or +1)."""
+
+    T_world_tcp: pin.SE3
+    gripper: float = -1.0
+
+    def __post_init__(self) -> None:
+        check_pose(self.T_world_tcp, "waypoint pose")
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A joint waypoint of both arms.
+
+    Attributes:
+        left, right: the arms' targets.
+        name: shown in failure reasons.
+        pos_tol, rot_tol: reached when both TCPs are this close [m], [rad].
+        min_steps: control steps to stay at least (e.g. while a gripper closes).
+        max_steps: control steps after which the waypoint counts as failed.
+        update: recomputes the waypoint from the environment at every step.
+    """
+
+    left: ArmWaypoint
+    right: ArmWaypoint
+    name: str = ""
+    pos_tol: float = 0.005
+    rot_tol: float = np.deg2rad(3.0)
+    min_steps: int = 0
+    max_steps: int = 80
+    update: Callable[[BimanualTask], Waypoint] | None = field(default=None, compare=False)
+
+    def arm(self, side: str) -> ArmWaypoint:
+        return self.left if side == "left" else self.right
+
+
+def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
+    """Delta action (14,) of eq. 6.1 toward ``waypoint`` from the current TCP poses."""
+    action = np.empty(ACTION_DIM)
+    for i, side in enumerate(SIDES):
+        target, T = waypoint.arm(side), tcp[side]
+        s = i * ARM_ACTION_DIM
+        action[s:s + 3] = (target.T_world_tcp.translation - T.translation) / DELTA_POS_SCALE
+        action[s + 3:s + 6] = rotation_error(target.T_world_tcp.rotation, T.rotation) \
+            / DELTA_ROT_SCALE
+        action[s + 6] = target.gripper
+    return np.clip(action, -1.0, 1.0)
+
+
+def reached(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> bool:
+    """Both TCPs within the waypoint's tolerances."""
+    for side in SIDES:
+        target = waypoint.arm(side).T_world_tcp
+        if np.linalg.norm(target.translation - tcp[side].translation) > waypoint.pos_tol:
+            return False
+        if angle_between(target.rotation, tcp[side].rotation) > waypoint.rot_tol:
+            return False
+    return True
+
+
+class PlanChecker:
+    """Solves waypoints with mink on the rig and table alone (no task objects).
+
+    Each waypoint is solved from the previous one's solution (the home configuration for the
+    first) with joint limits and arm–arm/arm–table collision avoidance; a residual above
+    1 mm / 1° after the iterations marks the plan infeasible.
+    """
+
+    def __init__(self, env: BimanualTask, iterations: int = 60):
+        from kinbi.ik.diffik import DiffIKBackend, DiffIKConfig
+        from kinbi.tasks.scene import build_scene
+
+        scene = build_scene(env.rig, env.task.table).compile()
+        self.backend = DiffIKBackend(env.kin, DiffIKConfig(
+            iterations=iterations, velocity_scale=50.0, tolerance_rotation=np.deg2rad(1.0)),
+            scene=scene)
+        self.kin = env.kin
+
+    def check(self, plan: list[Waypoint], q: np.ndarray) -> None:
+        """Raise :class:`InfeasiblePlanError` naming the first unreachable waypoint."""
+        v = np.zeros(self.kin.model.nv)
+        self.backend.reset(q)
+        for i, waypoint in enumerate(plan):
+            p = np.stack([waypoint.arm(s).T_world_tcp.translation for s in SIDES])
+            R = np.stack([waypoint.arm(s).T_world_tcp.rotation for s in SIDES])
+            residual = self.backend.set_targets(p, R, self.backend.q_des, v)
+            if not residual.reached.all():
+                arm = SIDES[int(np.argmin(residual.reached))]
+                raise InfeasiblePlanError(
+                    f"waypoint {i} ({waypoint.name or 'unnamed'}) is out of reach for the "
+                    f"{arm} arm: residual {1e3 * residual.position.max():.1f} mm, "
+                    f"{np.rad2deg(residual.rotation.max()):.1f} deg")
+
+
+class ExpertEpisode(NamedTuple):
+    """One expert rollout.
+
+    Attributes:
+        success: the task's success criterion held.
+        length: control steps taken.
+        seconds: wall time [s].
+        reason: why it failed ('' on success).
+        actions: (length, 14) delta actions, if recorded.
+        states: (length + 1, n) env states before each action and at the end, if recorded.
+    """
+
+    success: bool
+    length: int
+    seconds: float
+    reason: str
+    actions: np.ndarray | None
+    states: np.ndarray | None
+
+
+class WaypointExpert:
+    """Runs a task's waypoint plan (algorithm 6.1) on a :class:`BimanualTask`."""
+
+    def __init__(self, env: BimanualTask, check_plan: bool = True):
+        if env.config.action_mode != "delta":
+            raise KinbiError("the waypoint expert drives delta actions; use action_mode='delta'")
+        self.env = env
+        self.checker = PlanChecker(env) if check_plan else None
+
+    def rollout(self, seed: int, record: bool = False) -> ExpertEpisode:
+        env = self.env
+        start = time.perf_counter()
+        env.reset(seed=seed)
+        actions: list[np.ndarray] = []
+        states: list[np.ndarray] = [env.get_state()] if record else []
+        plan = env.task.plan(env)
+
+        def done(success: bool, reason: str) -> ExpertEpisode:
+            return ExpertEpisode(success, env.steps, time.perf_counter() - start, reason,
+                                 np.array(actions) if record else None,
+                                 np.array(states) if record else None)
+
+        if self.checker is not None:
+            try:
+                self.checker.check(plan, env.binding.q(env.data))
+            except InfeasiblePlanError as exc:
+                return done(False, f"infeasible plan: {exc}")
+        final = replace(plan[-1], max_steps=env.horizon, min_steps=env.horizon)
+        for index, waypoint in enumerate([*plan[:-1], final]):
+            held = 0
+            while True:
+                if waypoint.update is not None:
+                    waypoint = waypoint.update(env)
+                action = expert_action(waypoint, env.tcp_poses())
+                _, _, terminated, truncated, _ = env.step(action)
+                held += 1
+                if record:
+                    actions.append(action)
+                    states.append(env.get_state())
+                if terminated:
+                    return done(True, "")
+                if truncated:
+                    return done(False, f"horizon reached at waypoint {index} ({waypoint.name})")
+                if held >= waypoint.min_steps and reached(waypoint, env.tcp_poses()):
+                    break
+                if held >= waypoint.max_steps:
+                    return done(False, f"waypoint {index} ({waypoint.name}) not reached "
+                                       f"in {waypoint.max_steps} steps")
+        return done(False, "plan finished without success")  # pragma: no cover
