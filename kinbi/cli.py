@@ -3,6 +3,8 @@
     kinbi robots list
     kinbi robots check NAME | --urdf PATH --ee FRAME   [--json FILE]
     kinbi bench control [--backend osc|ik] [--arm NAME] [--solver daqp|osqp] [--json FILE]
+    kinbi bench tasks [--task NAME] [--json FILE]
+    kinbi expert --task NAME --episodes N --seed S [--backend osc|ik] [--json FILE]
 
 User errors (unknown names, bad files, impossible settings) print one line on stderr and exit
 with status 2; a failed check exits with status 1.
@@ -135,7 +137,68 @@ class BenchControl:
         return 0
 
 
+@dataclass(frozen=True)
+class Expert:
+    """Run a task's waypoint expert on seeded episodes; report success and speed."""
+
+    task: str
+    episodes: int = 10
+    seed: int = 0
+    backend: str = "osc"
+    arm: str = "panda"
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.tasks import list_tasks
+        from kinbi.tasks.run_expert import run_expert
+
+        if self.task not in list_tasks():
+            raise UnknownNameError("task", self.task, list_tasks())
+        if self.episodes < 1:
+            raise KinbiError("--episodes must be >= 1")
+        r = run_expert(self.task, self.episodes, self.seed, self.backend, self.arm)
+        print(f"{self.task} ({self.backend}): success {r['success_rate']:.2%} of "
+              f"{r['episodes']} episodes, mean length {r['mean_length']:.1f} steps, "
+              f"{r['seconds_per_episode']:.2f} s/episode")
+        for reason, count in r["failure_reasons"].items():
+            print(f"  {count} x {reason}")
+        _write_json(self.json, r)
+        return 0
+
+
+@dataclass(frozen=True)
+class BenchTasks:
+    """Env steps/s (observations included) and expert episodes per minute, per task."""
+
+    task: str | None = None
+    """one task (default: all)"""
+    backend: str = "osc"
+    env_steps: int = 300
+    episodes: int = 5
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.bench.tasks import bench_task
+        from kinbi.tasks import list_tasks
+
+        names = list_tasks() if self.task is None else [self.task]
+        for name in names:
+            if name not in list_tasks():
+                raise UnknownNameError("task", name, list_tasks())
+        results = {}
+        for name in names:
+            r = bench_task(name, self.backend, self.env_steps, self.episodes)
+            results[name] = r
+            print(f"{name:14s} {r['env_steps_per_second']:6.0f} env steps/s  "
+                  f"{r['episodes_per_minute']:6.1f} expert episodes/min  "
+                  f"(expert success {r['expert_success']:.0%})")
+        _write_json(self.json, results)
+        return 0
+
+
 COMMANDS: dict[tuple[str, ...], type] = {
+    ("expert",): Expert,
+    ("bench", "tasks"): BenchTasks,
     ("robots", "list"): RobotsList,
     ("robots", "check"): RobotsCheck,
     ("bench", "control"): BenchControl,

@@ -61,7 +61,7 @@ class DiffIKConfig:
     solver: str = "daqp"
     iterations: int = 4
     position_cost: float = 1.0
-    orientation_cost: float = 1.0
+    orientation_cost: float = 0.3
     posture_cost: float = 1e-3
     damping: float = 1e-5
     collision_avoidance: bool = True
