@@ -38,6 +38,8 @@ from kinbi.robots.rig import SIDES, BimanualRig
 from kinbi.tasks.scene import TableSpec, build_scene
 
 ACTION_MODES = ("delta", "pose")
+GRIPPER_ENTRIES = [6, 13]
+"""Indices of the gripper values in a 14-value delta action."""
 CONTROL_DT = 0.05
 """Control period [s] (20 Hz)."""
 
@@ -92,7 +94,12 @@ class TaskDef(abc.ABC):
     name: ClassVar[str]
     horizon: ClassVar[int] = 200
     layout: ClassVar[str] = "opposed"
+    separation: ClassVar[float] = 1.1
+    """Distance between the two arm bases [m] (see ``BimanualRig.make``)."""
     table: ClassVar[TableSpec] = TableSpec()
+    grippers: ClassVar[bool] = True
+    """False for tasks whose tools replace the grippers: the fingers stay closed, the action
+    has 6 values per arm (12) and the observation no gripper state (thesis section 4.2.3)."""
 
     @abc.abstractmethod
     def build(self, spec: mujoco.MjSpec) -> None:
@@ -133,7 +140,8 @@ class BimanualTask(gym.Env):
         self.config = config
         self.render_mode = render_mode
         self.horizon = config.horizon if config.horizon is not None else task.horizon
-        self.rig = BimanualRig.make(config.arm, layout=task.layout).transformed(
+        self.rig = BimanualRig.make(config.arm, layout=task.layout,
+                                    separation=task.separation).transformed(
             config.global_transform)
         spec = build_scene(self.rig, task.table)
         task.build(spec)
@@ -151,24 +159,37 @@ class BimanualTask(gym.Env):
             k: gym.spaces.Box(-np.inf, np.inf, shape=v.shape, dtype=np.float64)
             for k, v in sample.items()})
         if config.action_mode == "delta":
-            self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float64)
+            self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.action_dim,),
+                                               dtype=np.float64)
         else:
             low = np.tile(np.r_[np.full(3, -2.0), np.full(4, -1.0), -1.0], (2, 1))
             self.action_space = gym.spaces.Box(low, -low, dtype=np.float64)
+
+    @property
+    def action_dim(self) -> int:
+        """Length of a delta action: 14, or 12 for a task without grippers."""
+        return ACTION_DIM if self.task.grippers else ACTION_DIM - 2
+
+    def delta_action(self, full: np.ndarray) -> np.ndarray:
+        """This env's delta action from a 14-value one (drops the gripper entries if none)."""
+        return full if self.task.grippers else np.delete(full, GRIPPER_ENTRIES)
 
     # ----------------------------------------------------------------- episode
     def _home_reset(self, rng: np.random.Generator) -> None:
         model, data, kin = self.model, self.data, self.kin
         mujoco.mj_resetData(model, data)
         q = kin.home_q()
+        gripper = -1.0 if self.task.grippers else 1.0
         for arm in kin.arms.values():
+            if not self.task.grippers:
+                q[arm.gripper_q] = arm.spec.gripper_closed
             q[arm.arm_q] += rng.normal(0.0, self.config.joint_noise, size=len(arm.arm_q))
             q[arm.arm_q] = np.clip(q[arm.arm_q], kin.model.lowerPositionLimit[arm.arm_q],
                                    kin.model.upperPositionLimit[arm.arm_q])
         self.binding.set_q(data, q)
         self.task.randomize(model, data, rng, self.rig.T_world_rig)
         mujoco.mj_forward(model, data)
-        self.tracker.reset(data)
+        self.tracker.reset(data, gripper=gripper)
         self._steps = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -196,7 +217,13 @@ class BimanualTask(gym.Env):
             if isinstance(action, PoseTargets):
                 return action, 0
             return PoseTargets.from_array(np.asarray(action, dtype=float)), 0
-        a = check_delta_action(action)
+        a = np.asarray(action, dtype=float)
+        if not self.task.grippers:
+            if a.shape != (self.action_dim,):
+                raise InvalidTargetError(
+                    f"delta action must have shape ({self.action_dim},), got {a.shape}")
+            a = np.insert(a, [6, 12], 1.0)  # fingers stay closed
+        a = check_delta_action(a)
         clipped = int(np.count_nonzero(np.abs(a) > 1.0))
         return delta_to_targets(np.clip(a, -1.0, 1.0), self.tcp_poses()), clipped
 
@@ -220,7 +247,8 @@ class BimanualTask(gym.Env):
         for side in SIDES:
             obs[f"{side}_pos"] = tcp[side].translation.copy()
             obs[f"{side}_quat"] = matrix_to_quat(tcp[side].rotation)
-            obs[f"{side}_gripper"] = np.array([grip[side]])
+            if self.task.grippers:
+                obs[f"{side}_gripper"] = np.array([grip[side]])
         for key, value in self.task.observe(self.model, self.data).items():
             obs[key] = np.asarray(value, dtype=np.float64)
         return obs
@@ -232,7 +260,8 @@ class BimanualTask(gym.Env):
     def poses(self) -> dict[str, PoseFeature]:
         """Every observed pose as SE(3) plus features (TCPs carry the gripper state)."""
         tcp, grip = self.tcp_poses(), self.gripper_states()
-        out = {f"{s}_tcp": PoseFeature(tcp[s], np.array([grip[s]])) for s in SIDES}
+        out = {f"{s}_tcp": PoseFeature(tcp[s], np.array([grip[s]]) if self.task.grippers
+                                       else np.zeros(0)) for s in SIDES}
         out.update(self.task.poses(self.model, self.data))
         return out
 

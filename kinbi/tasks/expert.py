@@ -184,7 +184,7 @@ class WaypointExpert:
             while True:
                 if waypoint.update is not None:
                     waypoint = waypoint.update(env)
-                action = expert_action(waypoint, env.tcp_poses())
+                action = env.delta_action(expert_action(waypoint, env.tcp_poses()))
                 _, _, terminated, truncated, _ = env.step(action)
                 held += 1
                 if record:

@@ -11,8 +11,10 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 
 from kinbi.errors import ConfigError
+from kinbi.robots.spec import TCP_FRAME
 
 
 @dataclass(frozen=True)
@@ -82,3 +84,52 @@ def set_free_pose(model: mujoco.MjModel, data: mujoco.MjData, name: str, pos: np
     """Place a free body at rest at ``pos`` [m], ``quat_wxyz``."""
     data.qpos[free_joint_qpos(model, name)] = np.concatenate([pos, quat_wxyz])
     data.qvel[free_joint_qvel(model, name)] = 0.0
+
+
+def tcp_body(spec: mujoco.MjSpec, side: str) -> tuple[mujoco.MjsBody, pin.SE3]:
+    """The body carrying ``side``'s TCP site and the site's pose in it."""
+    site = spec.site(f"{side}/{TCP_FRAME}")
+    if site is None:
+        raise ConfigError(f"scene has no TCP site for the {side} arm")
+    w, x, y, z = site.quat
+    return site.parent, pin.SE3(pin.Quaternion(w, x, y, z).normalized().toRotationMatrix(),
+                                np.array(site.pos, dtype=float))
+
+
+def add_tool_geom(spec: mujoco.MjSpec, side: str, name: str, geom_type: mujoco.mjtGeom,
+                  size: tuple[float, ...], T_tcp_geom: pin.SE3, contact: ContactSpec,
+                  rgba: tuple[float, float, float, float]) -> mujoco.MjsGeom:
+    """A geom rigidly attached to an arm's TCP (a tool replacing the gripper).
+
+    Tools are attached to the arm, not simulated as free objects; give them a small
+    ``contact.density`` so that the arm's dynamics (known to Pinocchio) stay unchanged.
+    """
+    body, T_body_tcp = tcp_body(spec, side)
+    T = T_body_tcp * T_tcp_geom
+    quat = pin.Quaternion(T.rotation)
+    geom = body.add_geom(name=name, type=geom_type, size=list(size),
+                         pos=T.translation.tolist(), quat=[quat.w, quat.x, quat.y, quat.z],
+                         rgba=list(rgba))
+    contact.apply(geom)
+    return geom
+
+
+def add_tool_site(spec: mujoco.MjSpec, side: str, name: str, T_tcp_site: pin.SE3) -> None:
+    """A site rigidly attached to an arm's TCP at ``T_tcp_site``."""
+    body, T_body_tcp = tcp_body(spec, side)
+    T = T_body_tcp * T_tcp_site
+    quat = pin.Quaternion(T.rotation)
+    body.add_site(name=name, pos=T.translation.tolist(), quat=[quat.w, quat.x, quat.y, quat.z],
+                  size=[0.005, 0.005, 0.005], group=4)
+
+
+def site_pose(model: mujoco.MjModel, data: mujoco.MjData, name: str) -> pin.SE3:
+    """World pose of site ``name`` (after kinematics)."""
+    i = model.site(name).id
+    return pin.SE3(data.site_xmat[i].reshape(3, 3).copy(), data.site_xpos[i].copy())
+
+
+def body_pose(model: mujoco.MjModel, data: mujoco.MjData, name: str) -> pin.SE3:
+    """World pose of body ``name`` (after kinematics)."""
+    i = model.body(name).id
+    return pin.SE3(data.xmat[i].reshape(3, 3).copy(), data.xpos[i].copy())
