@@ -48,7 +48,7 @@ class TrackerBackend(abc.ABC):
         """Internal state that carries over between control steps (empty by default)."""
         return np.zeros(0)
 
-    def set_state(self, state: np.ndarray) -> None:
+    def set_state(self, state: np.ndarray) -> None:  # noqa: B027 (stateless by default)
         """Restore :meth:`get_state`."""
 
 
