@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 setup: $(STAMP)
 
 demo: setup
-	$(BIN)/python demos/kinematics_tracking.py
+	$(BIN)/python demos/expert_quad_insert.py
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -58,6 +58,8 @@ class Waypoint:
         min_steps: control steps to stay at least (e.g. while a gripper closes).
         max_steps: control steps after which the waypoint counts as failed.
         update: recomputes the waypoint from the environment at every step.
+        error: if given, (position [m], rotation [rad]) error that decides "reached" instead
+            of the TCP distances (e.g. an object's pose error while the arms carry it).
     """
 
     left: ArmWaypoint
@@ -68,6 +70,8 @@ class Waypoint:
     min_steps: int = 0
     max_steps: int = 80
     update: Callable[[BimanualTask], Waypoint] | None = field(default=None, compare=False)
+    error: Callable[[BimanualTask], tuple[float, float]] | None = field(default=None,
+                                                                        compare=False)
 
     def arm(self, side: str) -> ArmWaypoint:
         return self.left if side == "left" else self.right
@@ -86,8 +90,12 @@ def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
     return np.clip(action, -1.0, 1.0)
 
 
-def reached(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> bool:
-    """Both TCPs within the waypoint's tolerances."""
+def reached(waypoint: Waypoint, env: BimanualTask) -> bool:
+    """Both TCPs (or the waypoint's own ``error``) within the waypoint's tolerances."""
+    if waypoint.error is not None:
+        pos, rot = waypoint.error(env)
+        return pos <= waypoint.pos_tol and rot <= waypoint.rot_tol
+    tcp = env.tcp_poses()
     for side in SIDES:
         target = waypoint.arm(side).T_world_tcp
         if np.linalg.norm(target.translation - tcp[side].translation) > waypoint.pos_tol:
@@ -194,7 +202,7 @@ class WaypointExpert:
                     return done(True, "")
                 if truncated:
                     return done(False, f"horizon reached at waypoint {index} ({waypoint.name})")
-                if held >= waypoint.min_steps and reached(waypoint, env.tcp_poses()):
+                if held >= waypoint.min_steps and reached(waypoint, env):
                     break
                 if held >= waypoint.max_steps:
                     return done(False, f"waypoint {index} ({waypoint.name}) not reached "
