@@ -106,7 +106,8 @@ class QuadInsertTask(TaskDef):
         a, b, h = d.hole_x, d.hole_y, d.hole_half
         grey = (0.75, 0.75, 0.8, 1.0)
         # the plate as 9 boxes around 4 holes: 3 full-length strips along y ...
-        for label, (x0, x1) in {"s0": (-W, -a - h), "s1": (-a + h, a - h), "s2": (a + h, W)}.items():
+        strips = {"s0": (-W, -a - h), "s1": (-a + h, a - h), "s2": (a + h, W)}
+        for label, (x0, x1) in strips.items():
             add_box(body, f"bracket_{label}", ((x1 - x0) / 2, L, T), ((x0 + x1) / 2, 0, 0),
                     d.contact, grey)
         # ... and, in each hole column, 3 pieces between and beyond the holes
@@ -160,7 +161,8 @@ class QuadInsertTask(TaskDef):
     def observe(self, model, data) -> dict[str, np.ndarray]:
         bracket, stand, handles = (self.bracket(model, data), self.stand(model, data),
                                    self.handles(model, data))
-        return {"bracket_pos": bracket.translation, "bracket_quat": matrix_to_quat(bracket.rotation),
+        return {"bracket_pos": bracket.translation,
+                "bracket_quat": matrix_to_quat(bracket.rotation),
                 "handle_left_pos": handles["left"], "handle_right_pos": handles["right"],
                 "stand_pos": stand.translation, "stand_quat": matrix_to_quat(stand.rotation)}
 

@@ -8,7 +8,8 @@ def test_tools_replace_the_grippers():
     env = make_task("peg_in_hole")
     obs, _ = env.reset(seed=0)
     assert env.action_space.shape == (12,)
-    assert "left_gripper" not in obs and {"peg_pos", "peg_quat", "hole_pos", "hole_quat"} <= set(obs)
+    assert "left_gripper" not in obs
+    assert {"peg_pos", "peg_quat", "hole_pos", "hole_quat"} <= set(obs)
     q = env.binding.q(env.data)
     fingers = q[env.kin.arms["left"].gripper_q]
     assert np.allclose(fingers, env.kin.arms["left"].spec.gripper_closed, atol=1e-3)
