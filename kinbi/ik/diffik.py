@@ -71,7 +71,7 @@ class DiffIKConfig:
     velocity_scale: float = 1.0
     tolerance_position: float = 1e-3
     tolerance_rotation: float = np.deg2rad(0.5)
-    kp: float = 400.0
+    kp: float = 150.0
     kd: float | None = None
 
     def __post_init__(self) -> None:

@@ -72,6 +72,9 @@ def build_arm_mjspec(spec: ArmSpec) -> mujoco.MjSpec:
     body.add_site(name=TCP_FRAME, pos=list(spec.tcp_pos), quat=list(spec.tcp_quat),
                   size=[0.005, 0.005, 0.005], rgba=[1.0, 0.2, 0.2, 0.8], group=4)
     _exclude_gripper_self_contacts(mj, spec)
+    for eq in mj.equalities:  # URDF <mimic>: keep coupled fingers together under a squeeze
+        eq.solref = [0.004, 1.0]
+        eq.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
     effort = _effort_limits(spec)
     for name in spec.arm_joints:
         joint = mj.joint(name)

@@ -60,6 +60,8 @@ class Waypoint:
         update: recomputes the waypoint from the environment at every step.
         error: if given, (position [m], rotation [rad]) error that decides "reached" instead
             of the TCP distances (e.g. an object's pose error while the arms carry it).
+        speed: largest |action| of the pose entries, in (0, 1]; both arms are scaled by the
+            same factor so that a jointly carried object moves rigidly.
     """
 
     left: ArmWaypoint
@@ -69,6 +71,7 @@ class Waypoint:
     rot_tol: float = np.deg2rad(3.0)
     min_steps: int = 0
     max_steps: int = 80
+    speed: float = 1.0
     update: Callable[[BimanualTask], Waypoint] | None = field(default=None, compare=False)
     error: Callable[[BimanualTask], tuple[float, float]] | None = field(default=None,
                                                                         compare=False)
@@ -78,7 +81,10 @@ class Waypoint:
 
 
 def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
-    """Delta action (14,) of eq. 6.1 toward ``waypoint`` from the current TCP poses."""
+    """Delta action (14,) of eq. 6.1 toward ``waypoint`` from the current TCP poses.
+
+    Both arms' pose entries are scaled down together if any exceeds ``waypoint.speed``.
+    """
     action = np.empty(ACTION_DIM)
     for i, side in enumerate(SIDES):
         target, T = waypoint.arm(side), tcp[side]
@@ -87,7 +93,12 @@ def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
         action[s + 3:s + 6] = rotation_error(target.T_world_tcp.rotation, T.rotation) \
             / DELTA_ROT_SCALE
         action[s + 6] = target.gripper
-    return np.clip(action, -1.0, 1.0)
+    action = np.clip(action, -1.0, 1.0)
+    pose = np.r_[0:6, 7:13]
+    largest = np.abs(action[pose]).max()
+    if largest > waypoint.speed:
+        action[pose] *= waypoint.speed / largest
+    return action
 
 
 def reached(waypoint: Waypoint, env: BimanualTask) -> bool:

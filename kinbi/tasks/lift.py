@@ -63,10 +63,12 @@ class LiftTask(TaskDef):
         body = add_free_body(spec, "cup")
         color = (0.85, 0.35, 0.2, 1.0)
         add_box(body, "cup_bottom", (hx, hy, w / 2), (0, 0, -hz + w / 2), c.contact, color)
-        add_box(body, "cup_wall_px", (w / 2, hy, hz), (hx - w / 2, 0, 0), c.contact, color)
-        add_box(body, "cup_wall_nx", (w / 2, hy, hz), (-hx + w / 2, 0, 0), c.contact, color)
-        add_box(body, "cup_wall_py", (hx - w, w / 2, hz), (0, hy - w / 2, 0), c.contact, color)
-        add_box(body, "cup_wall_ny", (hx - w, w / 2, hz), (0, -hy + w / 2, 0), c.contact, color)
+        # walls stand on the bottom plate, so only the plate touches the table
+        wz, cz = hz - w / 2, w / 2
+        add_box(body, "cup_wall_px", (w / 2, hy, wz), (hx - w / 2, 0, cz), c.contact, color)
+        add_box(body, "cup_wall_nx", (w / 2, hy, wz), (-hx + w / 2, 0, cz), c.contact, color)
+        add_box(body, "cup_wall_py", (hx - w, w / 2, wz), (0, hy - w / 2, cz), c.contact, color)
+        add_box(body, "cup_wall_ny", (hx - w, w / 2, wz), (0, -hy + w / 2, cz), c.contact, color)
         tx, ty, tz = c.handle_half
         for sign, label in ((1, "py"), (-1, "ny")):
             add_box(body, f"cup_handle_{label}", (tx, ty, tz),

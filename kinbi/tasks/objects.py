@@ -24,7 +24,10 @@ class ContactSpec:
     Attributes:
         friction: sliding, torsional, rolling friction coefficients.
         condim: contact dimensionality (3: sliding friction only; 4: + torsional; 6: + rolling).
-        solref: MuJoCo (timeconst [s], dampratio); smaller timeconst = stiffer contact.
+        solref: MuJoCo (timeconst [s], dampratio); smaller timeconst = stiffer contact
+            (keep timeconst >= 2 physics steps, 0.004 s).
+        solimp: MuJoCo impedance (dmin, dmax, width [m], midpoint, power); dmax near 1
+            limits penetration under a gripper's squeeze.
         margin: distance [m] at which contacts become active.
         density: material density [kg/m³] for the geoms' masses.
     """
@@ -32,19 +35,21 @@ class ContactSpec:
     friction: tuple[float, float, float] = (1.0, 0.005, 0.0001)
     condim: int = 4
     solref: tuple[float, float] = (0.01, 1.0)
+    solimp: tuple[float, float, float, float, float] = (0.9, 0.95, 0.001, 0.5, 2.0)
     margin: float = 0.0
     density: float = 500.0
 
     def __post_init__(self) -> None:
         if self.condim not in (1, 3, 4, 6):
             raise ConfigError(f"condim must be 1, 3, 4 or 6, got {self.condim}")
-        if min(self.friction) < 0 or self.density <= 0 or self.solref[0] <= 0:
+        if min(self.friction) < 0 or self.density <= 0 or self.solref[0] < 0.004:
             raise ConfigError(f"invalid contact settings: {self}")
 
     def apply(self, geom: mujoco.MjsGeom) -> None:
         geom.friction = list(self.friction)
         geom.condim = self.condim
         geom.solref = list(self.solref)
+        geom.solimp = list(self.solimp)
         geom.margin = self.margin
         geom.density = self.density
 

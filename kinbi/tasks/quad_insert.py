@@ -41,7 +41,9 @@ class QuadInsertSpec:
     handle_half: tuple[float, float, float] = (0.0125, 0.012, 0.025)
     bracket_y: float = -0.135         # centre of the bracket's 4 x 4 cm region, rig frame
     stand_y: float = 0.135
-    contact: ContactSpec = ContactSpec(friction=(0.8, 0.005, 0.0001), density=500.0)
+    # stiff contacts: a gripper's 12 N squeeze sinks < 1 mm into the handles
+    contact: ContactSpec = ContactSpec(friction=(1.0, 0.01, 0.0001), solref=(0.004, 1.0),
+                                       solimp=(0.95, 0.99, 0.001, 0.5, 2.0), density=500.0)
 
     @property
     def hole_half(self) -> float:
@@ -231,11 +233,11 @@ class QuadInsertTask(TaskDef):
                      rot_tol=np.deg2rad(5)),
             Waypoint(**at(0.0, -1.0), name="at handles", pos_tol=0.003),
             Waypoint(**at(0.0, 1.0), name="close grippers", pos_tol=0.01, min_steps=12),
-            Waypoint(**at(0.12, 1.0), name="lift", pos_tol=0.01),
-            goal(clear, "over the stand", pos_tol=0.004, rot_tol=np.deg2rad(1.0)),
+            Waypoint(**at(0.12, 1.0), name="lift", pos_tol=0.01, speed=0.3),
+            goal(clear, "over the stand", pos_tol=0.004, rot_tol=np.deg2rad(1.0), speed=0.3),
             goal(d.pin_height + 0.003, "onto the pin tips", pos_tol=0.0006,
-                 rot_tol=np.deg2rad(0.3), max_steps=60),
-            goal(-0.01, "insert", pos_tol=0.002, max_steps=80),
+                 rot_tol=np.deg2rad(0.3), max_steps=80, speed=0.3),
+            goal(-0.01, "insert", pos_tol=0.002, max_steps=80, speed=0.3),
         ]
 
 

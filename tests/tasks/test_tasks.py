@@ -143,3 +143,22 @@ def test_horizon_truncates():
 def test_registered_env_is_a_gymnasium_env():
     assert isinstance(make_task("lift"), gym.Env)
     assert mujoco.mj_name2id(make_task("lift").model, mujoco.mjtObj.mjOBJ_BODY, "cup") >= 0
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_global_transform_moves_rig_and_objects_together(name):
+    from kinbi.ik.lie import quat_to_matrix
+    from kinbi.robots.rig import yaw_pose
+
+    T = yaw_pose(0.07, -0.05, 0.0, 0.6)
+    plain, moved = make_task(name), make_task(name, global_transform=T)
+    a, _ = plain.reset(seed=2)
+    b, _ = moved.reset(seed=2)
+    for key, value in a.items():
+        if key.endswith("_pos"):
+            assert np.allclose(T.act(value), b[key], atol=1e-9), key
+        elif key.endswith("_quat"):
+            assert np.allclose(T.rotation @ quat_to_matrix(value), quat_to_matrix(b[key]),
+                               atol=1e-9), key
+        else:
+            assert np.allclose(value, b[key], atol=1e-9), key
