@@ -55,7 +55,13 @@ class DiffIKConfig:
         velocity_scale: fraction of the URDF joint velocity limits used.
         tolerance_position, tolerance_rotation: residual under which a target counts as
             reached [m], [rad].
-        kp, kd: joint PD gains [1/s²], [1/s] (``kd=None``: 2√kp).
+        kp, kd: joint PD gains [1/s²], [1/s] (``kd=None``: 2√kp). Measured on
+            quad_insert: with kp = 400 or 150 two arms holding one rigid bracket fight each
+            other and tear the grasp (0-96 % expert success); kp = 60 keeps the static
+            accuracy (gravity is compensated exactly) and gives the grasp room.
+        from_measured: start each control step's IK from the measured configuration
+            (closed-loop IK: a blocked arm cannot wind the reference up) rather than from
+            the previous reference.
     """
 
     solver: str = "daqp"
@@ -71,8 +77,9 @@ class DiffIKConfig:
     velocity_scale: float = 1.0
     tolerance_position: float = 1e-3
     tolerance_rotation: float = np.deg2rad(0.5)
-    kp: float = 150.0
+    kp: float = 60.0
     kd: float | None = None
+    from_measured: bool = False
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -188,7 +195,7 @@ class DiffIKBackend(TrackerBackend):
             T = mink.SE3(np.concatenate([[quat[3], quat[0], quat[1], quat[2]], p_des[i]]))
             task.set_target(T)
             targets.append(T)
-        q_start = self.q_des.copy()
+        q_start = np.array(q, dtype=float) if self.config.from_measured else self.q_des.copy()
         self._set_ik_q(q_start)
         residual = self._residual(targets)
         for _ in range(self.config.iterations):

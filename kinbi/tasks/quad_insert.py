@@ -65,8 +65,9 @@ class BracketServo:
     """
 
     def __init__(self, task: QuadInsertTask, height: float, name: str, tol: dict,
-                 ki: float = 0.3, limit: float = 0.03):
+                 ki: float = 0.3, limit: float = 0.03, below_ok: bool = False):
         self.task, self.height, self.name, self.tol = task, height, name, tol
+        self.below_ok = below_ok
         self.ki, self.limit = ki, limit
         self.offset = np.zeros(3)
 
@@ -78,7 +79,7 @@ class BracketServo:
         return {s: ArmWaypoint(correction * tcp[s], 1.0) for s in SIDES}
 
     def error(self, env: BimanualTask) -> tuple[float, float]:
-        return self.task.bracket_error(env, self.height)
+        return self.task.bracket_error(env, self.height, self.below_ok)
 
     def __call__(self, env: BimanualTask) -> Waypoint:
         model, data = env.model, env.data
@@ -194,10 +195,18 @@ class QuadInsertTask(TaskDef):
         return self.stand(model, data) * pin.SE3(
             np.eye(3), np.array([0.0, 0.0, self.dims.seated_z + height]))
 
-    def bracket_error(self, env: BimanualTask, height: float) -> tuple[float, float]:
-        """(position [m], rotation [rad]) error of the bracket against :meth:`goal`."""
+    def bracket_error(self, env: BimanualTask, height: float,
+                      below_ok: bool = False) -> tuple[float, float]:
+        """(position [m], rotation [rad]) error of the bracket against :meth:`goal`.
+
+        With ``below_ok`` a bracket lower than the goal (already on the pins) counts only
+        its horizontal error.
+        """
         goal, bracket = self.goal(env.model, env.data, height), self.bracket(env.model, env.data)
-        return (float(np.linalg.norm(goal.translation - bracket.translation)),
+        delta = goal.actInv(bracket.translation)
+        if below_ok:
+            delta[2] = max(delta[2], 0.0)
+        return (float(np.linalg.norm(delta)),
                 float(np.linalg.norm(pin.log3(goal.rotation @ bracket.rotation.T))))
 
     def plan(self, env: BimanualTask) -> list[Waypoint]:
@@ -221,10 +230,10 @@ class QuadInsertTask(TaskDef):
 
         grasped = {s: w.T_world_tcp for s, w in at(0.0, 1.0).items()}
 
-        def goal(height: float, name: str, **tol) -> Waypoint:
+        def goal(height: float, name: str, below_ok: bool = False, **tol) -> Waypoint:
             """Dynamic: a PI servo on the observed bracket pose (see :class:`BracketServo`);
             its initial value, checked before the episode, assumes the planned grasp."""
-            servo = BracketServo(self, height, name, tol)
+            servo = BracketServo(self, height, name, tol, below_ok=below_ok)
             first = servo.targets(env, grasped, self.bracket(model, data))
             return Waypoint(**first, name=name, update=servo, error=servo.error, **tol)
 
@@ -235,7 +244,7 @@ class QuadInsertTask(TaskDef):
             Waypoint(**at(0.0, 1.0), name="close grippers", pos_tol=0.01, min_steps=12),
             Waypoint(**at(0.12, 1.0), name="lift", pos_tol=0.01, speed=0.3),
             goal(clear, "over the stand", pos_tol=0.004, rot_tol=np.deg2rad(1.0), speed=0.3),
-            goal(d.pin_height + 0.003, "onto the pin tips", pos_tol=0.0006,
+            goal(d.pin_height + 0.003, "onto the pin tips", below_ok=True, pos_tol=0.0006,
                  rot_tol=np.deg2rad(0.3), max_steps=80, speed=0.3),
             goal(-0.01, "insert", pos_tol=0.002, max_steps=80, speed=0.3),
         ]
