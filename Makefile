@@ -34,6 +34,8 @@ bench: setup
 	$(BIN)/kinbi bench control --backend osc --arm z1 --json docs/bench/control_osc_z1.json
 	$(BIN)/kinbi bench control --backend osc --dynamics-period 1 \
 		--json docs/bench/control_osc_textbook.json
+	$(BIN)/kinbi bench tasks --json docs/bench/tasks_osc.json
+	$(BIN)/kinbi bench tasks --backend ik --json docs/bench/tasks_ik.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
