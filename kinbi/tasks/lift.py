@@ -18,7 +18,8 @@ import pinocchio as pin
 from kinbi.ik.lie import matrix_to_quat
 from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
-from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.expert import Waypoint
+from kinbi.tasks.grasps import handle_grasps, raised
 from kinbi.tasks.objects import ContactSpec, add_box, add_free_body, set_free_pose
 from kinbi.tasks.registry import register_task
 
@@ -35,19 +36,6 @@ class CupSpec:
     wall: float = 0.008
     handle_half: tuple[float, float, float] = (0.0125, 0.03, 0.01)
     contact: ContactSpec = ContactSpec(friction=(1.2, 0.01, 0.0001), density=400.0)
-
-
-def grasp_rotation(handle_dir: np.ndarray, R_current: np.ndarray) -> np.ndarray:
-    """TCP rotation for a top grasp of a tab pointing along ``handle_dir`` (unit, horizontal).
-
-    z (approach) points down, y (closing) is horizontal and perpendicular to the tab; of
-    the two such rotations the one closer to ``R_current`` is returned.
-    """
-    z = np.array([0.0, 0.0, -1.0])
-    y = np.cross(z, handle_dir)
-    y /= np.linalg.norm(y)
-    candidates = [np.column_stack([np.cross(s * y, z), s * y, z]) for s in (1.0, -1.0)]
-    return min(candidates, key=lambda R: np.linalg.norm(pin.log3(R.T @ R_current)))
 
 
 class LiftTask(TaskDef):
@@ -112,29 +100,16 @@ class LiftTask(TaskDef):
         model, data = env.model, env.data
         cup = self._cup(model, data)
         handles = self.handles(model, data)
-        tcp = env.tcp_poses()
-        grasp = {}
-        for side, sign in zip(SIDES, (1.0, -1.0), strict=True):
-            direction = cup.rotation[:, 1] * sign
-            direction[2] = 0.0
-            direction /= np.linalg.norm(direction)
-            R = grasp_rotation(direction, tcp[side].rotation)
-            # grasp the tab's outer half, fingertips 4 mm below its top face
-            p = handles[side] + 0.008 * direction
-            p[2] += self.cup.handle_half[2] - 0.006
-            grasp[side] = pin.SE3(R, p)
-
-        def at(offset_z: float, gripper: float) -> dict[str, ArmWaypoint]:
-            return {s: ArmWaypoint(pin.SE3(grasp[s].rotation, grasp[s].translation
-                                           + [0.0, 0.0, offset_z]), gripper) for s in SIDES}
-
-        above, down, lifted = at(0.08, -1.0), at(0.0, -1.0), at(0.2, 1.0)
-        closed = at(0.0, 1.0)
+        # grasp the tab's outer half, fingertips 4 mm below its top face
+        grasp = handle_grasps(cup.rotation, handles, env.tcp_poses(), outward=0.008,
+                              dz=self.cup.handle_half[2] - 0.006)
         return [
-            Waypoint(**above, name="above handles", pos_tol=0.01, rot_tol=np.deg2rad(5)),
-            Waypoint(**down, name="at handles", pos_tol=0.003),
-            Waypoint(**closed, name="close grippers", pos_tol=0.01, min_steps=12),
-            Waypoint(**lifted, name="lift", pos_tol=0.01),
+            Waypoint(**raised(grasp, 0.08, -1.0), name="above handles", pos_tol=0.01,
+                     rot_tol=np.deg2rad(5)),
+            Waypoint(**raised(grasp, 0.0, -1.0), name="at handles", pos_tol=0.003),
+            Waypoint(**raised(grasp, 0.0, 1.0), name="close grippers", pos_tol=0.01,
+                     min_steps=12),
+            Waypoint(**raised(grasp, 0.2, 1.0), name="lift", pos_tol=0.01),
         ]
 
 

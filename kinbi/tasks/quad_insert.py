@@ -13,6 +13,7 @@ The stand is a mocap body: immovable, and its pose is part of the MuJoCo state.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import mujoco
 import numpy as np
@@ -22,7 +23,7 @@ from kinbi.ik.lie import matrix_to_quat
 from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.lift import grasp_rotation
+from kinbi.tasks.grasps import handle_grasps, raised
 from kinbi.tasks.objects import ContactSpec, add_box, add_free_body, body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
 
@@ -213,28 +214,16 @@ class QuadInsertTask(TaskDef):
         model, data, d = env.model, env.data, self.dims
         bracket = self.bracket(model, data)
         handles = self.handles(model, data)
-        tcp = env.tcp_poses()
-        grasp = {}
-        for side, sign in zip(SIDES, (1.0, -1.0), strict=True):
-            direction = bracket.rotation[:, 1] * sign
-            direction[2] = 0.0
-            direction /= np.linalg.norm(direction)
-            p = handles[side] - np.array([0.0, 0.0, 0.012])
-            grasp[side] = pin.SE3(grasp_rotation(direction, tcp[side].rotation), p)
-
-        def at(dz: float, gripper: float) -> dict[str, ArmWaypoint]:
-            return {s: ArmWaypoint(pin.SE3(grasp[s].rotation, grasp[s].translation
-                                           + [0.0, 0.0, dz]), gripper) for s in SIDES}
+        grasp = handle_grasps(bracket.rotation, handles, env.tcp_poses(), dz=-0.012)
+        at = partial(raised, grasp)
 
         clear = d.pin_height + 0.05  # bracket bottom above the pin tips while carrying
-
-        grasped = {s: w.T_world_tcp for s, w in at(0.0, 1.0).items()}
 
         def goal(height: float, name: str, below_ok: bool = False, **tol) -> Waypoint:
             """Dynamic: a PI servo on the observed bracket pose (see :class:`BracketServo`);
             its initial value, checked before the episode, assumes the planned grasp."""
             servo = BracketServo(self, height, name, tol, below_ok=below_ok)
-            first = servo.targets(env, grasped, self.bracket(model, data))
+            first = servo.targets(env, grasp, self.bracket(model, data))
             return Waypoint(**first, name=name, update=servo, error=servo.error, **tol)
 
         return [
