@@ -94,11 +94,13 @@ class DiffIKConfig:
         return 2.0 * np.sqrt(self.kp) if self.kd is None else self.kd
 
 
-def _arm_geoms(model: mujoco.MjModel, side: str, skip_bodies: int) -> list[int]:
-    """Collision geoms of one arm, skipping its first ``skip_bodies`` bodies (base links)."""
+def _arm_geoms(model: mujoco.MjModel, side: str, skip_bodies: int,
+               skip: frozenset[int] = frozenset()) -> list[int]:
+    """Collision geoms of one arm, skipping its first ``skip_bodies`` bodies (base links)
+    and the bodies in ``skip``."""
     prefix = f"{side}/"
     bodies = [b for b in range(model.nbody) if model.body(b).name.startswith(prefix)]
-    keep = set(bodies[skip_bodies:])
+    keep = set(bodies[skip_bodies:]) - skip
     return [g for g in range(model.ngeom)
             if model.geom_bodyid[g] in keep
             and (model.geom_contype[g] or model.geom_conaffinity[g])]
@@ -142,9 +144,12 @@ class DiffIKBackend(TrackerBackend):
             left, right = _arm_geoms(scene, "left", 2), _arm_geoms(scene, "right", 2)
             pairs = [(left, right)]
             table = mujoco.mj_name2id(scene, mujoco.mjtObj.mjOBJ_GEOM, "table")
-            if table >= 0:
-                pairs.append((_arm_geoms(scene, "left", 3) + _arm_geoms(scene, "right", 3),
-                              [table]))
+            if table >= 0:  # fingers may come close to the table: objects lie on it
+                fingers = frozenset(
+                    int(scene.jnt_bodyid[scene.joint(f"{s}/{name}").id])
+                    for s in SIDES for name in kin.arms[s].spec.gripper_joints)
+                pairs.append((_arm_geoms(scene, "left", 3, fingers)
+                              + _arm_geoms(scene, "right", 3, fingers), [table]))
             # mink's damper bound reads G Δq <= gain (d - d_min) / dt while Δq is a
             # displacement; passing gain · dt makes each iteration close at most
             # ``collision_gain`` of the gap, as the velocity-damper formulation intends.
