@@ -5,7 +5,12 @@ import pytest
 from kinbi.ik.lie import quat_to_matrix
 from kinbi.tasks import make_task
 from kinbi.tasks.expert import (
-    ArmWaypoint, InfeasiblePlanError, PlanChecker, Waypoint, WaypointExpert, expert_action,
+    ArmWaypoint,
+    InfeasiblePlanError,
+    PlanChecker,
+    Waypoint,
+    WaypointExpert,
+    expert_action,
     reached,
 )
 
