@@ -101,9 +101,20 @@ class TaskDef(abc.ABC):
     """False for tasks whose tools replace the grippers: the fingers stay closed, the action
     has 6 values per arm (12) and the observation no gripper state (thesis section 4.2.3)."""
 
+    params: tuple[float, ...] = ()
+    """The current episode's geometry parameters (see :meth:`sample_params`)."""
+
+    def sample_params(self, rng: np.random.Generator) -> tuple[float, ...]:
+        """Per-episode geometry (e.g. object sizes), drawn before :meth:`randomize`.
+
+        The scene is rebuilt whenever the parameters change; ``()`` (the default) means the
+        geometry is fixed. The parameters are part of :meth:`BimanualTask.get_state`.
+        """
+        return ()
+
     @abc.abstractmethod
     def build(self, spec: mujoco.MjSpec) -> None:
-        """Add the task's objects to the scene."""
+        """Add the task's objects to the scene (sized by ``self.params``)."""
 
     @abc.abstractmethod
     def randomize(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator,
@@ -143,17 +154,14 @@ class BimanualTask(gym.Env):
         self.rig = BimanualRig.make(config.arm, layout=task.layout,
                                     separation=task.separation).transformed(
             config.global_transform)
-        spec = build_scene(self.rig, task.table)
-        task.build(spec)
-        self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
         self.kin = self.rig.build_kinematics()
-        self.tracker = PoseTracker(self.model, self.kin, config.backend)
-        self.binding = self.tracker.binding
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self._steps = 0
         self._renderer: mujoco.Renderer | None = None
-        self._home_reset(np.random.default_rng(0))
+        rng = np.random.default_rng(0)
+        self._compile(task.sample_params(rng), config.backend)
+        self._n_params = len(task.params)
+        self._home_reset(rng)
         sample = self._observe()
         self.observation_space = gym.spaces.Dict({
             k: gym.spaces.Box(-np.inf, np.inf, shape=v.shape, dtype=np.float64)
@@ -175,6 +183,20 @@ class BimanualTask(gym.Env):
         return full if self.task.grippers else np.delete(full, GRIPPER_ENTRIES)
 
     # ----------------------------------------------------------------- episode
+    def _compile(self, params: tuple[float, ...], backend=None) -> None:
+        """(Re)build the MuJoCo model for the task geometry ``params``."""
+        self.task.params = tuple(float(p) for p in params)
+        spec = build_scene(self.rig, self.task.table)
+        self.task.build(spec)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.tracker = PoseTracker(self.model, self.kin,
+                                   backend if backend is not None else self.tracker.backend)
+        self.binding = self.tracker.binding
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
     def _home_reset(self, rng: np.random.Generator) -> None:
         model, data, kin = self.model, self.data, self.kin
         mujoco.mj_resetData(model, data)
@@ -194,6 +216,9 @@ class BimanualTask(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        params = tuple(float(p) for p in self.task.sample_params(self.np_random))
+        if params != self.task.params:
+            self._compile(params)
         self._home_reset(self.np_random)
         return self._observe(), {"success": self.task.success(self.model, self.data)}
 
@@ -271,24 +296,32 @@ class BimanualTask(gym.Env):
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> np.ndarray:
-        """Full physics state (MuJoCo ``mjSTATE_INTEGRATION``), tracker state and step count."""
+        """Geometry parameters, full physics state (MuJoCo ``mjSTATE_INTEGRATION``), tracker
+        state and step count, as one float64 vector."""
         size = mujoco.mj_stateSize(self.model, self._state_spec)
         physics = np.empty(size)
         mujoco.mj_getState(self.model, self.data, physics, self._state_spec)
-        return np.concatenate([physics, self.tracker.get_state(), [self._steps]])
+        return np.concatenate([self.task.params, physics, self.tracker.get_state(),
+                               [self._steps]])
 
     def set_state(self, state: np.ndarray) -> None:
         """Restore a state from :meth:`get_state`; observations then match exactly."""
         state = np.asarray(state, dtype=float)
+        n_params = self._n_params
         size = mujoco.mj_stateSize(self.model, self._state_spec)
         n_tracker = len(self.tracker.get_state())
-        if state.shape != (size + n_tracker + 1,) or not np.all(np.isfinite(state)):
+        expected = n_params + size + n_tracker + 1
+        if state.shape != (expected,) or not np.all(np.isfinite(state)):
             raise InvalidTargetError(
-                f"state must be a finite vector of length {size + n_tracker + 1} for this "
-                f"task, got shape {state.shape}")
-        mujoco.mj_setState(self.model, self.data, state[:size], self._state_spec)
+                f"state must be a finite vector of length {expected} for this task, got "
+                f"shape {state.shape}")
+        params = tuple(float(p) for p in state[:n_params])
+        if params != self.task.params:
+            self._compile(params)
+        physics = state[n_params:n_params + size]
+        mujoco.mj_setState(self.model, self.data, physics, self._state_spec)
         mujoco.mj_forward(self.model, self.data)
-        self.tracker.set_state(state[size:size + n_tracker])
+        self.tracker.set_state(state[n_params + size:n_params + size + n_tracker])
         self._steps = int(state[-1])
 
     # ----------------------------------------------------------------- render
