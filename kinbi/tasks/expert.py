@@ -62,6 +62,8 @@ class Waypoint:
             of the TCP distances (e.g. an object's pose error while the arms carry it).
         speed: largest |action| of the pose entries, in (0, 1]; both arms are scaled by the
             same factor so that a jointly carried object moves rigidly.
+        check: include in the pre-episode reachability check (False for targets that are
+            meant to be pressed against, e.g. inside an object being squeezed).
     """
 
     left: ArmWaypoint
@@ -72,6 +74,7 @@ class Waypoint:
     min_steps: int = 0
     max_steps: int = 80
     speed: float = 1.0
+    check: bool = True
     update: Callable[[BimanualTask], Waypoint] | None = field(default=None, compare=False)
     error: Callable[[BimanualTask], tuple[float, float]] | None = field(default=None,
                                                                         compare=False)
@@ -139,6 +142,8 @@ class PlanChecker:
         v = np.zeros(self.kin.model.nv)
         self.backend.reset(q)
         for i, waypoint in enumerate(plan):
+            if not waypoint.check:
+                continue
             p = np.stack([waypoint.arm(s).T_world_tcp.translation for s in SIDES])
             R = np.stack([waypoint.arm(s).T_world_tcp.rotation for s in SIDES])
             residual = self.backend.set_targets(p, R, self.backend.q_des, v)

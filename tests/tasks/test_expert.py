@@ -46,6 +46,8 @@ def test_infeasible_plan_is_reported_not_executed(env):
     with pytest.raises(InfeasiblePlanError, match="waypoint 1 \\(too high\\).*left arm"):
         PlanChecker(env).check(plan, env.binding.q(env.data))
     PlanChecker(env).check(plan[:1], env.binding.q(env.data))  # the feasible part passes
+    pressed = Waypoint(ArmWaypoint(far), ArmWaypoint(tcp["right"]), name="press", check=False)
+    PlanChecker(env).check([plan[0], pressed], env.binding.q(env.data))  # not checked
 
 
 def test_rollout_records_states_and_actions_that_replay(env):
