@@ -122,16 +122,19 @@ class PoseTracker:
         self._R = np.tile(np.eye(3), (2, 1, 1))
         self._last_ik: IKResidual | None = None
 
-    def reset(self, data: mujoco.MjData, gripper: float = -1.0) -> None:
-        """Reset the backend and grippers to the state in ``data``; hold the current poses."""
+    def reset(self, data: mujoco.MjData, gripper: float | dict[str, float] = -1.0) -> None:
+        """Reset the backend and grippers to the state in ``data``; hold the current poses.
+
+        ``gripper``: the initial gripper command, for both arms or per side.
+        """
+        commands = gripper if isinstance(gripper, dict) else {s: gripper for s in SIDES}
         q = self.binding.q(data)
         self.backend.reset(q)
         for side, g in self.grippers.items():
             if g is not None:
-                g.reset(gripper)
+                g.reset(commands[side])
                 data.ctrl[self.binding.gripper_ctrl[side]] = g.joint_target()
-        self.set_targets(PoseTargets.hold(self.kin.tcp_poses(q), {s: gripper for s in SIDES}),
-                         data)
+        self.set_targets(PoseTargets.hold(self.kin.tcp_poses(q), commands), data)
 
     def get_state(self) -> np.ndarray:
         """Gripper commands (2,) then the backend's state: what a stored episode needs."""

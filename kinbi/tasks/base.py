@@ -104,6 +104,11 @@ class TaskDef(abc.ABC):
     params: tuple[float, ...] = ()
     """The current episode's geometry parameters (see :meth:`sample_params`)."""
 
+    def initial_grippers(self) -> dict[str, float]:
+        """Gripper command of each arm at reset (-1 open, +1 closed)."""
+        g = -1.0 if self.grippers else 1.0
+        return {side: g for side in SIDES}
+
     def sample_params(self, rng: np.random.Generator) -> tuple[float, ...]:
         """Per-episode geometry (e.g. object sizes), drawn before :meth:`randomize`.
 
@@ -201,7 +206,6 @@ class BimanualTask(gym.Env):
         model, data, kin = self.model, self.data, self.kin
         mujoco.mj_resetData(model, data)
         q = kin.home_q()
-        gripper = -1.0 if self.task.grippers else 1.0
         for arm in kin.arms.values():
             if not self.task.grippers:
                 q[arm.gripper_q] = arm.spec.gripper_closed
@@ -211,7 +215,7 @@ class BimanualTask(gym.Env):
         self.binding.set_q(data, q)
         self.task.randomize(model, data, rng, self.rig.T_world_rig)
         mujoco.mj_forward(model, data)
-        self.tracker.reset(data, gripper=gripper)
+        self.tracker.reset(data, gripper=self.task.initial_grippers())
         self._steps = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

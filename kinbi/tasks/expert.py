@@ -64,6 +64,8 @@ class Waypoint:
             same factor so that a jointly carried object moves rigidly.
         check: include in the pre-episode reachability check (False for targets that are
             meant to be pressed against, e.g. inside an object being squeezed).
+        judged: the arms whose TCP distances decide "reached" (e.g. only the arm that
+            reaches while the other holds a load and sags by a few mm).
     """
 
     left: ArmWaypoint
@@ -75,6 +77,7 @@ class Waypoint:
     max_steps: int = 80
     speed: float = 1.0
     check: bool = True
+    judged: tuple[str, ...] = SIDES
     update: Callable[[BimanualTask], Waypoint] | None = field(default=None, compare=False)
     error: Callable[[BimanualTask], tuple[float, float]] | None = field(default=None,
                                                                         compare=False)
@@ -110,7 +113,7 @@ def reached(waypoint: Waypoint, env: BimanualTask) -> bool:
         pos, rot = waypoint.error(env)
         return pos <= waypoint.pos_tol and rot <= waypoint.rot_tol
     tcp = env.tcp_poses()
-    for side in SIDES:
+    for side in waypoint.judged:
         target = waypoint.arm(side).T_world_tcp
         if np.linalg.norm(target.translation - tcp[side].translation) > waypoint.pos_tol:
             return False
