@@ -135,13 +135,14 @@ class HandoverSimpleTask(TaskDef):
         return [
             # the right arm sags a few mm under the hammer: the left arm's grasp is aimed
             # at the hammer as observed (updated every step), and only the left is judged
-            wp(back, -1.0, right_present, 1.0, name="present", pos_tol=0.01,
-               rot_tol=np.deg2rad(3.0), speed=0.5),
+            wp(back, -1.0, right_present, 1.0, name="present", pos_tol=0.02,
+               rot_tol=np.deg2rad(4.0), speed=0.5),
             wp(left_grasp, -1.0, right_present, 1.0, name="reach", pos_tol=0.003,
                judged=("left",), update=self._aim("reach", -1.0, right_present)),
-            wp(left_grasp, 1.0, right_present, 1.0, name="grip", pos_tol=0.01, min_steps=12,
+            # grip and release are waits; the receiving arm may sag under the load
+            wp(left_grasp, 1.0, right_present, 1.0, name="grip", pos_tol=0.03, min_steps=12,
                judged=("left",)),
-            wp(left_grasp, 1.0, right_present, -1.0, name="release", pos_tol=0.01,
+            wp(left_grasp, 1.0, right_present, -1.0, name="release", pos_tol=0.03,
                min_steps=12, judged=("left",)),
             wp(left_grasp, 1.0, right_back, -1.0, name="retreat", pos_tol=0.01,
                judged=("right",)),
