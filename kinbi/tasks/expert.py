@@ -205,12 +205,14 @@ class WaypointExpert:
                 self.checker.check(plan, env.binding.q(env.data))
             except InfeasiblePlanError as exc:
                 return done(False, f"infeasible plan: {exc}")
-        final = replace(plan[-1], max_steps=env.horizon, min_steps=env.horizon)
-        for index, waypoint in enumerate([*plan[:-1], final]):
+        last = len(plan) - 1
+        for index, waypoint in enumerate(plan):
             held = 0
             while True:
                 if waypoint.update is not None:
                     waypoint = waypoint.update(env)
+                if index == last:  # hold the last waypoint until success or the horizon
+                    waypoint = replace(waypoint, max_steps=env.horizon, min_steps=env.horizon)
                 action = env.delta_action(expert_action(waypoint, env.tcp_poses()))
                 _, _, terminated, truncated, _ = env.step(action)
                 held += 1

@@ -2,7 +2,8 @@
 
 Hammer frame: origin at the handle's centre, +x along the handle toward the head. The
 handle is a square-section box of ``thickness`` and ``length``; the head is a box across
-its +x end. Sizes are per-episode parameters (``TaskDef.sample_params``).
+its +x end, as thick as the handle so that the hammer lies flat. Sizes are per-episode
+parameters (``TaskDef.sample_params``).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def build_hammer(spec: mujoco.MjSpec, hammer: HammerSpec, name: str = "hammer") 
     t, L = hammer.thickness / 2, hammer.length / 2
     add_box(body, f"{name}_handle", (L, t, t), (0, 0, 0), hammer.handle_contact,
             (0.55, 0.35, 0.2, 1.0))
-    add_box(body, f"{name}_head", (HEAD_LENGTH / 2, HEAD_WIDTH / 2, t + 0.005),
+    add_box(body, f"{name}_head", (HEAD_LENGTH / 2, HEAD_WIDTH / 2, t),
             (L + HEAD_LENGTH / 2, 0, 0), hammer.head_contact, (0.4, 0.4, 0.45, 1.0))
 
 

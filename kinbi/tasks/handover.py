@@ -11,6 +11,8 @@ above the table and the right arm no longer touches the hammer.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 import pinocchio as pin
@@ -56,6 +58,21 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, geoms: set[int],
     return out
 
 
+def hammer_observation(model, data) -> dict[str, np.ndarray]:
+    T = body_pose(model, data, "hammer")
+    return {"hammer_pos": T.translation, "hammer_quat": matrix_to_quat(T.rotation)}
+
+
+def handed_over(model, data) -> bool:
+    """The left gripper holds the hammer ≥ 10 cm up and the right arm does not touch it."""
+    geoms = set(hammer_geoms(model))
+    left = touching(model, data, geoms, "left/")
+    right = touching(model, data, geoms, "right/")
+    fingers = {model.body(model.jnt_bodyid[j]).name for j in gripper_joints(model, "left")}
+    high = body_pose(model, data, "hammer").translation[2] >= HOLD_HEIGHT
+    return bool(high and fingers <= left and not right)
+
+
 class HandoverSimpleTask(TaskDef):
     name = "handover_simple"
     horizon = 150
@@ -88,65 +105,96 @@ class HandoverSimpleTask(TaskDef):
             data.qpos[model.jnt_qposadr[j]] = self.hammer.thickness / 2
 
     def observe(self, model, data) -> dict[str, np.ndarray]:
-        T = body_pose(model, data, "hammer")
-        return {"hammer_pos": T.translation, "hammer_quat": matrix_to_quat(T.rotation)}
+        return hammer_observation(model, data)
 
     def poses(self, model, data) -> dict[str, PoseFeature]:
         size = np.array([self.hammer.thickness, self.hammer.length])
         return {"hammer": PoseFeature(body_pose(model, data, "hammer"), size)}
 
     def success(self, model, data) -> bool:
-        geoms = set(hammer_geoms(model))
-        left = touching(model, data, geoms, "left/")
-        right = touching(model, data, geoms, "right/")
-        fingers = {model.body(model.jnt_bodyid[j]).name for j in gripper_joints(model, "left")}
-        high = body_pose(model, data, "hammer").translation[2] >= HOLD_HEIGHT
-        return bool(high and fingers <= left and not right)
-
-    def _aim(self, name: str, gripper: float, right: pin.SE3):
-        """Dynamic waypoint: the left TCP on the free end of the hammer as it is now."""
-
-        def update(env: BimanualTask) -> Waypoint:
-            hammer = body_pose(env.model, env.data, "hammer")
-            x = env.rig.T_world_rig.rotation[:, 0]
-            point = hammer.act(self.hammer.grasp_point("free"))
-            grasp = side_grasp(point, hammer.rotation[:, 0], -x, env.tcp_poses()["left"].rotation)
-            return Waypoint(ArmWaypoint(grasp, gripper), ArmWaypoint(right, 1.0), name=name,
-                            pos_tol=0.003, judged=("left",), update=update)
-
-        return update
+        return handed_over(model, data)
 
     def plan(self, env: BimanualTask) -> list[Waypoint]:
-        T = env.rig.T_world_rig
-        x, y, z = (T.rotation[:, i] for i in range(3))
-        # handle centre over the rig centre, head toward the right arm (-y)
-        R_hammer = np.column_stack([-y, -z, x])
-        T_hammer = pin.SE3(R_hammer, T.act(np.array([0.0, 0.0, HANDOVER_HEIGHT])))
-        right_present = T_hammer * self.T_tcp_hammer().inverse()
-        tcp = env.tcp_poses()
-        free_end = T_hammer.act(self.hammer.grasp_point("free"))
-        left_grasp = side_grasp(free_end, -y, -x, tcp["left"].rotation)
-        back = pin.SE3(left_grasp.rotation, left_grasp.translation + 0.10 * x)
-        right_back = pin.SE3(right_present.rotation, right_present.translation - 0.12 * x)
+        return handover_waypoints(env, self.hammer, lambda e: self.T_tcp_hammer(),
+                                  self.T_tcp_hammer())
 
-        def wp(left: pin.SE3, g_left: float, right: pin.SE3, g_right: float, **kw) -> Waypoint:
-            return Waypoint(ArmWaypoint(left, g_left), ArmWaypoint(right, g_right), **kw)
 
-        return [
-            # the right arm sags a few mm under the hammer: the left arm's grasp is aimed
-            # at the hammer as observed (updated every step), and only the left is judged
-            wp(back, -1.0, right_present, 1.0, name="present", pos_tol=0.02,
-               rot_tol=np.deg2rad(4.0), speed=0.5),
-            wp(left_grasp, -1.0, right_present, 1.0, name="reach", pos_tol=0.003,
-               judged=("left",), update=self._aim("reach", -1.0, right_present)),
-            # grip and release are waits; the receiving arm may sag under the load
-            wp(left_grasp, 1.0, right_present, 1.0, name="grip", pos_tol=0.03, min_steps=12,
-               judged=("left",)),
-            wp(left_grasp, 1.0, right_present, -1.0, name="release", pos_tol=0.03,
-               min_steps=12, judged=("left",)),
-            wp(left_grasp, 1.0, right_back, -1.0, name="retreat", pos_tol=0.01,
-               judged=("right",)),
-        ]
+def _wp(left: pin.SE3, g_left: float, right: pin.SE3, g_right: float, **kw) -> Waypoint:
+    return Waypoint(ArmWaypoint(left, g_left), ArmWaypoint(right, g_right), **kw)
+
+
+def handover_waypoints(env: BimanualTask, hammer: HammerSpec,
+                       grasp: Callable[[BimanualTask], pin.SE3],
+                       expected: pin.SE3) -> list[Waypoint]:
+    """Present, reach, grip, release, retreat: the right arm, holding the hammer with
+    ``grasp(env)`` (the hammer's pose in its TCP frame, ``expected`` before the episode),
+    hands it to the left arm.
+
+    The right arm presents the handle horizontally over the rig centre, head toward itself,
+    gripping from the −x side; the left arm grips the free end from the +x side. Targets
+    follow the hammer as observed: the loaded arm sags a few mm and a picked-up hammer
+    sits in the hand as it was picked.
+    """
+    T = env.rig.T_world_rig
+    x, y, z = (T.rotation[:, i] for i in range(3))
+    centre = T.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
+    held: dict[str, pin.SE3] = {}  # the latest targets, shared by the waypoints below
+
+    def present_targets(e: BimanualTask, G: pin.SE3) -> tuple[pin.SE3, pin.SE3]:
+        a = G.rotation[:, 0]  # the handle (toward the head) in the right TCP's frame
+        # head toward -y: R a = -y. The right TCP grips from the side its x axis allows
+        # (z = s x, closing vertical), the left arm from the other side.
+        s = -np.sign(a[0]) if abs(a[0]) > 1e-9 else 1.0
+        R = np.column_stack([s * y, z, s * x])
+        right = pin.SE3(R, centre - R @ G.translation)
+        hammer_goal = right * G
+        free_end = hammer_goal.act(hammer.grasp_point("free"))
+        left = side_grasp(free_end, hammer_goal.rotation[:, 0], -s * x,
+                          e.tcp_poses()["left"].rotation)
+        held["approach"] = s * x
+        return right, pin.SE3(left.rotation, left.translation + 0.10 * s * x)
+
+    def present(e: BimanualTask, G: pin.SE3 | None = None) -> Waypoint:
+        right, back = present_targets(e, grasp(e) if G is None else G)
+        held["right"] = right
+        return _wp(back, -1.0, right, 1.0, name="present", pos_tol=0.02,
+                   rot_tol=np.deg2rad(4.0), speed=0.5, update=present)
+
+    def aim(name: str, g_left: float, g_right: float, **kw):
+        def update(e: BimanualTask) -> Waypoint:
+            ham = body_pose(e.model, e.data, "hammer")
+            point = ham.act(hammer.grasp_point("free"))
+            left = side_grasp(point, ham.rotation[:, 0], -held["approach"],
+                              e.tcp_poses()["left"].rotation)
+            held["left"] = left
+            return _wp(left, g_left, held["right"], g_right, name=name, update=update, **kw)
+        return update
+
+    def hold(name: str, g_right: float, back_off: float, **kw):
+        def update(e: BimanualTask) -> Waypoint:
+            right = pin.SE3(held["right"].rotation,
+                            held["right"].translation - back_off * held["approach"])
+            return _wp(held["left"], 1.0, right, g_right, name=name, update=update, **kw)
+        return update
+
+    first = present(env, expected)
+    right, back = first.right.T_world_tcp, first.left.T_world_tcp
+    left_grasp = pin.SE3(back.rotation, back.translation - 0.10 * held["approach"])
+    return [
+        first,
+        _wp(left_grasp, -1.0, right, 1.0, name="reach", pos_tol=0.003, judged=("left",),
+            update=aim("reach", -1.0, 1.0, pos_tol=0.003, judged=("left",))),
+        # grip and release are waits; the receiving arm may sag under the load
+        _wp(left_grasp, 1.0, right, 1.0, name="grip", pos_tol=0.03, min_steps=12,
+            judged=("left",)),
+        _wp(left_grasp, 1.0, right, -1.0, name="release", pos_tol=0.03, min_steps=12,
+            judged=("left",), update=hold("release", -1.0, 0.0, pos_tol=0.03, min_steps=12,
+                                          judged=("left",))),
+        _wp(left_grasp, 1.0, pin.SE3(right.rotation, right.translation
+                                     - 0.12 * held["approach"]), -1.0,
+            name="retreat", pos_tol=0.01, judged=("right",),
+            update=hold("retreat", -1.0, 0.12, pos_tol=0.01, judged=("right",))),
+    ]
 
 
 register_task("handover_simple", HandoverSimpleTask)
