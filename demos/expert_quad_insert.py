@@ -8,14 +8,11 @@ exits non-zero if any episode fails.
 
 from __future__ import annotations
 
-import sys
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import tyro
 
-from kinbi.errors import KinbiError
+from kinbi.cli import run_script
 from kinbi.tasks import make_task
 from kinbi.tasks.expert import WaypointExpert
 
@@ -54,9 +51,4 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    warnings.filterwarnings("ignore", module="qpsolvers")
-    try:
-        sys.exit(main(tyro.cli(Args)))
-    except KinbiError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    run_script(main, Args)

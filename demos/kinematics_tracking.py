@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import sys
 import time
-import warnings
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-import tyro
 
-from kinbi.errors import KinbiError
+from kinbi.cli import run_script
 from kinbi.ik.targets import ArmTarget, PoseTargets
 from kinbi.ik.tracker import PoseTracker
 from kinbi.ik.trajectories import figure_eight
@@ -76,9 +74,4 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    warnings.filterwarnings("ignore", module="qpsolvers")
-    try:
-        sys.exit(main(tyro.cli(Args)))
-    except KinbiError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    run_script(main, Args)

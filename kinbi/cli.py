@@ -222,6 +222,17 @@ def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]]:
     raise UnknownNameError("command", " ".join(argv[:2]), known)
 
 
+def run_script(main_fn, args_type: type) -> None:
+    """Entry point of a demo script: parse ``args_type`` with tyro, run ``main_fn(args)``,
+    exit with its status; user errors print one line and exit 2."""
+    warnings.filterwarnings("ignore", module="qpsolvers")
+    try:
+        sys.exit(main_fn(tyro.cli(args_type)))
+    except KinbiError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``kinbi`` console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
