@@ -202,5 +202,3 @@ class OperationalSpaceController(TrackerBackend):
         x[nv:2 * nv] = q
         return self._gain @ x
 
-
-OSCBackend = OperationalSpaceController

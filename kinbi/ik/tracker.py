@@ -82,16 +82,20 @@ class TrackResult(NamedTuple):
     ik: IKResidual | None
 
 
-def make_backend(name: str, kin: RigKinematics, **options) -> TrackerBackend:
-    """Build a backend by name: ``osc`` (options: an OSCConfig as ``config``) or ``ik``."""
-    if name == "osc":
-        from kinbi.ik.osc import OSCBackend
+def make_backend(name: str, kin: RigKinematics) -> TrackerBackend:
+    """Build a backend with its default settings by name: ``osc`` or ``ik``.
 
-        return OSCBackend(kin, **options)
+    For other settings construct ``OperationalSpaceController(kin, OSCConfig(...))`` or
+    ``DiffIKBackend(kin, DiffIKConfig(...))`` and pass the instance to the tracker.
+    """
+    if name == "osc":
+        from kinbi.ik.osc import OperationalSpaceController
+
+        return OperationalSpaceController(kin)
     if name == "ik":
         from kinbi.ik.diffik import DiffIKBackend
 
-        return DiffIKBackend(kin, **options)
+        return DiffIKBackend(kin)
     raise UnknownNameError("tracker backend", name, BACKENDS)
 
 
