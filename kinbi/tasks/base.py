@@ -142,6 +142,11 @@ class TaskDef(abc.ABC):
     def plan(self, env: BimanualTask) -> list:
         """Waypoints of the scripted expert for the episode just reset (see expert.py)."""
 
+    def plans(self, env: BimanualTask) -> list[list]:
+        """Alternative plans, best first; the expert runs the first one that passes the
+        reachability check. By default the single :meth:`plan`."""
+        return [self.plan(env)]
+
 
 class BimanualTask(gym.Env):
     """A task definition run as a gymnasium environment (see the module docstring)."""

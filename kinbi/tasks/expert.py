@@ -193,18 +193,26 @@ class WaypointExpert:
         env.reset(seed=seed)
         actions: list[np.ndarray] = []
         states: list[np.ndarray] = [env.get_state()] if record else []
-        plan = env.task.plan(env)
+        candidates = env.task.plans(env)
 
         def done(success: bool, reason: str) -> ExpertEpisode:
             return ExpertEpisode(success, env.steps, time.perf_counter() - start, reason,
                                  np.array(actions) if record else None,
                                  np.array(states) if record else None)
 
+        plan = candidates[0]
         if self.checker is not None:
-            try:
-                self.checker.check(plan, env.binding.q(env.data))
-            except InfeasiblePlanError as exc:
-                return done(False, f"infeasible plan: {exc}")
+            first_error: InfeasiblePlanError | None = None
+            for candidate in candidates:
+                try:
+                    self.checker.check(candidate, env.binding.q(env.data))
+                except InfeasiblePlanError as exc:
+                    first_error = first_error or exc
+                    continue
+                plan, first_error = candidate, None
+                break
+            if first_error is not None:
+                return done(False, f"infeasible plan: {first_error}")
         last = len(plan) - 1
         for index, waypoint in enumerate(plan):
             held = 0

@@ -70,3 +70,24 @@ def test_poses_view_matches_the_observation(env):
         assert np.allclose(T.rotation, quat_to_matrix(obs[f"{side}_quat"]))
         assert np.allclose(poses[f"{side}_tcp"].features, obs[f"{side}_gripper"])
     assert np.allclose(poses["cup"].T_world.translation, obs["cup_pos"])
+
+
+def test_expert_falls_back_to_the_first_feasible_plan(monkeypatch):
+    env = make_task("lift")
+    env.reset(seed=1)
+    task = env.task
+    original = task.plan
+
+    def plans(e):
+        good = original(e)
+        tcp = e.tcp_poses()
+        far = pin.SE3(tcp["left"].rotation, tcp["left"].translation + [0.0, 0.0, 1.5])
+        bad = [Waypoint(ArmWaypoint(far), ArmWaypoint(tcp["right"]), name="too high"), *good]
+        return [bad, good]
+
+    monkeypatch.setattr(task, "plans", plans)
+    episode = WaypointExpert(env).rollout(1)
+    assert episode.success
+    monkeypatch.setattr(task, "plans", lambda e: plans(e)[:1])
+    episode = WaypointExpert(env).rollout(1)
+    assert not episode.success and "too high" in episode.reason
