@@ -62,3 +62,27 @@ def test_console_script_runs():
     out = subprocess.run([sys.executable, "-m", "kinbi.cli", "robots", "list"],
                          capture_output=True, text=True, check=True)
     assert "panda" in out.stdout
+
+
+def test_expert_command_reports_success_and_speed(tmp_path):
+    path = tmp_path / "expert.json"
+    assert main(["expert", "--task", "lift", "--episodes", "2", "--seed", "5",
+                 "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    assert result["success_rate"] == 1.0 and result["episodes"] == 2
+    assert result["mean_length"] > 10 and result["seconds_per_episode"] > 0
+    assert result["failed_seeds"] == []
+
+
+def test_bench_tasks_command(tmp_path):
+    path = tmp_path / "tasks.json"
+    assert main(["bench", "tasks", "--task", "peg_in_hole", "--env-steps", "20",
+                 "--episodes", "1", "--json", str(path)]) == 0
+    result = json.loads(path.read_text())["peg_in_hole"]
+    assert result["env_steps_per_second"] > 0 and result["episodes_per_minute"] > 0
+
+
+def test_expert_and_bench_tasks_reject_unknown_tasks(capsys):
+    assert main(["expert", "--task", "juggle"]) == 2
+    assert "valid: handover_simple, lift" in capsys.readouterr().err
+    assert main(["bench", "tasks", "--task", "juggle"]) == 2
