@@ -162,6 +162,8 @@ class Expert:
               f"{r['seconds_per_episode']:.2f} s/episode")
         for reason, count in r["failure_reasons"].items():
             print(f"  {count} x {reason}")
+        if r["mujoco_warnings"]:
+            print(f"  MuJoCo warnings: {r['mujoco_warnings']}")
         _write_json(self.json, r)
         return 0
 

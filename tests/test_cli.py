@@ -71,7 +71,7 @@ def test_expert_command_reports_success_and_speed(tmp_path):
     result = json.loads(path.read_text())
     assert result["success_rate"] == 1.0 and result["episodes"] == 2
     assert result["mean_length"] > 10 and result["seconds_per_episode"] > 0
-    assert result["failed_seeds"] == []
+    assert result["failed_seeds"] == [] and result["mujoco_warnings"] == 0
 
 
 def test_bench_tasks_command(tmp_path):
