@@ -84,5 +84,6 @@ def test_bench_tasks_command(tmp_path):
 
 def test_expert_and_bench_tasks_reject_unknown_tasks(capsys):
     assert main(["expert", "--task", "juggle"]) == 2
-    assert "valid: handover_simple, lift" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "unknown task 'juggle'" in err and "quad_insert" in err and "lift" in err
     assert main(["bench", "tasks", "--task", "juggle"]) == 2
