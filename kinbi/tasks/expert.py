@@ -24,8 +24,8 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import KinbiError
-from kinbi.ik.lie import angle_between, check_pose, rotation_error
-from kinbi.ik.targets import ACTION_DIM, ARM_ACTION_DIM, DELTA_POS_SCALE, DELTA_ROT_SCALE
+from kinbi.ik.lie import angle_between, rotation_error
+from kinbi.ik.targets import ACTION_DIM, ARM_ACTION_DIM, DELTA_POS_SCALE, DELTA_ROT_SCALE, ArmTarget
 from kinbi.robots.rig import SIDES
 
 if TYPE_CHECKING:
@@ -36,15 +36,9 @@ class InfeasiblePlanError(KinbiError):
     """A waypoint cannot be reached within joint limits without arm–arm collision."""
 
 
-@dataclass(frozen=True)
-class ArmWaypoint:
-    """One arm's part of a waypoint: TCP pose in the world and gripper state (-1 or +1)."""
-
-    T_world_tcp: pin.SE3
-    gripper: float = -1.0
-
-    def __post_init__(self) -> None:
-        check_pose(self.T_world_tcp, "waypoint pose")
+ArmWaypoint = ArmTarget
+"""One arm's part of a waypoint: TCP pose in the world and gripper state (-1 or +1); the
+same validated pair as a PoseTargets entry."""
 
 
 @dataclass(frozen=True)
