@@ -35,7 +35,7 @@ from kinbi.ik.lie import matrix_to_quat
 from kinbi.ik.targets import ACTION_DIM, PoseTargets, check_delta_action, delta_to_targets
 from kinbi.ik.tracker import BACKENDS, PoseTracker
 from kinbi.robots.rig import SIDES, BimanualRig
-from kinbi.tasks.scene import TableSpec, build_scene
+from kinbi.tasks.scene import FrictionModel, TableSpec, build_scene
 
 ACTION_MODES = ("delta", "pose")
 GRIPPER_ENTRIES = [6, 13]
@@ -97,6 +97,8 @@ class TaskDef(abc.ABC):
     separation: ClassVar[float] = 1.1
     """Distance between the two arm bases [m] (see ``BimanualRig.make``)."""
     table: ClassVar[TableSpec] = TableSpec()
+    friction: ClassVar[FrictionModel] = FrictionModel()
+    """Friction cone and impratio of the scene (see :class:`~kinbi.tasks.scene.FrictionModel`)."""
     grippers: ClassVar[bool] = True
     """False for tasks whose tools replace the grippers: the fingers stay closed, the action
     has 6 values per arm (12) and the observation no gripper state (thesis section 4.2.3)."""
@@ -196,7 +198,7 @@ class BimanualTask(gym.Env):
     def _compile(self, params: tuple[float, ...], backend=None) -> None:
         """(Re)build the MuJoCo model for the task geometry ``params``."""
         self.task.params = tuple(float(p) for p in params)
-        spec = build_scene(self.rig, self.task.table)
+        spec = build_scene(self.rig, self.task.table, self.task.friction)
         self.task.build(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)

@@ -19,12 +19,16 @@ import pinocchio as pin
 
 from kinbi.errors import ConfigError
 from kinbi.ik.lie import matrix_to_quat
+from kinbi.robots.rig import yaw_pose
 from kinbi.robots.spec import TCP_FRAME
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms, side_grasp
+from kinbi.tasks.hammer_pick import handover_waypoints as top_handover_waypoints
+from kinbi.tasks.hammer_pick import nearer_end, pick_waypoints
 from kinbi.tasks.objects import body_pose, set_free_pose, site_pose
 from kinbi.tasks.registry import register_task
+from kinbi.tasks.scene import GRASP_FRICTION
 
 HOLD_HEIGHT = 0.10
 HANDOVER_HEIGHT = 0.40
@@ -197,4 +201,40 @@ def handover_waypoints(env: BimanualTask, hammer: HammerSpec,
     ]
 
 
+class HandoverTask(HandoverSimpleTask):
+    """``handover`` (thesis A.3): the right arm picks the hammer from the table first.
+
+    The hammer lies in a 20 × 10 cm region in front of the right arm, any yaw, tip either
+    way (rolled 180° about the handle). The right arm grips the end of the handle nearer to
+    it from above, lifts and carries the hammer to the rig centre; the left arm takes the
+    other end with a tilted top grasp (see :mod:`kinbi.tasks.hammer_pick`).
+    """
+
+    name = "handover"
+    horizon = 200
+    friction = GRASP_FRICTION
+    region = ((-0.10, 0.10), (-0.17, -0.07))
+    """x and y ranges [m] of the hammer centre in the task frame (in front of the right arm)."""
+
+    def initial_grippers(self) -> dict[str, float]:
+        return {"left": -1.0, "right": -1.0}
+
+    def randomize(self, model, data, rng, T_world_task) -> None:
+        (x0, x1), (y0, y1) = self.region
+        T = T_world_task * yaw_pose(rng.uniform(x0, x1), rng.uniform(y0, y1),
+                                    self.hammer.thickness / 2, rng.uniform(-np.pi, np.pi))
+        if rng.random() < 0.5:  # tip pointing the other way round
+            T = T * pin.SE3(pin.utils.rotate("x", np.pi), np.zeros(3))
+        set_free_pose(model, data, "hammer", T.translation, matrix_to_quat(T.rotation))
+
+    def plan(self, env: BimanualTask) -> list[Waypoint]:
+        H = body_pose(env.model, env.data, "hammer")
+        end = nearer_end(H, self.hammer, env.rig.base_pose("right").translation)
+        left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
+        pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
+        centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
+        return pick + top_handover_waypoints(env, "right", self.hammer, end, centre, grip)
+
+
 register_task("handover_simple", HandoverSimpleTask)
+register_task("handover", HandoverTask)

@@ -1,7 +1,8 @@
 """Scene building: floor, table, lights, camera and the bimanual rig in one ``MjSpec``.
 
 The physics options are fixed here for every kinbi scene: 500 Hz (``timestep`` 2 ms) with
-the ``implicitfast`` integrator, which integrates joint damping implicitly.
+the ``implicitfast`` integrator, which integrates joint damping implicitly. A task may pick
+its :class:`FrictionModel` (friction cone and impratio), documented there.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from dataclasses import dataclass
 
 import mujoco
 
-from kinbi.errors import ConfigError
+from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.robots.rig import BimanualRig
 
 PHYSICS_DT = 0.002
@@ -39,9 +40,46 @@ class TableSpec:
 
 
 TABLE_GEOM = "table"
+CONES = ("pyramidal", "elliptic")
 
 
-def build_scene(rig: BimanualRig, table: TableSpec | None = TableSpec()) -> mujoco.MjSpec:
+@dataclass(frozen=True)
+class FrictionModel:
+    """How MuJoCo's solver treats friction in a task's scene.
+
+    With the default pyramidal cone and ``impratio`` 1, friction is as soft as the normal
+    contact, so a grasp under a steady torque (a hammer held near one end) creeps: the
+    object turns in the fingers at a rate proportional to the load, although the forces lie
+    well inside the friction cone. An elliptic cone with ``impratio`` > 1 makes the friction
+    dimensions stiffer than the normal one (MuJoCo's recommendation for grasping) and stops
+    the creep; a held hammer then slips only when the load really exceeds the friction.
+
+    Attributes:
+        cone: ``pyramidal`` or ``elliptic``.
+        impratio: ratio of frictional to normal constraint impedance (>= 1).
+    """
+
+    cone: str = "pyramidal"
+    impratio: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.cone not in CONES:
+            raise UnknownNameError("friction cone", self.cone, CONES)
+        if not self.impratio >= 1.0:
+            raise ConfigError(f"impratio must be >= 1, got {self.impratio}")
+
+    def apply(self, spec: mujoco.MjSpec) -> None:
+        spec.option.cone = (mujoco.mjtCone.mjCONE_PYRAMIDAL if self.cone == "pyramidal"
+                            else mujoco.mjtCone.mjCONE_ELLIPTIC)
+        spec.option.impratio = self.impratio
+
+
+GRASP_FRICTION = FrictionModel("elliptic", 10.0)
+"""The friction model of the tasks whose grasps carry objects by one end (the hammer)."""
+
+
+def build_scene(rig: BimanualRig, table: TableSpec | None = TableSpec(),
+                friction: FrictionModel = FrictionModel()) -> mujoco.MjSpec:
     """The rig on a table, with floor, light and a camera (``overview``).
 
     The arms' bases stand at the rig's base poses; with the default rig (height 0) they stand
@@ -51,6 +89,7 @@ def build_scene(rig: BimanualRig, table: TableSpec | None = TableSpec()) -> mujo
     spec.modelname = "kinbi"
     spec.option.timestep = PHYSICS_DT
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    friction.apply(spec)
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 480
     world = spec.worldbody

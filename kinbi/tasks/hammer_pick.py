@@ -1,0 +1,193 @@
+"""Picking the hammer from the table and handing it over with top grasps.
+
+Shared by the experts of ``handover``, ``pick_place``, ``transport`` and ``hinged_bin``.
+
+Grasps. A *top grasp* holds the handle from above: TCP z (approach) down, y (closing)
+horizontal across the handle, x along it. A top grasp may be *tilted* by φ about its
+closing axis, which leans the hand body away from a point on the handle,
+
+    z = −cos φ e_z − sin φ u,        u: unit handle direction pointing away from the hand
+
+so two hands holding one handle from above need only finger clearance between their TCPs
+instead of the hand width (a Panda hand is ±3.2 cm thick along TCP x).
+
+Handover. The giving arm lifts the hammer and carries it, handle horizontal, to a point
+between the arms, turned (about the vertical only) so that its held end points toward the
+giver and the free part toward the receiver; the receiver takes the free part with a top
+grasp tilted away from the giver; the giver opens and rises.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pinocchio as pin
+
+from kinbi.tasks.base import BimanualTask
+from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.hammer import HammerSpec
+from kinbi.tasks.objects import body_pose
+
+E_Z = np.array([0.0, 0.0, 1.0])
+HAND_TILT = np.deg2rad(40.0)
+"""Tilt of the receiving hand's top grasp away from the giving hand [rad]."""
+PRE_GRASP = 0.10
+"""Distance [m] above (along the approach, backwards) a grasp at which the hand waits."""
+
+
+def horizontal(v: np.ndarray) -> np.ndarray:
+    """``v`` projected on the horizontal plane and normalised."""
+    h = np.array([v[0], v[1], 0.0])
+    return h / np.linalg.norm(h)
+
+
+def top_grasp(point: np.ndarray, handle_dir: np.ndarray, R_current: np.ndarray,
+              tilt: float = 0.0, lean: np.ndarray | None = None) -> pin.SE3:
+    """TCP pose gripping the handle at ``point`` from above.
+
+    ``handle_dir``: the handle axis (any sign); ``tilt`` [rad] leans the hand body along
+    ``lean`` (a horizontal direction along the handle). Of the two closing directions the
+    one whose rotation is closer to ``R_current`` is returned.
+    """
+    u = horizontal(handle_dir)
+    lean = u if lean is None else horizontal(lean)
+    z = -np.cos(tilt) * E_Z - np.sin(tilt) * lean
+    candidates = []
+    for sign in (1.0, -1.0):
+        y = sign * np.cross(E_Z, u)
+        candidates.append(np.column_stack([np.cross(y, z), y, z]))
+    R = min(candidates, key=lambda C: np.linalg.norm(pin.log3(C.T @ R_current)))
+    return pin.SE3(R, np.asarray(point, dtype=float).copy())
+
+
+def backed_off(T: pin.SE3, distance: float) -> pin.SE3:
+    """``T`` moved ``distance`` [m] back along its approach axis."""
+    return pin.SE3(T.rotation, T.translation - distance * T.rotation[:, 2])
+
+
+def lifted(T: pin.SE3, dz: float) -> pin.SE3:
+    return pin.SE3(T.rotation, T.translation + np.array([0.0, 0.0, dz]))
+
+
+def nearer_end(H: pin.SE3, hammer: HammerSpec, toward: np.ndarray) -> str:
+    """The hammer end ('head' or 'free') whose grasp point is nearer the point ``toward``."""
+    d = {end: np.linalg.norm(H.act(hammer.grasp_point(end))[:2] - toward[:2])
+         for end in ("head", "free")}
+    return min(d, key=d.get)
+
+
+def other_end(end: str) -> str:
+    return "free" if end == "head" else "head"
+
+
+def end_direction(hammer_R: np.ndarray, end: str) -> np.ndarray:
+    """Direction from the handle centre toward ``end``, in the world."""
+    return hammer_R[:, 0] * (1.0 if end == "head" else -1.0)
+
+
+def pick_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, end: str,
+                   other: Callable[[BimanualTask], ArmWaypoint], lift: float = 0.15,
+                   name: str = "hammer") -> tuple[list[Waypoint], pin.SE3]:
+    """Waypoints for arm ``side`` to pick the hammer at its ``end`` with a top grasp, and
+    the hammer's expected pose in that arm's TCP frame once held.
+
+    ``other(env)`` gives the other arm's target at every step (e.g. stay where it is).
+    Above, down, close, lift.
+    """
+    H = body_pose(env.model, env.data, name)
+    grasp = top_grasp(H.act(hammer.grasp_point(end)), H.rotation[:, 0],
+                      env.tcp_poses()[side].rotation)
+
+    def wp(T: pin.SE3, g: float, **kw) -> Waypoint:
+        def update(e: BimanualTask) -> Waypoint:
+            arms = {side: ArmWaypoint(T, g), other_side(side): other(e)}
+            return Waypoint(**arms, judged=(side,), update=update, **kw)
+        return update(env)
+
+    return [
+        wp(lifted(grasp, PRE_GRASP), -1.0, name="above hammer", pos_tol=0.01,
+           rot_tol=np.deg2rad(5)),
+        wp(grasp, -1.0, name="at hammer", pos_tol=0.003),
+        wp(grasp, 1.0, name="grip hammer", pos_tol=0.01, min_steps=10),
+        wp(lifted(grasp, lift), 1.0, name="lift hammer", pos_tol=0.02, rot_tol=np.deg2rad(6)),
+    ], grasp.inverse() * H
+
+
+def other_side(side: str) -> str:
+    return "left" if side == "right" else "right"
+
+
+def handover_pose(H: pin.SE3, held_end: str, toward: np.ndarray, centre: np.ndarray,
+                  cone: float = np.deg2rad(40.0)) -> pin.SE3:
+    """Hammer pose for the handover: centre at ``centre``, handle horizontal, the direction
+    from the held end to the free part within ``cone`` of ``toward`` (horizontal), turned as
+    little as possible about the vertical from ``H``."""
+    u = -horizontal(end_direction(H.rotation, held_end))  # held end → the other end
+    t = horizontal(toward)
+    angle = np.arctan2(np.cross(t, u)[2], t @ u)  # signed angle from t to u
+    turn = np.clip(angle, -cone, cone) - angle
+    R = pin.utils.rotate("z", turn) @ H.rotation
+    x = horizontal(R[:, 0])  # level the handle
+    z = E_Z if R[:, 2] @ E_Z >= 0 else -E_Z
+    return pin.SE3(np.column_stack([x, np.cross(z, x), z]), np.asarray(centre, float))
+
+
+def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_end: str,
+                       centre: np.ndarray, grip: pin.SE3, name: str = "hammer",
+                       rise: float = 0.10) -> list[Waypoint]:
+    """Carry, reach, grip, release, rise: ``giver``, holding the hammer at ``held_end``
+    (``grip``: its expected pose in the giver's TCP frame), hands it to the other arm,
+    which ends holding it at ``centre``.
+
+    When the carry starts, the giver's target is recomputed from the hammer as observed in
+    its hand; the receiver's grasp follows the hammer as observed until it grips.
+    """
+    taker = other_side(giver)
+    toward = env.rig.base_pose(taker).translation - centre
+    H0 = env.tcp_poses()[giver] * grip
+    planned = handover_pose(H0, held_end, toward, centre)
+    state = {"giver": planned * grip.inverse(), "goal": planned, "observed": False}
+
+    def taker_grasp(e: BimanualTask, H: pin.SE3) -> pin.SE3:
+        end = other_end(held_end)
+        return top_grasp(H.act(hammer.grasp_point(end)), H.rotation[:, 0],
+                         e.tcp_poses()[taker].rotation, tilt=HAND_TILT,
+                         lean=end_direction(H.rotation, end))
+
+    state["taker"] = taker_grasp(env, planned)
+
+    def carry(e: BimanualTask) -> Waypoint:
+        if not state["observed"]:  # first step of the carry: the hammer as it is held
+            H = body_pose(e.model, e.data, name)
+            goal = handover_pose(H, held_end, toward, centre)
+            state.update(giver=goal * (e.tcp_poses()[giver].inverse() * H).inverse(),
+                         goal=goal, observed=True, taker=taker_grasp(e, goal))
+        return planned_carry()
+
+    def planned_carry() -> Waypoint:
+        return Waypoint(**{giver: ArmWaypoint(state["giver"], 1.0),
+                           taker: ArmWaypoint(backed_off(state["taker"], PRE_GRASP), -1.0)},
+                        name="carry", pos_tol=0.01, rot_tol=np.deg2rad(4), update=carry,
+                        max_steps=100)
+
+    def follow(label: str, g_taker: float, g_giver: float, giver_rise: float = 0.0,
+               aim: bool = False, **kw) -> Waypoint:
+        def waypoint() -> Waypoint:
+            arms = {giver: ArmWaypoint(lifted(state["giver"], giver_rise), g_giver),
+                    taker: ArmWaypoint(state["taker"], g_taker)}
+            return Waypoint(**arms, name=label, update=update, **kw)
+
+        def update(e: BimanualTask) -> Waypoint:
+            if aim:  # the receiving grasp follows the hammer as held
+                state["taker"] = taker_grasp(e, body_pose(e.model, e.data, name))
+            return waypoint()
+        return waypoint()
+
+    return [
+        planned_carry(),
+        follow("reach", -1.0, 1.0, aim=True, pos_tol=0.003, judged=(taker,)),
+        follow("grip", 1.0, 1.0, pos_tol=0.03, min_steps=10, judged=(taker,)),
+        follow("release", 1.0, -1.0, pos_tol=0.03, min_steps=10, judged=(taker,)),
+        follow("rise", 1.0, -1.0, giver_rise=rise, pos_tol=0.01, judged=(giver,)),
+    ]
