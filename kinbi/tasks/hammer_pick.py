@@ -31,9 +31,13 @@ from kinbi.tasks.objects import body_pose
 
 E_Z = np.array([0.0, 0.0, 1.0])
 HAND_TILT = np.deg2rad(40.0)
-"""Tilt of the receiving hand's top grasp away from the giving hand [rad]."""
+"""Tilt of the receiving hand's top grasp away from the giving hand [rad]: enough for hands
+5 cm apart on one handle; 9 cm apart need 20°."""
 PRE_GRASP = 0.10
 """Distance [m] above (along the approach, backwards) a grasp at which the hand waits."""
+CARRY_SPEED = 0.5
+"""Largest delta action while a hammer is carried (0.5: 2.5 cm and 0.25 rad per step) so
+that a hammer held by one end does not swing."""
 
 
 def horizontal(v: np.ndarray) -> np.ndarray:
@@ -59,6 +63,28 @@ def top_grasp(point: np.ndarray, handle_dir: np.ndarray, R_current: np.ndarray,
         candidates.append(np.column_stack([np.cross(y, z), y, z]))
     R = min(candidates, key=lambda C: np.linalg.norm(pin.log3(C.T @ R_current)))
     return pin.SE3(R, np.asarray(point, dtype=float).copy())
+
+
+def wrist_headroom(env: BimanualTask, side: str, R_goal: np.ndarray) -> float:
+    """Predicted distance [rad] of ``side``'s last arm joint from its nearest limit after the
+    TCP turns from where it is to ``R_goal``, the turn taken by that joint alone:
+
+        q_last + ω · a,   ω = Log(R_goal Rᵀ) (world), a = the joint's axis in the world.
+
+    Of two symmetric goals (a box or a handle turned by 180°) the expert takes the one with
+    more headroom, so the wrist does not run into its limit on the way.
+    """
+    kin = env.kin
+    arm = kin.arms[side]
+    q = env.binding.q(env.data)
+    J = pin.computeFrameJacobian(kin.model, kin.data, q, arm.tcp_frame,
+                                 pin.LOCAL_WORLD_ALIGNED)
+    axis = J[3:, arm.arm_v[-1]]
+    R = kin.tcp_poses(q)[side].rotation
+    q_last = q[arm.arm_q[-1]] + pin.log3(R_goal @ R.T) @ axis
+    lo = kin.model.lowerPositionLimit[arm.arm_q[-1]]
+    hi = kin.model.upperPositionLimit[arm.arm_q[-1]]
+    return float(min(q_last - lo, hi - q_last))
 
 
 def backed_off(T: pin.SE3, distance: float) -> pin.SE3:
@@ -110,7 +136,8 @@ def pick_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, end: str,
            rot_tol=np.deg2rad(5)),
         wp(grasp, -1.0, name="at hammer", pos_tol=0.003),
         wp(grasp, 1.0, name="grip hammer", pos_tol=0.01, min_steps=10),
-        wp(lifted(grasp, lift), 1.0, name="lift hammer", pos_tol=0.02, rot_tol=np.deg2rad(6)),
+        wp(lifted(grasp, lift), 1.0, name="lift hammer", pos_tol=0.02, rot_tol=np.deg2rad(6),
+           speed=CARRY_SPEED),
     ], grasp.inverse() * H
 
 
@@ -119,7 +146,7 @@ def other_side(side: str) -> str:
 
 
 def handover_pose(H: pin.SE3, held_end: str, toward: np.ndarray, centre: np.ndarray,
-                  cone: float = np.deg2rad(40.0)) -> pin.SE3:
+                  cone: float = np.deg2rad(55.0)) -> pin.SE3:
     """Hammer pose for the handover: centre at ``centre``, handle horizontal, the direction
     from the held end to the free part within ``cone`` of ``toward`` (horizontal), turned as
     little as possible about the vertical from ``H``."""
@@ -133,12 +160,26 @@ def handover_pose(H: pin.SE3, held_end: str, toward: np.ndarray, centre: np.ndar
     return pin.SE3(np.column_stack([x, np.cross(z, x), z]), np.asarray(centre, float))
 
 
+def taker_point(hammer: HammerSpec, held_end: str, gap: float | None) -> np.ndarray:
+    """Where the receiving arm grips (hammer frame): ``gap`` [m] along the handle from the
+    giver's grasp toward the other end, at most the other end's grasp point (``None``: that
+    point)."""
+    far = hammer.grasp_point(other_end(held_end))
+    if gap is None:
+        return far
+    near = hammer.grasp_point(held_end)
+    step = np.sign(far[0] - near[0]) * gap
+    return far if abs(step) >= abs(far[0] - near[0]) else near + np.array([step, 0.0, 0.0])
+
+
 def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_end: str,
                        centre: np.ndarray, grip: pin.SE3, name: str = "hammer",
-                       rise: float = 0.10) -> list[Waypoint]:
+                       rise: float = 0.10, gap: float | None = None,
+                       tilt: float = HAND_TILT) -> list[Waypoint]:
     """Carry, reach, grip, release, rise: ``giver``, holding the hammer at ``held_end``
     (``grip``: its expected pose in the giver's TCP frame), hands it to the other arm,
-    which ends holding it at ``centre``.
+    which grips it at :func:`taker_point` with a top grasp leaning ``tilt`` [rad] away from
+    the giver, and ends holding it at ``centre``.
 
     When the carry starts, the giver's target is recomputed from the hammer as observed in
     its hand; the receiver's grasp follows the hammer as observed until it grips.
@@ -149,11 +190,11 @@ def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_e
     planned = handover_pose(H0, held_end, toward, centre)
     state = {"giver": planned * grip.inverse(), "goal": planned, "observed": False}
 
+    point = taker_point(hammer, held_end, gap)
+
     def taker_grasp(e: BimanualTask, H: pin.SE3) -> pin.SE3:
-        end = other_end(held_end)
-        return top_grasp(H.act(hammer.grasp_point(end)), H.rotation[:, 0],
-                         e.tcp_poses()[taker].rotation, tilt=HAND_TILT,
-                         lean=end_direction(H.rotation, end))
+        return top_grasp(H.act(point), H.rotation[:, 0], e.tcp_poses()[taker].rotation,
+                         tilt=tilt, lean=end_direction(H.rotation, other_end(held_end)))
 
     state["taker"] = taker_grasp(env, planned)
 
@@ -169,7 +210,7 @@ def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_e
         return Waypoint(**{giver: ArmWaypoint(state["giver"], 1.0),
                            taker: ArmWaypoint(backed_off(state["taker"], PRE_GRASP), -1.0)},
                         name="carry", pos_tol=0.01, rot_tol=np.deg2rad(4), update=carry,
-                        max_steps=100)
+                        speed=CARRY_SPEED, max_steps=100)
 
     def follow(label: str, g_taker: float, g_giver: float, giver_rise: float = 0.0,
                aim: bool = False, **kw) -> Waypoint:

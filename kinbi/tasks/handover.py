@@ -25,7 +25,7 @@ from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms, side_grasp
 from kinbi.tasks.hammer_pick import handover_waypoints as top_handover_waypoints
-from kinbi.tasks.hammer_pick import nearer_end, pick_waypoints
+from kinbi.tasks.hammer_pick import nearer_end, other_end, pick_waypoints
 from kinbi.tasks.objects import body_pose, set_free_pose, site_pose
 from kinbi.tasks.registry import register_task
 from kinbi.tasks.scene import GRASP_FRICTION
@@ -228,8 +228,15 @@ class HandoverTask(HandoverSimpleTask):
         set_free_pose(model, data, "hammer", T.translation, matrix_to_quat(T.rotation))
 
     def plan(self, env: BimanualTask) -> list[Waypoint]:
+        return self.plans(env)[0]
+
+    def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
+        """Gripping the end nearer to the right arm first, the other end second."""
         H = body_pose(env.model, env.data, "hammer")
         end = nearer_end(H, self.hammer, env.rig.base_pose("right").translation)
+        return [self.plan_for(env, end), self.plan_for(env, other_end(end))]
+
+    def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
         pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
         centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))

@@ -1,0 +1,178 @@
+"""``pick_place`` (thesis A.6): the hammer goes into a box that only the other arm reaches.
+
+The hammer (handle thickness 3–4 cm, length 22–25 cm, drawn per episode) lies in a 10 × 10 cm
+region in front of the right arm, the open box in a 10 × 10 cm region in front of the left
+arm; both yaws are drawn in ±180°. The right arm picks the hammer at the end nearer to it
+and hands it over (see :mod:`kinbi.tasks.hammer_pick`); the left arm lays it in the box, lets
+go and rises. Success: handle and head inside the box and no arm touching the hammer.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from kinbi.ik.lie import matrix_to_quat
+from kinbi.robots.rig import yaw_pose
+from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.containers import (
+    OpenBoxSpec,
+    box_floor_z,
+    build_open_box,
+    inside,
+    mocap_pose,
+    set_mocap_pose,
+)
+from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec, build_hammer, hammer_geoms
+from kinbi.tasks.hammer_pick import (
+    CARRY_SPEED,
+    E_Z,
+    handover_waypoints,
+    lifted,
+    nearer_end,
+    other_end,
+    pick_waypoints,
+    wrist_headroom,
+)
+from kinbi.tasks.handover import touching
+from kinbi.tasks.objects import body_pose, set_free_pose
+from kinbi.tasks.registry import register_task
+from kinbi.tasks.scene import GRASP_FRICTION
+
+BOX = OpenBoxSpec()
+"""The target box: 36 × 15 cm inside, 5 cm walls."""
+HANDOVER_HEIGHT = 0.30
+"""Height [m] of the hammer's centre during the handover."""
+TAKER_GAP = 0.09
+"""Distance [m] along the handle between the two hands during the handover."""
+TAKER_TILT = np.deg2rad(20.0)
+"""Lean of the left hand's grasp: enough for the 9 cm gap, small enough to lay the hammer
+down in a box in front of the left arm without bending its wrist to the limit."""
+ABOVE_BOX = 0.12
+"""Height [m] above its resting pose from which the hammer is lowered into the box."""
+
+
+def hammer_points(H: pin.SE3, hammer: HammerSpec) -> np.ndarray:
+    """(3, 3) world points that must lie in a container: both handle ends and the head."""
+    L = hammer.length / 2
+    return np.stack([H.act(np.array([x, 0.0, 0.0])) for x in (-L, L, L + HEAD_LENGTH)])
+
+
+def resting_in_box(T_box: pin.SE3, box: OpenBoxSpec, hammer: HammerSpec,
+                   R_hammer: np.ndarray, head: float, drop: float = 0.004) -> pin.SE3:
+    """Hammer pose lying in the box along its length, the head toward the box's
+    ``head`` · x (±1), the side that is up now kept up; ``drop`` [m] above the floor."""
+    x = head * T_box.rotation[:, 0]
+    z = E_Z if R_hammer[:, 2] @ E_Z >= 0 else -E_Z
+    R = np.column_stack([x, np.cross(z, x), z])
+    centre = T_box.translation + np.array([0.0, 0.0, hammer.thickness / 2 + drop])
+    return pin.SE3(R, centre - HEAD_LENGTH / 2 * x)  # the whole hammer centred
+
+
+class PickPlaceTask(TaskDef):
+    name = "pick_place"
+    horizon = 300
+    separation = 1.3
+    friction = GRASP_FRICTION
+    hammer_region = ((-0.05, 0.05), (-0.25, -0.15))
+    """x and y ranges [m] of the hammer centre in the task frame (in front of the right arm)."""
+    box_region = ((-0.05, 0.05), (0.17, 0.27))
+    """x and y ranges [m] of the box centre (in front of the left arm)."""
+
+    def __init__(self, box: OpenBoxSpec = BOX):
+        self.box = box
+        self.hammer = HammerSpec(length=0.235)
+
+    def sample_params(self, rng: np.random.Generator) -> tuple[float, ...]:
+        return (float(rng.uniform(0.03, 0.04)), float(rng.uniform(0.22, 0.25)))
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        if self.params:
+            self.hammer = HammerSpec(thickness=self.params[0], length=self.params[1])
+        build_hammer(spec, self.hammer)
+        build_open_box(spec, "box", self.box)
+
+    def randomize(self, model, data, rng, T_world_task) -> None:
+        def draw(region, z: float) -> pin.SE3:
+            (x0, x1), (y0, y1) = region
+            return T_world_task * yaw_pose(rng.uniform(x0, x1), rng.uniform(y0, y1), z,
+                                           rng.uniform(-np.pi, np.pi))
+        H = draw(self.hammer_region, self.hammer.thickness / 2)
+        set_free_pose(model, data, "hammer", H.translation, matrix_to_quat(H.rotation))
+        set_mocap_pose(model, data, "box", draw(self.box_region, box_floor_z(self.box)))
+
+    def observe(self, model, data) -> dict[str, np.ndarray]:
+        H, B = body_pose(model, data, "hammer"), mocap_pose(model, data, "box")
+        return {"hammer_pos": H.translation, "hammer_quat": matrix_to_quat(H.rotation),
+                "box_pos": B.translation, "box_quat": matrix_to_quat(B.rotation)}
+
+    def poses(self, model, data) -> dict[str, PoseFeature]:
+        size = np.array([self.hammer.thickness, self.hammer.length])
+        return {"hammer": PoseFeature(body_pose(model, data, "hammer"), size),
+                "box": PoseFeature(mocap_pose(model, data, "box"), np.zeros(0))}
+
+    def success(self, model, data) -> bool:
+        H, B = body_pose(model, data, "hammer"), mocap_pose(model, data, "box")
+        if not inside(B, self.box, hammer_points(H, self.hammer)):
+            return False
+        geoms = set(hammer_geoms(model))
+        return not (touching(model, data, geoms, "left/") or touching(model, data, geoms,
+                                                                          "right/"))
+
+    def plan(self, env: BimanualTask) -> list[Waypoint]:
+        return self.plans(env)[0]
+
+    def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
+        """The right arm gripping the end nearer to it first, the other end second."""
+        H = body_pose(env.model, env.data, "hammer")
+        end = nearer_end(H, self.hammer, env.rig.base_pose("right").translation)
+        return [self.plan_for(env, end), self.plan_for(env, other_end(end))]
+
+    def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
+        left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
+        pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
+        centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
+        handover = handover_waypoints(env, "right", self.hammer, end, centre, grip,
+                                      gap=TAKER_GAP, tilt=TAKER_TILT)
+        return pick + handover + self.place_waypoints(env, handover[-1])
+
+    def place_waypoints(self, env: BimanualTask, after: Waypoint) -> list[Waypoint]:
+        """Over the box, down, open, up: the left arm lays the hammer in the box; the right
+        arm stays where the handover left it.
+
+        The targets are computed when the move starts, from the hammer as held then (its
+        pose in the left TCP frame). At plan time that grip is unknown, so these waypoints
+        are not part of the pre-episode reachability check.
+        """
+        B = mocap_pose(env.model, env.data, "box")
+        state: dict[str, pin.SE3] = {}
+
+        def target(e: BimanualTask, dz: float) -> pin.SE3:
+            if "grip" not in state:
+                H = body_pose(e.model, e.data, "hammer")
+                state["grip"] = e.tcp_poses()["left"].inverse() * H
+                goals = [resting_in_box(B, self.box, self.hammer, H.rotation, head)
+                         for head in (1.0, -1.0)]
+                state["goal"] = max(goals, key=lambda g: wrist_headroom(
+                    e, "left", (g * state["grip"].inverse()).rotation))
+            return lifted(state["goal"] * state["grip"].inverse(), dz)
+
+        def step(name: str, dz: float, g: float, **kw) -> Waypoint:
+            def update(e: BimanualTask) -> Waypoint:
+                return Waypoint(left=ArmWaypoint(target(e, dz), g), right=after.right,
+                                name=name, update=update, judged=("left",), check=False, **kw)
+            return Waypoint(left=ArmWaypoint(after.left.T_world_tcp, g), right=after.right,
+                            name=name, update=update, judged=("left",), check=False, **kw)
+
+        return [
+            step("over box", ABOVE_BOX, 1.0, pos_tol=0.015, rot_tol=np.deg2rad(4),
+                 speed=CARRY_SPEED),
+            step("into box", 0.0, 1.0, pos_tol=0.008, speed=CARRY_SPEED),
+            step("let go", 0.0, -1.0, pos_tol=0.02, min_steps=8),
+            step("rise", ABOVE_BOX, -1.0, pos_tol=0.01),
+        ]
+
+
+register_task("pick_place", PickPlaceTask)
