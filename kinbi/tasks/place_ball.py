@@ -1,0 +1,375 @@
+"""``place_ball`` (thesis A.5): a ball too large for one gripper is lifted with both arms
+and placed in a box.
+
+Geometry (rig frame, x toward the camera, the left arm at +y): a ball of radius 7.5 cm
+(15 cm across, wider than the Panda's 8 cm opening) lies on the table behind the rig centre
+at x = -0.16 m; an open square box stands in front of it at x = +0.20 m. Both centres are
+drawn uniformly in 10 × 10 cm squares, the box yaw in ±180°. The box's inner floor is
+20 × 20 cm and its walls rise 2.5 cm above the floor, well below the ball's equator, so
+the fingertips that hold the ball at its equator stay above the walls when the ball sits on
+the floor.
+
+The expert holds the ball between the two closed grippers: each arm points its fingertips
+horizontally at the ball centre along the line between the arms (the rig's y axis), the
+hand's 20 cm width horizontal and its 6.4 cm thickness vertical, and both push with targets
+2.5 cm inside the ball, so the ball is carried by friction alone (no weld, no teleport).
+Lift, carry and lowering are a servo on the observed ball position (see
+:class:`BallServo`); the ball is lowered until it rests on the box floor, then the hands
+move apart and up.
+
+Success: the ball centre lies inside the box's inner footprint, the ball rests low (its
+centre at most 1 cm above resting on the floor) and no body of either arm touches it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from kinbi.ik.lie import matrix_to_quat
+from kinbi.robots.rig import SIDES, yaw_pose
+from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.handover import touching
+from kinbi.tasks.objects import (
+    ContactSpec,
+    add_box,
+    add_free_body,
+    body_pose,
+    free_joint_qvel,
+    set_free_pose,
+)
+from kinbi.tasks.registry import register_task
+
+FINGER_HALF = 0.009
+"""Half thickness of the closed Panda fingertips along TCP x: their flat outer face [m]."""
+CONTACT_DOWN = 0.006
+"""Where the fingertip face touches the ball: this far beyond the TCP toward the fingertips'
+end (which is 9 mm beyond it) [m]. The hand body starts 3.5 cm above the TCP and reaches
+1.8 cm out along TCP x, 9 mm past the fingertip face; touching the ball this low on the
+fingers keeps the hand about 5 mm clear of it."""
+TILT = np.deg2rad(5.0)
+"""The holding fingers lean this far from vertical, fingertips toward the ball [rad]: they
+touch it below its equator and cradle it, so the squeeze itself carries part of its
+weight and the hand body leans away from the ball."""
+REST_SPEED = 0.05
+"""Largest ball speed [m/s] that counts as resting."""
+REST_TOL = 0.01
+"""A ball counts as resting in the box with its centre at most this far above its rest
+height on the floor [m]."""
+
+
+@dataclass(frozen=True)
+class BallSpec:
+    """The ball [m, kg/m³].
+
+    Attributes:
+        radius: 7.5 cm, too large for one Panda gripper (8 cm opening).
+        region: centre of its 10 × 10 cm start square (x, y) in the rig frame.
+        half_range: half side of that square.
+        contact: every contact of the ball. Friction 1.5 (MuJoCo takes the larger of two
+            geoms' coefficients, so the fingertips grip with 1.5) with torsional 0.02 m and
+            rolling 0.002 m under condim 6: the two fingertip contacts resist the ball
+            turning about the line between them, and a released ball stops rolling on the
+            box floor. solref 4 ms / solimp dmax 0.99 make the contact stiff, so that the
+            squeeze barely sinks in and the soft-contact creep under the steady load stays
+            small. Density 80 kg/m³ (a light, hollow-ish ball): 0.14 kg.
+        priority: MuJoCo geom priority, above the fingers', table's and box's 0, so that
+            every ball contact uses the ball's ``contact`` settings instead of mixing them
+            with the other geom's (MuJoCo averages solref and solimp of equal-priority
+            geoms, which halves the stiffness against the fingers' defaults and lets the
+            held ball creep down by about 2 mm per control step).
+    """
+
+    radius: float = 0.075
+    region: tuple[float, float] = (-0.16, 0.0)
+    half_range: float = 0.05
+    contact: ContactSpec = ContactSpec(friction=(1.5, 0.02, 0.002), condim=6,
+                                       solref=(0.004, 1.0),
+                                       solimp=(0.99, 0.999, 0.001, 0.5, 2.0), density=80.0)
+    priority: int = 1
+
+
+@dataclass(frozen=True)
+class BoxSpec:
+    """The open box [m, kg/m³].
+
+    Attributes:
+        inner_half: half side of the square inner floor (2.5 cm wider than the ball's
+            radius on each side).
+        wall: wall and floor thickness.
+        wall_height: wall height above the floor, below the ball's equator (its radius).
+        region: centre of its 10 × 10 cm start square (x, y) in the rig frame.
+        half_range: half side of that square.
+        contact: stiff contacts like the ball's (MuJoCo averages the two geoms' solref),
+            friction 1.0 with condim 4; density 800 kg/m³ (0.6 kg), so that the ball
+            landing on its floor does not push it.
+    """
+
+    inner_half: float = 0.10
+    wall: float = 0.008
+    wall_height: float = 0.025
+    region: tuple[float, float] = (0.20, 0.0)
+    half_range: float = 0.05
+    contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4,
+                                       solref=(0.004, 1.0),
+                                       solimp=(0.95, 0.99, 0.001, 0.5, 2.0), density=800.0)
+
+    @property
+    def floor_top(self) -> float:
+        """Height of the inner floor above the box origin (the box's bottom face)."""
+        return self.wall
+
+
+class Grip:
+    """The integral state of one two-handed hold, shared by its :class:`BallServo` stages
+    so that each stage starts where the previous one left the hands.
+
+    Attributes:
+        aim: the ramped aim point of the ball (``None`` until the first stage runs).
+        offset: integral of the ball's position error, added to the aim [m].
+        rotation: per arm, integral of the TCP's rotation error, applied to the target
+            rotation (rotation vector in the world [rad]).
+    """
+
+    def __init__(self):
+        self.aim: np.ndarray | None = None
+        self.offset = np.zeros(3)
+        self.rotation = {s: np.zeros(3) for s in SIDES}
+
+
+class BallServo:
+    """Dynamic waypoint that carries the squeezed ball to ``goal(env)``.
+
+    The TCP targets are :meth:`PlaceBallTask.squeeze_targets` around an aim point that moves
+    from where the previous stage left it toward the goal by at most ``step`` per control
+    step (a ramp: the expert's action stays within its range and is never scaled down,
+    which would shrink the squeeze), plus an integral of the ball's position error (gain
+    ``ki`` per step, at most ``limit``) that cancels the sag of the compliant arms under the
+    load and any slip of the ball between the fingers. The contact force twists each
+    compliant hand, fingertips outward, which would bring the ball up against the hand
+    body; an integral of each TCP's rotation error (gain ``kr``, at most ``rot_limit``)
+    turns the target so that the hand itself stays at its grasp rotation.
+    """
+
+    def __init__(self, task: PlaceBallTask, grip: Grip,
+                 goal: Callable[[BimanualTask], np.ndarray], name: str, tol: dict,
+                 below_ok: bool = False, step: float = 0.02, ki: float = 0.2,
+                 limit: float = 0.03, kr: float = 0.3, rot_limit: float = 0.25):
+        self.task, self.grip, self.goal, self.name, self.tol = task, grip, goal, name, tol
+        self.below_ok = below_ok
+        self.step, self.ki, self.limit, self.kr, self.rot_limit = step, ki, limit, kr, rot_limit
+
+    def error(self, env: BimanualTask) -> tuple[float, float]:
+        """Distance of the ball from the goal (with ``below_ok``, a ball below the goal
+        counts only horizontally); the rotation is not judged."""
+        delta = self.task.ball(env.model, env.data) - self.goal(env)
+        if self.below_ok:
+            delta[2] = max(delta[2], 0.0)
+        return float(np.linalg.norm(delta)), 0.0
+
+    def __call__(self, env: BimanualTask) -> Waypoint:
+        g = self.grip
+        ball, goal = self.task.ball(env.model, env.data), self.goal(env)
+        if g.aim is None:
+            g.aim = ball.copy()
+        delta = goal - g.aim
+        dist = np.linalg.norm(delta)
+        g.aim = goal.copy() if dist <= self.step else g.aim + delta * self.step / dist
+        g.offset += self.ki * (g.aim - ball)
+        g.offset *= min(1.0, self.limit / max(np.linalg.norm(g.offset), 1e-12))
+        targets = self.task.squeeze_targets(g.aim + g.offset)
+        tcp = env.tcp_poses()
+        for side in SIDES:
+            T = targets[side].T_world_tcp
+            r = g.rotation[side] + self.kr * pin.log3(T.rotation @ tcp[side].rotation.T)
+            g.rotation[side] = r * min(1.0, self.rot_limit / max(np.linalg.norm(r), 1e-12))
+            targets[side] = ArmWaypoint(pin.SE3(pin.exp3(g.rotation[side]) @ T.rotation,
+                                                T.translation), targets[side].gripper)
+        return Waypoint(**targets, name=self.name, update=self, error=self.error, **self.tol)
+
+
+class PlaceBallTask(TaskDef):
+    name = "place_ball"
+    horizon = 200
+
+    def __init__(self, ball: BallSpec = BallSpec(), box: BoxSpec = BoxSpec()):
+        self.ball_spec = ball
+        self.box_spec = box
+        self.squeeze = 0.025
+        """How far inside the ball the fingertip targets lie while holding it [m]."""
+        self._R_world_task = np.eye(3)
+
+    # ------------------------------------------------------------------ build
+    def build(self, spec: mujoco.MjSpec) -> None:
+        b, x = self.ball_spec, self.box_spec
+        ball = add_free_body(spec, "ball")
+        geom = ball.add_geom(name="ball", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                             size=[b.radius, 0, 0], rgba=[0.9, 0.55, 0.1, 1.0])
+        b.contact.apply(geom)
+        geom.priority = b.priority
+        box = add_free_body(spec, "box")
+        color = (0.3, 0.5, 0.75, 1.0)
+        w, h, outer = x.wall, x.wall_height, x.inner_half + x.wall
+        add_box(box, "box_floor", (outer, outer, w / 2), (0, 0, w / 2), x.contact, color)
+        # walls stand on the floor plate, so only the plate touches the table
+        wz = w + h / 2
+        c = x.inner_half + w / 2
+        add_box(box, "box_wall_px", (w / 2, outer, h / 2), (c, 0, wz), x.contact, color)
+        add_box(box, "box_wall_nx", (w / 2, outer, h / 2), (-c, 0, wz), x.contact, color)
+        add_box(box, "box_wall_py", (x.inner_half, w / 2, h / 2), (0, c, wz), x.contact, color)
+        add_box(box, "box_wall_ny", (x.inner_half, w / 2, h / 2), (0, -c, wz), x.contact,
+                color)
+
+    # -------------------------------------------------------------- episodes
+    def randomize(self, model, data, rng, T_world_task) -> None:
+        b, x = self.ball_spec, self.box_spec
+        self._R_world_task = T_world_task.rotation.copy()
+        bxy = np.asarray(b.region) + rng.uniform(-b.half_range, b.half_range, size=2)
+        cxy = np.asarray(x.region) + rng.uniform(-x.half_range, x.half_range, size=2)
+        yaw = rng.uniform(-np.pi, np.pi)
+        T_ball = T_world_task * yaw_pose(bxy[0], bxy[1], b.radius, 0.0)
+        T_box = T_world_task * yaw_pose(cxy[0], cxy[1], 0.0, yaw)
+        set_free_pose(model, data, "ball", T_ball.translation, matrix_to_quat(T_ball.rotation))
+        set_free_pose(model, data, "box", T_box.translation, matrix_to_quat(T_box.rotation))
+
+    def ball(self, model, data) -> np.ndarray:
+        return data.xpos[model.body("ball").id].copy()
+
+    def box(self, model, data) -> pin.SE3:
+        return body_pose(model, data, "box")
+
+    def observe(self, model, data) -> dict[str, np.ndarray]:
+        box = self.box(model, data)
+        return {"ball_pos": self.ball(model, data), "box_pos": box.translation,
+                "box_quat": matrix_to_quat(box.rotation)}
+
+    def poses(self, model, data) -> dict[str, PoseFeature]:
+        # a sphere has no orientation of its own: its frame is aligned with the task frame
+        return {"ball": PoseFeature(pin.SE3(self._R_world_task, self.ball(model, data)),
+                                    np.zeros(0)),
+                "box": PoseFeature(self.box(model, data), np.zeros(0))}
+
+    def in_box(self, model, data) -> bool:
+        """The ball centre inside the box's inner footprint and the ball resting low: its
+        centre at most ``REST_TOL`` above resting on the floor, slower than ``REST_SPEED``."""
+        b, x = self.ball_spec, self.box_spec
+        rel = self.box(model, data).actInv(self.ball(model, data))
+        inside = np.abs(rel[:2]).max() <= x.inner_half
+        low = rel[2] <= x.floor_top + b.radius + REST_TOL
+        speed = np.linalg.norm(data.qvel[free_joint_qvel(model, "ball")][:3])
+        return bool(inside and low and speed <= REST_SPEED)
+
+    def success(self, model, data) -> bool:
+        if not self.in_box(model, data):
+            return False
+        ball = {model.geom("ball").id}
+        return not any(touching(model, data, ball, f"{side}/") for side in SIDES)
+
+    # ------------------------------------------------------------------ expert
+    def approach(self, side: str) -> np.ndarray:
+        """Unit vector from the ball toward ``side``'s arm (the rig's ±y axis)."""
+        return self._R_world_task[:, 1] * (1.0 if side == "left" else -1.0)
+
+    def grasp_rotation(self, side: str) -> np.ndarray:
+        """TCP rotation of ``side``: fingers pointing down and leaning ``TILT`` toward the
+        ball, the flat face of the closed fingertips (TCP +x) toward the ball, the closing
+        axis (the hand's width) along the rig's x axis."""
+        sign = 1.0 if side == "left" else -1.0
+        x, y, z = (self._R_world_task[:, i] for i in range(3))
+        upright = np.column_stack([-sign * y, -sign * x, -z])
+        return upright @ pin.utils.rotate("y", TILT)
+
+    def hold(self, centre: np.ndarray, gap: float, lift: float = 0.0,
+             gripper: float = 1.0) -> dict[str, ArmWaypoint]:
+        """Both TCPs where their fingertip faces are ``gap`` from a ball at ``centre``
+        (negative: ``-gap`` further in along the rig's y, a squeeze), at the contact point
+        ``CONTACT_DOWN`` below the TCP, raised by ``lift``.
+
+        The squeeze is horizontal, not along the leaning face's normal, so that a blocked
+        hand stays at the height where the ball meets its fingertips."""
+        up = self._R_world_task[:, 2]
+        touch = np.array([self.ball_spec.radius + FINGER_HALF + max(gap, 0.0), 0.0,
+                          CONTACT_DOWN])
+        out = {}
+        for s in SIDES:
+            R = self.grasp_rotation(s)
+            p = centre - R @ touch + lift * up + min(gap, 0.0) * self.approach(s)
+            out[s] = ArmWaypoint(pin.SE3(R, p), gripper)
+        return out
+
+    def squeeze_targets(self, centre: np.ndarray) -> dict[str, ArmWaypoint]:
+        """TCP targets holding a ball centred at ``centre``: ``self.squeeze`` inside it."""
+        return self.hold(centre, -self.squeeze)
+
+    def rest(self, env: BimanualTask, height: float = 0.0) -> np.ndarray:
+        """Ball centre resting on the box floor (raised by ``height``)."""
+        box = self.box(env.model, env.data)
+        up = self._R_world_task[:, 2]
+        return box.act(np.array([0.0, 0.0, self.box_spec.floor_top])) \
+            + (self.ball_spec.radius + height) * up
+
+    def plan(self, env: BimanualTask) -> list[Waypoint]:
+        up = self._R_world_task[:, 2]
+        start = self.ball(env.model, env.data)
+        carry = self.box_spec.floor_top + self.box_spec.wall_height + 0.05  # clearance
+        lift = start + carry * up
+
+        def over_box(e: BimanualTask) -> np.ndarray:
+            return self.rest(e, carry)
+
+        def near(e: BimanualTask) -> np.ndarray:
+            return self.rest(e, 0.02)
+
+        def down(e: BimanualTask) -> np.ndarray:
+            return self.rest(e, 0.002)
+
+        grip = Grip()
+
+        def servo(goal, name: str, below_ok: bool = False, **kw) -> Waypoint:
+            """A :class:`BallServo` stage; its initial value, checked before the episode,
+            assumes the ball where the goal is."""
+            tol = {k: v for k, v in kw.items() if k not in ("check", "step")}
+            servo = BallServo(self, grip, goal, name, tol, below_ok=below_ok,
+                              step=kw.pop("step", 0.02))
+            return Waypoint(**self.squeeze_targets(goal(env)), name=name, update=servo,
+                            error=servo.error, **kw)
+
+        release: dict[str, np.ndarray] = {}
+
+        def apart(name: str, dz: float, **tol):
+            """The hands 5 cm back along their fingertip faces' normals from where they
+            released the ball (the hold positions, seen at the first call), raised by dz."""
+            def update(e: BimanualTask) -> Waypoint:
+                if not release:
+                    tcp = e.tcp_poses()
+                    release.update({s: tcp[s].translation for s in SIDES})
+                return Waypoint(**{s: ArmWaypoint(pin.SE3(
+                    self.grasp_rotation(s), release[s] - 0.05 * self.grasp_rotation(s)[:, 0]
+                    + dz * up), 1.0) for s in SIDES}, name=name, update=update, **tol)
+            return update
+
+        placed = self.rest(env)
+        return [
+            Waypoint(**self.hold(start, 0.03, 0.12), name="above the ball", pos_tol=0.01,
+                     rot_tol=np.deg2rad(5.0)),
+            Waypoint(**self.hold(start, 0.03), name="beside the ball", pos_tol=0.004),
+            # a wait while the squeeze builds up (the ball stays where it is)
+            servo(lambda e: start, "squeeze", pos_tol=0.01, min_steps=10, check=False),
+            servo(lambda e: lift, "lift", pos_tol=0.01),
+            servo(over_box, "over the box", pos_tol=0.01),
+            servo(near, "into the box", pos_tol=0.01),
+            # slowly, so that the hands do not overshoot and slide down along the ball
+            servo(down, "onto the floor", below_ok=True, pos_tol=0.004, step=0.005),
+            Waypoint(**self.hold(placed, 0.05), name="apart", pos_tol=0.01,
+                     update=apart("apart", 0.0, pos_tol=0.01)),
+            Waypoint(**self.hold(placed, 0.05, 0.1), name="up", pos_tol=0.01,
+                     update=apart("up", 0.10, pos_tol=0.01)),
+        ]
+
+
+register_task("place_ball", PlaceBallTask)
