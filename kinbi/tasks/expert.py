@@ -116,19 +116,30 @@ def reached(waypoint: Waypoint, env: BimanualTask) -> bool:
     return True
 
 
+LIMIT_MARGIN = 0.1
+"""Distance [rad] the plan check keeps arm joints from their limits: a plan solved at a limit
+is often not reached by a tracker that takes another path to it."""
+
+
 class PlanChecker:
     """Solves waypoints with mink on the rig and table alone (no task objects).
 
     Each waypoint is solved from the previous one's solution (the home configuration for the
-    first) with joint limits and arm–arm/arm–table collision avoidance; a residual above
-    1 mm / 1° after the iterations marks the plan infeasible.
+    first) with joint limits (narrowed by ``limit_margin``) and arm–arm/arm–table collision
+    avoidance; a residual above 1 mm / 1° after the iterations marks the plan infeasible.
     """
 
-    def __init__(self, env: BimanualTask, iterations: int = 60):
+    def __init__(self, env: BimanualTask, iterations: int = 60,
+                 limit_margin: float = LIMIT_MARGIN):
         from kinbi.ik.diffik import DiffIKBackend, DiffIKConfig
         from kinbi.tasks.scene import build_scene
 
         scene = build_scene(env.rig, env.task.table).compile()
+        for side in SIDES:  # arm joints only: open fingers sit at their limit
+            for name in env.kin.arms[side].spec.arm_joints:
+                j = scene.joint(f"{side}/{name}").id
+                if scene.jnt_limited[j]:
+                    scene.jnt_range[j] += np.array([limit_margin, -limit_margin])
         self.backend = DiffIKBackend(env.kin, DiffIKConfig(
             iterations=iterations, velocity_scale=50.0, tolerance_rotation=np.deg2rad(1.0)),
             scene=scene)

@@ -26,7 +26,7 @@ import pinocchio as pin
 
 from kinbi.tasks.base import BimanualTask
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.hammer import HammerSpec
+from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec
 from kinbi.tasks.objects import body_pose
 
 E_Z = np.array([0.0, 0.0, 1.0])
@@ -65,14 +65,17 @@ def top_grasp(point: np.ndarray, handle_dir: np.ndarray, R_current: np.ndarray,
     return pin.SE3(R, np.asarray(point, dtype=float).copy())
 
 
-def wrist_headroom(env: BimanualTask, side: str, R_goal: np.ndarray) -> float:
-    """Predicted distance [rad] of ``side``'s last arm joint from its nearest limit after the
-    TCP turns from where it is to ``R_goal``, the turn taken by that joint alone:
+def wrist_headroom(env: BimanualTask, side: str, R_goal: np.ndarray,
+                   p_goal: np.ndarray | None = None) -> float:
+    """Predicted distance [rad] of ``side``'s last arm joint from its nearest limit once the
+    TCP has turned from where it is to ``R_goal`` (and moved to ``p_goal``), assuming that
+    joint takes the turn and also undoes the base joint's swing about the vertical:
 
-        q_last + ω · a,   ω = Log(R_goal Rᵀ) (world), a = the joint's axis in the world.
+        q_last + ω · a − Δφ (a · e_z),   ω = Log(R_goal Rᵀ),
 
-    Of two symmetric goals (a box or a handle turned by 180°) the expert takes the one with
-    more headroom, so the wrist does not run into its limit on the way.
+    a: the last joint's axis in the world, Δφ: the change of the TCP's azimuth about the
+    base. Of two symmetric goals (a box or a handle turned by 180°) the expert takes the one
+    with more headroom, so the wrist does not run into its limit on the way.
     """
     kin = env.kin
     arm = kin.arms[side]
@@ -80,8 +83,15 @@ def wrist_headroom(env: BimanualTask, side: str, R_goal: np.ndarray) -> float:
     J = pin.computeFrameJacobian(kin.model, kin.data, q, arm.tcp_frame,
                                  pin.LOCAL_WORLD_ALIGNED)
     axis = J[3:, arm.arm_v[-1]]
-    R = kin.tcp_poses(q)[side].rotation
-    q_last = q[arm.arm_q[-1]] + pin.log3(R_goal @ R.T) @ axis
+    T = kin.tcp_poses(q)[side]
+    q_last = q[arm.arm_q[-1]] + pin.log3(R_goal @ T.rotation.T) @ axis
+    if p_goal is not None:
+        base = env.rig.base_pose(side).translation
+
+        def azimuth(p: np.ndarray) -> float:
+            return float(np.arctan2(p[1] - base[1], p[0] - base[0]))
+        swing = np.angle(np.exp(1j * (azimuth(p_goal) - azimuth(T.translation))))
+        q_last -= swing * (axis @ E_Z)
     lo = kin.model.lowerPositionLimit[arm.arm_q[-1]]
     hi = kin.model.upperPositionLimit[arm.arm_q[-1]]
     return float(min(q_last - lo, hi - q_last))
@@ -175,18 +185,20 @@ def taker_point(hammer: HammerSpec, held_end: str, gap: float | None) -> np.ndar
 def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_end: str,
                        centre: np.ndarray, grip: pin.SE3, name: str = "hammer",
                        rise: float = 0.10, gap: float | None = None,
-                       tilt: float = HAND_TILT) -> list[Waypoint]:
+                       tilt: float = HAND_TILT,
+                       start: pin.SE3 | None = None) -> list[Waypoint]:
     """Carry, reach, grip, release, rise: ``giver``, holding the hammer at ``held_end``
     (``grip``: its expected pose in the giver's TCP frame), hands it to the other arm,
     which grips it at :func:`taker_point` with a top grasp leaning ``tilt`` [rad] away from
-    the giver, and ends holding it at ``centre``.
+    the giver, and ends holding it at ``centre``. ``start``: the giver's planned TCP pose
+    when the carry begins (default: where it is now).
 
     When the carry starts, the giver's target is recomputed from the hammer as observed in
     its hand; the receiver's grasp follows the hammer as observed until it grips.
     """
     taker = other_side(giver)
     toward = env.rig.base_pose(taker).translation - centre
-    H0 = env.tcp_poses()[giver] * grip
+    H0 = (env.tcp_poses()[giver] if start is None else start) * grip
     planned = handover_pose(H0, held_end, toward, centre)
     state = {"giver": planned * grip.inverse(), "goal": planned, "observed": False}
 
@@ -231,4 +243,63 @@ def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_e
         follow("grip", 1.0, 1.0, pos_tol=0.03, min_steps=10, judged=(taker,)),
         follow("release", 1.0, -1.0, pos_tol=0.03, min_steps=10, judged=(taker,)),
         follow("rise", 1.0, -1.0, giver_rise=rise, pos_tol=0.01, judged=(giver,)),
+    ]
+
+
+def hammer_points(H: pin.SE3, hammer: HammerSpec) -> np.ndarray:
+    """(3, 3) world points that must lie in a container: both handle ends and the head."""
+    L = hammer.length / 2
+    return np.stack([H.act(np.array([x, 0.0, 0.0])) for x in (-L, L, L + HEAD_LENGTH)])
+
+
+def resting_in_box(T_box: pin.SE3, hammer: HammerSpec, R_hammer: np.ndarray, head: float,
+                   drop: float = 0.004) -> pin.SE3:
+    """Hammer pose lying in a box (frame at the floor's centre) along the box's x, head
+    toward ``head`` · x (±1), the side that is up now kept up, ``drop`` [m] above the floor,
+    the whole hammer (handle and head) centred."""
+    x = head * T_box.rotation[:, 0]
+    z = E_Z if R_hammer[:, 2] @ E_Z >= 0 else -E_Z
+    R = np.column_stack([x, np.cross(z, x), z])
+    centre = T_box.translation + np.array([0.0, 0.0, hammer.thickness / 2 + drop])
+    return pin.SE3(R, centre - HEAD_LENGTH / 2 * x)
+
+
+def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box: pin.SE3,
+                         after: Waypoint, above: float = 0.12,
+                         name: str = "hammer") -> list[Waypoint]:
+    """Over the box, down, open, up: arm ``side`` lays the hammer it holds in the box at
+    ``T_box``; the other arm stays at its target in ``after``.
+
+    The targets are computed when the move starts, from the hammer as held then (its pose
+    in the TCP frame); of the two directions along the box the one leaving the wrist more
+    headroom is taken. At plan time that grip is unknown, so these waypoints are not part of
+    the pre-episode reachability check.
+    """
+    other = other_side(side)
+    state: dict[str, pin.SE3] = {}
+
+    def target(e: BimanualTask, dz: float) -> pin.SE3:
+        if "grip" not in state:
+            H = body_pose(e.model, e.data, name)
+            grip = e.tcp_poses()[side].inverse() * H
+            goals = [resting_in_box(T_box, hammer, H.rotation, head) for head in (1.0, -1.0)]
+            state["grip"] = grip
+            state["goal"] = max(goals, key=lambda g: wrist_headroom(
+                e, side, (g * grip.inverse()).rotation))
+        return lifted(state["goal"] * state["grip"].inverse(), dz)
+
+    def step(label: str, dz: float, g: float, **kw) -> Waypoint:
+        def waypoint(T: pin.SE3) -> Waypoint:
+            return Waypoint(**{side: ArmWaypoint(T, g), other: after.arm(other)}, name=label,
+                            update=update, judged=(side,), check=False, **kw)
+
+        def update(e: BimanualTask) -> Waypoint:
+            return waypoint(target(e, dz))
+        return waypoint(after.arm(side).T_world_tcp)
+
+    return [
+        step("over box", above, 1.0, pos_tol=0.015, rot_tol=np.deg2rad(4), speed=CARRY_SPEED),
+        step("into box", 0.0, 1.0, pos_tol=0.008, speed=CARRY_SPEED),
+        step("let go", 0.0, -1.0, pos_tol=0.02, min_steps=8),
+        step("rise", above, -1.0, pos_tol=0.01),
     ]

@@ -240,7 +240,8 @@ class HandoverTask(HandoverSimpleTask):
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
         pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
         centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
-        return pick + top_handover_waypoints(env, "right", self.hammer, end, centre, grip)
+        return pick + top_handover_waypoints(env, "right", self.hammer, end, centre, grip,
+                                             start=pick[-1].right.T_world_tcp)
 
 
 register_task("handover_simple", HandoverSimpleTask)

@@ -25,16 +25,14 @@ from kinbi.tasks.containers import (
     set_mocap_pose,
 )
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec, build_hammer, hammer_geoms
+from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms
 from kinbi.tasks.hammer_pick import (
-    CARRY_SPEED,
-    E_Z,
+    hammer_points,
     handover_waypoints,
-    lifted,
+    lay_in_box_waypoints,
     nearer_end,
     other_end,
     pick_waypoints,
-    wrist_headroom,
 )
 from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import body_pose, set_free_pose
@@ -50,25 +48,6 @@ TAKER_GAP = 0.09
 TAKER_TILT = np.deg2rad(20.0)
 """Lean of the left hand's grasp: enough for the 9 cm gap, small enough to lay the hammer
 down in a box in front of the left arm without bending its wrist to the limit."""
-ABOVE_BOX = 0.12
-"""Height [m] above its resting pose from which the hammer is lowered into the box."""
-
-
-def hammer_points(H: pin.SE3, hammer: HammerSpec) -> np.ndarray:
-    """(3, 3) world points that must lie in a container: both handle ends and the head."""
-    L = hammer.length / 2
-    return np.stack([H.act(np.array([x, 0.0, 0.0])) for x in (-L, L, L + HEAD_LENGTH)])
-
-
-def resting_in_box(T_box: pin.SE3, box: OpenBoxSpec, hammer: HammerSpec,
-                   R_hammer: np.ndarray, head: float, drop: float = 0.004) -> pin.SE3:
-    """Hammer pose lying in the box along its length, the head toward the box's
-    ``head`` · x (±1), the side that is up now kept up; ``drop`` [m] above the floor."""
-    x = head * T_box.rotation[:, 0]
-    z = E_Z if R_hammer[:, 2] @ E_Z >= 0 else -E_Z
-    R = np.column_stack([x, np.cross(z, x), z])
-    centre = T_box.translation + np.array([0.0, 0.0, hammer.thickness / 2 + drop])
-    return pin.SE3(R, centre - HEAD_LENGTH / 2 * x)  # the whole hammer centred
 
 
 class PickPlaceTask(TaskDef):
@@ -135,44 +114,10 @@ class PickPlaceTask(TaskDef):
         pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
         centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
         handover = handover_waypoints(env, "right", self.hammer, end, centre, grip,
-                                      gap=TAKER_GAP, tilt=TAKER_TILT)
-        return pick + handover + self.place_waypoints(env, handover[-1])
-
-    def place_waypoints(self, env: BimanualTask, after: Waypoint) -> list[Waypoint]:
-        """Over the box, down, open, up: the left arm lays the hammer in the box; the right
-        arm stays where the handover left it.
-
-        The targets are computed when the move starts, from the hammer as held then (its
-        pose in the left TCP frame). At plan time that grip is unknown, so these waypoints
-        are not part of the pre-episode reachability check.
-        """
+                                      gap=TAKER_GAP, tilt=TAKER_TILT,
+                                      start=pick[-1].right.T_world_tcp)
         B = mocap_pose(env.model, env.data, "box")
-        state: dict[str, pin.SE3] = {}
-
-        def target(e: BimanualTask, dz: float) -> pin.SE3:
-            if "grip" not in state:
-                H = body_pose(e.model, e.data, "hammer")
-                state["grip"] = e.tcp_poses()["left"].inverse() * H
-                goals = [resting_in_box(B, self.box, self.hammer, H.rotation, head)
-                         for head in (1.0, -1.0)]
-                state["goal"] = max(goals, key=lambda g: wrist_headroom(
-                    e, "left", (g * state["grip"].inverse()).rotation))
-            return lifted(state["goal"] * state["grip"].inverse(), dz)
-
-        def step(name: str, dz: float, g: float, **kw) -> Waypoint:
-            def update(e: BimanualTask) -> Waypoint:
-                return Waypoint(left=ArmWaypoint(target(e, dz), g), right=after.right,
-                                name=name, update=update, judged=("left",), check=False, **kw)
-            return Waypoint(left=ArmWaypoint(after.left.T_world_tcp, g), right=after.right,
-                            name=name, update=update, judged=("left",), check=False, **kw)
-
-        return [
-            step("over box", ABOVE_BOX, 1.0, pos_tol=0.015, rot_tol=np.deg2rad(4),
-                 speed=CARRY_SPEED),
-            step("into box", 0.0, 1.0, pos_tol=0.008, speed=CARRY_SPEED),
-            step("let go", 0.0, -1.0, pos_tol=0.02, min_steps=8),
-            step("rise", ABOVE_BOX, -1.0, pos_tol=0.01),
-        ]
-
+        return pick + handover + lay_in_box_waypoints(env, "left", self.hammer, B,
+                                                      handover[-1])
 
 register_task("pick_place", PickPlaceTask)
