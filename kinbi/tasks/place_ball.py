@@ -33,13 +33,18 @@ import pinocchio as pin
 from kinbi.ik.lie import matrix_to_quat
 from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.containers import (
+    OpenBoxSpec,
+    box_floor_z,
+    build_open_box,
+    mocap_pose,
+    set_mocap_pose,
+)
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import (
     ContactSpec,
-    add_box,
     add_free_body,
-    body_pose,
     free_joint_qvel,
     set_free_pose,
 )
@@ -47,7 +52,7 @@ from kinbi.tasks.registry import register_task
 
 FINGER_HALF = 0.009
 """Half thickness of the closed Panda fingertips along TCP x: their flat outer face [m]."""
-CONTACT_DOWN = 0.006
+CONTACT_DOWN = 0.007
 """Where the fingertip face touches the ball: this far beyond the TCP toward the fingertips'
 end (which is 9 mm beyond it) [m]. The hand body starts 3.5 cm above the TCP and reaches
 1.8 cm out along TCP x, 9 mm past the fingertip face; touching the ball this low on the
@@ -96,18 +101,21 @@ class BallSpec:
 
 @dataclass(frozen=True)
 class BoxSpec:
-    """The open box [m, kg/m³].
+    """The open box [m]: a mocap body (immovable, its pose part of the MuJoCo state) built
+    by :func:`~kinbi.tasks.containers.build_open_box`, its frame at the centre of the
+    floor's top face.
 
     Attributes:
-        inner_half: half side of the square inner floor (2.5 cm wider than the ball's
-            radius on each side).
+        inner_half: half side of the square inner floor, 2.5 cm more than the ball's radius
+            (the holding fingertips stand 8 cm from the ball's centre, inside the walls).
         wall: wall and floor thickness.
-        wall_height: wall height above the floor, below the ball's equator (its radius).
+        wall_height: wall height above the floor, a third of the ball's radius: well below
+            its equator, so that the fingertips holding the ball stay 2 cm above the walls
+            while the ball rests on the floor.
         region: centre of its 10 × 10 cm start square (x, y) in the rig frame.
         half_range: half side of that square.
-        contact: stiff contacts like the ball's (MuJoCo averages the two geoms' solref),
-            friction 1.0 with condim 4; density 800 kg/m³ (0.6 kg), so that the ball
-            landing on its floor does not push it.
+        contact: the box's contact settings; every ball contact uses the ball's instead
+            (see :attr:`BallSpec.priority`), so these matter only for the arms.
     """
 
     inner_half: float = 0.10
@@ -115,14 +123,13 @@ class BoxSpec:
     wall_height: float = 0.025
     region: tuple[float, float] = (0.20, 0.0)
     half_range: float = 0.05
-    contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4,
-                                       solref=(0.004, 1.0),
-                                       solimp=(0.95, 0.99, 0.001, 0.5, 2.0), density=800.0)
+    contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4)
 
     @property
-    def floor_top(self) -> float:
-        """Height of the inner floor above the box origin (the box's bottom face)."""
-        return self.wall
+    def shape(self) -> OpenBoxSpec:
+        return OpenBoxSpec(inner=(2 * self.inner_half, 2 * self.inner_half),
+                           height=self.wall_height, wall=self.wall, contact=self.contact,
+                           rgba=(0.3, 0.5, 0.75, 1.0))
 
 
 class Grip:
@@ -131,6 +138,7 @@ class Grip:
 
     Attributes:
         aim: the ramped aim point of the ball (``None`` until the first stage runs).
+        depth: the squeeze so far [m], ramped up to :attr:`PlaceBallTask.squeeze`.
         offset: integral of the ball's position error, added to the aim [m].
         rotation: per arm, integral of the TCP's rotation error, applied to the target
             rotation (rotation vector in the world [rad]).
@@ -138,6 +146,7 @@ class Grip:
 
     def __init__(self):
         self.aim: np.ndarray | None = None
+        self.depth = 0.0
         self.offset = np.zeros(3)
         self.rotation = {s: np.zeros(3) for s in SIDES}
 
@@ -159,10 +168,12 @@ class BallServo:
     def __init__(self, task: PlaceBallTask, grip: Grip,
                  goal: Callable[[BimanualTask], np.ndarray], name: str, tol: dict,
                  below_ok: bool = False, step: float = 0.02, ki: float = 0.2,
-                 limit: float = 0.03, kr: float = 0.3, rot_limit: float = 0.25):
+                 limit: float = 0.03, kr: float = 0.3, rot_limit: float = 0.25,
+                 squeeze_rate: float = 0.005):
         self.task, self.grip, self.goal, self.name, self.tol = task, grip, goal, name, tol
         self.below_ok = below_ok
         self.step, self.ki, self.limit, self.kr, self.rot_limit = step, ki, limit, kr, rot_limit
+        self.squeeze_rate = squeeze_rate
 
     def error(self, env: BimanualTask) -> tuple[float, float]:
         """Distance of the ball from the goal (with ``below_ok``, a ball below the goal
@@ -179,10 +190,12 @@ class BallServo:
             g.aim = ball.copy()
         delta = goal - g.aim
         dist = np.linalg.norm(delta)
-        g.aim = goal.copy() if dist <= self.step else g.aim + delta * self.step / dist
+        step = min(self.step, 0.3 * dist + 0.002)  # slowing down near the goal
+        g.aim = goal.copy() if dist <= step else g.aim + delta * step / dist
         g.offset += self.ki * (g.aim - ball)
         g.offset *= min(1.0, self.limit / max(np.linalg.norm(g.offset), 1e-12))
-        targets = self.task.squeeze_targets(g.aim + g.offset)
+        g.depth = min(self.task.squeeze, g.depth + self.squeeze_rate)
+        targets = self.task.hold(g.aim + g.offset, -g.depth)
         tcp = env.tcp_poses()
         for side in SIDES:
             T = targets[side].T_world_tcp
@@ -195,7 +208,7 @@ class BallServo:
 
 class PlaceBallTask(TaskDef):
     name = "place_ball"
-    horizon = 200
+    horizon = 160
 
     def __init__(self, ball: BallSpec = BallSpec(), box: BoxSpec = BoxSpec()):
         self.ball_spec = ball
@@ -212,18 +225,7 @@ class PlaceBallTask(TaskDef):
                              size=[b.radius, 0, 0], rgba=[0.9, 0.55, 0.1, 1.0])
         b.contact.apply(geom)
         geom.priority = b.priority
-        box = add_free_body(spec, "box")
-        color = (0.3, 0.5, 0.75, 1.0)
-        w, h, outer = x.wall, x.wall_height, x.inner_half + x.wall
-        add_box(box, "box_floor", (outer, outer, w / 2), (0, 0, w / 2), x.contact, color)
-        # walls stand on the floor plate, so only the plate touches the table
-        wz = w + h / 2
-        c = x.inner_half + w / 2
-        add_box(box, "box_wall_px", (w / 2, outer, h / 2), (c, 0, wz), x.contact, color)
-        add_box(box, "box_wall_nx", (w / 2, outer, h / 2), (-c, 0, wz), x.contact, color)
-        add_box(box, "box_wall_py", (x.inner_half, w / 2, h / 2), (0, c, wz), x.contact, color)
-        add_box(box, "box_wall_ny", (x.inner_half, w / 2, h / 2), (0, -c, wz), x.contact,
-                color)
+        build_open_box(spec, "box", x.shape)
 
     # -------------------------------------------------------------- episodes
     def randomize(self, model, data, rng, T_world_task) -> None:
@@ -233,15 +235,16 @@ class PlaceBallTask(TaskDef):
         cxy = np.asarray(x.region) + rng.uniform(-x.half_range, x.half_range, size=2)
         yaw = rng.uniform(-np.pi, np.pi)
         T_ball = T_world_task * yaw_pose(bxy[0], bxy[1], b.radius, 0.0)
-        T_box = T_world_task * yaw_pose(cxy[0], cxy[1], 0.0, yaw)
+        T_box = T_world_task * yaw_pose(cxy[0], cxy[1], box_floor_z(x.shape), yaw)
         set_free_pose(model, data, "ball", T_ball.translation, matrix_to_quat(T_ball.rotation))
-        set_free_pose(model, data, "box", T_box.translation, matrix_to_quat(T_box.rotation))
+        set_mocap_pose(model, data, "box", T_box)
 
     def ball(self, model, data) -> np.ndarray:
         return data.xpos[model.body("ball").id].copy()
 
     def box(self, model, data) -> pin.SE3:
-        return body_pose(model, data, "box")
+        """The box frame: centre of the floor's top face."""
+        return mocap_pose(model, data, "box")
 
     def observe(self, model, data) -> dict[str, np.ndarray]:
         box = self.box(model, data)
@@ -260,7 +263,7 @@ class PlaceBallTask(TaskDef):
         b, x = self.ball_spec, self.box_spec
         rel = self.box(model, data).actInv(self.ball(model, data))
         inside = np.abs(rel[:2]).max() <= x.inner_half
-        low = rel[2] <= x.floor_top + b.radius + REST_TOL
+        low = rel[2] <= b.radius + REST_TOL
         speed = np.linalg.norm(data.qvel[free_joint_qvel(model, "ball")][:3])
         return bool(inside and low and speed <= REST_SPEED)
 
@@ -310,13 +313,12 @@ class PlaceBallTask(TaskDef):
         """Ball centre resting on the box floor (raised by ``height``)."""
         box = self.box(env.model, env.data)
         up = self._R_world_task[:, 2]
-        return box.act(np.array([0.0, 0.0, self.box_spec.floor_top])) \
-            + (self.ball_spec.radius + height) * up
+        return box.translation + (self.ball_spec.radius + height) * up
 
     def plan(self, env: BimanualTask) -> list[Waypoint]:
         up = self._R_world_task[:, 2]
         start = self.ball(env.model, env.data)
-        carry = self.box_spec.floor_top + self.box_spec.wall_height + 0.05  # clearance
+        carry = self.box_spec.wall + self.box_spec.wall_height + 0.05  # clearance
         lift = start + carry * up
 
         def over_box(e: BimanualTask) -> np.ndarray:
