@@ -87,3 +87,26 @@ def inside(T_world_box: pin.SE3, box: OpenBoxSpec, points: np.ndarray,
     lx, ly = box.inner[0] / 2 - margin, box.inner[1] / 2 - margin
     return bool(np.all((np.abs(local[:, 0]) <= lx) & (np.abs(local[:, 1]) <= ly)
                        & (local[:, 2] >= -1e-3) & (local[:, 2] <= box.height)))
+
+
+def footprints_apart(a: tuple[pin.SE3, np.ndarray, np.ndarray],
+                     b: tuple[pin.SE3, np.ndarray, np.ndarray], margin: float) -> bool:
+    """Whether two footprints on the table are more than ``margin`` [m] apart.
+
+    Each footprint is (pose, lower corner (2,), upper corner (2,)): a rectangle in the
+    pose's xy plane. Separating-axis test on the four edge normals, in the world xy plane.
+    """
+    def corners(fp):
+        T, lo, hi = fp
+        local = np.array([[lo[0], lo[1], 0], [hi[0], lo[1], 0], [hi[0], hi[1], 0],
+                          [lo[0], hi[1], 0]], dtype=float)
+        return (local @ T.rotation.T + T.translation)[:, :2]
+
+    ca, cb = corners(a), corners(b)
+    for T in (a[0], b[0]):
+        for axis in (T.rotation[:2, 0], T.rotation[:2, 1]):
+            n = axis / np.linalg.norm(axis)
+            pa, pb = ca @ n, cb @ n
+            if pa.min() > pb.max() + margin or pb.min() > pa.max() + margin:
+                return True
+    return False

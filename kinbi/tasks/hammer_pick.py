@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import mujoco
 import numpy as np
 import pinocchio as pin
 
@@ -122,17 +123,18 @@ def end_direction(hammer_R: np.ndarray, end: str) -> np.ndarray:
     return hammer_R[:, 0] * (1.0 if end == "head" else -1.0)
 
 
-def pick_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, end: str,
+def pick_waypoints(env: BimanualTask, side: str, point: np.ndarray,
                    other: Callable[[BimanualTask], ArmWaypoint], lift: float = 0.15,
                    name: str = "hammer") -> tuple[list[Waypoint], pin.SE3]:
-    """Waypoints for arm ``side`` to pick the hammer at its ``end`` with a top grasp, and
-    the hammer's expected pose in that arm's TCP frame once held.
+    """Waypoints for arm ``side`` to pick the hammer at ``point`` (on the handle axis, hammer
+    frame) with a top grasp, and the hammer's expected pose in that arm's TCP frame once
+    held.
 
     ``other(env)`` gives the other arm's target at every step (e.g. stay where it is).
     Above, down, close, lift.
     """
     H = body_pose(env.model, env.data, name)
-    grasp = top_grasp(H.act(hammer.grasp_point(end)), H.rotation[:, 0],
+    grasp = top_grasp(H.act(point), H.rotation[:, 0],
                       env.tcp_poses()[side].rotation)
 
     def wp(T: pin.SE3, g: float, **kw) -> Waypoint:
@@ -170,28 +172,32 @@ def handover_pose(H: pin.SE3, held_end: str, toward: np.ndarray, centre: np.ndar
     return pin.SE3(np.column_stack([x, np.cross(z, x), z]), np.asarray(centre, float))
 
 
-def taker_point(hammer: HammerSpec, held_end: str, gap: float | None) -> np.ndarray:
-    """Where the receiving arm grips (hammer frame): ``gap`` [m] along the handle from the
-    giver's grasp toward the other end, at most the other end's grasp point (``None``: that
-    point)."""
-    far = hammer.grasp_point(other_end(held_end))
-    if gap is None:
-        return far
-    near = hammer.grasp_point(held_end)
-    step = np.sign(far[0] - near[0]) * gap
-    return far if abs(step) >= abs(far[0] - near[0]) else near + np.array([step, 0.0, 0.0])
+def hand_points(model: mujoco.MjModel, hammer: HammerSpec, held_end: str, gap: float,
+                inset: float = 0.025, name: str = "hammer") -> tuple[np.ndarray, np.ndarray]:
+    """Where the giving and the receiving hand grip the handle (hammer frame).
+
+    The two grasps straddle the hammer's centre of mass ``gap`` [m] apart, the giver's on
+    the ``held_end`` side, so that neither hand carries the hammer by a long lever (a
+    gripper holds a hammer by friction only); both stay ``inset`` [m] inside the handle.
+    """
+    x_com = float(model.body_ipos[model.body(name).id][0])
+    lo, hi = -hammer.length / 2 + inset, hammer.length / 2 - inset
+    s = 1.0 if held_end == "head" else -1.0
+    giver = float(np.clip(x_com + s * gap / 2, lo, hi))
+    taker = float(np.clip(giver - s * gap, lo, hi))
+    giver = float(np.clip(taker + s * gap, lo, hi))
+    return np.array([giver, 0.0, 0.0]), np.array([taker, 0.0, 0.0])
 
 
-def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_end: str,
+def handover_waypoints(env: BimanualTask, giver: str, held_end: str, point: np.ndarray,
                        centre: np.ndarray, grip: pin.SE3, name: str = "hammer",
-                       rise: float = 0.10, gap: float | None = None,
-                       tilt: float = HAND_TILT,
+                       rise: float = 0.10, tilt: float = HAND_TILT,
                        start: pin.SE3 | None = None) -> list[Waypoint]:
     """Carry, reach, grip, release, rise: ``giver``, holding the hammer at ``held_end``
     (``grip``: its expected pose in the giver's TCP frame), hands it to the other arm,
-    which grips it at :func:`taker_point` with a top grasp leaning ``tilt`` [rad] away from
-    the giver, and ends holding it at ``centre``. ``start``: the giver's planned TCP pose
-    when the carry begins (default: where it is now).
+    which grips it at ``point`` (hammer frame, see :func:`hand_points`) with a top grasp
+    leaning ``tilt`` [rad] away from the giver, and ends holding it at ``centre``.
+    ``start``: the giver's planned TCP pose when the carry begins (default: where it is).
 
     When the carry starts, the giver's target is recomputed from the hammer as observed in
     its hand; the receiver's grasp follows the hammer as observed until it grips.
@@ -201,8 +207,6 @@ def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_e
     H0 = (env.tcp_poses()[giver] if start is None else start) * grip
     planned = handover_pose(H0, held_end, toward, centre)
     state = {"giver": planned * grip.inverse(), "goal": planned, "observed": False}
-
-    point = taker_point(hammer, held_end, gap)
 
     def taker_grasp(e: BimanualTask, H: pin.SE3) -> pin.SE3:
         return top_grasp(H.act(point), H.rotation[:, 0], e.tcp_poses()[taker].rotation,
@@ -221,7 +225,7 @@ def handover_waypoints(env: BimanualTask, giver: str, hammer: HammerSpec, held_e
     def planned_carry() -> Waypoint:
         return Waypoint(**{giver: ArmWaypoint(state["giver"], 1.0),
                            taker: ArmWaypoint(backed_off(state["taker"], PRE_GRASP), -1.0)},
-                        name="carry", pos_tol=0.01, rot_tol=np.deg2rad(4), update=carry,
+                        name="carry", pos_tol=0.02, rot_tol=np.deg2rad(4), update=carry,
                         speed=CARRY_SPEED, max_steps=100)
 
     def follow(label: str, g_taker: float, g_giver: float, giver_rise: float = 0.0,
@@ -288,6 +292,13 @@ def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box
                 e, side, (g * grip.inverse()).rotation))
         return lifted(state["goal"] * state["grip"].inverse(), dz)
 
+    def resting_error(e: BimanualTask) -> tuple[float, float]:
+        """The hammer's distance from its resting pose (a loaded arm sags a little, so its
+        TCP may stop short of the target once the hammer touches the floor)."""
+        H = body_pose(e.model, e.data, name)
+        return (float(np.linalg.norm(H.translation - state["goal"].translation)),
+                float(np.linalg.norm(pin.log3(state["goal"].rotation.T @ H.rotation))))
+
     def step(label: str, dz: float, g: float, **kw) -> Waypoint:
         def waypoint(T: pin.SE3) -> Waypoint:
             return Waypoint(**{side: ArmWaypoint(T, g), other: after.arm(other)}, name=label,
@@ -299,7 +310,8 @@ def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box
 
     return [
         step("over box", above, 1.0, pos_tol=0.015, rot_tol=np.deg2rad(4), speed=CARRY_SPEED),
-        step("into box", 0.0, 1.0, pos_tol=0.008, speed=CARRY_SPEED),
+        step("into box", 0.0, 1.0, pos_tol=0.015, rot_tol=np.deg2rad(6), speed=CARRY_SPEED,
+             error=resting_error),
         step("let go", 0.0, -1.0, pos_tol=0.02, min_steps=8),
         step("rise", above, -1.0, pos_tol=0.01),
     ]

@@ -24,14 +24,16 @@ from kinbi.robots.spec import TCP_FRAME
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms, side_grasp
+from kinbi.tasks.hammer_pick import hand_points, nearer_end, other_end, pick_waypoints
 from kinbi.tasks.hammer_pick import handover_waypoints as top_handover_waypoints
-from kinbi.tasks.hammer_pick import nearer_end, other_end, pick_waypoints
 from kinbi.tasks.objects import body_pose, set_free_pose, site_pose
 from kinbi.tasks.registry import register_task
 from kinbi.tasks.scene import GRASP_FRICTION
 
 HOLD_HEIGHT = 0.10
 HANDOVER_HEIGHT = 0.40
+HAND_GAP = 0.08
+"""Distance [m] between the hands on the handle in ``handover`` (less on short handles)."""
 T_TCP_HAMMER_ROT = pin.utils.rotate("z", np.pi)
 """Hammer axes in the holding TCP's frame: handle (+x, toward the head) along −x_tcp."""
 
@@ -238,9 +240,10 @@ class HandoverTask(HandoverSimpleTask):
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
-        pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
+        giver, taker = hand_points(env.model, self.hammer, end, HAND_GAP)
+        pick, grip = pick_waypoints(env, "right", giver, lambda e: left)
         centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
-        return pick + top_handover_waypoints(env, "right", self.hammer, end, centre, grip,
+        return pick + top_handover_waypoints(env, "right", end, taker, centre, grip,
                                              start=pick[-1].right.T_world_tcp)
 
 

@@ -2,7 +2,8 @@
 
 The hammer (handle thickness 3–4 cm, length 22–25 cm, drawn per episode) lies in a 10 × 10 cm
 region in front of the right arm, the open box in a 10 × 10 cm region in front of the left
-arm; both yaws are drawn in ±180°. The right arm picks the hammer at the end nearer to it
+arm; both yaws are drawn in ±180° (a layout where the two footprints come closer than 3 cm
+is drawn again). The right arm picks the hammer at the end nearer to it
 and hands it over (see :mod:`kinbi.tasks.hammer_pick`); the left arm lays it in the box, lets
 go and rises. Success: handle and head inside the box and no arm touching the hammer.
 """
@@ -20,14 +21,16 @@ from kinbi.tasks.containers import (
     OpenBoxSpec,
     box_floor_z,
     build_open_box,
+    footprints_apart,
     inside,
     mocap_pose,
     set_mocap_pose,
 )
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms
+from kinbi.tasks.hammer import HEAD_LENGTH, HEAD_WIDTH, HammerSpec, build_hammer, hammer_geoms
 from kinbi.tasks.hammer_pick import (
     hammer_points,
+    hand_points,
     handover_waypoints,
     lay_in_box_waypoints,
     nearer_end,
@@ -39,6 +42,8 @@ from kinbi.tasks.objects import body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
 from kinbi.tasks.scene import GRASP_FRICTION
 
+CLEARANCE = 0.03
+"""Least distance [m] between the hammer's and the box's footprints at reset."""
 BOX = OpenBoxSpec()
 """The target box: 36 × 15 cm inside, 5 cm walls."""
 HANDOVER_HEIGHT = 0.30
@@ -55,9 +60,9 @@ class PickPlaceTask(TaskDef):
     horizon = 300
     separation = 1.3
     friction = GRASP_FRICTION
-    hammer_region = ((-0.05, 0.05), (-0.25, -0.15))
+    hammer_region = ((-0.05, 0.05), (-0.24, -0.14))
     """x and y ranges [m] of the hammer centre in the task frame (in front of the right arm)."""
-    box_region = ((-0.05, 0.05), (0.17, 0.27))
+    box_region = ((-0.05, 0.05), (0.13, 0.23))
     """x and y ranges [m] of the box centre (in front of the left arm)."""
 
     def __init__(self, box: OpenBoxSpec = BOX):
@@ -78,9 +83,16 @@ class PickPlaceTask(TaskDef):
             (x0, x1), (y0, y1) = region
             return T_world_task * yaw_pose(rng.uniform(x0, x1), rng.uniform(y0, y1), z,
                                            rng.uniform(-np.pi, np.pi))
-        H = draw(self.hammer_region, self.hammer.thickness / 2)
+        L, w = self.hammer.length / 2, self.box.wall
+        hammer = (np.array([-L, -HEAD_WIDTH / 2]), np.array([L + HEAD_LENGTH, HEAD_WIDTH / 2]))
+        outer = np.array(self.box.inner) / 2 + w
+        for _ in range(100):  # redraw the rare layouts where hammer and box overlap
+            H = draw(self.hammer_region, self.hammer.thickness / 2)
+            B = draw(self.box_region, box_floor_z(self.box))
+            if footprints_apart((H, *hammer), (B, -outer, outer), CLEARANCE):
+                break
         set_free_pose(model, data, "hammer", H.translation, matrix_to_quat(H.rotation))
-        set_mocap_pose(model, data, "box", draw(self.box_region, box_floor_z(self.box)))
+        set_mocap_pose(model, data, "box", B)
 
     def observe(self, model, data) -> dict[str, np.ndarray]:
         H, B = body_pose(model, data, "hammer"), mocap_pose(model, data, "box")
@@ -111,11 +123,11 @@ class PickPlaceTask(TaskDef):
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
-        pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
+        giver, taker = hand_points(env.model, self.hammer, end, TAKER_GAP)
+        pick, grip = pick_waypoints(env, "right", giver, lambda e: left)
         centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
-        handover = handover_waypoints(env, "right", self.hammer, end, centre, grip,
-                                      gap=TAKER_GAP, tilt=TAKER_TILT,
-                                      start=pick[-1].right.T_world_tcp)
+        handover = handover_waypoints(env, "right", end, taker, centre, grip,
+                                      tilt=TAKER_TILT, start=pick[-1].right.T_world_tcp)
         B = mocap_pose(env.model, env.data, "box")
         return pick + handover + lay_in_box_waypoints(env, "left", self.hammer, B,
                                                       handover[-1])

@@ -39,6 +39,7 @@ from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms
 from kinbi.tasks.hammer_pick import (
     PRE_GRASP,
     hammer_points,
+    hand_points,
     handover_waypoints,
     lay_in_box_waypoints,
     lifted,
@@ -193,11 +194,11 @@ class TransportTask(TaskDef):
     def plan_for(self, env: BimanualTask, end: str, flip_lid: bool = False) -> list[Waypoint]:
         clear = self.clear_waypoints(env, flip_lid)
         left = clear[-1].left
-        pick, grip = pick_waypoints(env, "right", self.hammer, end, lambda e: left)
+        giver, taker = hand_points(env.model, self.hammer, end, TAKER_GAP)
+        pick, grip = pick_waypoints(env, "right", giver, lambda e: left)
         centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
-        handover = handover_waypoints(env, "right", self.hammer, end, centre, grip,
-                                      gap=TAKER_GAP, tilt=TAKER_TILT,
-                                      start=pick[-1].right.T_world_tcp)
+        handover = handover_waypoints(env, "right", end, taker, centre, grip,
+                                      tilt=TAKER_TILT, start=pick[-1].right.T_world_tcp)
         rear = mocap_pose(env.model, env.data, "rear_box")
         return clear + pick + handover + lay_in_box_waypoints(env, "left", self.hammer, rear,
                                                               handover[-1])
