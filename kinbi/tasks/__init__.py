@@ -3,7 +3,14 @@
 Importing this package registers every built-in task.
 """
 
-from kinbi.tasks import handover, lift, peg_in_hole, quad_insert  # noqa: F401 (registers)
+from kinbi.tasks import (  # noqa: F401 (registers)
+    handover,
+    lift,
+    peg_in_hole,
+    pick_place,
+    quad_insert,
+    transport,
+)
 from kinbi.tasks.registry import list_tasks, make_task, register_task
 
 __all__ = ["list_tasks", "make_task", "register_task"]

@@ -244,7 +244,7 @@ class TransportTask(TaskDef):
                pos_tol=0.015, speed=0.6),
             wp("over front box and aside", lifted(cube_drop, up), 1.0, lifted(lid_drop, up),
                1.0, pos_tol=0.015, rot_tol=np.deg2rad(5), speed=0.6),
-            wp("lower cube and lid", cube_drop, 1.0, lid_drop, 1.0, pos_tol=0.008, speed=0.5),
+            wp("lower cube and lid", cube_drop, 1.0, lid_drop, 1.0, pos_tol=0.015, speed=0.5),
             wp("let go of cube and lid", cube_drop, -1.0, lid_drop, -1.0, pos_tol=0.02,
                min_steps=8),
             wp("rise from cube and lid", lifted(cube_drop, up), -1.0, lifted(lid_drop, up),
