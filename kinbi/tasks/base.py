@@ -169,6 +169,8 @@ class BimanualTask(gym.Env):
         self.kin = self.rig.build_kinematics()
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self._steps = 0
+        self.last_targets: PoseTargets | None = None
+        """The PoseTargets of the last step (what a delta action mapped to)."""
         self._renderer: mujoco.Renderer | None = None
         rng = np.random.default_rng(0)
         self._compile(task.sample_params(rng), config.backend)
@@ -200,6 +202,7 @@ class BimanualTask(gym.Env):
         self.task.params = tuple(float(p) for p in params)
         spec = build_scene(self.rig, self.task.table, self.task.friction)
         self.task.build(spec)
+        self.spec = spec
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.tracker = PoseTracker(self.model, self.kin,
@@ -235,6 +238,7 @@ class BimanualTask(gym.Env):
 
     def step(self, action):
         targets, clipped = self._targets(action)
+        self.last_targets = targets
         result = self.tracker.step(self.data, targets)
         # mj_step leaves positions and contacts of the state before its last integration;
         # observe (and judge success on) the state that the step produced
@@ -304,6 +308,26 @@ class BimanualTask(gym.Env):
     @property
     def steps(self) -> int:
         return self._steps
+
+    def model_xml(self) -> str:
+        """MJCF of the current scene (the task geometry of this episode).
+
+        MJCF stores numbers in decimal, so a model loaded from it steps like this one to
+        about 1e-6 over an episode; exact replay goes through :meth:`set_state`.
+        """
+        return self.spec.to_xml()
+
+    def state_layout(self) -> dict[str, list[int]]:
+        """[start, stop) of each part of a :meth:`get_state` vector: ``params``,
+        ``physics`` (MuJoCo ``mjSTATE_INTEGRATION``), ``tracker``, ``steps``."""
+        sizes = {"params": len(self.task.params),
+                 "physics": mujoco.mj_stateSize(self.model, self._state_spec),
+                 "tracker": len(self.tracker.get_state()), "steps": 1}
+        out, start = {}, 0
+        for key, n in sizes.items():
+            out[key] = [start, start + n]
+            start += n
+        return out
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> np.ndarray:

@@ -171,8 +171,11 @@ class ExpertEpisode(NamedTuple):
         length: control steps taken.
         seconds: wall time [s].
         reason: why it failed ('' on success).
-        actions: (length, 14) delta actions, if recorded.
+        actions: (length, A) the delta actions the env consumed, if recorded.
         states: (length + 1, n) env states before each action and at the end, if recorded.
+        observations: key → (length, ...) observations before each action, if recorded.
+        action_poses: (length, 2, 8) the PoseTargets each action mapped to, if recorded.
+        rewards: (length,) rewards, if recorded.
     """
 
     success: bool
@@ -181,6 +184,9 @@ class ExpertEpisode(NamedTuple):
     reason: str
     actions: np.ndarray | None
     states: np.ndarray | None
+    observations: dict[str, np.ndarray] | None = None
+    action_poses: np.ndarray | None = None
+    rewards: np.ndarray | None = None
 
 
 class WaypointExpert:
@@ -198,12 +204,20 @@ class WaypointExpert:
         env.reset(seed=seed)
         actions: list[np.ndarray] = []
         states: list[np.ndarray] = [env.get_state()] if record else []
+        observations: list[dict[str, np.ndarray]] = []
+        poses: list[np.ndarray] = []
+        rewards: list[float] = []
         candidates = env.task.plans(env)
 
         def done(success: bool, reason: str) -> ExpertEpisode:
+            if not record:
+                return ExpertEpisode(success, env.steps, time.perf_counter() - start, reason,
+                                     None, None)
+            obs = {k: np.stack([o[k] for o in observations]) for k in observations[0]} \
+                if observations else {}
             return ExpertEpisode(success, env.steps, time.perf_counter() - start, reason,
-                                 np.array(actions) if record else None,
-                                 np.array(states) if record else None)
+                                 np.array(actions), np.array(states), obs, np.array(poses),
+                                 np.array(rewards))
 
         plan = candidates[0]
         if self.checker is not None:
@@ -227,11 +241,15 @@ class WaypointExpert:
                 if index == last:  # hold the last waypoint until success or the horizon
                     waypoint = replace(waypoint, max_steps=env.horizon, min_steps=env.horizon)
                 action = env.delta_action(expert_action(waypoint, env.tcp_poses()))
-                _, _, terminated, truncated, _ = env.step(action)
+                if record:
+                    observations.append(env.observe())
+                _, reward, terminated, truncated, _ = env.step(action)
                 held += 1
                 if record:
                     actions.append(action)
                     states.append(env.get_state())
+                    poses.append(env.last_targets.to_array())
+                    rewards.append(reward)
                 if terminated:
                     return done(True, "")
                 if truncated:

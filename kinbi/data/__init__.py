@@ -1,0 +1,1 @@
+"""Demonstration datasets: recording, crash-safe HDF5 storage, collection, replay."""
