@@ -1,0 +1,504 @@
+"""``hinged_bin`` (thesis A.8): the arms put the hammer into a bin under a hinged lid.
+
+Geometry (rig frame: x toward the camera, the left arm at +y). The bin is an open box, a
+mocap body (immovable, its pose part of the MuJoCo state) of inner length 25 cm, width
+13 cm and wall height 5 cm above its floor. Bin frame: origin at the centre of the floor's
+top face, +x along the length from the open side (front) to the hinge (back), z up. The lid
+is a plate as large as the bin's outer top, a child body hinged on the top edge of the back
+wall about the bin's y axis; its angle θ (0 closed … :attr:`LidSpec.max_angle` = 70°) is
+limited by the hinge range, so an opened lid falls closed when released (gravity's torque
+about the hinge ∝ cos θ never vanishes below 90°). A small handle block stands on the lid
+next to its free (front) edge. The bin stands in front of the left arm with its front, the
+side toward which the lid opens, facing the table centre (-y): its floor centre is drawn in
+a 10 × 10 cm square at (0.13, 0.13) m, its yaw in 90° ± 22.5°.
+
+The hammer (see :mod:`kinbi.tasks.hammer`; handle thickness 3–4 cm and length 10–15 cm per
+episode) lies flat in front of the right arm, its head toward the right arm's base: handle
+centre in a 10 × 10 cm square at (-0.16, -0.07) m, yaw -90° ± 22.5°.
+
+Expert. The right arm picks the hammer with a top grasp next to the head (near its centre
+of mass) while the left arm grips the lid handle from above, the fingers closing along the
+hinge axis (the grip then acts as a pivot about the hinge direction), and swings the lid
+open along its arc to 65°. The right arm carries the hammer over the bin, head toward the
+bin front, lowers it to 1.5 cm above the floor, lets go and backs out of the lid's sweep;
+the left arm swings the lid down to 5°, lets go (the lid drops shut on its own) and rises.
+
+Success: the hammer lies inside the bin (handle centre, free end and the head's corners
+within the inner volume), the lid is closed (θ below :attr:`LidSpec.closed_angle`, 3°)
+and no body of either arm touches the hammer or the lid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from kinbi.ik.lie import angle_between, matrix_to_quat
+from kinbi.robots.rig import SIDES, yaw_pose
+from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.containers import OpenBoxSpec, build_open_box, inside, mocap_pose, set_mocap_pose
+from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.hammer import HEAD_LENGTH, HEAD_WIDTH, HammerSpec, build_hammer, hammer_geoms
+from kinbi.tasks.hammer_pick import PRE_GRASP, backed_off, lifted, top_grasp
+from kinbi.tasks.handover import touching
+from kinbi.tasks.objects import ContactSpec, add_box, body_pose, set_free_pose
+from kinbi.tasks.registry import register_task
+from kinbi.tasks.scene import GRASP_FRICTION
+
+STIFF = dict(solref=(0.004, 1.0), solimp=(0.95, 0.99, 0.001, 0.5, 2.0))
+"""Stiff contact (4 ms time constant, dmax 0.99): a gripper's squeeze barely sinks in."""
+
+
+@dataclass(frozen=True)
+class BinSpec:
+    """The bin [m]: an open box (mocap) whose back wall carries the lid's hinge.
+
+    Attributes:
+        inner: inner length (bin x, front to back) and width (bin y). The hammer, at most
+            19 cm long and 9 cm across its head, fits with 3 cm to spare along the bin and
+            2 cm on either side of the head.
+        height: wall height above the floor's top face: 1 cm more than the thickest
+            hammer, so a closed lid rests clear of the hammer.
+        wall: wall and floor thickness.
+        region: centre of the 10 × 10 cm square (rig frame x, y) of the floor centre.
+        half_range: half side of that square.
+        yaw: nominal yaw [rad] of the bin x axis (90°: the hinge toward the left arm).
+        yaw_range: the yaw is drawn in ``yaw ± yaw_range``.
+        contact: every bin geom: friction 1.0 with condim 4 so that a dropped hammer stops
+            where it lands, stiff like the hammer's handle.
+    """
+
+    inner: tuple[float, float] = (0.25, 0.13)
+    height: float = 0.05
+    wall: float = 0.01
+    region: tuple[float, float] = (0.17, 0.05)
+    half_range: float = 0.05
+    yaw: float = np.pi / 2
+    yaw_range: float = np.pi / 8
+    contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4, **STIFF)
+    rgba: tuple[float, float, float, float] = (0.3, 0.55, 0.35, 1.0)
+
+    @property
+    def box(self) -> OpenBoxSpec:
+        return OpenBoxSpec(inner=self.inner, height=self.height, wall=self.wall,
+                           contact=self.contact, rgba=self.rgba)
+
+    @property
+    def outer_half(self) -> tuple[float, float]:
+        return self.inner[0] / 2 + self.wall, self.inner[1] / 2 + self.wall
+
+
+@dataclass(frozen=True)
+class LidSpec:
+    """The hinged lid [m, rad] and its handle.
+
+    Attributes:
+        thickness: plate thickness; the plate covers the bin's outer top.
+        max_angle: upper end of the hinge range (0 = closed). Below 90° gravity always
+            turns the lid shut, so the lid does not stay open on its own.
+        damping: hinge damping [N m s/rad]. The lid (0.17 kg, gravity torque 0.22 N m when
+            closed, inertia 4e-3 kg m² about the hinge) released at 70° swings shut in about
+            0.4 s and hits the limit at about 3 rad/s instead of slamming at 6 rad/s.
+        armature: hinge armature [kg m²] (a quarter of the plate's inertia): keeps the joint
+            well conditioned while a gripper holds the handle.
+        limit_solref: solref of the hinge limit (time constant [s], damping ratio): stiffer
+            than MuJoCo's 20 ms default, so the closed lid sags < 0.1° into its limit. Lid and
+            bin are parent and child bodies, which MuJoCo never collides; the closed lid
+            rests on its hinge limit, level with the wall tops.
+        closed_angle: the lid counts as closed below this angle.
+        handle_half: half-extents of the handle block (lid x: along the plate toward the
+            hinge, lid y: the pinch dimension along the hinge axis, lid z: height).
+        handle_inset: distance from the free edge to the handle centre.
+        contact: plate contacts (hammer and fingers), density 500 kg/m³.
+        handle_contact: the handle block, stiff with friction 1.2 like the hammer handle.
+    """
+
+    thickness: float = 0.008
+    max_angle: float = np.deg2rad(70.0)
+    damping: float = 0.05
+    armature: float = 0.001
+    limit_solref: tuple[float, float] = (0.005, 1.0)
+    closed_angle: float = np.deg2rad(3.0)
+    handle_half: tuple[float, float, float] = (0.015, 0.015, 0.02)
+    handle_inset: float = 0.025
+    contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4, **STIFF,
+                                       density=500.0)
+    handle_contact: ContactSpec = ContactSpec(friction=(1.2, 0.01, 0.0001), condim=4,
+                                              **STIFF, density=500.0)
+    rgba: tuple[float, float, float, float] = (0.35, 0.45, 0.7, 1.0)
+
+
+def build_hinged_bin(spec: mujoco.MjSpec, name: str, bin_spec: BinSpec,
+                     lid: LidSpec) -> None:
+    """Mocap bin ``name`` (geoms as :func:`~kinbi.tasks.containers.build_open_box`) with
+    the lid body ``{name}_lid`` on hinge ``{name}_hinge``, plate ``{name}_lid`` and handle
+    ``{name}_handle`` (site ``{name}_handle`` at its centre)."""
+    body = build_open_box(spec, name, bin_spec.box)
+    ox, oy = bin_spec.outer_half
+    lid_body = body.add_body(name=f"{name}_lid", pos=[ox, 0.0, bin_spec.height])
+    # the joint range is read in the compiler's angle unit (MjSpec's default: degrees)
+    unit = np.rad2deg(1.0) if spec.compiler.degree else 1.0
+    lid_body.add_joint(name=f"{name}_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
+                       range=[0.0, lid.max_angle * unit], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                       damping=lid.damping, armature=lid.armature,
+                       solref_limit=list(lid.limit_solref))
+    t = lid.thickness
+    add_box(lid_body, f"{name}_lid", (ox, oy, t / 2), (-ox, 0.0, t / 2), lid.contact, lid.rgba)
+    hx, hy, hz = lid.handle_half
+    centre = (-2 * ox + lid.handle_inset, 0.0, t + hz)
+    add_box(lid_body, f"{name}_handle", (hx, hy, hz), centre, lid.handle_contact,
+            (0.85, 0.75, 0.2, 1.0))
+    lid_body.add_site(name=f"{name}_handle", pos=list(centre), size=[0.005] * 3, group=4)
+
+
+class HingedBinTask(TaskDef):
+    name = "hinged_bin"
+    horizon = 300
+    friction = GRASP_FRICTION
+    hammer_region = ((-0.17, -0.07), 0.05)
+    """Centre (rig frame x, y) and half side [m] of the hammer's handle-centre square."""
+    hammer_yaw = (-np.pi / 2, np.pi / 8)
+    """Nominal yaw of the hammer's head direction (toward the right arm) and its range."""
+
+    open_angle = np.deg2rad(65.0)
+    """Lid angle the left arm holds while the hammer goes in."""
+    release_angle = np.deg2rad(5.0)
+    """Lid angle at which the left arm lets go when closing."""
+    lid_lead = np.deg2rad(10.0)
+    """Largest lead of the commanded lid angle over the measured one [rad] (see
+    :class:`LidServo`)."""
+    drop = 0.015
+    """Height above resting on the floor at which the right arm releases the hammer [m]."""
+    lift = 0.15
+    """Height [m] the right arm lifts the hammer by before carrying it."""
+    carry_clearance = 0.025
+    """Height [m] of the carried hammer's underside above the bin walls."""
+    carry_speed = 0.6
+    """Largest delta action while the hammer is carried over the bin and lowered."""
+    right_parking = (-0.12, -0.2, 0.28)
+    """Where (rig frame [m]) the right TCP waits while the lid closes: out of the lid's
+    sweep and clear of the left arm."""
+    grasp_tilts = tuple(np.deg2rad(t) for t in (15.0, 20.0, 10.0, 25.0, 5.0))
+    """Tilts of the handle grasp tried in turn (see :meth:`handle_grasp`)."""
+    handle_grip_height = 0.005
+    """The left TCP grips the handle this far above the handle's centre [m], so that the
+    fingertips of a tilted hand stay clear of the plate."""
+    """Height [m] the right arm lifts the hammer by before carrying it."""
+    front_gap = 0.01
+    """Gap between the hammer head and the bin's front wall when placed [m]."""
+
+    def __init__(self, bin_spec: BinSpec = BinSpec(), lid: LidSpec = LidSpec()):
+        self.bin_spec = bin_spec
+        self.lid = lid
+        self.hammer = HammerSpec()
+
+    # ------------------------------------------------------------------ build
+    def sample_params(self, rng: np.random.Generator) -> tuple[float, ...]:
+        return (float(rng.uniform(0.03, 0.04)), float(rng.uniform(0.10, 0.15)))
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        if self.params:
+            self.hammer = HammerSpec(thickness=self.params[0], length=self.params[1])
+        build_hammer(spec, self.hammer)
+        build_hinged_bin(spec, "bin", self.bin_spec, self.lid)
+
+    # -------------------------------------------------------------- episodes
+    def randomize(self, model, data, rng, T_world_task) -> None:
+        b = self.bin_spec
+        (hx, hy), hr = self.hammer_region
+        yaw0, yaw_range = self.hammer_yaw
+        T = T_world_task * yaw_pose(hx + rng.uniform(-hr, hr), hy + rng.uniform(-hr, hr),
+                                    self.hammer.thickness / 2,
+                                    yaw0 + rng.uniform(-yaw_range, yaw_range))
+        set_free_pose(model, data, "hammer", T.translation, matrix_to_quat(T.rotation))
+        bx, by = b.region
+        T_bin = T_world_task * yaw_pose(bx + rng.uniform(-b.half_range, b.half_range),
+                                        by + rng.uniform(-b.half_range, b.half_range),
+                                        b.wall, b.yaw + rng.uniform(-b.yaw_range, b.yaw_range))
+        set_mocap_pose(model, data, "bin", T_bin)
+        data.qpos[model.jnt_qposadr[model.joint("bin_hinge").id]] = 0.0
+
+    # -------------------------------------------------------------- state
+    def bin(self, model, data) -> pin.SE3:
+        """The bin frame (floor top centre) in the world."""
+        return mocap_pose(model, data, "bin")
+
+    def lid_angle(self, model, data) -> float:
+        return float(data.qpos[model.jnt_qposadr[model.joint("bin_hinge").id]])
+
+    def handle(self, model, data) -> pin.SE3:
+        """Pose of the lid handle's centre (axes of the lid) in the world."""
+        i = model.site("bin_handle").id
+        return pin.SE3(data.site_xmat[i].reshape(3, 3).copy(), data.site_xpos[i].copy())
+
+    def T_bin_lid(self, angle: float) -> pin.SE3:
+        """Lid frame (on the hinge line) in the bin frame at lid ``angle``."""
+        ox, _ = self.bin_spec.outer_half
+        return pin.SE3(pin.utils.rotate("y", angle), np.array([ox, 0.0, self.bin_spec.height]))
+
+    def hammer_points(self, H: pin.SE3) -> np.ndarray:
+        """Handle centre, free end and the head's four corners (mid-plane) in the world."""
+        L = self.hammer.length / 2
+        w = HEAD_WIDTH / 2
+        local = np.array([[0, 0, 0], [-L, 0, 0], [L, w, 0], [L, -w, 0],
+                          [L + HEAD_LENGTH, w, 0], [L + HEAD_LENGTH, -w, 0]], dtype=float)
+        return (H.rotation @ local.T).T + H.translation
+
+    def observe(self, model, data) -> dict[str, np.ndarray]:
+        H, B, G = body_pose(model, data, "hammer"), self.bin(model, data), \
+            self.handle(model, data)
+        return {"hammer_pos": H.translation, "hammer_quat": matrix_to_quat(H.rotation),
+                "bin_pos": B.translation, "bin_quat": matrix_to_quat(B.rotation),
+                "lid_handle_pos": G.translation, "lid_handle_quat": matrix_to_quat(G.rotation)}
+
+    def poses(self, model, data) -> dict[str, PoseFeature]:
+        size = np.array([self.hammer.thickness, self.hammer.length])
+        return {"hammer": PoseFeature(body_pose(model, data, "hammer"), size),
+                "bin": PoseFeature(self.bin(model, data), np.zeros(0)),
+                "lid_handle": PoseFeature(self.handle(model, data),
+                                          np.array([self.lid_angle(model, data)]))}
+
+    def hammer_inside(self, model, data) -> bool:
+        points = self.hammer_points(body_pose(model, data, "hammer"))
+        return inside(self.bin(model, data), self.bin_spec.box, points)
+
+    def lid_closed(self, model, data) -> bool:
+        return self.lid_angle(model, data) < self.lid.closed_angle
+
+    def touched(self, model, data) -> bool:
+        """Whether any arm body touches the hammer or the lid."""
+        lid_body = model.body("bin_lid").id
+        geoms = set(hammer_geoms(model)) | {g for g in range(model.ngeom)
+                                            if model.geom_bodyid[g] == lid_body}
+        return any(touching(model, data, geoms, f"{side}/") for side in SIDES)
+
+    def success(self, model, data) -> bool:
+        return bool(self.hammer_inside(model, data) and self.lid_closed(model, data)
+                    and not self.touched(model, data))
+
+    # ------------------------------------------------------------------ expert
+    def handle_grasp(self, B: pin.SE3, angle: float, tilt: float = 0.0) -> pin.SE3:
+        """Left TCP gripping the handle at lid ``angle``: fingers closing along the hinge
+        axis (TCP y = lid y, TCP x toward the free edge, so that the wrist's side lies
+        toward the hinge and the left arm), approach along −lid z turned by ``tilt`` about
+        the closing axis (positive: the hand leans out over the lid's free edge)."""
+        hx, hy, hz = self.lid.handle_half
+        ox, _ = self.bin_spec.outer_half
+        p = np.array([-2 * ox + self.lid.handle_inset, 0.0,
+                      self.lid.thickness + hz + self.handle_grip_height])
+        y = np.array([0.0, 1.0, 0.0])
+        z = pin.utils.rotate("y", -tilt) @ np.array([0.0, 0.0, -1.0])
+        return B * self.T_bin_lid(angle) * pin.SE3(np.column_stack([np.cross(y, z), y, z]), p)
+
+    def hammer_goal(self, B: pin.SE3, raise_by: float) -> pin.SE3:
+        """Hammer pose in the bin: head toward the front wall, ``raise_by`` above resting."""
+        L = self.hammer.length / 2
+        x_head = -self.bin_spec.inner[0] / 2 + self.front_gap + HEAD_LENGTH
+        # hammer +x (toward the head) along −bin x, hammer z up
+        R = np.diag([-1.0, -1.0, 1.0])
+        p = np.array([x_head + L, 0.0, self.hammer.thickness / 2 + raise_by])
+        return B * pin.SE3(R, p)
+
+    def pick_waypoints(self, env: BimanualTask) -> tuple[list[ArmWaypoint], pin.SE3]:
+        """Right-arm targets to pick the hammer with a top grasp next to its head (near the
+        centre of mass): above, at, gripped, lifted; and the hammer's expected pose in the
+        right TCP frame once held."""
+        H = body_pose(env.model, env.data, "hammer")
+        grasp = top_grasp(H.act(self.hammer.grasp_point("head")), H.rotation[:, 0],
+                          env.tcp_poses()["right"].rotation)
+        return [ArmWaypoint(lifted(grasp, PRE_GRASP), -1.0), ArmWaypoint(grasp, -1.0),
+                ArmWaypoint(grasp, 1.0), ArmWaypoint(lifted(grasp, self.lift), 1.0)], \
+            grasp.inverse() * H
+
+    def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
+        """One plan per handle-grasp tilt, best first (which tilt keeps the left wrist
+        within its limits along the lid's arc depends on where the bin stands)."""
+        return [self.plan(env, tilt) for tilt in self.grasp_tilts]
+
+    def plan(self, env: BimanualTask, tilt: float | None = None) -> list[Waypoint]:
+        tilt = self.grasp_tilts[0] if tilt is None else tilt
+        B = self.bin(env.model, env.data)
+        pick, grip = self.pick_waypoints(env)
+        above_hammer, at_hammer, grip_hammer, lift_hammer = pick
+        lid = LidServo(self, B, tilt)
+        closed = self.handle_grasp(B, 0.0, tilt)
+        place = HammerPlacer(self, B, grip)
+        right_clear = Retreat("right", place.target(self.drop, -1.0).planned.T_world_tcp)
+        left_clear = Retreat("left", lid.planned(self.release_angle, -1.0).T_world_tcp)
+        parking = Parking("right", env.rig.T_world_rig.act(np.asarray(self.right_parking)),
+                          right_clear.start.rotation)
+        carry_height = self.bin_spec.height + self.carry_clearance
+        deg = np.deg2rad
+        open_steps = [deg(25.0), deg(45.0), self.open_angle]
+        close_steps = [deg(45.0), deg(25.0), self.release_angle]
+        ramp_tol = deg(6.0)
+        return [
+            stage("above hammer and handle", ArmWaypoint(backed_off(closed, 0.08), -1.0),
+                  above_hammer, pos_tol=0.01, rot_tol=deg(5)),
+            stage("at hammer and handle", ArmWaypoint(closed, -1.0), at_hammer,
+                  pos_tol=0.003),
+            stage("grip hammer and handle", ArmWaypoint(closed, 1.0), grip_hammer,
+                  pos_tol=0.01, min_steps=12),
+            *[stage(f"lift hammer, open lid to {np.rad2deg(a):.0f} deg", lid.to(a),
+                    lift_hammer, done=lid.near(a, ramp_tol if a < self.open_angle
+                                               else deg(3.0)),
+                    judged=(), max_steps=40) for a in open_steps],
+            stage("lift hammer", lid.to(self.open_angle), lift_hammer, judged=("right",),
+                  pos_tol=0.02, rot_tol=deg(6)),
+            stage("carry over bin", lid.to(self.open_angle), place.target(carry_height),
+                  judged=("right",), pos_tol=0.01, rot_tol=deg(4), max_steps=100,
+                  speed=self.carry_speed),
+            stage("lower hammer", lid.to(self.open_angle), place.target(self.drop),
+                  done=place.lowered(self.drop), judged=(), speed=self.carry_speed),
+            stage("release hammer", lid.to(self.open_angle), place.target(self.drop, -1.0),
+                  judged=(), min_steps=8, check=False),
+            stage("rise", lid.to(self.open_angle), right_clear.up(0.06),
+                  judged=("right",), pos_tol=0.02, rot_tol=deg(10)),
+            stage("back out", lid.to(self.open_angle), parking,
+                  judged=("right",), pos_tol=0.02, rot_tol=deg(10)),
+            *[stage(f"close lid to {np.rad2deg(a):.0f} deg", lid.to(a),
+                    parking,
+                    done=lid.near(a, ramp_tol if a > self.release_angle else deg(2.0)),
+                    judged=(), max_steps=40) for a in close_steps],
+            stage("let go of lid", lid.to(self.release_angle, -1.0),
+                  parking, judged=(), min_steps=6),
+            stage("rise from lid", left_clear.up(0.10), parking,
+                  judged=("left",), pos_tol=0.02),
+        ]
+
+
+class Follow:
+    """An arm target recomputed at every step: ``fn(env)`` → ArmWaypoint, with the value
+    ``planned`` that the pre-episode reachability check solves."""
+
+    def __init__(self, fn: Callable[[BimanualTask], ArmWaypoint], planned: ArmWaypoint):
+        self.fn, self.planned = fn, planned
+
+    def __call__(self, env: BimanualTask) -> ArmWaypoint:
+        return self.fn(env)
+
+
+class LidServo:
+    """Left-arm targets on the handle's arc.
+
+    The commanded lid angle leads the measured one by at most ``task.lid_lead`` toward the
+    waypoint's goal, so the hand is pulled along the arc, never across it (a hand lagging
+    far behind a target on the arc would cut the chord and pull the handle out of the
+    fingers toward the hinge), and a lid that stops stops the hand.
+    """
+
+    def __init__(self, task: HingedBinTask, B: pin.SE3, tilt: float):
+        self.task, self.B, self.tilt = task, B, tilt
+
+    def planned(self, angle: float, gripper: float = 1.0) -> ArmWaypoint:
+        return ArmWaypoint(self.task.handle_grasp(self.B, angle, self.tilt), gripper)
+
+    def to(self, goal: float, gripper: float = 1.0) -> Follow:
+        def fn(env: BimanualTask) -> ArmWaypoint:
+            angle = self.task.lid_angle(env.model, env.data)
+            lead = self.task.lid_lead
+            return self.planned(angle + float(np.clip(goal - angle, -lead, lead)), gripper)
+        return Follow(fn, self.planned(goal, gripper))
+
+    def near(self, goal: float, tol: float) -> Callable[[BimanualTask], bool]:
+        return lambda env: abs(self.task.lid_angle(env.model, env.data) - goal) <= tol
+
+
+class HammerPlacer:
+    """Right-arm targets that put the hammer, as held, at a height above its place in the
+    bin. The grip (hammer pose in the TCP frame) is measured when the first target is
+    computed, after the lift; before that (the reachability check) it is the planned one."""
+
+    def __init__(self, task: HingedBinTask, B: pin.SE3, grip: pin.SE3):
+        self.task, self.B, self.grip, self.measured = task, B, grip, False
+
+    def target(self, raise_by: float, gripper: float = 1.0) -> Follow:
+        def pose() -> pin.SE3:
+            return self.task.hammer_goal(self.B, raise_by) * self.grip.inverse()
+
+        def fn(env: BimanualTask) -> ArmWaypoint:
+            if not self.measured:
+                H = body_pose(env.model, env.data, "hammer")
+                self.grip = env.tcp_poses()["right"].inverse() * H
+                self.measured = True
+            return ArmWaypoint(pose(), gripper)
+        return Follow(fn, ArmWaypoint(pose(), gripper))
+
+    def lowered(self, raise_by: float, tol: float = 0.005) -> Callable[[BimanualTask], bool]:
+        """Whether the hammer is within ``tol`` of its place ``raise_by`` above resting
+        horizontally and at most ``tol`` above it (lower counts: a sagging arm may set it
+        down early)."""
+        def done(env: BimanualTask) -> bool:
+            goal = self.task.hammer_goal(self.B, raise_by)
+            delta = goal.actInv(body_pose(env.model, env.data, "hammer").translation)
+            return bool(np.linalg.norm(delta[:2]) <= 2 * tol and delta[2] <= tol)
+        return done
+
+
+class Retreat:
+    """Targets of an arm (gripper open) rising from where it was when the first target was
+    computed (``planned_start`` before that)."""
+
+    def __init__(self, side: str, planned_start: pin.SE3):
+        self.side, self.start, self.measured = side, planned_start, False
+
+    def up(self, dz: float) -> Follow:
+        def pose() -> pin.SE3:
+            return pin.SE3(self.start.rotation,
+                           self.start.translation + np.array([0.0, 0.0, dz]))
+
+        def fn(env: BimanualTask) -> ArmWaypoint:
+            if not self.measured:
+                self.start, self.measured = env.tcp_poses()[self.side], True
+            return ArmWaypoint(pose(), -1.0)
+        return Follow(fn, ArmWaypoint(pose(), -1.0))
+
+
+class Parking(Follow):
+    """An arm's TCP at ``point`` (gripper open), keeping the orientation it has when the
+    target is first computed."""
+
+    def __init__(self, side: str, point: np.ndarray, R_planned: np.ndarray | None = None):
+        self.side, self.point, self.R = side, point, None
+
+        def fn(env: BimanualTask) -> ArmWaypoint:
+            if self.R is None:
+                self.R = env.tcp_poses()[self.side].rotation
+            return ArmWaypoint(pin.SE3(self.R, self.point), -1.0)
+        super().__init__(fn, ArmWaypoint(pin.SE3(np.eye(3) if R_planned is None
+                                                 else R_planned, point), -1.0))
+
+
+def stage(name: str, left: ArmWaypoint | Follow, right: ArmWaypoint | Follow,
+          done: Callable[[BimanualTask], bool] | None = None, **kw) -> Waypoint:
+    """A waypoint of two targets (fixed or :class:`Follow`), reached when the judged arms are
+    within the tolerances and ``done(env)`` (if given) holds."""
+    current: dict[str, Waypoint] = {}
+
+    def build(left_wp: ArmWaypoint, right_wp: ArmWaypoint) -> Waypoint:
+        current["wp"] = Waypoint(left=left_wp, right=right_wp, name=name, update=update,
+                                 error=error, **kw)
+        return current["wp"]
+
+    def error(env: BimanualTask) -> tuple[float, float]:
+        wp, tcp = current["wp"], env.tcp_poses()
+        pos = rot = 0.0
+        for side in wp.judged:
+            T = wp.arm(side).T_world_tcp
+            pos = max(pos, float(np.linalg.norm(T.translation - tcp[side].translation)))
+            rot = max(rot, angle_between(T.rotation, tcp[side].rotation))
+        if done is not None and not done(env):
+            pos = np.inf
+        return pos, rot
+
+    def update(env: BimanualTask) -> Waypoint:
+        return build(*(a(env) if isinstance(a, Follow) else a for a in (left, right)))
+
+    return build(*(a.planned if isinstance(a, Follow) else a for a in (left, right)))
+
+
+register_task("hinged_bin", HingedBinTask)
