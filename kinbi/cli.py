@@ -5,6 +5,11 @@
     kinbi bench control [--backend osc|ik] [--arm NAME] [--solver daqp|osqp] [--json FILE]
     kinbi bench tasks [--task NAME] [--json FILE]
     kinbi expert --task NAME --episodes N --seed S [--backend osc|ik] [--json FILE]
+    kinbi collect --task NAME --episodes N --out FILE [--workers W] [--seed S]
+                  [--backend osc|ik] [--arm panda|z1]
+    kinbi dataset info FILE [--json OUT]
+    kinbi dataset verify FILE
+    kinbi dataset extract FILE --out NEW --view poses|images
 
 User errors (unknown names, bad files, impossible settings) print one line on stderr and exit
 with status 2; a failed check exits with status 1.
@@ -198,7 +203,108 @@ class BenchTasks:
         return 0
 
 
+@dataclass(frozen=True)
+class Collect:
+    """Collect expert demonstrations into an HDF5 dataset (crash-safe, resumable)."""
+
+    task: str
+    episodes: int
+    """successful demonstrations the file holds at the end"""
+    out: Path
+    workers: int = 1
+    seed: int = 0
+    """first episode seed (seeds S, S+1, ...; failed seeds are skipped)"""
+    backend: str = "osc"
+    arm: str = "panda"
+    quiet: bool = False
+
+    def run(self) -> int:
+        from kinbi.data.collect import CollectConfig, collect
+
+        config = CollectConfig(self.task, self.episodes, self.out, self.workers, self.seed,
+                               self.backend, self.arm)
+        try:
+            r = collect(config, progress=not self.quiet)
+        except KeyboardInterrupt:
+            print(f"interrupted: {self.out} keeps every finished episode; run the same "
+                  "command again to continue", file=sys.stderr)
+            return EXIT_FAILED
+        print(f"{self.out}: {r.kept} demonstrations ({r.failures} failed of {r.tried} "
+              f"tried), {r.new_episodes} new in {r.seconds:.1f} s "
+              f"({r.episodes_per_minute:.1f} episodes/min)")
+        return 0
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """Episodes, steps, failures, keys and env args of a dataset."""
+
+    file: tyro.conf.Positional[Path]
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.data.replay import info
+
+        r = info(self.file)
+        a = r["env_args"]
+        print(f"{r['file']}: task {a['task']} ({a['backend']}, {a['arm']}), "
+              f"{r['episodes']} episodes, {r['steps']} steps (mean {r['mean_length']:.1f}), "
+              f"{r['failures']} failed of {r['tried']} tried")
+        print(f"  kinbi {a['kinbi_version']}, MuJoCo {a['mujoco_version']}; masks "
+              + ", ".join(f"{k} {n}" for k, n in r["masks"].items()))
+        print(f"  per demo: {', '.join(r['datasets'])}; obs: {', '.join(r['obs_keys'])}")
+        for reason, count in r["failure_reasons"].items():
+            print(f"  {count} x {reason}")
+        _write_json(self.json, r)
+        return 0
+
+
+@dataclass(frozen=True)
+class DatasetVerify:
+    """Replay every stored state and action; fail on any mismatch above 1e-12."""
+
+    file: tyro.conf.Positional[Path]
+
+    def run(self) -> int:
+        from kinbi.data.replay import TOLERANCE, verify
+
+        checks = verify(self.file)
+        bad = [c for c in checks if not c.ok()]
+        for c in bad:
+            print(f"{self.file}: {c.name}: observation error {c.obs_error:.3g}, state error "
+                  f"{c.state_error:.3g} (tolerance {TOLERANCE:g})")
+        steps = sum(c.steps for c in checks)
+        worst = max((max(c.obs_error, c.state_error) for c in checks), default=0.0)
+        print(f"{self.file}: {len(checks) - len(bad)} of {len(checks)} demos replay exactly "
+              f"({steps} steps, largest difference {worst:.3g})")
+        return EXIT_FAILED if bad else 0
+
+
+@dataclass(frozen=True)
+class DatasetExtract:
+    """Compute another observation set (poses or images) from stored states into a new file."""
+
+    file: tyro.conf.Positional[Path]
+    out: Path
+    view: str = "poses"
+    """poses (per-step SE(3) of every observed pose) or images (offscreen RGB)"""
+    camera: str = "overview"
+    size: int = 84
+    """image height and width [px]"""
+
+    def run(self) -> int:
+        from kinbi.data.extract import extract
+
+        n = extract(self.file, self.out, self.view, self.camera, self.size)
+        print(f"{self.out}: {n} demos with the {self.view} view")
+        return 0
+
+
 COMMANDS: dict[tuple[str, ...], type] = {
+    ("dataset", "extract"): DatasetExtract,
+    ("collect",): Collect,
+    ("dataset", "info"): DatasetInfo,
+    ("dataset", "verify"): DatasetVerify,
     ("expert",): Expert,
     ("bench", "tasks"): BenchTasks,
     ("robots", "list"): RobotsList,

@@ -1,0 +1,127 @@
+"""Other observation sets computed from stored states, written to a new dataset file.
+
+Datasets store states; any observation can be derived from them later (thesis section 7.2).
+Two views ship with kinbi:
+
+* ``poses``: every pose of :meth:`BimanualTask.poses` per step, ``obs/<name>_pose``
+  (T, 7: position, wxyz quaternion) and ``obs/<name>_features`` (T, F) — the input of
+  pose-based policies (ActionFlow);
+* ``images``: RGB frames of a scene camera from MuJoCo's offscreen renderer,
+  ``obs/<camera>_image`` (T, H, W, 3) uint8, gzip-compressed per frame (on CPU set
+  ``MUJOCO_GL=osmesa``).
+
+Everything else of the source (states, actions, action poses, rewards, attributes, masks)
+is copied unchanged; the source file is never modified.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from kinbi.data.replay import env_for
+from kinbi.data.store import DatasetError, demo_names, env_args, reading
+from kinbi.errors import UnknownNameError
+from kinbi.ik.lie import matrix_to_quat
+from kinbi.tasks.base import BimanualTask
+
+VIEWS = ("poses", "images")
+
+
+def pose_view(env: BimanualTask) -> dict[str, np.ndarray]:
+    """The current poses as flat arrays: ``<name>_pose`` (7,), ``<name>_features`` (F,)."""
+    out = {}
+    for name, (T, features) in env.poses().items():
+        out[f"{name}_pose"] = np.concatenate([T.translation, matrix_to_quat(T.rotation)])
+        out[f"{name}_features"] = np.asarray(features, dtype=np.float64)
+    return out
+
+
+class ImageView:
+    """RGB frames (H, W, 3) of ``camera`` from MuJoCo's offscreen renderer."""
+
+    def __init__(self, camera: str = "overview", height: int = 84, width: int = 84):
+        self.camera, self.height, self.width = camera, height, width
+        self._renderer = None
+        self._model = None
+
+    def __call__(self, env: BimanualTask) -> dict[str, np.ndarray]:
+        import mujoco
+
+        if self._model is not env.model:  # the scene is rebuilt when the geometry changes
+            self.close()
+            try:
+                self._renderer = mujoco.Renderer(env.model, self.height, self.width)
+            except Exception as exc:  # no OpenGL: name the fix
+                raise DatasetError(
+                    f"offscreen rendering is unavailable ({exc}); on a machine without a "
+                    "display install libosmesa6 and set MUJOCO_GL=osmesa") from None
+            self._model = env.model
+        self._renderer.update_scene(env.data, camera=self.camera)
+        return {f"{self.camera}_image": self._renderer.render().copy()}
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+            self._model = None
+
+
+def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview",
+            size: int = 84, demos: list[str] | None = None) -> int:
+    """Write ``dst``: the demos of ``src`` with the observations of ``view``; returns the
+    number of demos written. ``dst`` is written to a temporary name and renamed at the end,
+    so an interrupted extraction leaves no partial file."""
+    src, dst = Path(src), Path(dst)
+    if view not in VIEWS:
+        raise UnknownNameError("observation view", view, VIEWS)
+    if dst.resolve() == src.resolve():
+        raise DatasetError(f"{dst}: the output must be a new file, not the source")
+    compute: Callable[[BimanualTask], dict[str, np.ndarray]]
+    images = ImageView(camera, size, size) if view == "images" else None
+    compute = images if images is not None else pose_view
+    tmp = dst.with_name(dst.name + ".tmp")
+    try:
+        with reading(src) as f, h5py.File(tmp, "w") as out:
+            env = env_for(env_args(f), src)
+            if images is not None and camera not in [env.model.camera(i).name
+                                                     for i in range(env.model.ncam)]:
+                raise UnknownNameError("camera", camera, [env.model.camera(i).name
+                                                          for i in range(env.model.ncam)])
+            for key, value in f["data"].attrs.items():
+                out.require_group("data").attrs[key] = value
+            out["data"].attrs["observation_view"] = view
+            if "mask" in f:
+                f.copy(f["mask"], out, name="mask")
+            names = demo_names(f) if demos is None else demos
+            for name in names:
+                group = f["data"][name]
+                g = out["data"].create_group(name)
+                for key, value in group.attrs.items():
+                    g.attrs[key] = value
+                for key in group:
+                    if key != "obs":
+                        group.copy(group[key], g, name=key)
+                frames: dict[str, list[np.ndarray]] = {}
+                for state in group["states"][()]:
+                    env.set_state(state)
+                    for key, value in compute(env).items():
+                        frames.setdefault(key, []).append(value)
+                obs = g.create_group("obs")
+                for key, values in frames.items():
+                    array = np.stack(values)
+                    if array.dtype == np.uint8:
+                        obs.create_dataset(key, data=array, compression="gzip",
+                                           chunks=(1, *array.shape[1:]))
+                    else:
+                        obs.create_dataset(key, data=array)
+        os.replace(tmp, dst)
+    finally:
+        if images is not None:
+            images.close()
+        tmp.unlink(missing_ok=True)
+    return len(names)
