@@ -1,24 +1,27 @@
 """``place_ball`` (thesis A.5): a ball too large for one gripper is lifted with both arms
 and placed in a box.
 
-Geometry (rig frame, x toward the camera, the left arm at +y): a ball of radius 7.5 cm
-(15 cm across, wider than the Panda's 8 cm opening) lies on the table behind the rig centre
-at x = -0.16 m; an open square box stands in front of it at x = +0.20 m. Both centres are
-drawn uniformly in 10 × 10 cm squares, the box yaw in ±180°. The box's inner floor is
-20 × 20 cm and its walls rise 2.5 cm above the floor, well below the ball's equator, so
-the fingertips that hold the ball at its equator stay above the walls when the ball sits on
-the floor.
+Geometry (rig frame: x toward the camera, the left arm at +y): a light ball of radius
+7.5 cm (15 cm across; the Panda opens 8 cm) lies on the table behind the rig centre at
+x = -0.16 m, an open square box (a mocap body) stands in front of it at x = +0.20 m. Both
+centres are drawn uniformly in 10 × 10 cm squares, the box yaw in ±180°. The box's inner
+floor is 20 × 20 cm, its walls rise 4 cm above the floor, below the ball's equator.
 
-The expert holds the ball between the two closed grippers: each arm points its fingertips
-horizontally at the ball centre along the line between the arms (the rig's y axis), the
-hand's 20 cm width horizontal and its 6.4 cm thickness vertical, and both push with targets
-2.5 cm inside the ball, so the ball is carried by friction alone (no weld, no teleport).
-Lift, carry and lowering are a servo on the observed ball position (see
-:class:`BallServo`); the ball is lowered until it rests on the box floor, then the hands
-move apart and up.
+The expert squeezes the ball between the two closed grippers from the two sides (along the
+rig's y axis, the line between the arms): the fingers point down, beside the ball, leaning
+5° toward it, their flat outer face (TCP x) against the ball a few millimetres above the
+fingertips' end and the hand's width along the rig's x. The Panda hand body sits 3.5 cm
+above the TCP but reaches 9 mm further out than the fingertips, so the ball must meet the
+fingers that low to stay clear of it (a horizontal, fingertips-first approach would put
+the wrist link, panda_link6, under the hand and into the table). The targets lie 2.5 cm
+inside the ball, and friction with the leaning faces' slight cradle carries it: no weld,
+no teleport. Squeeze, lift, carry and lowering are one servo on the observed ball
+(:class:`BallServo`); the ball is lowered until it rests on the box floor (the lowest
+fingertip then still 2 cm above the walls), then the hands move apart and up.
 
 Success: the ball centre lies inside the box's inner footprint, the ball rests low (its
-centre at most 1 cm above resting on the floor) and no body of either arm touches it.
+centre at most 1 cm above resting on the floor, slower than 5 cm/s) and no body of either
+arm touches it.
 """
 
 from __future__ import annotations
@@ -56,11 +59,11 @@ CONTACT_DOWN = 0.007
 """Where the fingertip face touches the ball: this far beyond the TCP toward the fingertips'
 end (which is 9 mm beyond it) [m]. The hand body starts 3.5 cm above the TCP and reaches
 1.8 cm out along TCP x, 9 mm past the fingertip face; touching the ball this low on the
-fingers keeps the hand about 5 mm clear of it."""
+fingers keeps the hand about 6 mm clear of it (measured with mj_geomDistance)."""
 TILT = np.deg2rad(5.0)
-"""The holding fingers lean this far from vertical, fingertips toward the ball [rad]: they
-touch it below its equator and cradle it, so the squeeze itself carries part of its
-weight and the hand body leans away from the ball."""
+"""The holding fingers lean this far from vertical, fingertips toward the ball [rad]: their
+faces touch it below its equator and cradle it, so that the squeeze's normal force itself
+carries part of its weight."""
 REST_SPEED = 0.05
 """Largest ball speed [m/s] that counts as resting."""
 REST_TOL = 0.01
@@ -76,13 +79,14 @@ class BallSpec:
         radius: 7.5 cm, too large for one Panda gripper (8 cm opening).
         region: centre of its 10 × 10 cm start square (x, y) in the rig frame.
         half_range: half side of that square.
-        contact: every contact of the ball. Friction 1.5 (MuJoCo takes the larger of two
-            geoms' coefficients, so the fingertips grip with 1.5) with torsional 0.02 m and
-            rolling 0.002 m under condim 6: the two fingertip contacts resist the ball
-            turning about the line between them, and a released ball stops rolling on the
-            box floor. solref 4 ms / solimp dmax 0.99 make the contact stiff, so that the
-            squeeze barely sinks in and the soft-contact creep under the steady load stays
-            small. Density 80 kg/m³ (a light, hollow-ish ball): 0.14 kg.
+        contact: every contact of the ball (see ``priority``). Friction 1.5 with torsional
+            0.02 m and rolling 0.002 m under condim 6: the two fingertip contacts resist
+            the ball turning about the line between them, and a released ball stops
+            rolling on the box floor. solref 4 ms (the stiffest MuJoCo allows at 2 ms
+            steps) and solimp dmin/dmax 0.99/0.999 make the contact stiff, so that the
+            squeeze barely sinks in and the soft contact's creep under the steady load of
+            the held ball stays under 0.1 mm per control step. Density 80 kg/m³ (a light,
+            hollow-ish ball): 0.14 kg.
         priority: MuJoCo geom priority, above the fingers', table's and box's 0, so that
             every ball contact uses the ball's ``contact`` settings instead of mixing them
             with the other geom's (MuJoCo averages solref and solimp of equal-priority
@@ -106,12 +110,12 @@ class BoxSpec:
     floor's top face.
 
     Attributes:
-        inner_half: half side of the square inner floor, 2.5 cm more than the ball's radius
-            (the holding fingertips stand 8 cm from the ball's centre, inside the walls).
+        inner_half: half side of the square inner floor, 2.5 cm more than the ball's
+            radius.
         wall: wall and floor thickness.
-        wall_height: wall height above the floor, a third of the ball's radius: well below
-            its equator, so that the fingertips holding the ball stay 2 cm above the walls
-            while the ball rests on the floor.
+        wall_height: wall height above the floor, about half the ball's radius: below its
+            equator, so that the lowest fingertip of a hand holding the ball stays 2 cm
+            above the walls while the ball rests on the floor.
         region: centre of its 10 × 10 cm start square (x, y) in the rig frame.
         half_range: half side of that square.
         contact: the box's contact settings; every ball contact uses the ball's instead
@@ -120,7 +124,7 @@ class BoxSpec:
 
     inner_half: float = 0.10
     wall: float = 0.008
-    wall_height: float = 0.025
+    wall_height: float = 0.04
     region: tuple[float, float] = (0.20, 0.0)
     half_range: float = 0.05
     contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4)
@@ -154,26 +158,32 @@ class Grip:
 class BallServo:
     """Dynamic waypoint that carries the squeezed ball to ``goal(env)``.
 
-    The TCP targets are :meth:`PlaceBallTask.squeeze_targets` around an aim point that moves
-    from where the previous stage left it toward the goal by at most ``step`` per control
-    step (a ramp: the expert's action stays within its range and is never scaled down,
-    which would shrink the squeeze), plus an integral of the ball's position error (gain
-    ``ki`` per step, at most ``limit``) that cancels the sag of the compliant arms under the
-    load and any slip of the ball between the fingers. The contact force twists each
-    compliant hand, fingertips outward, which would bring the ball up against the hand
-    body; an integral of each TCP's rotation error (gain ``kr``, at most ``rot_limit``)
-    turns the target so that the hand itself stays at its grasp rotation.
+    The TCP targets are :meth:`PlaceBallTask.hold` targets squeezing ``grip.depth`` into
+    the ball (ramped up by ``squeeze_rate`` per step) around an aim point, plus an integral
+    offset. The aim moves from where the previous stage left it toward the goal by at most
+    ``step`` per control step, and only while no TCP target lies more than ``lead`` from its
+    TCP along a world axis: the expert clips its action at 5 cm per axis, and the compliant
+    arms trail a moving target by about 2 v / sqrt(Kp); where the carry does not run along
+    a world axis (under a global transform) the clipping would eat into the squeeze.
+
+    The offset integrates the ball's position error (gain ``ki`` per step, at most
+    ``limit``) once the aim has reached the goal, so that the arms' lag does not wind it
+    up; it cancels the sag of the compliant arms under the load and any slip of the ball
+    between the fingers. The contact force also twists each compliant hand, fingertips
+    outward, which would bring the ball up against the hand body: an integral of each
+    TCP's rotation error (gain ``kr``, at most ``rot_limit``) turns the target so that the
+    hand itself stays at its grasp rotation.
     """
 
     def __init__(self, task: PlaceBallTask, grip: Grip,
                  goal: Callable[[BimanualTask], np.ndarray], name: str, tol: dict,
                  below_ok: bool = False, step: float = 0.02, ki: float = 0.2,
                  limit: float = 0.03, kr: float = 0.3, rot_limit: float = 0.25,
-                 squeeze_rate: float = 0.005):
+                 squeeze_rate: float = 0.005, lead: float = 0.048):
         self.task, self.grip, self.goal, self.name, self.tol = task, grip, goal, name, tol
         self.below_ok = below_ok
         self.step, self.ki, self.limit, self.kr, self.rot_limit = step, ki, limit, kr, rot_limit
-        self.squeeze_rate = squeeze_rate
+        self.squeeze_rate, self.lead = squeeze_rate, lead
 
     def error(self, env: BimanualTask) -> tuple[float, float]:
         """Distance of the ball from the goal (with ``below_ok``, a ball below the goal
@@ -184,19 +194,25 @@ class BallServo:
         return float(np.linalg.norm(delta)), 0.0
 
     def __call__(self, env: BimanualTask) -> Waypoint:
-        g = self.grip
-        ball, goal = self.task.ball(env.model, env.data), self.goal(env)
+        g, task = self.grip, self.task
+        ball, goal = task.ball(env.model, env.data), self.goal(env)
         if g.aim is None:
             g.aim = ball.copy()
+        if np.array_equal(g.aim, goal):  # integrate the steady error only: no wind-up
+            g.offset += self.ki * (g.aim - ball)
+            g.offset *= min(1.0, self.limit / max(np.linalg.norm(g.offset), 1e-12))
+        g.depth = min(task.squeeze, g.depth + self.squeeze_rate)
         delta = goal - g.aim
         dist = np.linalg.norm(delta)
         step = min(self.step, 0.3 * dist + 0.002)  # slowing down near the goal
-        g.aim = goal.copy() if dist <= step else g.aim + delta * step / dist
-        g.offset += self.ki * (g.aim - ball)
-        g.offset *= min(1.0, self.limit / max(np.linalg.norm(g.offset), 1e-12))
-        g.depth = min(self.task.squeeze, g.depth + self.squeeze_rate)
-        targets = self.task.hold(g.aim + g.offset, -g.depth)
+        aim = goal.copy() if dist <= step else g.aim + delta * step / dist
         tcp = env.tcp_poses()
+        targets = task.hold(aim + g.offset, -g.depth)
+        if max(np.abs(targets[s].T_world_tcp.translation - tcp[s].translation).max()
+               for s in SIDES) <= self.lead:
+            g.aim = aim
+        else:  # wait for the arms to catch up
+            targets = task.hold(g.aim + g.offset, -g.depth)
         for side in SIDES:
             T = targets[side].T_world_tcp
             r = g.rotation[side] + self.kr * pin.log3(T.rotation @ tcp[side].rotation.T)
@@ -274,6 +290,11 @@ class PlaceBallTask(TaskDef):
         return not any(touching(model, data, ball, f"{side}/") for side in SIDES)
 
     # ------------------------------------------------------------------ expert
+    @property
+    def up(self) -> np.ndarray:
+        """The task frame's vertical (the world's, under a yaw-only global transform)."""
+        return self._R_world_task[:, 2]
+
     def approach(self, side: str) -> np.ndarray:
         """Unit vector from the ball toward ``side``'s arm (the rig's ±y axis)."""
         return self._R_world_task[:, 1] * (1.0 if side == "left" else -1.0)
@@ -295,7 +316,7 @@ class PlaceBallTask(TaskDef):
 
         The squeeze is horizontal, not along the leaning face's normal, so that a blocked
         hand stays at the height where the ball meets its fingertips."""
-        up = self._R_world_task[:, 2]
+        up = self.up
         touch = np.array([self.ball_spec.radius + FINGER_HALF + max(gap, 0.0), 0.0,
                           CONTACT_DOWN])
         out = {}
@@ -311,12 +332,11 @@ class PlaceBallTask(TaskDef):
 
     def rest(self, env: BimanualTask, height: float = 0.0) -> np.ndarray:
         """Ball centre resting on the box floor (raised by ``height``)."""
-        box = self.box(env.model, env.data)
-        up = self._R_world_task[:, 2]
-        return box.translation + (self.ball_spec.radius + height) * up
+        return self.box(env.model, env.data).translation \
+            + (self.ball_spec.radius + height) * self.up
 
     def plan(self, env: BimanualTask) -> list[Waypoint]:
-        up = self._R_world_task[:, 2]
+        up = self.up
         start = self.ball(env.model, env.data)
         carry = self.box_spec.wall + self.box_spec.wall_height + 0.05  # clearance
         lift = start + carry * up
@@ -332,14 +352,13 @@ class PlaceBallTask(TaskDef):
 
         grip = Grip()
 
-        def servo(goal, name: str, below_ok: bool = False, **kw) -> Waypoint:
+        def servo(goal, name: str, below_ok: bool = False, step: float = 0.02,
+                  check: bool = True, **tol) -> Waypoint:
             """A :class:`BallServo` stage; its initial value, checked before the episode,
             assumes the ball where the goal is."""
-            tol = {k: v for k, v in kw.items() if k not in ("check", "step")}
-            servo = BallServo(self, grip, goal, name, tol, below_ok=below_ok,
-                              step=kw.pop("step", 0.02))
+            servo = BallServo(self, grip, goal, name, tol, below_ok=below_ok, step=step)
             return Waypoint(**self.squeeze_targets(goal(env)), name=name, update=servo,
-                            error=servo.error, **kw)
+                            error=servo.error, check=check, **tol)
 
         release: dict[str, np.ndarray] = {}
 
@@ -366,7 +385,7 @@ class PlaceBallTask(TaskDef):
             servo(over_box, "over the box", pos_tol=0.01),
             servo(near, "into the box", pos_tol=0.01),
             # slowly, so that the hands do not overshoot and slide down along the ball
-            servo(down, "onto the floor", below_ok=True, pos_tol=0.004, step=0.005),
+            servo(down, "onto the floor", below_ok=True, pos_tol=0.004, step=0.003),
             Waypoint(**self.hold(placed, 0.05), name="apart", pos_tol=0.01,
                      update=apart("apart", 0.0, pos_tol=0.01)),
             Waypoint(**self.hold(placed, 0.05, 0.1), name="up", pos_tol=0.01,
