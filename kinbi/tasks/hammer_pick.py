@@ -36,6 +36,8 @@ HAND_TILT = np.deg2rad(40.0)
 5 cm apart on one handle; 9 cm apart need 20°."""
 PRE_GRASP = 0.10
 """Distance [m] above (along the approach, backwards) a grasp at which the hand waits."""
+SETTLE_SLACK = 0.02
+"""Horizontal offset [m] from its goal within which a hammer laid in a box counts as down."""
 CARRY_SPEED = 0.5
 """Largest delta action while a hammer is carried (0.5: 2.5 cm and 0.25 rad per step) so
 that a hammer held by one end does not swing."""
@@ -146,7 +148,7 @@ def pick_waypoints(env: BimanualTask, side: str, point: np.ndarray,
     return [
         wp(lifted(grasp, PRE_GRASP), -1.0, name="above hammer", pos_tol=0.01,
            rot_tol=np.deg2rad(5)),
-        wp(grasp, -1.0, name="at hammer", pos_tol=0.003),
+        wp(grasp, -1.0, name="at hammer", pos_tol=0.005),
         wp(grasp, 1.0, name="grip hammer", pos_tol=0.01, min_steps=10),
         wp(lifted(grasp, lift), 1.0, name="lift hammer", pos_tol=0.02, rot_tol=np.deg2rad(6),
            speed=CARRY_SPEED),
@@ -269,10 +271,11 @@ def resting_in_box(T_box: pin.SE3, hammer: HammerSpec, R_hammer: np.ndarray, hea
 
 
 def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box: pin.SE3,
-                         after: Waypoint, above: float = 0.12,
-                         name: str = "hammer") -> list[Waypoint]:
+                         after: Waypoint, above: float = 0.12, name: str = "hammer",
+                         other_target: ArmWaypoint | None = None) -> list[Waypoint]:
     """Over the box, down, open, up: arm ``side`` lays the hammer it holds in the box at
-    ``T_box``; the other arm stays at its target in ``after``.
+    ``T_box``; the other arm goes to ``other_target`` (default: stays at its target in
+    ``after``).
 
     The targets are computed when the move starts, from the hammer as held then (its pose
     in the TCP frame); of the two directions along the box the one leaving the wrist more
@@ -281,6 +284,7 @@ def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box
     """
     other = other_side(side)
     state: dict[str, pin.SE3] = {}
+    parked = after.arm(other) if other_target is None else other_target
 
     def target(e: BimanualTask, dz: float) -> pin.SE3:
         if "grip" not in state:
@@ -293,15 +297,18 @@ def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box
         return lifted(state["goal"] * state["grip"].inverse(), dz)
 
     def resting_error(e: BimanualTask) -> tuple[float, float]:
-        """The hammer's distance from its resting pose (a loaded arm sags a little, so its
-        TCP may stop short of the target once the hammer touches the floor)."""
+        """How far the hammer is from lying in the box: its height above its resting pose,
+        and any horizontal offset beyond ``SETTLE_SLACK`` (a loaded arm sags a little and
+        the hammer may slide on touching down, so the TCP need not reach its target)."""
         H = body_pose(e.model, e.data, name)
-        return (float(np.linalg.norm(H.translation - state["goal"].translation)),
+        d = H.translation - state["goal"].translation
+        slack = max(0.0, float(np.linalg.norm(d[:2])) - SETTLE_SLACK)
+        return (float(np.hypot(d[2], slack)),
                 float(np.linalg.norm(pin.log3(state["goal"].rotation.T @ H.rotation))))
 
     def step(label: str, dz: float, g: float, **kw) -> Waypoint:
         def waypoint(T: pin.SE3) -> Waypoint:
-            return Waypoint(**{side: ArmWaypoint(T, g), other: after.arm(other)}, name=label,
+            return Waypoint(**{side: ArmWaypoint(T, g), other: parked}, name=label,
                             update=update, judged=(side,), check=False, **kw)
 
         def update(e: BimanualTask) -> Waypoint:

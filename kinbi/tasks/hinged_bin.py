@@ -177,6 +177,8 @@ class HingedBinTask(TaskDef):
     """Height [m] the right arm lifts the hammer by before carrying it."""
     carry_clearance = 0.025
     """Height [m] of the carried hammer's underside above the bin walls."""
+    front_approach = 0.08
+    """The carried hammer first goes this far [m] in front of its place over the bin."""
     carry_speed = 0.6
     """Largest delta action while the hammer is carried over the bin and lowered."""
     right_parking = (-0.12, -0.2, 0.28)
@@ -294,13 +296,14 @@ class HingedBinTask(TaskDef):
         z = pin.utils.rotate("y", -tilt) @ np.array([0.0, 0.0, -1.0])
         return B * self.T_bin_lid(angle) * pin.SE3(np.column_stack([np.cross(y, z), y, z]), p)
 
-    def hammer_goal(self, B: pin.SE3, raise_by: float) -> pin.SE3:
-        """Hammer pose in the bin: head toward the front wall, ``raise_by`` above resting."""
+    def hammer_goal(self, B: pin.SE3, raise_by: float, forward: float = 0.0) -> pin.SE3:
+        """Hammer pose in the bin: head toward the front wall, ``raise_by`` above resting
+        (and moved ``forward`` along −bin x, toward the front)."""
         L = self.hammer.length / 2
         x_head = -self.bin_spec.inner[0] / 2 + self.front_gap + HEAD_LENGTH
         # hammer +x (toward the head) along −bin x, hammer z up
         R = np.diag([-1.0, -1.0, 1.0])
-        p = np.array([x_head + L, 0.0, self.hammer.thickness / 2 + raise_by])
+        p = np.array([x_head + L - forward, 0.0, self.hammer.thickness / 2 + raise_by])
         return B * pin.SE3(R, p)
 
     def pick_waypoints(self, env: BimanualTask) -> tuple[list[ArmWaypoint], pin.SE3]:
@@ -349,9 +352,12 @@ class HingedBinTask(TaskDef):
                     judged=(), max_steps=40) for a in open_steps],
             stage("lift hammer", lid.to(self.open_angle), lift_hammer, judged=("right",),
                   pos_tol=0.02, rot_tol=deg(6)),
+            # in over the front wall: the right wrist stays clear of the raised lid
+            stage("carry to bin front", lid.to(self.open_angle),
+                  place.target(carry_height, forward=self.front_approach), judged=("right",),
+                  pos_tol=0.02, rot_tol=deg(6), max_steps=100, speed=self.carry_speed),
             stage("carry over bin", lid.to(self.open_angle), place.target(carry_height),
-                  judged=("right",), pos_tol=0.01, rot_tol=deg(4), max_steps=100,
-                  speed=self.carry_speed),
+                  judged=("right",), pos_tol=0.01, rot_tol=deg(4), speed=self.carry_speed),
             stage("lower hammer", lid.to(self.open_angle), place.target(self.drop),
                   done=place.lowered(self.drop), judged=(), speed=self.carry_speed),
             stage("release hammer", lid.to(self.open_angle), place.target(self.drop, -1.0),
@@ -385,10 +391,12 @@ class Follow:
 class LidServo:
     """Left-arm targets on the handle's arc.
 
-    The commanded lid angle leads the measured one by at most ``task.lid_lead`` toward the
-    waypoint's goal, so the hand is pulled along the arc, never across it (a hand lagging
-    far behind a target on the arc would cut the chord and pull the handle out of the
-    fingers toward the hinge), and a lid that stops stops the hand.
+    The TCP target lies on the arc at the measured lid angle plus at most ``task.lid_lead``
+    toward the waypoint's goal, so the hand is pulled along the arc, never across it (a
+    hand lagging far behind a target on the arc would cut the chord and pull the handle out
+    of the fingers toward the hinge), and a lid that stops stops the hand. The target
+    orientation is the grasp's at the measured angle: the hand turns with the lid instead of
+    twisting the handle in its fingers.
     """
 
     def __init__(self, task: HingedBinTask, B: pin.SE3, tilt: float):
@@ -401,7 +409,10 @@ class LidServo:
         def fn(env: BimanualTask) -> ArmWaypoint:
             angle = self.task.lid_angle(env.model, env.data)
             lead = self.task.lid_lead
-            return self.planned(angle + float(np.clip(goal - angle, -lead, lead)), gripper)
+            ahead = self.task.handle_grasp(
+                self.B, angle + float(np.clip(goal - angle, -lead, lead)), self.tilt)
+            now = self.task.handle_grasp(self.B, angle, self.tilt)
+            return ArmWaypoint(pin.SE3(now.rotation, ahead.translation), gripper)
         return Follow(fn, self.planned(goal, gripper))
 
     def near(self, goal: float, tol: float) -> Callable[[BimanualTask], bool]:
@@ -416,9 +427,9 @@ class HammerPlacer:
     def __init__(self, task: HingedBinTask, B: pin.SE3, grip: pin.SE3):
         self.task, self.B, self.grip, self.measured = task, B, grip, False
 
-    def target(self, raise_by: float, gripper: float = 1.0) -> Follow:
+    def target(self, raise_by: float, gripper: float = 1.0, forward: float = 0.0) -> Follow:
         def pose() -> pin.SE3:
-            return self.task.hammer_goal(self.B, raise_by) * self.grip.inverse()
+            return self.task.hammer_goal(self.B, raise_by, forward) * self.grip.inverse()
 
         def fn(env: BimanualTask) -> ArmWaypoint:
             if not self.measured:

@@ -2,8 +2,8 @@
 
 The hammer (handle thickness 3–4 cm, length 22–25 cm, drawn per episode) lies in a 10 × 10 cm
 region in front of the right arm, the open box in a 10 × 10 cm region in front of the left
-arm; both yaws are drawn in ±180° (a layout where the two footprints come closer than 3 cm
-is drawn again). The right arm picks the hammer at the end nearer to it
+arm; both yaws are drawn in ±180° (a layout where the box stands where the picking hand
+goes is drawn again). The right arm picks the hammer at the end nearer to it
 and hands it over (see :mod:`kinbi.tasks.hammer_pick`); the left arm lays it in the box, lets
 go and rises. Success: handle and head inside the box and no arm touching the hammer.
 """
@@ -27,7 +27,7 @@ from kinbi.tasks.containers import (
     set_mocap_pose,
 )
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.hammer import HEAD_LENGTH, HEAD_WIDTH, HammerSpec, build_hammer, hammer_geoms
+from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec, build_hammer, hammer_geoms
 from kinbi.tasks.hammer_pick import (
     hammer_points,
     hand_points,
@@ -42,8 +42,11 @@ from kinbi.tasks.objects import body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
 from kinbi.tasks.scene import GRASP_FRICTION
 
-CLEARANCE = 0.03
-"""Least distance [m] between the hammer's and the box's footprints at reset."""
+CLEARANCE = 0.01
+"""Least distance [m] between the box and the hammer's footprint widened to the reach of a
+hand gripping it (a Panda hand is 20 cm wide across the handle), at reset."""
+HAND_REACH = 0.105
+"""Half-width [m] of the region a top-grasping hand covers across the handle."""
 BOX = OpenBoxSpec()
 """The target box: 36 × 15 cm inside, 5 cm walls."""
 HANDOVER_HEIGHT = 0.30
@@ -84,9 +87,9 @@ class PickPlaceTask(TaskDef):
             return T_world_task * yaw_pose(rng.uniform(x0, x1), rng.uniform(y0, y1), z,
                                            rng.uniform(-np.pi, np.pi))
         L, w = self.hammer.length / 2, self.box.wall
-        hammer = (np.array([-L, -HEAD_WIDTH / 2]), np.array([L + HEAD_LENGTH, HEAD_WIDTH / 2]))
+        hammer = (np.array([-L, -HAND_REACH]), np.array([L + HEAD_LENGTH, HAND_REACH]))
         outer = np.array(self.box.inner) / 2 + w
-        for _ in range(100):  # redraw the rare layouts where hammer and box overlap
+        for _ in range(100):  # redraw layouts where the box is in the picking hand's way
             H = draw(self.hammer_region, self.hammer.thickness / 2)
             B = draw(self.box_region, box_floor_z(self.box))
             if footprints_apart((H, *hammer), (B, -outer, outer), CLEARANCE):
@@ -129,7 +132,8 @@ class PickPlaceTask(TaskDef):
         handover = handover_waypoints(env, "right", end, taker, centre, grip,
                                       tilt=TAKER_TILT, start=pick[-1].right.T_world_tcp)
         B = mocap_pose(env.model, env.data, "box")
+        home = ArmWaypoint(env.tcp_poses()["right"], -1.0)  # out of the left arm's way
         return pick + handover + lay_in_box_waypoints(env, "left", self.hammer, B,
-                                                      handover[-1])
+                                                      handover[-1], other_target=home)
 
 register_task("pick_place", PickPlaceTask)

@@ -200,8 +200,9 @@ class TransportTask(TaskDef):
         handover = handover_waypoints(env, "right", end, taker, centre, grip,
                                       tilt=TAKER_TILT, start=pick[-1].right.T_world_tcp)
         rear = mocap_pose(env.model, env.data, "rear_box")
+        home = ArmWaypoint(env.tcp_poses()["right"], -1.0)  # out of the left arm's way
         return clear + pick + handover + lay_in_box_waypoints(env, "left", self.hammer, rear,
-                                                              handover[-1])
+                                                              handover[-1], other_target=home)
 
     def clear_waypoints(self, env: BimanualTask, flip_lid: bool = False) -> list[Waypoint]:
         """Both arms at once: the right lifts the lid off and sets it down beside the box;
