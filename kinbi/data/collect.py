@@ -9,6 +9,7 @@ Workers only simulate; the parent process alone writes the file (see
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -147,7 +148,10 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
             while len(writer.kept) < target and not give_up():
                 store(_run_episode(next(next_seed)))
         else:
-            with ProcessPoolExecutor(config.workers, initializer=_init_worker,
+            # forkserver: workers do not inherit the writer's file lock or open files
+            context = multiprocessing.get_context("forkserver")
+            with ProcessPoolExecutor(config.workers, mp_context=context,
+                                     initializer=_init_worker,
                                      initargs=(config.task, config.backend,
                                                config.arm)) as pool:
                 running: set[Future] = set()

@@ -8,6 +8,7 @@ from kinbi.tasks import (  # noqa: F401 (registers)
     lift,
     peg_in_hole,
     pick_place,
+    place_ball,
     quad_insert,
     transport,
 )

@@ -202,7 +202,7 @@ class BimanualTask(gym.Env):
         self.task.params = tuple(float(p) for p in params)
         spec = build_scene(self.rig, self.task.table, self.task.friction)
         self.task.build(spec)
-        self.spec = spec
+        self.mj_spec = spec
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.tracker = PoseTracker(self.model, self.kin,
@@ -315,7 +315,7 @@ class BimanualTask(gym.Env):
         MJCF stores numbers in decimal, so a model loaded from it steps like this one to
         about 1e-6 over an episode; exact replay goes through :meth:`set_state`.
         """
-        return self.spec.to_xml()
+        return self.mj_spec.to_xml()
 
     def state_layout(self) -> dict[str, list[int]]:
         """[start, stop) of each part of a :meth:`get_state` vector: ``params``,
