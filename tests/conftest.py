@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
-import mujoco
-import numpy as np
-import pytest
+import ctypes.util
+import os
 
-from kinbi.ik.tracker import PoseTracker
-from kinbi.robots.rig import BimanualRig
-from kinbi.tasks.scene import build_scene
+# offscreen rendering on CPU: OSMesa when it is installed (set before mujoco is imported;
+# without the library MuJoCo's osmesa backend would fail at import)
+if "MUJOCO_GL" not in os.environ and ctypes.util.find_library("OSMesa"):
+    os.environ["MUJOCO_GL"] = "osmesa"
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from kinbi.ik.tracker import PoseTracker  # noqa: E402
+from kinbi.robots.rig import BimanualRig  # noqa: E402
+from kinbi.tasks.scene import build_scene  # noqa: E402
 
 
 def make_tracked_scene(arm: str = "panda", backend="osc", layout: str = "opposed"):
@@ -32,3 +40,13 @@ def assert_no_mujoco_warnings(data: mujoco.MjData) -> None:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def offscreen_rendering_available() -> str | None:
+    """None if MuJoCo can render offscreen here, else the reason why not."""
+    try:
+        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
+        with mujoco.Renderer(model, 8, 8):
+            return None
+    except Exception as exc:  # no GL backend
+        return f"no offscreen OpenGL ({exc}); install libosmesa6 and set MUJOCO_GL=osmesa"

@@ -1,0 +1,1 @@
+"""Learning from demonstrations: training windows, normalisation (policies follow)."""

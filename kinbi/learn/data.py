@@ -1,0 +1,217 @@
+"""Training windows over a demonstration dataset (thesis section 8.1).
+
+A sample at step t of a demo holds the last ``obs_horizon`` (T_o) observations, steps
+t − T_o + 1 … t, and the next ``pred_horizon`` (T_p) actions, steps t … t + T_p − 1; steps
+before the first and after the last are padded with the first observation and the last
+action (edge padding), as in Diffusion Policy.
+
+Two forms:
+
+* ``vector`` (Diffusion Policy, Flow Matching): ``obs`` (T_o, D) the low-dimensional
+  observation keys concatenated in sorted order, ``action`` (T_p, A) delta actions;
+* ``pose`` (ActionFlow): ``action_poses`` (T_p, 2, 8) per arm position, wxyz quaternion and
+  gripper; ``obs_poses`` (T_o, N, 7) every observed pose of ``env.poses()`` (position, wxyz
+  quaternion) and ``obs_features`` (T_o, N, F) their features, zero-padded to the longest.
+
+Everything is read from the HDF5 file once into memory; ``__getitem__`` only slices numpy
+arrays. Normalisation lives outside the networks: :class:`Normalizer` holds per-dimension
+min/max statistics of the first K demos, computed once and stored next to the dataset
+(``<file>.norm-<K>.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kinbi.data.extract import pose_view
+from kinbi.data.replay import env_for
+from kinbi.data.store import DatasetError, demo_names, env_args, reading
+from kinbi.errors import ConfigError, UnknownNameError
+
+FORMS = ("vector", "pose")
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """Window shape and data selection.
+
+    Attributes:
+        obs_horizon: T_o, observations per sample.
+        pred_horizon: T_p, actions per sample.
+        form: ``vector`` or ``pose``.
+        demos: use the first ``demos`` demonstrations in seed order (``None``: all).
+        obs_keys: low-dimensional keys of the vector form (``None``: all, sorted).
+    """
+
+    obs_horizon: int = 4
+    pred_horizon: int = 8
+    form: str = "vector"
+    demos: int | None = None
+    obs_keys: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.obs_horizon < 1 or self.pred_horizon < 1:
+            raise ConfigError("obs_horizon and pred_horizon must be >= 1")
+        if self.form not in FORMS:
+            raise UnknownNameError("window form", self.form, FORMS)
+        if self.demos is not None and self.demos < 1:
+            raise ConfigError(f"demos must be >= 1, got {self.demos}")
+
+
+@dataclass
+class Normalizer:
+    """Per-dimension min-max scaling to [-1, 1]: x̂ = 2 (x − lo) / (hi − lo) − 1.
+
+    Dimensions whose range is below ``eps`` (constant in the data) are only centred.
+    """
+
+    lo: dict[str, np.ndarray]
+    hi: dict[str, np.ndarray]
+    eps: float = 1e-6
+
+    @classmethod
+    def fit(cls, arrays: dict[str, np.ndarray]) -> Normalizer:
+        """Statistics over the first axis (samples) of each (n, ...) array."""
+        return cls({k: v.min(axis=0) for k, v in arrays.items()},
+                   {k: v.max(axis=0) for k, v in arrays.items()})
+
+    def _scale(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.lo[key], self.hi[key]
+        span = hi - lo
+        mid = (hi + lo) / 2
+        half = np.where(span > self.eps, span / 2, 1.0)
+        return mid, half
+
+    def normalize(self, key: str, x):
+        mid, half = self._scale(key)
+        if isinstance(x, torch.Tensor):
+            return (x - torch.as_tensor(mid, dtype=x.dtype)) / torch.as_tensor(half,
+                                                                                dtype=x.dtype)
+        return (x - mid) / half
+
+    def unnormalize(self, key: str, x):
+        mid, half = self._scale(key)
+        if isinstance(x, torch.Tensor):
+            return x * torch.as_tensor(half, dtype=x.dtype) + torch.as_tensor(mid,
+                                                                               dtype=x.dtype)
+        return x * half + mid
+
+    def to_json(self) -> dict:
+        return {"lo": {k: v.tolist() for k, v in self.lo.items()},
+                "hi": {k: v.tolist() for k, v in self.hi.items()}, "eps": self.eps}
+
+    @classmethod
+    def from_json(cls, payload: dict) -> Normalizer:
+        return cls({k: np.asarray(v) for k, v in payload["lo"].items()},
+                   {k: np.asarray(v) for k, v in payload["hi"].items()}, payload["eps"])
+
+
+def _padded_index(t: int, offsets: np.ndarray, length: int) -> np.ndarray:
+    return np.clip(t + offsets, 0, length - 1)
+
+
+class WindowDataset(torch.utils.data.Dataset):
+    """Windows of T_o observations and T_p actions over the demos of one dataset file."""
+
+    def __init__(self, path: str | Path, config: WindowConfig = WindowConfig()):
+        self.path = Path(path)
+        self.config = config
+        self.episodes: list[dict[str, np.ndarray]] = []
+        with reading(self.path) as f:
+            self.env_args = env_args(f)
+            names = demo_names(f)
+            if not names:
+                raise DatasetError(f"{self.path}: holds no demonstrations")
+            if config.demos is not None:
+                if config.demos > len(names):
+                    raise DatasetError(f"{self.path}: holds {len(names)} demonstrations, "
+                                       f"fewer than the {config.demos} asked for")
+                names = names[:config.demos]
+            self.demo_names = names
+            env = env_for(self.env_args, self.path) if config.form == "pose" else None
+            for name in names:
+                self.episodes.append(self._load(f["data"][name], name, env))
+        lengths = [len(e["action"]) for e in self.episodes]
+        self.index = np.array([(i, t) for i, n in enumerate(lengths) for t in range(n)],
+                              dtype=np.int64)  # (samples, 2): demo, step
+        self._obs_offsets = np.arange(-config.obs_horizon + 1, 1)
+        self._act_offsets = np.arange(config.pred_horizon)
+        self.normalizer = self._normalizer()
+
+    # ------------------------------------------------------------------ load
+    def _load(self, group, name: str, env) -> dict[str, np.ndarray]:
+        try:
+            out = {"action": group["actions"][()].astype(np.float32),
+                   "action_poses": group["action_poses"][()].astype(np.float32)}
+            if self.config.form == "vector":
+                keys = self.config.obs_keys or tuple(sorted(group["obs"]))
+                missing = [k for k in keys if k not in group["obs"]]
+                if missing:
+                    raise DatasetError(f"{self.path}: {name} has no observation {missing[0]!r} "
+                                       f"(has {', '.join(sorted(group['obs']))})")
+                self.obs_keys = keys
+                out["obs"] = np.concatenate(
+                    [group["obs"][k][()].reshape(len(out["action"]), -1) for k in keys],
+                    axis=1).astype(np.float32)
+            else:
+                out.update(self._poses(group, env))
+        except KeyError as exc:
+            raise DatasetError(f"{self.path}: {name} is damaged or incomplete ({exc})") from None
+        return out
+
+    def _poses(self, group, env) -> dict[str, np.ndarray]:
+        """Observed poses and features per step, from the stored states."""
+        frames = []
+        for state in group["states"][()]:
+            env.set_state(state)
+            frames.append(pose_view(env))
+        names = sorted({k[:-5] for k in frames[0] if k.endswith("_pose")})
+        self.pose_names = names
+        width = max(frames[0][f"{n}_features"].shape[0] for n in names)
+        poses = np.stack([[fr[f"{n}_pose"] for n in names] for fr in frames])
+        feats = np.zeros((len(frames), len(names), width))
+        for j, n in enumerate(names):
+            f = np.stack([fr[f"{n}_features"] for fr in frames])
+            feats[:, j, :f.shape[1]] = f
+        return {"obs_poses": poses.astype(np.float32), "obs_features": feats.astype(np.float32)}
+
+    def _normalizer(self) -> Normalizer:
+        """Statistics of these demos, read from or written to ``<file>.norm-<K>.json``."""
+        sidecar = self.path.with_name(f"{self.path.name}.norm-{len(self.episodes)}"
+                                      f"-{self.config.form}.json")
+        stamp = {"demos": self.demo_names, "total": int(self.index.shape[0])}
+        if sidecar.is_file():
+            payload = json.loads(sidecar.read_text())
+            if payload.get("stamp") == stamp:
+                return Normalizer.from_json(payload["stats"])
+        keys = ["action", "action_poses"] + (["obs"] if self.config.form == "vector"
+                                             else ["obs_poses", "obs_features"])
+        stats = Normalizer.fit({k: np.concatenate([e[k] for e in self.episodes])
+                                for k in keys})
+        tmp = sidecar.with_name(sidecar.name + ".tmp")
+        tmp.write_text(json.dumps({"stamp": stamp, "stats": stats.to_json()}))
+        os.replace(tmp, sidecar)
+        return stats
+
+    # --------------------------------------------------------------- samples
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        d, t = self.index[i]
+        e = self.episodes[d]
+        n = len(e["action"])
+        past = _padded_index(t, self._obs_offsets, n)
+        ahead = _padded_index(t, self._act_offsets, n)
+        if self.config.form == "vector":
+            return {"obs": torch.from_numpy(e["obs"][past]),
+                    "action": torch.from_numpy(e["action"][ahead])}
+        return {"obs_poses": torch.from_numpy(e["obs_poses"][past]),
+                "obs_features": torch.from_numpy(e["obs_features"][past]),
+                "action_poses": torch.from_numpy(e["action_poses"][ahead])}
