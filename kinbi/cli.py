@@ -4,6 +4,7 @@
     kinbi robots check NAME | --urdf PATH --ee FRAME   [--json FILE]
     kinbi bench control [--backend osc|ik] [--arm NAME] [--solver daqp|osqp] [--json FILE]
     kinbi bench tasks [--task NAME] [--json FILE]
+    kinbi bench collect [--task NAME] [--episodes N] [--workers 1 2] [--json FILE]
     kinbi expert --task NAME --episodes N --seed S [--backend osc|ik] [--json FILE]
     kinbi collect --task NAME --episodes N --out FILE [--workers W] [--seed S]
                   [--backend osc|ik] [--arm panda|z1]
@@ -300,7 +301,38 @@ class DatasetExtract:
         return 0
 
 
+@dataclass(frozen=True)
+class BenchCollect:
+    """Collection speed (episodes/min) and peak memory for 1..W workers."""
+
+    task: str = "lift"
+    episodes: int = 40
+    workers: tuple[int, ...] = (1, 2)
+    backend: str = "osc"
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.bench.collect import bench_collect
+
+        results = []
+        for w in self.workers:
+            r = bench_collect(self.task, self.episodes, w, self.backend)
+            results.append(r)
+            print(f"{self.task} ({self.backend}) {w} worker(s): {r['episodes']} episodes in "
+                  f"{r['seconds']:.1f} s = {r['episodes_per_minute']:.1f} episodes/min, "
+                  f"peak RSS {r['peak_rss_parent_mb']:.0f} MB writer + "
+                  f"{r['peak_rss_worker_mb']:.0f} MB per worker, file {r['file_mb']:.1f} MB")
+        if len(results) > 1:
+            base = results[0]["episodes_per_minute"]
+            for r in results[1:]:
+                print(f"  speed-up {r['workers']} vs {results[0]['workers']} worker(s): "
+                      f"{r['episodes_per_minute'] / base:.2f}x")
+        _write_json(self.json, {"runs": results})
+        return 0
+
+
 COMMANDS: dict[tuple[str, ...], type] = {
+    ("bench", "collect"): BenchCollect,
     ("dataset", "extract"): DatasetExtract,
     ("collect",): Collect,
     ("dataset", "info"): DatasetInfo,

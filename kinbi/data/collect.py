@@ -150,6 +150,7 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
         else:
             # forkserver: workers do not inherit the writer's file lock or open files
             context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(["kinbi.tasks", "kinbi.data.records"])
             with ProcessPoolExecutor(config.workers, mp_context=context,
                                      initializer=_init_worker,
                                      initargs=(config.task, config.backend,
