@@ -11,10 +11,14 @@ closing axis, which leans the hand body away from a point on the handle,
 so two hands holding one handle from above need only finger clearance between their TCPs
 instead of the hand width (a Panda hand is ±3.2 cm thick along TCP x).
 
+Grasp points. A gripper holds the hammer by friction alone, and the head makes it heavy at
+one end: the two hands grip the handle on either side of the centre of mass, a few cm from
+it (:func:`hand_points`), so that neither carries it by a long lever.
+
 Handover. The giving arm lifts the hammer and carries it, handle horizontal, to a point
-between the arms, turned (about the vertical only) so that its held end points toward the
-giver and the free part toward the receiver; the receiver takes the free part with a top
-grasp tilted away from the giver; the giver opens and rises.
+between the arms, turned (about the vertical only, as little as possible) so that its own
+hand is on the giver's side and the other grasp point on the receiver's; the receiver grips
+there with a top grasp tilted away from the giver; the giver opens and rises.
 """
 
 from __future__ import annotations
