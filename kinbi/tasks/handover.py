@@ -207,9 +207,11 @@ class HandoverTask(HandoverSimpleTask):
     """``handover`` (thesis A.3): the right arm picks the hammer from the table first.
 
     The hammer lies in a 20 × 10 cm region in front of the right arm, any yaw, tip either
-    way (rolled 180° about the handle). The right arm grips the end of the handle nearer to
-    it from above, lifts and carries the hammer to the rig centre; the left arm takes the
-    other end with a tilted top grasp (see :mod:`kinbi.tasks.hammer_pick`).
+    way (rolled 180° about the handle). The right arm grips the handle from above next to
+    the centre of mass, on the side of the end nearer to it, lifts and carries the hammer
+    to the rig centre; the left arm grips it 8 cm further along (less on short handles)
+    with a tilted top grasp (see :mod:`kinbi.tasks.hammer_pick`). Alternative plan: the
+    right arm on the other side.
     """
 
     name = "handover"
