@@ -36,7 +36,9 @@ def _angle_sets(g: torch.Generator, n: int = 200) -> dict[str, torch.Tensor]:
         "generic": u() * math.pi,
         "near_0": 10.0 ** (-1.0 - 11.0 * u()),  # 1e-12 .. 1e-1
         "zero": torch.zeros(n, dtype=F64),
-        "near_pi": math.pi - 10.0 ** (-1.0 - 5.0 * u()),  # π − (1e-6 .. 1e-1)
+        # Pinocchio takes θ = acos((tr R − 1) / 2), whose error grows like 1e-16 / (π − θ):
+        # ~6e-11 at π − 1e-6, so the comparison stops at π − 1e-5
+        "near_pi": math.pi - 10.0 ** (-1.0 - 4.0 * u()),  # π − (1e-5 .. 1e-1)
     }
 
 
@@ -51,6 +53,15 @@ def test_exp_and_log_agree_with_pinocchio(regime):
     log_pin = np.stack([pin.log3(x) for x in R_pin])
     assert np.abs(log_t - log_pin).max() < 1e-10
     assert np.abs(log_t - w.numpy()).max() < 1e-10  # and both recover the input
+
+
+def test_log_stays_exact_very_near_pi():
+    """atan2(|vee R|, (tr R − 1) / 2) keeps the angle exact where acos loses digits."""
+    g = torch.Generator().manual_seed(8)
+    delta = 10.0 ** (-5.0 - 4.0 * torch.rand(200, generator=g, dtype=F64))  # 1e-9 .. 1e-5
+    w = _rotvecs(200, math.pi - delta, g)
+    R = torch.from_numpy(np.stack([pin.exp3(x) for x in w.numpy()]))
+    assert (so3_log(R) - w).abs().max() < 1e-12
 
 
 def test_log_at_exactly_pi_is_a_valid_log():
