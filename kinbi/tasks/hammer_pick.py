@@ -179,15 +179,17 @@ def handover_pose(H: pin.SE3, held_end: str, toward: np.ndarray, centre: np.ndar
 
 
 def hand_points(model: mujoco.MjModel, hammer: HammerSpec, held_end: str, gap: float,
-                inset: float = 0.025, name: str = "hammer") -> tuple[np.ndarray, np.ndarray]:
+                inset: float = 0.025, head_inset: float = 0.025,
+                name: str = "hammer") -> tuple[np.ndarray, np.ndarray]:
     """Where the giving and the receiving hand grip the handle (hammer frame).
 
     The two grasps straddle the hammer's centre of mass ``gap`` [m] apart, the giver's on
     the ``held_end`` side, so that neither hand carries the hammer by a long lever (a
-    gripper holds a hammer by friction only); both stay ``inset`` [m] inside the handle.
+    gripper holds a hammer by friction only); both stay ``inset`` [m] inside the free end
+    and ``head_inset`` inside the head end (open fingers must clear the wide head).
     """
     x_com = float(model.body_ipos[model.body(name).id][0])
-    lo, hi = -hammer.length / 2 + inset, hammer.length / 2 - inset
+    lo, hi = -hammer.length / 2 + inset, hammer.length / 2 - head_inset
     s = 1.0 if held_end == "head" else -1.0
     giver = float(np.clip(x_com + s * gap / 2, lo, hi))
     taker = float(np.clip(giver - s * gap, lo, hi))

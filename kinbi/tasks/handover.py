@@ -32,8 +32,10 @@ from kinbi.tasks.scene import GRASP_FRICTION
 
 HOLD_HEIGHT = 0.10
 HANDOVER_HEIGHT = 0.40
-HAND_GAP = 0.08
+HAND_GAP = 0.09
 """Distance [m] between the hands on the handle in ``handover`` (less on short handles)."""
+WIDE_TILT, NARROW_TILT = np.deg2rad(20.0), np.deg2rad(40.0)
+"""Lean of the receiving hand: 20° clears the giving hand 9 cm away, 40° one 5 cm away."""
 T_TCP_HAMMER_ROT = pin.utils.rotate("z", np.pi)
 """Hammer axes in the holding TCP's frame: handle (+x, toward the head) along −x_tcp."""
 
@@ -242,11 +244,12 @@ class HandoverTask(HandoverSimpleTask):
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
-        giver, taker = hand_points(env.model, self.hammer, end, HAND_GAP)
+        giver, taker = hand_points(env.model, self.hammer, end, HAND_GAP, inset=0.015)
         pick, grip = pick_waypoints(env, "right", giver, lambda e: left)
         centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
+        tilt = WIDE_TILT if abs(giver[0] - taker[0]) >= HAND_GAP - 1e-9 else NARROW_TILT
         return pick + top_handover_waypoints(env, "right", end, taker, centre, grip,
-                                             start=pick[-1].right.T_world_tcp)
+                                             tilt=tilt, start=pick[-1].right.T_world_tcp)
 
 
 register_task("handover_simple", HandoverSimpleTask)
