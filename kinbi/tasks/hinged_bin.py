@@ -110,8 +110,13 @@ class LidSpec:
             bin are parent and child bodies, which MuJoCo never collides; the closed lid
             rests on its hinge limit, level with the wall tops.
         closed_angle: the lid counts as closed below this angle.
-        handle_half: half-extents of the handle block (lid x: along the plate toward the
-            hinge, lid y: the pinch dimension along the hinge axis, lid z: height).
+        handle_half: half-extents of the handle's stem, a block standing on the plate (lid
+            x: along the plate toward the hinge, lid y: the pinch dimension along the hinge
+            axis, lid z: height).
+        knob_half: half-extents of the knob on top of the stem, wider than the stem along
+            the pinch dimension (7 mm each side) and narrower than the gap between the
+            closed fingers above their pads: a hand pulling away from the lid catches its
+            finger pads under the knob instead of sliding off the stem.
         handle_inset: distance from the free edge to the handle centre.
         contact: plate contacts (hammer and fingers), density 500 kg/m³.
         handle_contact: the handle block, stiff with friction 1.2 like the hammer handle.
@@ -124,6 +129,7 @@ class LidSpec:
     limit_solref: tuple[float, float] = (0.005, 1.0)
     closed_angle: float = np.deg2rad(3.0)
     handle_half: tuple[float, float, float] = (0.015, 0.015, 0.02)
+    knob_half: tuple[float, float, float] = (0.015, 0.022, 0.003)
     handle_inset: float = 0.025
     contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4, **STIFF,
                                        density=500.0)
@@ -152,6 +158,9 @@ def build_hinged_bin(spec: mujoco.MjSpec, name: str, bin_spec: BinSpec,
     centre = (-2 * ox + lid.handle_inset, 0.0, t + hz)
     add_box(lid_body, f"{name}_handle", (hx, hy, hz), centre, lid.handle_contact,
             (0.85, 0.75, 0.2, 1.0))
+    kx, ky, kz = lid.knob_half
+    add_box(lid_body, f"{name}_knob", (kx, ky, kz), (centre[0], 0.0, t + 2 * hz + kz),
+            lid.handle_contact, (0.85, 0.75, 0.2, 1.0))
     lid_body.add_site(name=f"{name}_handle", pos=list(centre), size=[0.005] * 3, group=4)
 
 
@@ -168,7 +177,11 @@ class HingedBinTask(TaskDef):
     """Lid angle the left arm holds while the hammer goes in."""
     release_angle = np.deg2rad(5.0)
     """Lid angle at which the left arm lets go when closing."""
-    lid_lead = np.deg2rad(10.0)
+    lid_gain = 0.6
+    """The commanded lid angle leads the measured one by this fraction of the way to the
+    goal (at most :attr:`lid_lead`): the hand slows down before the goal and does not
+    overshoot it into the hinge limit."""
+    lid_lead = np.deg2rad(6.0)
     """Largest lead of the commanded lid angle over the measured one [rad] (see
     :class:`LidServo`)."""
     drop = 0.015
@@ -186,9 +199,11 @@ class HingedBinTask(TaskDef):
     sweep and clear of the left arm."""
     grasp_tilts = tuple(np.deg2rad(t) for t in (15.0, 20.0, 10.0, 25.0, 5.0))
     """Tilts of the handle grasp tried in turn (see :meth:`handle_grasp`)."""
-    handle_grip_height = 0.005
-    """The left TCP grips the handle this far above the handle's centre [m], so that the
-    fingertips of a tilted hand stay clear of the plate."""
+    grip_depth = 0.013
+    """The left TCP grips the stem this far below the knob [m]: the Panda's finger pads
+    reach 9 mm either side of the TCP along the approach, so 4 mm stay between pads and
+    knob (a hand tilted by 25° tips its pad corners by 3.7 mm) and the fingertips stay
+    2 cm above the plate."""
     """Height [m] the right arm lifts the hammer by before carrying it."""
     front_gap = 0.01
     """Gap between the hammer head and the bin's front wall when placed [m]."""
@@ -291,7 +306,7 @@ class HingedBinTask(TaskDef):
         hx, hy, hz = self.lid.handle_half
         ox, _ = self.bin_spec.outer_half
         p = np.array([-2 * ox + self.lid.handle_inset, 0.0,
-                      self.lid.thickness + hz + self.handle_grip_height])
+                      self.lid.thickness + 2 * hz - self.grip_depth])
         y = np.array([0.0, 1.0, 0.0])
         z = pin.utils.rotate("y", -tilt) @ np.array([0.0, 0.0, -1.0])
         return B * self.T_bin_lid(angle) * pin.SE3(np.column_stack([np.cross(y, z), y, z]), p)
@@ -336,9 +351,8 @@ class HingedBinTask(TaskDef):
                           right_clear.start.rotation)
         carry_height = self.bin_spec.height + self.carry_clearance
         deg = np.deg2rad
-        open_steps = [deg(25.0), deg(45.0), self.open_angle]
-        close_steps = [deg(45.0), deg(25.0), self.release_angle]
-        ramp_tol = deg(6.0)
+        front = place.target(carry_height, forward=self.front_approach)
+        ramp = deg(6.0)  # intermediate lid angles are passed, not stopped at
         return [
             stage("above hammer and handle", ArmWaypoint(backed_off(closed, 0.08), -1.0),
                   above_hammer, pos_tol=0.01, rot_tol=deg(5)),
@@ -346,16 +360,16 @@ class HingedBinTask(TaskDef):
                   pos_tol=0.003),
             stage("grip hammer and handle", ArmWaypoint(closed, 1.0), grip_hammer,
                   pos_tol=0.01, min_steps=12),
-            *[stage(f"lift hammer, open lid to {np.rad2deg(a):.0f} deg", lid.to(a),
-                    lift_hammer, done=lid.near(a, ramp_tol if a < self.open_angle
-                                               else deg(3.0)),
-                    judged=(), max_steps=40) for a in open_steps],
-            stage("lift hammer", lid.to(self.open_angle), lift_hammer, judged=("right",),
-                  pos_tol=0.02, rot_tol=deg(6)),
-            # in over the front wall: the right wrist stays clear of the raised lid
-            stage("carry to bin front", lid.to(self.open_angle),
-                  place.target(carry_height, forward=self.front_approach), judged=("right",),
-                  pos_tol=0.02, rot_tol=deg(6), max_steps=100, speed=self.carry_speed),
+            stage("lift hammer, open lid to 25 deg", lid.to(deg(25.0)), lift_hammer,
+                  done=lid.near(deg(25.0), ramp), judged=(), max_steps=40),
+            stage("lift hammer, open lid to 45 deg", lid.to(deg(45.0)), lift_hammer,
+                  done=lid.near(deg(45.0), ramp), judged=("right",), pos_tol=0.03,
+                  rot_tol=deg(6), max_steps=40),
+            # in over the front wall, out of the lid's way: the right wrist stays clear
+            # of the raised lid and the left hand
+            stage("carry to bin front, open lid", lid.to(self.open_angle), front,
+                  done=lid.near(self.open_angle, deg(3.0)), judged=("right",),
+                  pos_tol=0.02, rot_tol=deg(6), max_steps=100),
             stage("carry over bin", lid.to(self.open_angle), place.target(carry_height),
                   judged=("right",), pos_tol=0.01, rot_tol=deg(4), speed=self.carry_speed),
             stage("lower hammer", lid.to(self.open_angle), place.target(self.drop),
@@ -364,16 +378,20 @@ class HingedBinTask(TaskDef):
                   judged=(), min_steps=8, check=False),
             stage("rise", lid.to(self.open_angle), right_clear.up(0.06),
                   judged=("right",), pos_tol=0.02, rot_tol=deg(10)),
-            stage("back out", lid.to(self.open_angle), parking,
-                  judged=("right",), pos_tol=0.02, rot_tol=deg(10)),
-            *[stage(f"close lid to {np.rad2deg(a):.0f} deg", lid.to(a),
-                    parking,
-                    done=lid.near(a, ramp_tol if a > self.release_angle else deg(2.0)),
-                    judged=(), max_steps=40) for a in close_steps],
-            stage("let go of lid", lid.to(self.release_angle, -1.0),
-                  parking, judged=(), min_steps=6),
-            stage("rise from lid", left_clear.up(0.10), parking,
-                  judged=("left",), pos_tol=0.02),
+            # the lid's sweep reaches 27 cm from the hinge: close it once the right hand
+            # is near its parking place
+            stage("back out", lid.to(self.open_angle), parking, judged=("right",),
+                  pos_tol=0.06, rot_tol=deg(20)),
+            stage("close lid to 45 deg", lid.to(deg(45.0)), parking,
+                  done=lid.near(deg(45.0), ramp), judged=(), max_steps=40),
+            stage("close lid to 25 deg", lid.to(deg(25.0)), parking,
+                  done=lid.near(deg(25.0), ramp), judged=(), max_steps=40),
+            stage("close lid", lid.to(self.release_angle), parking,
+                  done=lid.near(self.release_angle, deg(2.0)), judged=(), max_steps=40),
+            stage("let go of lid", lid.to(self.release_angle, -1.0), parking, judged=(),
+                  min_steps=6),
+            stage("rise from lid", left_clear.up(0.10), parking, judged=("left",),
+                  pos_tol=0.02),
         ]
 
 
@@ -409,8 +427,8 @@ class LidServo:
         def fn(env: BimanualTask) -> ArmWaypoint:
             angle = self.task.lid_angle(env.model, env.data)
             lead = self.task.lid_lead
-            ahead = self.task.handle_grasp(
-                self.B, angle + float(np.clip(goal - angle, -lead, lead)), self.tilt)
+            step = float(np.clip(self.task.lid_gain * (goal - angle), -lead, lead))
+            ahead = self.task.handle_grasp(self.B, angle + step, self.tilt)
             now = self.task.handle_grasp(self.B, angle, self.tilt)
             return ArmWaypoint(pin.SE3(now.rotation, ahead.translation), gripper)
         return Follow(fn, self.planned(goal, gripper))
