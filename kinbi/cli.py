@@ -11,6 +11,8 @@
     kinbi dataset info FILE [--json OUT]
     kinbi dataset verify FILE
     kinbi dataset extract FILE --out NEW --view poses|images
+    kinbi train --dataset FILE --policy dp|fm|actionflow|noipa [--epochs E] [--out DIR]
+    kinbi eval --checkpoint DIR --episodes N [--task T] [--transform "x y z yaw"]
 
 User errors (unknown names, bad files, impossible settings) print one line on stderr and exit
 with status 2; a failed check exits with status 1.
@@ -331,7 +333,72 @@ class BenchCollect:
         return 0
 
 
+@dataclass(frozen=True)
+class Train:
+    """Train a policy (dp, fm, actionflow, noipa) on a dataset; resumable."""
+
+    dataset: Path
+    policy: str = "fm"
+    out: Path | None = None
+    """checkpoint directory (default: runs/<policy>-<dataset name>)"""
+    epochs: int = 100
+    batch_size: int = 128
+    lr: float = 1e-4
+    seed: int = 0
+    demos: int | None = None
+    obs_horizon: int = 4
+    pred_horizon: int = 8
+    action_horizon: int = 1
+    eval_every: int = 0
+    eval_episodes: int = 10
+    quiet: bool = False
+
+    def run(self) -> int:
+        from kinbi.learn.policies.base import PolicyConfig
+        from kinbi.learn.train import TrainConfig, train
+
+        pc = PolicyConfig(kind=self.policy, obs_horizon=self.obs_horizon,
+                          pred_horizon=self.pred_horizon, action_horizon=self.action_horizon)
+        out = self.out or Path("runs") / f"{self.policy}-{self.dataset.stem}"
+        r = train(TrainConfig(self.dataset, out, pc, self.epochs, self.batch_size, self.lr,
+                              demos=self.demos, seed=self.seed, eval_every=self.eval_every,
+                              eval_episodes=self.eval_episodes), progress=not self.quiet)
+        print(f"{out}: {r['steps']} steps, final loss {r['final_loss']:.4f}"
+              + (f", best eval {r['best']['success_rate']:.2f} at epoch {r['best']['epoch']}"
+                 if r["best"]["epoch"] else ""))
+        return 0
+
+
+@dataclass(frozen=True)
+class Eval:
+    """Roll out a checkpoint: success rate with a Wilson 95 % interval."""
+
+    checkpoint: Path
+    episodes: int = 50
+    workers: int = 1
+    seed: int = 0
+    task: str | None = None
+    """evaluate on another task (e.g. lift_rotated for a policy trained on lift)"""
+    transform: str | None = None
+    """global scene transform 'x y z yaw_deg'"""
+    backend: str | None = None
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.learn.evaluate import evaluate, parse_transform
+
+        r = evaluate(self.checkpoint, self.episodes, self.seed, self.task, self.backend,
+                     parse_transform(self.transform), self.workers)
+        lo, hi = r["ci95"]
+        print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
+              f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s")
+        _write_json(self.json, r)
+        return 0
+
+
 COMMANDS: dict[tuple[str, ...], type] = {
+    ("train",): Train,
+    ("eval",): Eval,
     ("bench", "collect"): BenchCollect,
     ("dataset", "extract"): DatasetExtract,
     ("collect",): Collect,

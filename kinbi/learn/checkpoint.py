@@ -1,0 +1,116 @@
+"""Policy checkpoints: weights as safetensors, everything else as JSON (never pickle).
+
+A checkpoint directory holds
+
+    model.safetensors      the policy's parameters and buffers
+    ema.safetensors        the exponential moving average of the weights (if trained with EMA)
+    policy.json            kind, PolicyConfig, input/output sizes, observation keys or pose
+                           names, normalisation statistics, the dataset's env_args
+    train_state.safetensors / train_state.json   optimiser moments, step counters and RNG
+                           states for bit-exact resume (written by the trainer)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from kinbi.errors import KinbiError
+from kinbi.learn.data import Normalizer
+from kinbi.learn.policies.base import Policy, PolicyConfig
+
+FORMAT = 1
+
+
+class CheckpointError(KinbiError):
+    """A checkpoint is missing, corrupt, or does not fit what it is used with."""
+
+
+@dataclass
+class PolicyBundle:
+    """A policy with what it needs to act: normalisation, input layout, task."""
+
+    policy: Policy
+    normalizer: Normalizer
+    env_args: dict
+    obs_keys: tuple[str, ...]
+    """Vector form: the observation keys concatenated (sorted); pose form: pose names."""
+
+
+def build_policy(config: PolicyConfig, sizes: dict[str, int]) -> Policy:
+    """A fresh policy of ``config.kind`` for the data sizes ``sizes``."""
+    if config.kind in ("dp", "fm"):
+        from kinbi.learn.policies.vector import VectorPolicy
+
+        return VectorPolicy(config, sizes["obs_dim"], sizes["action_dim"])
+    from kinbi.learn.policies.actionflow import ActionFlowPolicy
+
+    return ActionFlowPolicy(config, sizes["poses"], sizes["features"])
+
+
+def _atomic_json(path: Path, payload: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=1))
+    os.replace(tmp, path)
+
+
+def _atomic_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
+    os.replace(tmp, path)
+
+
+def save_policy(directory: Path, bundle: PolicyBundle, sizes: dict[str, int],
+                ema: dict[str, torch.Tensor] | None = None, extra: dict | None = None) -> None:
+    directory.mkdir(parents=True, exist_ok=True)
+    _atomic_tensors(directory / "model.safetensors", bundle.policy.state_dict())
+    if ema is not None:
+        _atomic_tensors(directory / "ema.safetensors", ema)
+    _atomic_json(directory / "policy.json", {
+        "format": FORMAT, "kind": bundle.policy.config.kind,
+        "config": bundle.policy.config.to_dict(), "sizes": sizes,
+        "obs_keys": list(bundle.obs_keys), "normalizer": bundle.normalizer.to_json(),
+        "env_args": bundle.env_args, **(extra or {})})
+
+
+def read_policy_json(directory: Path) -> dict:
+    path = Path(directory) / "policy.json"
+    if not path.is_file():
+        raise CheckpointError(f"{directory}: not a kinbi checkpoint (no policy.json)")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path}: corrupt ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: unknown checkpoint format {meta.get('format')!r}")
+    return meta
+
+
+def load_policy(directory: str | Path, use_ema: bool = True,
+                kind: str | None = None) -> PolicyBundle:
+    """Rebuild a policy from a checkpoint; ``kind``: refuse a checkpoint of another type."""
+    directory = Path(directory)
+    meta = read_policy_json(directory)
+    if kind is not None and meta["kind"] != kind:
+        raise CheckpointError(f"{directory}: holds a {meta['kind']!r} policy, not {kind!r}")
+    config = PolicyConfig(**meta["config"])
+    policy = build_policy(config, meta["sizes"])
+    weights = directory / ("ema.safetensors" if use_ema and
+                           (directory / "ema.safetensors").is_file() else "model.safetensors")
+    try:
+        state = load_file(str(weights))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{weights}: corrupt or unreadable ({exc})") from None
+    missing, unexpected = policy.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise CheckpointError(f"{weights}: does not fit a {config.kind} policy of this size "
+                              f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+    policy.eval()
+    return PolicyBundle(policy, Normalizer.from_json(meta["normalizer"]), meta["env_args"],
+                        tuple(meta["obs_keys"]))

@@ -1,0 +1,105 @@
+"""Running a policy in an environment: observation history and receding horizon.
+
+At every control step :meth:`PolicyRunner.act` appends the observation to the last T_o
+(the first observation repeated at the start of an episode); when the planned actions run
+out it predicts a chunk of T_p and keeps the first T_a. Vector policies predict delta
+actions (the env runs in ``delta`` mode); pose policies predict absolute TCP targets (the
+env runs in ``pose`` mode). :meth:`predict_chunk` also gives the chunk as PoseTargets, the
+delta actions chained through the current end-effector pose, e.g. for the viewer.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from kinbi.ik.targets import PoseTargets, delta_to_targets
+from kinbi.learn.checkpoint import PolicyBundle
+from kinbi.tasks.base import BimanualTask
+
+
+class PolicyRunner:
+    """A trained policy acting in ``env`` (see the module docstring)."""
+
+    def __init__(self, bundle: PolicyBundle, env: BimanualTask, seed: int = 0):
+        self.bundle = bundle
+        self.policy = bundle.policy
+        self.config = bundle.policy.config
+        self.env = env
+        self.generator = torch.Generator().manual_seed(seed)
+        self.history: deque[dict[str, np.ndarray]] = deque(maxlen=self.config.obs_horizon)
+        self.plan: list[np.ndarray] = []
+        self.last_chunk: list[PoseTargets] = []
+
+    def reset(self, seed: int | None = None) -> None:
+        self.history.clear()
+        self.plan = []
+        if seed is not None:
+            self.generator.manual_seed(seed)
+
+    # -------------------------------------------------------------- inputs
+    def _observation(self) -> dict[str, np.ndarray]:
+        if self.policy.form == "vector":
+            obs = self.env.observe()
+            return {"obs": np.concatenate([np.ravel(obs[k]) for k in self.bundle.obs_keys])}
+        from kinbi.data.extract import pose_view
+
+        view = pose_view(self.env)
+        names = self.bundle.obs_keys
+        width = self.policy.features if hasattr(self.policy, "features") else 0
+        feats = np.zeros((len(names), width))
+        for j, n in enumerate(names):
+            f = view[f"{n}_features"]
+            feats[j, :len(f)] = f
+        return {"obs_poses": np.stack([view[f"{n}_pose"] for n in names]),
+                "obs_features": feats}
+
+    def _batch(self) -> dict[str, torch.Tensor]:
+        steps = list(self.history)
+        batch = {}
+        for key in steps[0]:
+            x = torch.as_tensor(np.stack([s[key] for s in steps]), dtype=torch.float32)[None]
+            batch[key] = self.bundle.normalizer.normalize(key, x) if key == "obs" else x
+        return batch
+
+    # ------------------------------------------------------------- outputs
+    @torch.no_grad()
+    def predict_chunk(self) -> np.ndarray:
+        """The next T_p actions for the current history: delta actions (T_p, A) clipped to
+        [-1, 1], or absolute targets (T_p, 2, 8) for pose policies."""
+        out = self.policy.sample(self._batch(), self.generator)
+        if self.policy.form == "vector":
+            chunk = self.bundle.normalizer.unnormalize("action", out["action"][0]).numpy()
+            chunk = np.clip(chunk.astype(np.float64), -1.0, 1.0)
+            self.last_chunk = self._chain(chunk)
+            return chunk
+        chunk = out["action_poses"][0].numpy().astype(np.float64)
+        self.last_chunk = [PoseTargets.from_array(a) for a in chunk]
+        return chunk
+
+    def _chain(self, chunk: np.ndarray) -> list[PoseTargets]:
+        """Delta actions as PoseTargets, each applied to the previous target (perfect
+        tracking assumed)."""
+        tcp = self.env.tcp_poses()
+        out = []
+        for a in chunk:
+            full = a if len(a) == 14 else np.insert(a, [6, 12], 1.0)
+            targets = delta_to_targets(full, tcp)
+            out.append(targets)
+            tcp = {s: targets[s].T_world_tcp for s in ("left", "right")}
+        return out
+
+    def act(self) -> np.ndarray:
+        """The action for the current env state (call after reset/step)."""
+        obs = self._observation()
+        if not self.history:
+            for _ in range(self.config.obs_horizon):
+                self.history.append(obs)
+        else:
+            self.history.append(obs)
+        if not self.plan:
+            chunk = self.predict_chunk()
+            self.plan = list(chunk[:self.config.action_horizon])
+        return self.plan.pop(0)
