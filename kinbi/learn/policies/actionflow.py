@@ -1,0 +1,308 @@
+"""ActionFlow and its noIPA variant: pose-based Flow Matching (thesis sections 8.4, 8.5).
+
+Data (pose windows of :mod:`kinbi.learn.data`, *not* normalised — normalisation would
+break the invariance; positions are metres, rotations are rotations):
+
+- ``obs_poses`` (B, T_o, N, 7): position and wxyz quaternion of every observed pose;
+- ``obs_features`` (B, T_o, N, F): their features (TCPs: the gripper state), zero-padded;
+- ``action_poses`` (B, T_p, 2, 8): per arm (left, right) the target TCP position, wxyz
+  quaternion and gripper command in [-1, 1] (training only).
+
+Model v_θ(A_t, O, t) (figure 8.8): one token per pose, N_t = 2 T_p + N T_o tokens, each
+carrying a frame (p, R) and a feature vector of width D_emb:
+
+- action tokens (T_p, 2) have the noisy action poses A_t as frames and no features (the
+  thesis' zero encoder output); arm and step are told apart by the position parameter;
+- observation tokens (T_o, N) have the observed poses as frames and their features run
+  through an MLP (F → D → D; zeros when F = 0);
+- a learnable position parameter x ∈ R^{N_t × D} (arm × step, or observation step × pose)
+  and the flow-time embedding (sinusoidal of t·N_train, then an MLP) are added to every
+  token;
+- ``layers`` encoder blocks: :class:`~kinbi.learn.nets.ipa.IPABlock` (ActionFlow), or
+  :class:`~kinbi.learn.nets.ipa.MHABlock` for noIPA, whose tokens get an MLP embedding of
+  their absolute pose added to their features before the first block (figure 8.10), so
+  noIPA is not invariant. The pose enters as (p, the 9 entries of R) (12 → D → D) rather
+  than the thesis' (p, quaternion): see :meth:`ActionFlowPolicy._pose_embedding`;
+- a linear head on the action tokens → (û_p (3), û_r (3), q̂_grip (1)); û_p, û_r are in the
+  action token's local frame (eq. 8.13), q̂_grip is absolute.
+
+Inside the network positions are multiplied by :data:`LENGTH_SCALE` (decimetres): a fixed
+scale maps a rigid transform to a rigid transform, so invariance is untouched.
+
+Noise attached to the scene. The initial poses are drawn around each arm's current TCP
+pose (p_tcp, R_tcp) at the last observation step,
+
+    p0 = p_tcp + σ_p R_tcp ε,   ε ~ N(0, I₃),   σ_p = :data:`POSITION_NOISE` = 0.1 m,
+    R0 = R_tcp Exp(σ_r ω),      ω ~ N(0, I₃),   σ_r = :data:`ROTATION_NOISE` = 0.5 rad,
+
+the same for training and sampling: the "RANDN(R³, SO(3))" of algorithms 8.5/8.6 as a
+Gaussian in the TCP's frame and tangent space. (``ROTATION_NOISE = None`` draws
+R0 = R_tcp U with U uniform on SO(3) instead: that flow must turn by up to π, its target
+Log(R0ᵀ R1) jumps near π, and it trains markedly slower.)
+
+A global transform T_δ of the scene maps (p0, R0) to T_δ (p0, R0) for the same ε, ω; with
+the invariant network and local-frame velocities every Euler step commutes with T_δ, so the
+whole sampler is equivariant: sample(T_δ · scene) = T_δ · sample(scene) for a fixed
+generator (ActionFlow only).
+
+Which observed poses are the TCPs: ``tcp_index = (left, right)``, indices into the N
+observed poses (the dataset's ``pose_names``; see :func:`tcp_index_from_names`). It is kept
+in a persistent buffer, so it travels with the weights in a checkpoint and a policy rebuilt
+with the default is corrected by ``load_state_dict``. The default ``None`` means the last
+two poses, which holds when every object name sorts before ``left_tcp`` (lift, handover,
+pick_place, place_ball) but not for hinged_bin, peg_in_hole, quad_insert or transport:
+build those with ``tcp_index_from_names(dataset.pose_names)``.
+
+Training (algorithm 8.5): t ~ Uniform(𝒯_train), A_t by eq. 8.8, targets by eq. 8.13 in
+the local frame of A_t, loss eq. 8.14 with w_p = 2, w_r = 1, w_grip = 2. Sampling
+(algorithm 8.6): Euler (eq. 8.15) over ``exponential_flow_times(inference_steps)``; the
+gripper is the last prediction clipped to [-1, 1]. The observation tokens' input
+embeddings (features, positions and, for noIPA, poses) are computed once per chunk; only the
+action frames and the time change between flow steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from kinbi.errors import ConfigError, InvalidTargetError
+from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
+from kinbi.learn.nets.ipa import IPABlock, MHABlock
+from kinbi.learn.nets.transformer import SinusoidalEmbedding
+from kinbi.learn.policies.base import Policy, PolicyConfig
+from kinbi.learn.pose_flow import euler_step, interpolate, pose_flow_loss, target_velocity
+from kinbi.learn.schedules import exponential_flow_times, sample_flow_times
+
+ARMS = 2
+"""N_a: the two arms, left then right (the order of ``action_poses``)."""
+
+POSITION_NOISE = 0.1
+"""σ_p [m]: standard deviation of the initial positions around the TCP (in its frame)."""
+
+ROTATION_NOISE: float | None = 0.5
+"""σ_r [rad] of the initial rotations R0 = R_tcp Exp(σ_r ω), ω ~ N(0, I₃); None: uniform."""
+
+LENGTH_SCALE = 10.0
+"""Positions enter the network in units of 1 / LENGTH_SCALE m (decimetres)."""
+
+TCP_NAMES = ("left_tcp", "right_tcp")
+
+
+def tcp_index_from_names(pose_names: Sequence[str]) -> tuple[int, int]:
+    """Indices (left, right) of ``left_tcp`` and ``right_tcp`` in the observed pose names."""
+    missing = [n for n in TCP_NAMES if n not in pose_names]
+    if missing:
+        raise ConfigError(f"pose names {list(pose_names)} lack {missing}")
+    return pose_names.index(TCP_NAMES[0]), pose_names.index(TCP_NAMES[1])
+
+
+class ObsTokens(NamedTuple):
+    """Observation tokens, fixed over one chunk's flow (token order: step, then pose)."""
+
+    s: Tensor
+    """Input embeddings without the time term (B, T_o·N, D)."""
+    R: Tensor
+    """Frames' rotations (B, T_o·N, 3, 3)."""
+    p: Tensor
+    """Frames' positions, scaled by LENGTH_SCALE (B, T_o·N, 3)."""
+    tcp_R: Tensor
+    """Rotations of the (left, right) TCPs at the last observation step (B, 2, 3, 3)."""
+    tcp_p: Tensor
+    """Positions [m] of the (left, right) TCPs at the last observation step (B, 2, 3)."""
+
+
+class Velocity(NamedTuple):
+    """Model output per action token (B, T_p, 2, ·)."""
+
+    u_p: Tensor
+    """Translational velocity in the token's local frame (B, T_p, 2, 3) [m per unit t]."""
+    u_r: Tensor
+    """Rotational velocity in the local frame (B, T_p, 2, 3) [rad per unit t]."""
+    grip: Tensor
+    """Absolute gripper prediction (B, T_p, 2)."""
+
+
+def _mlp(d_in: int, d_emb: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(d_in, d_emb), nn.Mish(), nn.Linear(d_emb, d_emb))
+
+
+def _check_tcp_index(tcp_index: tuple[int, int] | None, poses: int) -> tuple[int, int]:
+    if tcp_index is None:
+        return poses - 2, poses - 1
+    if len(tcp_index) != 2:
+        raise ConfigError(f"tcp_index must be (left, right), got {tcp_index!r}")
+    left, right = (int(i) for i in tcp_index)
+    if left == right or not (0 <= left < poses and 0 <= right < poses):
+        raise ConfigError(f"tcp_index {tcp_index!r} must be two distinct indices in "
+                          f"[0, {poses}) (the observed poses)")
+    return left, right
+
+
+class ActionFlowPolicy(Policy):
+    """ActionFlow (``kind='actionflow'``, IPA) or noIPA (``kind='noipa'``); module doc.
+
+    Args:
+        config: hyperparameters (T_o, T_p, D_emb, heads, layers, dropout, flow steps).
+        poses: N, the observed poses per step.
+        features: F, the feature width per observed pose (0: none).
+        tcp_index: (left, right) indices of the TCPs among the N poses; ``None``: the last
+            two (see the module doc for the tasks where that is wrong).
+    """
+
+    form = "pose"
+
+    def __init__(self, config: PolicyConfig, poses: int, features: int,
+                 tcp_index: tuple[int, int] | None = None):
+        super().__init__()
+        if config.kind not in ("actionflow", "noipa"):
+            raise ConfigError(f"ActionFlowPolicy is actionflow or noipa, not {config.kind!r}")
+        if poses < 2:
+            raise ConfigError(f"need at least the two TCP poses, got poses = {poses}")
+        if features < 0:
+            raise ConfigError(f"features must be >= 0, got {features}")
+        self.config = config
+        self.poses, self.features = poses, features
+        self.register_buffer("tcp_index", torch.tensor(_check_tcp_index(tcp_index, poses)))
+        D = config.d_emb
+        T_o, T_p = config.obs_horizon, config.pred_horizon
+        self.obs_in = _mlp(features, D) if features else None
+        self.pose_in = _mlp(3 + 9, D) if config.kind == "noipa" else None
+        self.action_pos = nn.Parameter(0.02 * torch.randn(T_p * ARMS, D))
+        self.obs_pos = nn.Parameter(0.02 * torch.randn(T_o * poses, D))
+        self.time_in = nn.Sequential(SinusoidalEmbedding(D, float(config.train_steps)),
+                                     nn.Linear(D, 4 * D), nn.Mish(), nn.Linear(4 * D, D))
+        if config.kind == "actionflow":
+            blocks = [IPABlock(D, config.heads, dropout=config.dropout)
+                      for _ in range(config.layers)]
+        else:
+            blocks = [MHABlock(D, config.heads, dropout=config.dropout)
+                      for _ in range(config.layers)]
+        self.blocks = nn.ModuleList(blocks)
+        self.head = nn.Linear(D, 7)
+
+    # ------------------------------------------------------------------ inputs
+    def _check_obs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        for key in ("obs_poses", "obs_features"):
+            if key not in batch:
+                raise InvalidTargetError(f"pose batch lacks {key!r} (has {sorted(batch)})")
+        poses, feats = batch["obs_poses"], batch["obs_features"]
+        T_o, N, F = self.config.obs_horizon, self.poses, self.features
+        if poses.ndim != 4 or poses.shape[1:] != (T_o, N, 7):
+            raise InvalidTargetError(f"obs_poses must be (B, T_o, N, 7) = (B, {T_o}, {N}, 7), "
+                                     f"got {tuple(poses.shape)}")
+        if feats.shape != (*poses.shape[:3], F):
+            raise InvalidTargetError(f"obs_features must be (B, T_o, N, F) = "
+                                     f"{(*poses.shape[:3], F)}, got {tuple(feats.shape)}")
+        if not (poses.is_floating_point() and bool(torch.isfinite(poses).all())):
+            raise InvalidTargetError("obs_poses must be finite floating-point values")
+        if not bool(torch.isfinite(feats).all()):
+            raise InvalidTargetError("obs_features must be finite")
+        return poses, feats.to(poses.dtype)
+
+    def _check_actions(self, batch: dict[str, Tensor], B: int) -> Tensor:
+        if "action_poses" not in batch:
+            raise InvalidTargetError(f"pose batch lacks 'action_poses' (has {sorted(batch)})")
+        a = batch["action_poses"]
+        shape = (B, self.config.pred_horizon, ARMS, 8)
+        if a.shape != shape:
+            raise InvalidTargetError(f"action_poses must be (B, T_p, 2, 8) = {shape}, "
+                                     f"got {tuple(a.shape)}")
+        if not (a.is_floating_point() and bool(torch.isfinite(a).all())):
+            raise InvalidTargetError("action_poses must be finite floating-point values")
+        return a
+
+    # ------------------------------------------------------------------ model
+    def _pose_embedding(self, R: Tensor, p: Tensor) -> Tensor:
+        """noIPA: MLP of (scaled position, row-major R) (..., 12) -> (..., D).
+
+        The thesis feeds (p, quaternion) (7,). Any one-signed quaternion (e.g. w ≥ 0) jumps
+        to −q where w crosses 0, and kinbi's downward TCPs sit right there (w ≈ 0.01), so a
+        rotation of a fraction of a degree flips the input. The matrix entries are the
+        quadratic, sign-free function of q: continuous, same information.
+        """
+        return self.pose_in(torch.cat([p, R.flatten(-2)], dim=-1))
+
+    def encode_observations(self, obs_poses: Tensor, obs_features: Tensor) -> ObsTokens:
+        """Observation tokens of (B, T_o, N, 7) poses and (B, T_o, N, F) features."""
+        B = obs_poses.shape[0]
+        R = quat_to_matrix(obs_poses[..., 3:])  # (B, T_o, N, 3, 3)
+        p = obs_poses[..., :3]
+        left, right = int(self.tcp_index[0]), int(self.tcp_index[1])
+        tcp_R, tcp_p = R[:, -1, [left, right]], p[:, -1, [left, right]]
+        R, p = R.flatten(1, 2), LENGTH_SCALE * p.flatten(1, 2)
+        s = self.obs_pos.to(obs_poses.dtype).expand(B, -1, -1)
+        if self.obs_in is not None:
+            s = s + self.obs_in(obs_features.flatten(1, 2))
+        if self.pose_in is not None:
+            s = s + self._pose_embedding(R, p)
+        return ObsTokens(s, R, p, tcp_R, tcp_p)
+
+    def velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t: Tensor) -> Velocity:
+        """v_θ(A_t, O, t): action frames p (B, T_p, 2, 3) [m], R (B, T_p, 2, 3, 3), t (B,)."""
+        B, T_p = p.shape[:2]
+        R_a = R.reshape(B, T_p * ARMS, 3, 3)
+        p_a = LENGTH_SCALE * p.reshape(B, T_p * ARMS, 3)
+        s_a = self.action_pos.to(p.dtype).expand(B, -1, -1)
+        if self.pose_in is not None:
+            s_a = s_a + self._pose_embedding(R_a, p_a)
+        s = torch.cat([s_a, obs.s], dim=1) + self.time_in(t)[:, None, :]
+        R_all, p_all = torch.cat([R_a, obs.R], dim=1), torch.cat([p_a, obs.p], dim=1)
+        for block in self.blocks:
+            s = block(s, R_all, p_all)
+        out = self.head(s[:, :T_p * ARMS]).view(B, T_p, ARMS, 7)
+        return Velocity(out[..., :3], out[..., 3:6], out[..., 6])
+
+    def initial_poses(self, obs: ObsTokens, generator: torch.Generator | None
+                      ) -> tuple[Tensor, Tensor]:
+        """Scene-attached noise (p0 (B, T_p, 2, 3), R0 (B, T_p, 2, 3, 3)), module doc."""
+        B, T_p = obs.tcp_p.shape[0], self.config.pred_horizon
+        dtype, device = obs.tcp_p.dtype, obs.tcp_p.device
+        eps = torch.randn(B, T_p, ARMS, 3, generator=generator, dtype=dtype, device=device)
+        if ROTATION_NOISE is None:
+            U = random_rotation((B, T_p, ARMS), generator, dtype=dtype, device=device)
+        else:
+            U = so3_exp(ROTATION_NOISE * torch.randn(B, T_p, ARMS, 3, generator=generator,
+                                                     dtype=dtype, device=device))
+        R_tcp = obs.tcp_R[:, None]  # (B, 1, 2, 3, 3)
+        p0 = obs.tcp_p[:, None] + POSITION_NOISE * (R_tcp @ eps[..., None]).squeeze(-1)
+        return p0, R_tcp @ U
+
+    # ------------------------------------------------------------------ policy
+    def forward(self, batch: dict[str, Tensor],
+                generator: torch.Generator | None = None) -> Tensor:
+        """Loss of eq. 8.14 (a scalar) on a batch of pose windows (algorithm 8.5)."""
+        obs_poses, obs_features = self._check_obs(batch)
+        B = obs_poses.shape[0]
+        action = self._check_actions(batch, B).to(obs_poses.dtype)
+        obs = self.encode_observations(obs_poses, obs_features)
+        t = sample_flow_times((B,), generator, self.config.train_steps, obs_poses.dtype,
+                              obs_poses.device)
+        p0, R0 = self.initial_poses(obs, generator)
+        p1, R1 = action[..., :3], quat_to_matrix(action[..., 3:7])
+        t_b = t[:, None, None]  # (B, 1, 1) against the (B, T_p, 2) poses
+        p_t, R_t = interpolate(p0, R0, p1, R1, t_b)
+        u_p, u_r = target_velocity(p0, R0, p1, R1, t_b)
+        v = self.velocity(p_t, R_t, obs, t)
+        return pose_flow_loss(v.u_p, v.u_r, v.grip, u_p, u_r, action[..., 7]).total
+
+    @torch.no_grad()
+    def sample(self, batch: dict[str, Tensor],
+               generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """A chunk {"action_poses": (B, T_p, 2, 8)} (position, wxyz with w ≥ 0, gripper)."""
+        obs_poses, obs_features = self._check_obs(batch)
+        B = obs_poses.shape[0]
+        obs = self.encode_observations(obs_poses, obs_features)
+        p, R = self.initial_poses(obs, generator)
+        times = exponential_flow_times(self.config.inference_steps, self.config.train_steps,
+                                       dtype=obs_poses.dtype, device=obs_poses.device)
+        grip = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
+        for t0, t1 in zip(times[:-1], times[1:], strict=True):
+            v = self.velocity(p, R, obs, t0.expand(B))
+            p, R = euler_step(p, R, v.u_p, v.u_r, t1 - t0)
+            grip = v.grip
+        chunk = torch.cat([p, matrix_to_quat(R), grip.clamp(-1.0, 1.0)[..., None]], dim=-1)
+        return {"action_poses": chunk}
