@@ -56,9 +56,10 @@ build those with ``tcp_index_from_names(dataset.pose_names)``.
 Training (algorithm 8.5): t ~ Uniform(𝒯_train), A_t by eq. 8.8, targets by eq. 8.13 in
 the local frame of A_t, loss eq. 8.14 with w_p = 2, w_r = 1, w_grip = 2. Sampling
 (algorithm 8.6): Euler (eq. 8.15) over ``exponential_flow_times(inference_steps)``; the
-gripper is the last prediction clipped to [-1, 1]. The observation tokens' input
-embeddings (features, positions and, for noIPA, poses) are computed once per chunk; only the
-action frames and the time change between flow steps.
+gripper is the last prediction clipped to [-1, 1]. Per chunk, the observation tokens' input
+embeddings (features, positions and, for noIPA, poses) and the time embeddings of all K
+steps are computed once; each step then runs only the encoder blocks, the head and the
+Euler update (every token attends to every other, so the blocks cannot be cached).
 """
 
 from __future__ import annotations
@@ -243,13 +244,17 @@ class ActionFlowPolicy(Policy):
 
     def velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t: Tensor) -> Velocity:
         """v_θ(A_t, O, t): action frames p (B, T_p, 2, 3) [m], R (B, T_p, 2, 3, 3), t (B,)."""
+        return self._velocity(p, R, obs, self.time_in(t))
+
+    def _velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t_emb: Tensor) -> Velocity:
+        """:meth:`velocity` with the time already embedded, t_emb (B, D)."""
         B, T_p = p.shape[:2]
         R_a = R.reshape(B, T_p * ARMS, 3, 3)
         p_a = LENGTH_SCALE * p.reshape(B, T_p * ARMS, 3)
         s_a = self.action_pos.to(p.dtype).expand(B, -1, -1)
         if self.pose_in is not None:
             s_a = s_a + self._pose_embedding(R_a, p_a)
-        s = torch.cat([s_a, obs.s], dim=1) + self.time_in(t)[:, None, :]
+        s = torch.cat([s_a, obs.s], dim=1) + t_emb[:, None, :]
         R_all, p_all = torch.cat([R_a, obs.R], dim=1), torch.cat([p_a, obs.p], dim=1)
         for block in self.blocks:
             s = block(s, R_all, p_all)
@@ -299,10 +304,11 @@ class ActionFlowPolicy(Policy):
         p, R = self.initial_poses(obs, generator)
         times = exponential_flow_times(self.config.inference_steps, self.config.train_steps,
                                        dtype=obs_poses.dtype, device=obs_poses.device)
+        t_emb = self.time_in(times[:-1])  # (K, D): every step's embedding in one call
         grip = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
-        for t0, t1 in zip(times[:-1], times[1:], strict=True):
-            v = self.velocity(p, R, obs, t0.expand(B))
-            p, R = euler_step(p, R, v.u_p, v.u_r, t1 - t0)
+        for k, dt in enumerate(times[1:] - times[:-1]):
+            v = self._velocity(p, R, obs, t_emb[k].expand(B, -1))
+            p, R = euler_step(p, R, v.u_p, v.u_r, dt)
             grip = v.grip
         chunk = torch.cat([p, matrix_to_quat(R), grip.clamp(-1.0, 1.0)[..., None]], dim=-1)
         return {"action_poses": chunk}
