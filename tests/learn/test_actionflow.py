@@ -214,6 +214,26 @@ def test_noipa_sampler_is_not_equivariant():
     assert (chunk_moved[..., :3] - expected[..., :3]).abs().max() > 1e-3
 
 
+@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
+def test_traced_sampler_matches_eager_and_follows_new_weights(kind):
+    scene = _scene(2)
+    del scene["action_poses"]
+    policy = _policy(kind)
+
+    def chunk(p):
+        return p.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+
+    eager = chunk(policy.train())
+    traced = chunk(policy.eval())
+    assert policy._traced  # the eval sampler ran the traced encoder
+    assert (traced - eager).abs().max() <= 1e-12
+    other = _policy(kind, seed=1).eval()
+    policy.load_state_dict(other.state_dict())  # in place: the cached trace sees it
+    assert (chunk(policy) - chunk(other)).abs().max() <= 1e-12
+    policy.float()  # new tensors: the cache is dropped
+    assert not policy._traced
+
+
 # ------------------------------------------------------------------ learning
 @pytest.mark.parametrize("kind", ["actionflow", "noipa"])
 def test_overfits_a_tiny_batch(kind):

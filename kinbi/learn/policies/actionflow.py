@@ -59,11 +59,13 @@ the local frame of A_t, loss eq. 8.14 with w_p = 2, w_r = 1, w_grip = 2. Samplin
 gripper is the last prediction clipped to [-1, 1]. Per chunk, the observation tokens' input
 embeddings (features, positions and, for noIPA, poses) and the time embeddings of all K
 steps are computed once; each step then runs only the encoder blocks, the head and the
-Euler update (every token attends to every other, so the blocks cannot be cached).
+Euler update (every token attends to every other, so the blocks cannot be cached); in eval
+mode the blocks and head run as a TorchScript trace per input shape.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -127,6 +129,25 @@ class Velocity(NamedTuple):
     """Absolute gripper prediction (B, T_p, 2)."""
 
 
+class _Encoder(nn.Module):
+    """The encoder blocks and the linear head (a module of its own so it can be traced).
+
+    ``forward(s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3)) -> (B, n_action, 7)``: the
+    head's output for the first ``n_action`` tokens (the action tokens).
+    """
+
+    def __init__(self, blocks: list[nn.Module], head: nn.Linear, n_action: int):
+        super().__init__()
+        self.blocks = nn.ModuleList(blocks)
+        self.head = head
+        self.n_action = n_action
+
+    def forward(self, s: Tensor, R: Tensor, p: Tensor) -> Tensor:
+        for block in self.blocks:
+            s = block(s, R, p)
+        return self.head(s[:, :self.n_action])
+
+
 def _mlp(d_in: int, d_emb: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_emb), nn.Mish(), nn.Linear(d_emb, d_emb))
 
@@ -182,8 +203,30 @@ class ActionFlowPolicy(Policy):
         else:
             blocks = [MHABlock(D, config.heads, dropout=config.dropout)
                       for _ in range(config.layers)]
-        self.blocks = nn.ModuleList(blocks)
-        self.head = nn.Linear(D, 7)
+        self.encoder = _Encoder(blocks, nn.Linear(D, 7), T_p * ARMS)
+        self._traced: dict[tuple, torch.jit.ScriptModule] = {}
+
+    # ------------------------------------------------------------------ tracing
+    def train(self, mode: bool = True) -> ActionFlowPolicy:
+        self._traced.clear()  # traced graphs are for inference only
+        return super().train(mode)
+
+    def _apply(self, fn, recurse: bool = True):
+        self._traced.clear()  # .to() / .double() may replace the tensors a trace holds
+        return super()._apply(fn, recurse)
+
+    def _inference_encoder(self, s: Tensor, R: Tensor, p: Tensor) -> nn.Module:
+        """The encoder traced with TorchScript for this input shape (about half the
+        per-step time at batch 1 on CPU, the same operations); eager in training mode."""
+        if self.training:
+            return self.encoder
+        key = (tuple(s.shape), s.dtype, s.device)
+        if key not in self._traced:
+            with warnings.catch_warnings():  # the blocks' shape checks become constants
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                self._traced[key] = torch.jit.trace(self.encoder, (s, R, p),
+                                                    check_trace=False)
+        return self._traced[key]
 
     # ------------------------------------------------------------------ inputs
     def _check_obs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
@@ -244,21 +287,24 @@ class ActionFlowPolicy(Policy):
 
     def velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t: Tensor) -> Velocity:
         """v_θ(A_t, O, t): action frames p (B, T_p, 2, 3) [m], R (B, T_p, 2, 3, 3), t (B,)."""
-        return self._velocity(p, R, obs, self.time_in(t))
+        return self._split(self.encoder(*self._tokens(p, R, obs, self.time_in(t))))
 
-    def _velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t_emb: Tensor) -> Velocity:
-        """:meth:`velocity` with the time already embedded, t_emb (B, D)."""
-        B, T_p = p.shape[:2]
-        R_a = R.reshape(B, T_p * ARMS, 3, 3)
-        p_a = LENGTH_SCALE * p.reshape(B, T_p * ARMS, 3)
+    def _tokens(self, p: Tensor, R: Tensor, obs: ObsTokens, t_emb: Tensor
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        """All tokens (s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3)), action tokens first,
+        for action frames p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3) and t_emb (B, D)."""
+        B, n = p.shape[0], self.config.pred_horizon * ARMS
+        R_a = R.reshape(B, n, 3, 3)
+        p_a = LENGTH_SCALE * p.reshape(B, n, 3)
         s_a = self.action_pos.to(p.dtype).expand(B, -1, -1)
         if self.pose_in is not None:
             s_a = s_a + self._pose_embedding(R_a, p_a)
         s = torch.cat([s_a, obs.s], dim=1) + t_emb[:, None, :]
-        R_all, p_all = torch.cat([R_a, obs.R], dim=1), torch.cat([p_a, obs.p], dim=1)
-        for block in self.blocks:
-            s = block(s, R_all, p_all)
-        out = self.head(s[:, :T_p * ARMS]).view(B, T_p, ARMS, 7)
+        return s, torch.cat([R_a, obs.R], dim=1), torch.cat([p_a, obs.p], dim=1)
+
+    def _split(self, out: Tensor) -> Velocity:
+        """Head output (B, 2 T_p, 7) as per-arm velocities and gripper."""
+        out = out.view(out.shape[0], self.config.pred_horizon, ARMS, 7)
         return Velocity(out[..., :3], out[..., 3:6], out[..., 6])
 
     def initial_poses(self, obs: ObsTokens, generator: torch.Generator | None
@@ -306,8 +352,12 @@ class ActionFlowPolicy(Policy):
                                        dtype=obs_poses.dtype, device=obs_poses.device)
         t_emb = self.time_in(times[:-1])  # (K, D): every step's embedding in one call
         grip = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
+        encoder = None
         for k, dt in enumerate(times[1:] - times[:-1]):
-            v = self._velocity(p, R, obs, t_emb[k].expand(B, -1))
+            tokens = self._tokens(p, R, obs, t_emb[k].expand(B, -1))
+            if encoder is None:
+                encoder = self._inference_encoder(*tokens)
+            v = self._split(encoder(*tokens))
             p, R = euler_step(p, R, v.u_p, v.u_r, dt)
             grip = v.grip
         chunk = torch.cat([p, matrix_to_quat(R), grip.clamp(-1.0, 1.0)[..., None]], dim=-1)
