@@ -13,6 +13,9 @@ if "MUJOCO_GL" not in os.environ and ctypes.util.find_library("OSMesa"):
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(1)  # small models: one thread is fastest and never oversubscribes
 
 from kinbi.ik.tracker import PoseTracker  # noqa: E402
 from kinbi.robots.rig import BimanualRig  # noqa: E402

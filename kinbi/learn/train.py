@@ -141,6 +141,10 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
         keys = tuple(data.pose_names)
     torch.manual_seed(config.seed)
     policy = build_policy(pc, sizes)
+    if data.config.form == "pose":  # which observed poses are the two TCPs
+        from kinbi.learn.policies.actionflow import tcp_index_from_names
+
+        policy.tcp_index.copy_(torch.tensor(tcp_index_from_names(data.pose_names)))
     opt = torch.optim.AdamW(_param_groups(policy, config), lr=config.lr, betas=(0.9, 0.95))
     steps_per_epoch = len(data) // config.batch_size
     total = steps_per_epoch * config.epochs
@@ -153,7 +157,8 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     state_json = out / "train_state.json"
     if state_json.is_file():  # resume
         meta = json.loads(state_json.read_text())
-        if meta["config"] != config.to_json() | {"epochs": meta["config"]["epochs"]}:
+        same = {k: meta["config"][k] for k in ("epochs", "out")}  # may differ on resume
+        if meta["config"] != config.to_json() | same:
             raise CheckpointError(f"{out}: holds a run with another configuration; choose "
                                   "another --out")
         policy.load_state_dict(load_file(str(out / "model.safetensors")))
