@@ -396,7 +396,30 @@ class Eval:
         return 0
 
 
+@dataclass(frozen=True)
+class BenchPolicy:
+    """Train-step time (batch 128) and chunk latency (batch 1) per policy vs a bare encoder."""
+
+    policies: tuple[str, ...] = ("dp", "fm", "actionflow", "noipa")
+    repeats: int = 5
+    threads: int = 1
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.bench.policy import bench_policies
+
+        results = bench_policies(self.policies, self.repeats, self.threads)
+        for kind, r in results.items():
+            ratio = r["train_step_ms"] / r["bare_train_step_ms"]
+            print(f"{kind:11s} train step {r['train_step_ms']:7.1f} ms (bare "
+                  f"{r['bare_train_step_ms']:6.1f} ms, {ratio:.2f}x)  chunk "
+                  f"{r['chunk_latency_ms']:6.1f} ms (bare {r['bare_chunk_latency_ms']:6.1f} ms)")
+        _write_json(self.json, results)
+        return 0
+
+
 COMMANDS: dict[tuple[str, ...], type] = {
+    ("bench", "policy"): BenchPolicy,
     ("train",): Train,
     ("eval",): Eval,
     ("bench", "collect"): BenchCollect,

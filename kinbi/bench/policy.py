@@ -1,0 +1,97 @@
+"""Policy speed: train-step time at batch 128 and chunk latency at batch 1, per policy,
+next to a bare ``torch.nn.TransformerEncoder`` of the same width, depth and token count.
+
+Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vector form:
+29 observation values and 14 actions; pose form: 5 observed poses with 1 feature). The
+bare encoder's "chunk" is as many forward passes as the policy's inference steps.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from torch import nn
+
+from kinbi.learn.checkpoint import build_policy
+from kinbi.learn.lie_torch import matrix_to_quat, random_rotation
+from kinbi.learn.policies.base import KINDS, PolicyConfig
+
+OBS_DIM, ACTION_DIM, POSES, FEATURES = 29, 14, 5, 1
+
+
+def _batch(kind: str, config: PolicyConfig, B: int, g: torch.Generator) -> dict:
+    T_o, T_p = config.obs_horizon, config.pred_horizon
+    if kind in ("dp", "fm"):
+        return {"obs": torch.randn(B, T_o, OBS_DIM, generator=g),
+                "action": torch.rand(B, T_p, ACTION_DIM, generator=g) * 2 - 1}
+
+    def poses(*shape):
+        q = matrix_to_quat(random_rotation(shape, g))
+        return torch.cat([torch.randn(*shape, 3, generator=g) * 0.3, q], -1)
+    grip = torch.rand(B, T_p, 2, 1, generator=g) * 2 - 1
+    return {"obs_poses": poses(B, T_o, POSES),
+            "obs_features": torch.rand(B, T_o, POSES, FEATURES, generator=g),
+            "action_poses": torch.cat([poses(B, T_p, 2), grip], -1)}
+
+
+def _time(fn, repeats: int) -> float:
+    fn()  # warm-up (and tracing)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
+def bench_policy(kind: str, repeats: int = 5, threads: int = 1) -> dict:
+    """Train step (batch 128) and chunk latency (batch 1) of ``kind`` and its bare twin."""
+    torch.set_num_threads(threads)
+    config = PolicyConfig(kind=kind)
+    sizes = {"obs_dim": OBS_DIM, "action_dim": ACTION_DIM, "poses": POSES,
+             "features": FEATURES}
+    g = torch.Generator().manual_seed(0)
+    policy = build_policy(config, sizes)
+    opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+    batch = _batch(kind, config, 128, g)
+
+    def step():
+        loss = policy(batch, g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    train_ms = _time(step, repeats)
+    policy.eval()
+    one = _batch(kind, config, 1, g)
+    chunk_ms = _time(lambda: policy.sample(one, g), repeats)
+
+    tokens = (config.pred_horizon + config.obs_horizon + 1 if kind in ("dp", "fm")
+              else 2 * config.pred_horizon + POSES * config.obs_horizon)
+    layer = nn.TransformerEncoderLayer(config.d_emb, config.heads, 4 * config.d_emb, 0.0,
+                                       batch_first=True)
+    bare = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False)
+    bare_opt = torch.optim.AdamW(bare.parameters(), lr=1e-4)
+    x = torch.randn(128, tokens, config.d_emb, generator=g)
+
+    def bare_step():
+        loss = bare(x).square().mean()
+        bare_opt.zero_grad()
+        loss.backward()
+        bare_opt.step()
+    bare_train_ms = _time(bare_step, repeats)
+    bare.eval()
+    x1 = x[:1]
+
+    @torch.no_grad()
+    def bare_chunk():
+        for _ in range(config.inference_steps):
+            bare(x1)
+    bare_chunk_ms = _time(bare_chunk, repeats)
+    return {"policy": kind, "train_step_ms": train_ms, "chunk_latency_ms": chunk_ms,
+            "bare_train_step_ms": bare_train_ms, "bare_chunk_latency_ms": bare_chunk_ms,
+            "tokens": tokens, "inference_steps": config.inference_steps, "threads": threads,
+            "parameters": sum(p.numel() for p in policy.parameters())}
+
+
+def bench_policies(kinds: tuple[str, ...] = KINDS, repeats: int = 5,
+                   threads: int = 1) -> dict[str, dict]:
+    return {k: bench_policy(k, repeats, threads) for k in kinds}
