@@ -5,23 +5,31 @@ mocap body (immovable, its pose part of the MuJoCo state) of inner length 25 cm,
 13 cm and wall height 5 cm above its floor. Bin frame: origin at the centre of the floor's
 top face, +x along the length from the open side (front) to the hinge (back), z up. The lid
 is a plate as large as the bin's outer top, a child body hinged on the top edge of the back
-wall about the bin's y axis; its angle θ (0 closed … :attr:`LidSpec.max_angle` = 70°) is
-limited by the hinge range, so an opened lid falls closed when released (gravity's torque
-about the hinge ∝ cos θ never vanishes below 90°). A small handle block stands on the lid
-next to its free (front) edge. The bin stands in front of the left arm with its front, the
-side toward which the lid opens, facing the table centre (-y): its floor centre is drawn in
-a 10 × 10 cm square at (0.13, 0.13) m, its yaw in 90° ± 22.5°.
+wall about the bin's y axis. Its angle θ (0 closed … :attr:`LidSpec.max_angle` = 70°) is
+limited by the hinge range, so an opened lid falls shut when released (the gravity torque
+about the hinge, ∝ cos θ, never vanishes below 90°); closed, it rests on the hinge limit,
+level with the wall tops. A handle stands on the lid next to its free (front) edge: a
+stem the fingers pinch along the hinge axis, under a knob that catches the finger pads.
+The bin stands in front of the left arm with its front, the side toward which the lid
+opens, facing the table centre line (-y, the right arm): its floor centre is drawn in a
+10 × 10 cm square at (0.17, 0.05) m, its yaw in 90° ± 22.5°.
 
 The hammer (see :mod:`kinbi.tasks.hammer`; handle thickness 3–4 cm and length 10–15 cm per
 episode) lies flat in front of the right arm, its head toward the right arm's base: handle
-centre in a 10 × 10 cm square at (-0.16, -0.07) m, yaw -90° ± 22.5°.
+centre in a 10 × 10 cm square at (-0.17, -0.07) m, 40–55 cm from the right arm's base,
+yaw -90° ± 22.5°.
 
 Expert. The right arm picks the hammer with a top grasp next to the head (near its centre
-of mass) while the left arm grips the lid handle from above, the fingers closing along the
-hinge axis (the grip then acts as a pivot about the hinge direction), and swings the lid
-open along its arc to 65°. The right arm carries the hammer over the bin, head toward the
-bin front, lowers it to 1.5 cm above the floor, lets go and backs out of the lid's sweep;
-the left arm swings the lid down to 5°, lets go (the lid drops shut on its own) and rises.
+of mass) while the left arm grips the lid handle from above, its fingers closing along the
+hinge axis, and swings the lid open along the handle's arc to 65° (:class:`LidServo`).
+The right arm brings the hammer in over the bin's front wall, head first toward the front,
+lowers it to 1.5 cm above the floor and lets go, rises and parks out of the lid's sweep.
+The left arm then lets go of the lid, which swings shut on its damped hinge in 0.7 s, and
+backs away. (Lowering the lid by hand takes the left shoulder through its singular pose,
+joint 2 at zero, where both trackers can stall or whip the elbow round and drop the
+handle.) Which tilt of the left hand about the hinge axis keeps its wrist within the joint
+limits along the arc depends on the bin's pose: :meth:`HingedBinTask.plans` offers
+several.
 
 Success: the hammer lies inside the bin (handle centre, free end and the head's corners
 within the inner volume), the lid is closed (θ below :attr:`LidSpec.closed_angle`, 3°)
@@ -75,7 +83,7 @@ class BinSpec:
     inner: tuple[float, float] = (0.25, 0.13)
     height: float = 0.05
     wall: float = 0.01
-    region: tuple[float, float] = (0.17, 0.05)
+    region: tuple[float, float] = (0.19, 0.02)
     half_range: float = 0.05
     yaw: float = np.pi / 2
     yaw_range: float = np.pi / 8
@@ -100,10 +108,11 @@ class LidSpec:
         thickness: plate thickness; the plate covers the bin's outer top.
         max_angle: upper end of the hinge range (0 = closed). Below 90° gravity always
             turns the lid shut, so the lid does not stay open on its own.
-        damping: hinge damping [N m s/rad]. The lid (0.17 kg, gravity torque 0.22 N m when
-            closed, inertia 4e-3 kg m² about the hinge) released at 70° swings shut in about
-            0.4 s and hits the limit at about 3 rad/s instead of slamming at 6 rad/s.
-        armature: hinge armature [kg m²] (a quarter of the plate's inertia): keeps the joint
+        damping: hinge damping [N m s/rad]. The lid (0.20 kg; 0.30 N m gravity torque when
+            closed; 6.1e-3 kg m² about the hinge) let go of at 65° swings shut in 0.7 s and
+            meets its limit at 2.4 rad/s (0.65 m/s at the free edge) instead of 4.8 rad/s
+            with 0.05 N m s/rad; the arm opening it feels < 0.6 N of it at the handle.
+        armature: hinge armature [kg m²] (a sixth of the lid's inertia): keeps the joint
             well conditioned while a gripper holds the handle.
         limit_solref: solref of the hinge limit (time constant [s], damping ratio): stiffer
             than MuJoCo's 20 ms default, so the closed lid sags < 0.1° into its limit. Lid and
@@ -111,26 +120,28 @@ class LidSpec:
             rests on its hinge limit, level with the wall tops.
         closed_angle: the lid counts as closed below this angle.
         handle_half: half-extents of the handle's stem, a block standing on the plate (lid
-            x: along the plate toward the hinge, lid y: the pinch dimension along the hinge
-            axis, lid z: height).
+            x: along the plate toward the hinge, 5 cm, so that the finger pads (1.8 cm)
+            may slide a little along it; lid y: the pinch dimension along the hinge axis;
+            lid z: height).
         knob_half: half-extents of the knob on top of the stem, wider than the stem along
             the pinch dimension (7 mm each side) and narrower than the gap between the
             closed fingers above their pads: a hand pulling away from the lid catches its
             finger pads under the knob instead of sliding off the stem.
         handle_inset: distance from the free edge to the handle centre.
         contact: plate contacts (hammer and fingers), density 500 kg/m³.
-        handle_contact: the handle block, stiff with friction 1.2 like the hammer handle.
+        handle_contact: stem and knob: stiff (a 14 N squeeze sinks < 0.5 mm in) with
+            friction 1.2 and condim 4, like the hammer handle.
     """
 
     thickness: float = 0.008
     max_angle: float = np.deg2rad(70.0)
-    damping: float = 0.05
+    damping: float = 0.12
     armature: float = 0.001
     limit_solref: tuple[float, float] = (0.005, 1.0)
     closed_angle: float = np.deg2rad(3.0)
-    handle_half: tuple[float, float, float] = (0.015, 0.015, 0.02)
-    knob_half: tuple[float, float, float] = (0.015, 0.022, 0.003)
-    handle_inset: float = 0.025
+    handle_half: tuple[float, float, float] = (0.025, 0.015, 0.02)
+    knob_half: tuple[float, float, float] = (0.025, 0.022, 0.003)
+    handle_inset: float = 0.03
     contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4, **STIFF,
                                        density=500.0)
     handle_contact: ContactSpec = ContactSpec(friction=(1.2, 0.01, 0.0001), condim=4,
@@ -141,8 +152,8 @@ class LidSpec:
 def build_hinged_bin(spec: mujoco.MjSpec, name: str, bin_spec: BinSpec,
                      lid: LidSpec) -> None:
     """Mocap bin ``name`` (geoms as :func:`~kinbi.tasks.containers.build_open_box`) with
-    the lid body ``{name}_lid`` on hinge ``{name}_hinge``, plate ``{name}_lid`` and handle
-    ``{name}_handle`` (site ``{name}_handle`` at its centre)."""
+    the lid body ``{name}_lid`` on hinge ``{name}_hinge``: plate ``{name}_lid``, handle stem
+    ``{name}_handle`` (site ``{name}_handle`` at its centre) and knob ``{name}_knob``."""
     body = build_open_box(spec, name, bin_spec.box)
     ox, oy = bin_spec.outer_half
     lid_body = body.add_body(name=f"{name}_lid", pos=[ox, 0.0, bin_spec.height])
@@ -173,19 +184,7 @@ class HingedBinTask(TaskDef):
     hammer_yaw = (-np.pi / 2, np.pi / 8)
     """Nominal yaw of the hammer's head direction (toward the right arm) and its range."""
 
-    open_angle = np.deg2rad(65.0)
-    """Lid angle the left arm holds while the hammer goes in."""
-    release_angle = np.deg2rad(5.0)
-    """Lid angle at which the left arm lets go when closing."""
-    lid_gain = 0.6
-    """The commanded lid angle leads the measured one by this fraction of the way to the
-    goal (at most :attr:`lid_lead`): the hand slows down before the goal and does not
-    overshoot it into the hinge limit."""
-    lid_lead = np.deg2rad(6.0)
-    """Largest lead of the commanded lid angle over the measured one [rad] (see
-    :class:`LidServo`)."""
-    drop = 0.015
-    """Height above resting on the floor at which the right arm releases the hammer [m]."""
+    # expert: the right arm and the hammer
     lift = 0.15
     """Height [m] the right arm lifts the hammer by before carrying it."""
     carry_clearance = 0.025
@@ -193,20 +192,36 @@ class HingedBinTask(TaskDef):
     front_approach = 0.08
     """The carried hammer first goes this far [m] in front of its place over the bin."""
     carry_speed = 0.6
-    """Largest delta action while the hammer is carried over the bin and lowered."""
-    right_parking = (-0.12, -0.2, 0.28)
+    """Largest delta action while the hammer goes in over the bin and down."""
+    front_gap = 0.01
+    """Gap [m] between the placed hammer's head and the bin's front wall."""
+    drop = 0.015
+    """Height [m] above resting on the floor at which the right arm lets the hammer go."""
+    right_parking = (-0.12, -0.20, 0.28)
     """Where (rig frame [m]) the right TCP waits while the lid closes: out of the lid's
     sweep and clear of the left arm."""
+
+    # expert: the left arm and the lid
+    open_angle = np.deg2rad(65.0)
+    """Lid angle the left arm holds while the hammer goes in."""
+    min_open_angle = np.deg2rad(55.0)
+    """A lid that stalls on its way to :attr:`open_angle` counts as open above this."""
+    left_back_off = 0.10
+    """How far [m] the left hand backs away from the handle once it has let go."""
+    lid_gain = 0.6
+    """The commanded lid angle leads the measured one by this fraction of the way to the
+    goal (at most :attr:`lid_lead`): the hand slows down before the goal instead of
+    overshooting it into the hinge limit."""
+    lid_lead = np.deg2rad(6.0)
+    """Largest lead [rad] of the commanded lid angle over the measured one (see
+    :class:`LidServo`): the hand swings the lid at about 2.5 cm per step at most."""
     grasp_tilts = tuple(np.deg2rad(t) for t in (15.0, 20.0, 10.0, 25.0, 5.0))
-    """Tilts of the handle grasp tried in turn (see :meth:`handle_grasp`)."""
+    """Tilts of the handle grasp (see :meth:`handle_grasp`), one plan each, best first."""
     grip_depth = 0.013
     """The left TCP grips the stem this far below the knob [m]: the Panda's finger pads
     reach 9 mm either side of the TCP along the approach, so 4 mm stay between pads and
     knob (a hand tilted by 25° tips its pad corners by 3.7 mm) and the fingertips stay
     2 cm above the plate."""
-    """Height [m] the right arm lifts the hammer by before carrying it."""
-    front_gap = 0.01
-    """Gap between the hammer head and the bin's front wall when placed [m]."""
 
     def __init__(self, bin_spec: BinSpec = BinSpec(), lid: LidSpec = LidSpec()):
         self.bin_spec = bin_spec
@@ -303,7 +318,7 @@ class HingedBinTask(TaskDef):
         axis (TCP y = lid y, TCP x toward the free edge, so that the wrist's side lies
         toward the hinge and the left arm), approach along −lid z turned by ``tilt`` about
         the closing axis (positive: the hand leans out over the lid's free edge)."""
-        hx, hy, hz = self.lid.handle_half
+        hz = self.lid.handle_half[2]
         ox, _ = self.bin_spec.outer_half
         p = np.array([-2 * ox + self.lid.handle_inset, 0.0,
                       self.lid.thickness + 2 * hz - self.grip_depth])
@@ -346,7 +361,7 @@ class HingedBinTask(TaskDef):
         closed = self.handle_grasp(B, 0.0, tilt)
         place = HammerPlacer(self, B, grip)
         right_clear = Retreat("right", place.target(self.drop, -1.0).planned.T_world_tcp)
-        left_clear = Retreat("left", lid.planned(self.release_angle, -1.0).T_world_tcp)
+        left_clear = Retreat("left", lid.planned(self.open_angle, -1.0).T_world_tcp)
         parking = Parking("right", env.rig.T_world_rig.act(np.asarray(self.right_parking)),
                           right_clear.start.rotation)
         carry_height = self.bin_spec.height + self.carry_clearance
@@ -368,30 +383,26 @@ class HingedBinTask(TaskDef):
             # in over the front wall, out of the lid's way: the right wrist stays clear
             # of the raised lid and the left hand
             stage("carry to bin front, open lid", lid.to(self.open_angle), front,
-                  done=lid.near(self.open_angle, deg(3.0)), judged=("right",),
+                  done=lid.opened(self.open_angle, deg(3.0)), judged=("right",),
                   pos_tol=0.02, rot_tol=deg(6), max_steps=100),
             stage("carry over bin", lid.to(self.open_angle), place.target(carry_height),
                   judged=("right",), pos_tol=0.01, rot_tol=deg(4), speed=self.carry_speed),
             stage("lower hammer", lid.to(self.open_angle), place.target(self.drop),
                   done=place.lowered(self.drop), judged=(), speed=self.carry_speed),
             stage("release hammer", lid.to(self.open_angle), place.target(self.drop, -1.0),
-                  judged=(), min_steps=8, check=False),
+                  judged=(), min_steps=8),
             stage("rise", lid.to(self.open_angle), right_clear.up(0.06),
                   judged=("right",), pos_tol=0.02, rot_tol=deg(10)),
             # the lid's sweep reaches 27 cm from the hinge: close it once the right hand
             # is near its parking place
             stage("back out", lid.to(self.open_angle), parking, judged=("right",),
                   pos_tol=0.06, rot_tol=deg(20)),
-            stage("close lid to 45 deg", lid.to(deg(45.0)), parking,
-                  done=lid.near(deg(45.0), ramp), judged=(), max_steps=40),
-            stage("close lid to 25 deg", lid.to(deg(25.0)), parking,
-                  done=lid.near(deg(25.0), ramp), judged=(), max_steps=40),
-            stage("close lid", lid.to(self.release_angle), parking,
-                  done=lid.near(self.release_angle, deg(2.0)), judged=(), max_steps=40),
-            stage("let go of lid", lid.to(self.release_angle, -1.0), parking, judged=(),
+            # the lid swings shut on its damped hinge once let go of: lowering it by hand
+            # would take the left shoulder through its singular pose (joint 2 at 0)
+            stage("let go of lid", lid.to(self.open_angle, -1.0), parking, judged=(),
                   min_steps=6),
-            stage("rise from lid", left_clear.up(0.10), parking, judged=("left",),
-                  pos_tol=0.02),
+            stage("back away from lid", left_clear.back(self.left_back_off), parking,
+                  judged=("left",), pos_tol=0.02),
         ]
 
 
@@ -436,6 +447,21 @@ class LidServo:
     def near(self, goal: float, tol: float) -> Callable[[BimanualTask], bool]:
         return lambda env: abs(self.task.lid_angle(env.model, env.data) - goal) <= tol
 
+    def opened(self, goal: float, tol: float, steps: int = 8) -> Callable[[BimanualTask], bool]:
+        """Done (evaluated once per control step) when the lid is within ``tol`` of
+        ``goal``, or when it has stalled above :attr:`HingedBinTask.min_open_angle`
+        (turned less than 0.5° in ``steps`` steps: an arm caught near a singular pose),
+        which leaves room enough for the hammer."""
+        history: list[float] = []
+
+        def done(env: BimanualTask) -> bool:
+            angle = self.task.lid_angle(env.model, env.data)
+            history.append(angle)
+            stalled = (len(history) > steps and angle >= self.task.min_open_angle
+                       and abs(history[-1 - steps] - angle) < np.deg2rad(0.5))
+            return bool(abs(angle - goal) <= tol or stalled)
+        return done
+
 
 class HammerPlacer:
     """Right-arm targets that put the hammer, as held, at a height above its place in the
@@ -469,16 +495,15 @@ class HammerPlacer:
 
 
 class Retreat:
-    """Targets of an arm (gripper open) rising from where it was when the first target was
-    computed (``planned_start`` before that)."""
+    """Targets of an arm (gripper open) moving away from where it was when its first target
+    is computed (``planned_start`` before that)."""
 
     def __init__(self, side: str, planned_start: pin.SE3):
         self.side, self.start, self.measured = side, planned_start, False
 
-    def up(self, dz: float) -> Follow:
+    def _to(self, offset: Callable[[pin.SE3], np.ndarray]) -> Follow:
         def pose() -> pin.SE3:
-            return pin.SE3(self.start.rotation,
-                           self.start.translation + np.array([0.0, 0.0, dz]))
+            return pin.SE3(self.start.rotation, self.start.translation + offset(self.start))
 
         def fn(env: BimanualTask) -> ArmWaypoint:
             if not self.measured:
@@ -486,20 +511,26 @@ class Retreat:
             return ArmWaypoint(pose(), -1.0)
         return Follow(fn, ArmWaypoint(pose(), -1.0))
 
+    def up(self, dz: float) -> Follow:
+        return self._to(lambda T: np.array([0.0, 0.0, dz]))
+
+    def back(self, distance: float) -> Follow:
+        """Back along the approach axis (out of the fingers' way)."""
+        return self._to(lambda T: -distance * T.rotation[:, 2])
+
 
 class Parking(Follow):
     """An arm's TCP at ``point`` (gripper open), keeping the orientation it has when the
-    target is first computed."""
+    target is first computed (``R_planned`` before that)."""
 
-    def __init__(self, side: str, point: np.ndarray, R_planned: np.ndarray | None = None):
+    def __init__(self, side: str, point: np.ndarray, R_planned: np.ndarray):
         self.side, self.point, self.R = side, point, None
 
         def fn(env: BimanualTask) -> ArmWaypoint:
             if self.R is None:
                 self.R = env.tcp_poses()[self.side].rotation
             return ArmWaypoint(pin.SE3(self.R, self.point), -1.0)
-        super().__init__(fn, ArmWaypoint(pin.SE3(np.eye(3) if R_planned is None
-                                                 else R_planned, point), -1.0))
+        super().__init__(fn, ArmWaypoint(pin.SE3(R_planned, point), -1.0))
 
 
 def stage(name: str, left: ArmWaypoint | Follow, right: ArmWaypoint | Follow,
