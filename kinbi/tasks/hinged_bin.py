@@ -67,7 +67,7 @@ class BinSpec:
 
     Attributes:
         inner: inner length (bin x, front to back) and width (bin y). The hammer, at most
-            19 cm long and 9 cm across its head, fits with 3 cm to spare along the bin and
+            19 cm long and 9 cm across its head, fits with 6 cm to spare along the bin and
             2 cm on either side of the head.
         height: wall height above the floor's top face: 1 cm more than the thickest
             hammer, so a closed lid rests clear of the hammer.
@@ -399,8 +399,7 @@ class HingedBinTask(TaskDef):
                   pos_tol=0.06, rot_tol=deg(20)),
             # the lid swings shut on its damped hinge once let go of: lowering it by hand
             # would take the left shoulder through its singular pose (joint 2 at 0)
-            stage("let go of lid", lid.to(self.open_angle, -1.0), parking, judged=(),
-                  min_steps=6),
+            stage("let go of lid", left_clear.back(0.0), parking, judged=(), min_steps=6),
             stage("back away from lid", left_clear.back(self.left_back_off), parking,
                   judged=("left",), pos_tol=0.02),
         ]
