@@ -5,6 +5,7 @@ Importing this package registers every built-in task.
 
 from kinbi.tasks import (  # noqa: F401 (registers)
     handover,
+    hinged_bin,
     lift,
     peg_in_hole,
     pick_place,
