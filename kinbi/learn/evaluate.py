@@ -45,11 +45,16 @@ def parse_transform(text: str | None) -> pin.SE3:
 
 
 def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
-              transform: tuple[float, ...] | None) -> list[dict]:
+              transform: tuple[float, ...] | None,
+              workers_share_cores: bool = False) -> list[dict]:
+    import torch
+
     from kinbi.learn.checkpoint import load_policy
     from kinbi.learn.runner import PolicyRunner
     from kinbi.tasks import make_task
 
+    if workers_share_cores:
+        torch.set_num_threads(1)  # W processes on W cores: one thread each
     bundle = load_policy(checkpoint)
     args = bundle.env_args
     T = pin.SE3.Identity() if transform is None else pin.SE3(
@@ -90,7 +95,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
         context = multiprocessing.get_context("forkserver")
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             parts = pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
-                             chunks, [backend] * workers, [T] * workers)
+                             chunks, [backend] * workers, [T] * workers, [True] * workers)
             results = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
