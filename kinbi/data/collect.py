@@ -9,6 +9,7 @@ Workers only simulate; the parent process alone writes the file (see
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -110,7 +111,17 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
     from tqdm import tqdm
 
     start = time.perf_counter()
-    with DatasetWriter(config.out, config.env_args()) as writer:
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if config.workers > 1:
+            # the workers are forked before the writer opens (and locks) the file, so they
+            # hold no handle of it; they never fork again (the pool keeps its processes)
+            pool = stack.enter_context(ProcessPoolExecutor(
+                config.workers, mp_context=multiprocessing.get_context("fork"),
+                initializer=_init_worker, initargs=(config.task, config.backend, config.arm)))
+            for ready in [pool.submit(time.sleep, 0.05) for _ in range(config.workers)]:
+                ready.result()
+        writer = stack.enter_context(DatasetWriter(config.out, config.env_args()))
         target = config.episodes
         if len(writer.kept) > target:
             raise DatasetError(f"{config.out}: holds {len(writer.kept)} demonstrations, more "
@@ -148,23 +159,16 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
             while len(writer.kept) < target and not give_up():
                 store(_run_episode(next(next_seed)))
         else:
-            # forkserver: workers do not inherit the writer's file lock or open files
-            context = multiprocessing.get_context("forkserver")
-            context.set_forkserver_preload(["kinbi.tasks", "kinbi.data.records"])
-            with ProcessPoolExecutor(config.workers, mp_context=context,
-                                     initializer=_init_worker,
-                                     initargs=(config.task, config.backend,
-                                               config.arm)) as pool:
-                running: set[Future] = set()
-                while True:
-                    while (len(running) < config.workers and len(writer.kept) < target
-                           and len(writer.tried) + len(running) < limit):
-                        running.add(pool.submit(_run_episode, next(next_seed)))
-                    if not running:
-                        break
-                    finished, running = wait(running, return_when=FIRST_COMPLETED)
-                    for future in finished:
-                        store(future.result())
+            running: set[Future] = set()
+            while True:
+                while (len(running) < config.workers and len(writer.kept) < target
+                       and len(writer.tried) + len(running) < limit):
+                    running.add(pool.submit(_run_episode, next(next_seed)))
+                if not running:
+                    break
+                finished, running = wait(running, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    store(future.result())
         bar.close()
         if len(writer.kept) < target:
             raise DatasetError(

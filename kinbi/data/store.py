@@ -240,9 +240,11 @@ class DatasetWriter:
 
         def write(f: h5py.File) -> None:
             self._write_attrs(f, seeds)
+            data = f["data"]
+            links = data.id.links  # the low-level call: several times faster per link
             for i, seed in enumerate(seeds):
                 filename, group = self.kept[seed]
-                f["data"][f"demo_{i}"] = h5py.ExternalLink(filename, group)
+                links.create_external(f"demo_{i}".encode(), filename.encode(), group.encode())
         _replace_atomically(self.path, write)
 
     def finalize(self, keep: int | None = None) -> None:
