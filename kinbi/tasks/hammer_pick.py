@@ -120,6 +120,15 @@ def nearer_end(H: pin.SE3, hammer: HammerSpec, toward: np.ndarray) -> str:
     return min(d, key=d.get)
 
 
+def ends_nearest_first(env: BimanualTask, hammer: HammerSpec, side: str = "right",
+                       name: str = "hammer") -> tuple[str, str]:
+    """The hammer's ends, the one nearer to ``side``'s base first: the order in which the
+    experts try to pick it (:meth:`TaskDef.plans` alternatives)."""
+    H = body_pose(env.model, env.data, name)
+    end = nearer_end(H, hammer, env.rig.base_pose(side).translation)
+    return end, other_end(end)
+
+
 def other_end(end: str) -> str:
     return "free" if end == "head" else "head"
 

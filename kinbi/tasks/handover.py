@@ -24,7 +24,7 @@ from kinbi.robots.spec import TCP_FRAME
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms, side_grasp
-from kinbi.tasks.hammer_pick import hand_points, nearer_end, other_end, pick_waypoints
+from kinbi.tasks.hammer_pick import ends_nearest_first, hand_points, pick_waypoints
 from kinbi.tasks.hammer_pick import handover_waypoints as top_handover_waypoints
 from kinbi.tasks.objects import body_pose, set_free_pose, site_pose
 from kinbi.tasks.registry import register_task
@@ -238,9 +238,7 @@ class HandoverTask(HandoverSimpleTask):
 
     def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
         """Gripping the end nearer to the right arm first, the other end second."""
-        H = body_pose(env.model, env.data, "hammer")
-        end = nearer_end(H, self.hammer, env.rig.base_pose("right").translation)
-        return [self.plan_for(env, end), self.plan_for(env, other_end(end))]
+        return [self.plan_for(env, end) for end in ends_nearest_first(env, self.hammer)]
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)

@@ -29,12 +29,11 @@ from kinbi.tasks.containers import (
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec, build_hammer, hammer_geoms
 from kinbi.tasks.hammer_pick import (
+    ends_nearest_first,
     hammer_points,
     hand_points,
     handover_waypoints,
     lay_in_box_waypoints,
-    nearer_end,
-    other_end,
     pick_waypoints,
 )
 from kinbi.tasks.handover import touching
@@ -120,9 +119,7 @@ class PickPlaceTask(TaskDef):
 
     def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
         """The right arm gripping the end nearer to it first, the other end second."""
-        H = body_pose(env.model, env.data, "hammer")
-        end = nearer_end(H, self.hammer, env.rig.base_pose("right").translation)
-        return [self.plan_for(env, end), self.plan_for(env, other_end(end))]
+        return [self.plan_for(env, end) for end in ends_nearest_first(env, self.hammer)]
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)

@@ -38,13 +38,12 @@ from kinbi.tasks.grasps import grasp_rotation
 from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms
 from kinbi.tasks.hammer_pick import (
     PRE_GRASP,
+    ends_nearest_first,
     hammer_points,
     hand_points,
     handover_waypoints,
     lay_in_box_waypoints,
     lifted,
-    nearer_end,
-    other_end,
     pick_waypoints,
     wrist_headroom,
 )
@@ -186,10 +185,8 @@ class TransportTask(TaskDef):
     def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
         """Alternatives: the hammer end nearer to the right arm first; the lid handle gripped
         the way that leaves the wrist more headroom first (each also the other way)."""
-        H = body_pose(env.model, env.data, "hammer")
-        end = nearer_end(H, self.hammer, env.rig.base_pose("right").translation)
-        return [self.plan_for(env, e, flip) for flip in (False, True)
-                for e in (end, other_end(end))]
+        return [self.plan_for(env, end, flip) for flip in (False, True)
+                for end in ends_nearest_first(env, self.hammer)]
 
     def plan_for(self, env: BimanualTask, end: str, flip_lid: bool = False) -> list[Waypoint]:
         clear = self.clear_waypoints(env, flip_lid)
