@@ -419,19 +419,19 @@ class BenchPolicy:
 
 
 COMMANDS: dict[tuple[str, ...], type] = {
-    ("bench", "policy"): BenchPolicy,
-    ("train",): Train,
-    ("eval",): Eval,
-    ("bench", "collect"): BenchCollect,
-    ("dataset", "extract"): DatasetExtract,
+    ("robots", "list"): RobotsList,
+    ("robots", "check"): RobotsCheck,
+    ("expert",): Expert,
     ("collect",): Collect,
     ("dataset", "info"): DatasetInfo,
     ("dataset", "verify"): DatasetVerify,
-    ("expert",): Expert,
-    ("bench", "tasks"): BenchTasks,
-    ("robots", "list"): RobotsList,
-    ("robots", "check"): RobotsCheck,
+    ("dataset", "extract"): DatasetExtract,
+    ("train",): Train,
+    ("eval",): Eval,
     ("bench", "control"): BenchControl,
+    ("bench", "tasks"): BenchTasks,
+    ("bench", "collect"): BenchCollect,
+    ("bench", "policy"): BenchPolicy,
 }
 
 
