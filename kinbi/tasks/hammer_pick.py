@@ -337,3 +337,22 @@ def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box
         step("let go", 0.0, -1.0, pos_tol=0.02, min_steps=8),
         step("rise", above, -1.0, pos_tol=0.01),
     ]
+
+
+def pick_hand_over_and_lay(env: BimanualTask, hammer: HammerSpec, end: str, T_box: pin.SE3,
+                           left_wait: ArmWaypoint, gap: float = 0.09,
+                           tilt: float = np.deg2rad(20.0),
+                           height: float = 0.30) -> list[Waypoint]:
+    """The right arm picks the hammer on its ``end`` side and hands it over at ``height``
+    [m] above the rig centre; the left arm (waiting at ``left_wait``) grips ``gap`` [m]
+    further along with a ``tilt`` lean (20° clears the giving hand 9 cm away, yet lets the
+    left wrist lay the hammer down in front of it) and lays it in the box at ``T_box``
+    while the right arm parks at its current (home) pose."""
+    giver, taker = hand_points(env.model, hammer, end, gap)
+    pick, grip = pick_waypoints(env, "right", giver, lambda e: left_wait)
+    centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, height]))
+    handover = handover_waypoints(env, "right", end, taker, centre, grip, tilt=tilt,
+                                  start=pick[-1].right.T_world_tcp)
+    home = ArmWaypoint(env.tcp_poses()["right"], -1.0)  # out of the left arm's way
+    return pick + handover + lay_in_box_waypoints(env, "left", hammer, T_box, handover[-1],
+                                                  other_target=home)

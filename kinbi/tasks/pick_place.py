@@ -31,10 +31,7 @@ from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec, build_hammer, hammer_geo
 from kinbi.tasks.hammer_pick import (
     ends_nearest_first,
     hammer_points,
-    hand_points,
-    handover_waypoints,
-    lay_in_box_waypoints,
-    pick_waypoints,
+    pick_hand_over_and_lay,
 )
 from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import body_pose, set_free_pose
@@ -48,15 +45,6 @@ HAND_REACH = 0.105
 """Half-width [m] of the region a top-grasping hand covers across the handle."""
 BOX = OpenBoxSpec()
 """The target box: 36 × 15 cm inside, 5 cm walls."""
-HANDOVER_HEIGHT = 0.30
-"""Height [m] of the hammer's centre during the handover."""
-TAKER_GAP = 0.09
-"""Distance [m] along the handle between the two hands during the handover."""
-TAKER_TILT = np.deg2rad(20.0)
-"""Lean of the left hand's grasp: enough for the 9 cm gap, small enough to lay the hammer
-down in a box in front of the left arm without bending its wrist to the limit."""
-
-
 class PickPlaceTask(TaskDef):
     name = "pick_place"
     horizon = 300
@@ -123,14 +111,8 @@ class PickPlaceTask(TaskDef):
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)
-        giver, taker = hand_points(env.model, self.hammer, end, TAKER_GAP)
-        pick, grip = pick_waypoints(env, "right", giver, lambda e: left)
-        centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
-        handover = handover_waypoints(env, "right", end, taker, centre, grip,
-                                      tilt=TAKER_TILT, start=pick[-1].right.T_world_tcp)
-        B = mocap_pose(env.model, env.data, "box")
-        home = ArmWaypoint(env.tcp_poses()["right"], -1.0)  # out of the left arm's way
-        return pick + handover + lay_in_box_waypoints(env, "left", self.hammer, B,
-                                                      handover[-1], other_target=home)
+        return pick_hand_over_and_lay(env, self.hammer, end, mocap_pose(env.model, env.data,
+                                                                         "box"), left)
+
 
 register_task("pick_place", PickPlaceTask)

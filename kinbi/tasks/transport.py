@@ -40,11 +40,8 @@ from kinbi.tasks.hammer_pick import (
     PRE_GRASP,
     ends_nearest_first,
     hammer_points,
-    hand_points,
-    handover_waypoints,
-    lay_in_box_waypoints,
     lifted,
-    pick_waypoints,
+    pick_hand_over_and_lay,
     wrist_headroom,
 )
 from kinbi.tasks.handover import touching
@@ -52,9 +49,6 @@ from kinbi.tasks.objects import ContactSpec, add_box, add_free_body, body_pose, 
 from kinbi.tasks.registry import register_task
 from kinbi.tasks.scene import GRASP_FRICTION, TableSpec
 
-HANDOVER_HEIGHT = 0.30
-TAKER_GAP = 0.09
-TAKER_TILT = np.deg2rad(20.0)
 CARRY_HEIGHT = 0.14
 """Height [m] by which cube and lid are lifted before they are moved."""
 
@@ -190,16 +184,8 @@ class TransportTask(TaskDef):
 
     def plan_for(self, env: BimanualTask, end: str, flip_lid: bool = False) -> list[Waypoint]:
         clear = self.clear_waypoints(env, flip_lid)
-        left = clear[-1].left
-        giver, taker = hand_points(env.model, self.hammer, end, TAKER_GAP)
-        pick, grip = pick_waypoints(env, "right", giver, lambda e: left)
-        centre = env.rig.T_world_rig.act(np.array([0.0, 0.0, HANDOVER_HEIGHT]))
-        handover = handover_waypoints(env, "right", end, taker, centre, grip,
-                                      tilt=TAKER_TILT, start=pick[-1].right.T_world_tcp)
         rear = mocap_pose(env.model, env.data, "rear_box")
-        home = ArmWaypoint(env.tcp_poses()["right"], -1.0)  # out of the left arm's way
-        return clear + pick + handover + lay_in_box_waypoints(env, "left", self.hammer, rear,
-                                                              handover[-1], other_target=home)
+        return clear + pick_hand_over_and_lay(env, self.hammer, end, rear, clear[-1].left)
 
     def clear_waypoints(self, env: BimanualTask, flip_lid: bool = False) -> list[Waypoint]:
         """Both arms at once: the right lifts the lid off and sets it down beside the box;
