@@ -382,13 +382,15 @@ class Eval:
     transform: str | None = None
     """global scene transform 'x y z yaw_deg'"""
     backend: str | None = None
+    action_horizon: int | None = None
+    """actions executed per predicted chunk, T_a (default: the checkpoint's)"""
     json: Path | None = None
 
     def run(self) -> int:
         from kinbi.learn.evaluate import evaluate, parse_transform
 
         r = evaluate(self.checkpoint, self.episodes, self.seed, self.task, self.backend,
-                     parse_transform(self.transform), self.workers)
+                     parse_transform(self.transform), self.workers, self.action_horizon)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s")

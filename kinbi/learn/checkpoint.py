@@ -22,7 +22,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from kinbi.errors import KinbiError
-from kinbi.learn.data import Normalizer
+from kinbi.learn.data import OBS_LAYOUT, Normalizer
 from kinbi.learn.policies.base import Policy, PolicyConfig
 
 FORMAT = 1
@@ -75,7 +75,8 @@ def save_policy(directory: Path, bundle: PolicyBundle, sizes: dict[str, int],
     _atomic_json(directory / "policy.json", {
         "format": FORMAT, "kind": bundle.policy.config.kind,
         "config": bundle.policy.config.to_dict(), "sizes": sizes,
-        "obs_keys": list(bundle.obs_keys), "normalizer": bundle.normalizer.to_json(),
+        "obs_keys": list(bundle.obs_keys), "obs_layout": OBS_LAYOUT,
+        "normalizer": bundle.normalizer.to_json(),
         "env_args": bundle.env_args, **(extra or {})})
 
 
@@ -100,6 +101,9 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     if kind is not None and meta["kind"] != kind:
         raise CheckpointError(f"{directory}: holds a {meta['kind']!r} policy, not {kind!r}")
     config = PolicyConfig(**meta["config"])
+    if config.kind in ("dp", "fm") and meta.get("obs_layout") != OBS_LAYOUT:
+        raise CheckpointError(f"{directory}: observation layout {meta.get('obs_layout')!r}, "
+                              f"this kinbi builds {OBS_LAYOUT!r} (retrain the policy)")
     policy = build_policy(config, meta["sizes"])
     weights = directory / ("ema.safetensors" if use_ema and
                            (directory / "ema.safetensors").is_file() else "model.safetensors")

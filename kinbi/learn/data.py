@@ -8,7 +8,8 @@ action (edge padding), as in Diffusion Policy.
 Two forms:
 
 * ``vector`` (Diffusion Policy, Flow Matching): ``obs`` (T_o, D) the low-dimensional
-  observation keys concatenated in sorted order, ``action`` (T_p, A) delta actions;
+  observation keys concatenated in sorted order, every ``*_quat`` as the continuous 6-D
+  rotation code of :func:`observation_vector`, ``action`` (T_p, A) delta actions;
 * ``pose`` (ActionFlow): ``action_poses`` (T_p, 2, 8) per arm position, wxyz quaternion and
   gripper; ``obs_poses`` (T_o, N, 7) every observed pose of ``env.poses()`` (position, wxyz
   quaternion) and ``obs_features`` (T_o, N, F) their features, zero-padded to the longest.
@@ -35,6 +36,37 @@ from kinbi.data.store import DatasetError, demo_names, env_args, reading
 from kinbi.errors import ConfigError, UnknownNameError
 
 FORMS = ("vector", "pose")
+
+OBS_LAYOUT = "rot6d-1"
+"""Version of :func:`observation_vector`'s layout, stored with statistics and checkpoints."""
+
+
+def quat_to_rot6d(q: np.ndarray) -> np.ndarray:
+    """First two columns of the rotation matrix of wxyz quaternions (..., 4) -> (..., 6).
+
+    R's entries are quadratic in q, so q and −q give the same code, and the code is
+    continuous in the rotation (Zhou et al. 2019). Quaternions are normalised first.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+                     2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)],
+                    axis=-1)
+
+
+def observation_vector(obs, keys, steps: int) -> np.ndarray:
+    """The vector-form observation (steps, D) of ``obs[k]`` (steps, ...) for ``keys``.
+
+    Keys are concatenated in the given order; a ``*_quat`` key (wxyz) enters as its 6-D
+    rotation code (:func:`quat_to_rot6d`): kinbi's w ≥ 0 quaternions jump to −q where w
+    crosses 0, and a downward-pointing TCP sits right there (w ≈ 0.01), so a raw
+    quaternion input flips sign within an episode for a fraction of a degree of rotation.
+    """
+    parts = []
+    for k in keys:
+        x = np.asarray(obs[k]).reshape(steps, -1)
+        parts.append(quat_to_rot6d(x) if k.endswith("_quat") and x.shape[1] == 4 else x)
+    return np.concatenate(parts, axis=1)
 
 
 @dataclass(frozen=True)
@@ -156,9 +188,8 @@ class WindowDataset(torch.utils.data.Dataset):
                     raise DatasetError(f"{self.path}: {name} has no observation {missing[0]!r} "
                                        f"(has {', '.join(sorted(group['obs']))})")
                 self.obs_keys = keys
-                out["obs"] = np.concatenate(
-                    [group["obs"][k][()].reshape(len(out["action"]), -1) for k in keys],
-                    axis=1).astype(np.float32)
+                out["obs"] = observation_vector({k: group["obs"][k][()] for k in keys},
+                                                keys, len(out["action"])).astype(np.float32)
             else:
                 out.update(self._poses(group, env))
         except KeyError as exc:
@@ -185,7 +216,8 @@ class WindowDataset(torch.utils.data.Dataset):
         """Statistics of these demos, read from or written to ``<file>.norm-<K>.json``."""
         sidecar = self.path.with_name(f"{self.path.name}.norm-{len(self.episodes)}"
                                       f"-{self.config.form}.json")
-        stamp = {"demos": self.demo_names, "total": int(self.index.shape[0])}
+        stamp = {"demos": self.demo_names, "total": int(self.index.shape[0]),
+                 "obs_layout": OBS_LAYOUT}
         if sidecar.is_file():
             payload = json.loads(sidecar.read_text())
             if payload.get("stamp") == stamp:

@@ -45,7 +45,7 @@ def parse_transform(text: str | None) -> pin.SE3:
 
 
 def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
-              transform: tuple[float, ...] | None,
+              transform: tuple[float, ...] | None, action_horizon: int | None = None,
               workers_share_cores: bool = False) -> list[dict]:
     import torch
 
@@ -62,7 +62,7 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
     env = make_task(task or args["task"], backend=backend or args["backend"], arm=args["arm"],
                     action_mode="delta" if bundle.policy.form == "vector" else "pose",
                     global_transform=T)
-    runner = PolicyRunner(bundle, env)
+    runner = PolicyRunner(bundle, env, action_horizon=action_horizon)
     out = []
     for seed in seeds:
         start = time.perf_counter()
@@ -81,25 +81,30 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
 
 def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | None = None,
              backend: str | None = None, transform: pin.SE3 | None = None,
-             workers: int = 1) -> dict:
-    """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc)."""
+             workers: int = 1, action_horizon: int | None = None) -> dict:
+    """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
+
+    ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
+    """
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
     seeds = list(range(seed, seed + episodes))
     T = None if transform is None else (*transform.rotation.ravel(), *transform.translation)
     start = time.perf_counter()
     if workers == 1:
-        results = _rollouts(str(checkpoint), task, seeds, backend, T)
+        results = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon)
     else:
         chunks = [seeds[i::workers] for i in range(workers)]
         context = multiprocessing.get_context("forkserver")
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             parts = pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
-                             chunks, [backend] * workers, [T] * workers, [True] * workers)
+                             chunks, [backend] * workers, [T] * workers,
+                             [action_horizon] * workers, [True] * workers)
             results = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
     return {"checkpoint": str(checkpoint), "task": task, "episodes": len(results),
+            "action_horizon": action_horizon,
             "success_rate": wins / len(results), "ci95": [lo, hi],
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],
             "lengths": [r["length"] for r in results],

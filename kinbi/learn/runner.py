@@ -2,7 +2,8 @@
 
 At every control step :meth:`PolicyRunner.act` appends the observation to the last T_o
 (the first observation repeated at the start of an episode); when the planned actions run
-out it predicts a chunk of T_p and keeps the first T_a. Vector policies predict delta
+out it predicts a chunk of T_p and keeps the first T_a (the policy's, or one given
+for evaluation: executing more of each chunk is action chunking). Vector policies predict delta
 actions (the env runs in ``delta`` mode); pose policies predict absolute TCP targets (the
 env runs in ``pose`` mode). :meth:`predict_chunk` also gives the chunk as PoseTargets, the
 delta actions chained through the current end-effector pose, e.g. for the viewer.
@@ -15,18 +16,27 @@ from collections import deque
 import numpy as np
 import torch
 
+from kinbi.errors import ConfigError
 from kinbi.ik.targets import PoseTargets, delta_to_targets
 from kinbi.learn.checkpoint import PolicyBundle
+from kinbi.learn.data import observation_vector
 from kinbi.tasks.base import BimanualTask
 
 
 class PolicyRunner:
     """A trained policy acting in ``env`` (see the module docstring)."""
 
-    def __init__(self, bundle: PolicyBundle, env: BimanualTask, seed: int = 0):
+    def __init__(self, bundle: PolicyBundle, env: BimanualTask, seed: int = 0,
+                 action_horizon: int | None = None):
         self.bundle = bundle
         self.policy = bundle.policy
         self.config = bundle.policy.config
+        T_p = self.config.pred_horizon
+        self.action_horizon = self.config.action_horizon if action_horizon is None \
+            else int(action_horizon)
+        if not 1 <= self.action_horizon <= T_p:
+            raise ConfigError(f"action_horizon T_a = {self.action_horizon} must be in "
+                              f"[1, T_p = {T_p}]")
         self.env = env
         self.generator = torch.Generator().manual_seed(seed)
         self.history: deque[dict[str, np.ndarray]] = deque(maxlen=self.config.obs_horizon)
@@ -43,7 +53,8 @@ class PolicyRunner:
     def _observation(self) -> dict[str, np.ndarray]:
         if self.policy.form == "vector":
             obs = self.env.observe()
-            return {"obs": np.concatenate([np.ravel(obs[k]) for k in self.bundle.obs_keys])}
+            keys = self.bundle.obs_keys
+            return {"obs": observation_vector(obs, keys, 1)[0]}
         from kinbi.data.extract import pose_view
 
         view = pose_view(self.env)
@@ -101,5 +112,5 @@ class PolicyRunner:
             self.history.append(obs)
         if not self.plan:
             chunk = self.predict_chunk()
-            self.plan = list(chunk[:self.config.action_horizon])
+            self.plan = list(chunk[:self.action_horizon])
         return self.plan.pop(0)

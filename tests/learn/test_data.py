@@ -4,6 +4,7 @@ import json
 
 import h5py
 import numpy as np
+import pinocchio as pin
 import pytest
 import torch
 
@@ -12,7 +13,7 @@ from kinbi.data.extract import extract, pose_view
 from kinbi.data.replay import env_for
 from kinbi.data.store import DatasetError
 from kinbi.errors import ConfigError, UnknownNameError
-from kinbi.learn.data import Normalizer, WindowConfig, WindowDataset
+from kinbi.learn.data import Normalizer, WindowConfig, WindowDataset, quat_to_rot6d
 
 
 @pytest.fixture(scope="module")
@@ -22,13 +23,40 @@ def lift3(tmp_path_factory):
     return path
 
 
+def _rot6d_by_pinocchio(quats: np.ndarray) -> np.ndarray:
+    """(T, 4) wxyz -> (T, 6): the first two columns of Pinocchio's rotation matrix."""
+    out = []
+    for w, x, y, z in quats:
+        R = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
+        out.append(np.concatenate([R[:, 0], R[:, 1]]))
+    return np.array(out)
+
+
+def test_rot6d_is_sign_free_continuous_and_matches_pinocchio():
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    code = quat_to_rot6d(q)
+    assert np.allclose(code, _rot6d_by_pinocchio(q), atol=1e-12)
+    assert np.array_equal(code, quat_to_rot6d(-q))
+    # a TCP pointing down: a w >= 0 quaternion flips sign when w crosses 0, the code does not
+    before = pin.Quaternion(pin.utils.rpyToMatrix(np.pi - 1e-3, 0.0, 0.4))
+    after = pin.Quaternion(pin.utils.rpyToMatrix(np.pi + 1e-3, 0.0, 0.4))
+    qa = np.array([before.w, before.x, before.y, before.z])
+    qb = np.array([after.w, after.x, after.y, after.z])
+    qa, qb = qa * np.sign(qa[0]), qb * np.sign(qb[0])  # kinbi's w >= 0 convention
+    assert np.abs(qa - qb).max() > 1.0
+    assert np.abs(quat_to_rot6d(qa) - quat_to_rot6d(qb)).max() < 3e-3
+
+
 def test_vector_windows_have_edge_padding_at_both_ends(lift3):
     ds = WindowDataset(lift3, WindowConfig(obs_horizon=4, pred_horizon=8))
     with h5py.File(lift3) as f:
         demo = f["data/demo_0"]
         T = int(demo.attrs["num_samples"])
         keys = sorted(demo["obs"])
-        obs = np.concatenate([demo["obs"][k][()].reshape(T, -1) for k in keys], axis=1)
+        obs = np.concatenate([_rot6d_by_pinocchio(demo["obs"][k][()]) if k.endswith("_quat")
+                              else demo["obs"][k][()].reshape(T, -1) for k in keys], axis=1)
         actions = demo["actions"][()]
         lengths = [int(f[f"data/demo_{i}"].attrs["num_samples"]) for i in range(3)]
     assert len(ds) == sum(lengths)
