@@ -16,7 +16,7 @@ avoidance) so that an infeasible plan is reported instead of executed.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -189,6 +189,26 @@ class ExpertEpisode(NamedTuple):
     rewards: np.ndarray | None = None
 
 
+class ExpertStep(NamedTuple):
+    """One control step of an expert episode, as :meth:`WaypointExpert.steps` yields it.
+
+    Attributes:
+        index: index of the waypoint in ``plan`` the action steered to.
+        waypoint: that waypoint as used at this step (recomputed if it has an ``update``).
+        plan: the plan that runs (the first that passed the reachability check).
+        action: the delta action the env consumed, (14,) or (12,) without grippers.
+        terminated: the task succeeded at this step.
+        truncated: the episode reached its horizon.
+    """
+
+    index: int
+    waypoint: Waypoint
+    plan: list[Waypoint]
+    action: np.ndarray
+    terminated: bool
+    truncated: bool
+
+
 class WaypointExpert:
     """Runs a task's waypoint plan (algorithm 6.1) on a :class:`BimanualTask`."""
 
@@ -199,6 +219,19 @@ class WaypointExpert:
         self.checker = PlanChecker(env) if check_plan else None
 
     def rollout(self, seed: int, record: bool = False) -> ExpertEpisode:
+        """Run episode ``seed`` to its end (success, horizon or a failed waypoint)."""
+        steps = self.steps(seed, record)
+        while True:
+            try:
+                next(steps)
+            except StopIteration as stop:
+                return stop.value
+
+    def steps(self, seed: int, record: bool = False) -> Generator[ExpertStep, None,
+                                                                    ExpertEpisode]:
+        """Episode ``seed`` one control step at a time: yields an :class:`ExpertStep` after
+        every ``env.step`` and returns the :class:`ExpertEpisode` (e.g. for a viewer that
+        draws each step; :meth:`rollout` runs it through)."""
         env = self.env
         start = time.perf_counter()
         env.reset(seed=seed)
@@ -250,6 +283,7 @@ class WaypointExpert:
                     states.append(env.get_state())
                     poses.append(env.last_targets.to_array())
                     rewards.append(reward)
+                yield ExpertStep(index, waypoint, plan, action, terminated, truncated)
                 if terminated:
                     return done(True, "")
                 if truncated:
