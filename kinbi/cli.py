@@ -335,7 +335,11 @@ class BenchCollect:
 
 @dataclass(frozen=True)
 class Train:
-    """Train a policy (dp, fm, actionflow, noipa) on a dataset; resumable."""
+    """Train a policy (dp, fm, actionflow, noipa) on a dataset; resumable.
+
+    Data-parallel on several processes with the same arguments:
+    ``torchrun --nproc-per-node N -m kinbi.cli train ...`` (--batch-size is the global batch).
+    """
 
     dataset: Path
     policy: str = "fm"
@@ -363,6 +367,8 @@ class Train:
         r = train(TrainConfig(self.dataset, out, pc, self.epochs, self.batch_size, self.lr,
                               demos=self.demos, seed=self.seed, eval_every=self.eval_every,
                               eval_episodes=self.eval_episodes), progress=not self.quiet)
+        if r["rank"] != 0:  # under torchrun: rank 0 reports
+            return 0
         print(f"{out}: {r['steps']} steps, final loss {r['final_loss']:.4f}"
               + (f", best eval {r['best']['success_rate']:.2f} at epoch {r['best']['epoch']}"
                  if r["best"]["epoch"] else ""))

@@ -8,11 +8,24 @@ uninterrupted run would have had. Hyperparameters default to the thesis's append
 AdamW lr 1e-4; flow policies β = (0.9, 0.95), weight decay 1e-4; Diffusion Policy weight
 decay 1e-3 on the noise network and 1e-6 on the observation encoder; cosine schedule with
 5 warm-up epochs; batch 128.
+
+Data-parallel training: started by ``torchrun`` (the environment variables ``RANK``,
+``WORLD_SIZE`` and ``LOCAL_RANK`` set), :func:`train` joins a ``gloo`` process group and wraps
+the policy in ``DistributedDataParallel``. Every rank draws the same seeded permutation of the
+windows; the global batch of step s is the single-process batch of step s, and rank r takes
+its rows ``[r b, (r + 1) b)`` with ``b = batch_size / world_size`` (``batch_size`` stays the
+global batch and must be divisible by the world size). Gradients are averaged across ranks,
+so every rank holds the same weights, EMA and optimiser state; rank r draws its noise from
+the generator seeded with (seed, e, r) (rank 0's is the single-process one). Only rank 0
+writes checkpoints, the CSV log and the progress bar; the logged loss is the mean over ranks.
+A run with ``KINBI_RANK_DIGEST=PATH`` set writes the SHA-256 of each rank's final weights to
+``PATH.<rank>`` (to check that the ranks agree).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import os
@@ -21,6 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file
 
 from kinbi.errors import ConfigError
@@ -121,16 +135,97 @@ def _normalise(batch: dict, dataset: WindowDataset) -> dict:
             "action": n.normalize("action", batch["action"])}
 
 
+class RankBatches(torch.utils.data.Sampler):
+    """One rank's share of the batches of a seeded shuffle (see the module docstring).
+
+    The global batches are those of ``DataLoader(shuffle=True, drop_last=True,
+    generator=generator)``; rank ``rank`` of ``world`` gets rows ``[rank b, (rank + 1) b)``
+    of each, ``b = batch_size // world``. With ``world = 1`` the batches are the
+    DataLoader's own, provided the DataLoader is given the same ``generator`` (it draws its
+    base seed from it before the shuffle).
+    """
+
+    def __init__(self, data, batch_size: int, rank: int, world: int,
+                 generator: torch.Generator):
+        if batch_size % world:
+            raise ConfigError(f"batch_size {batch_size} is not divisible by the world size "
+                              f"{world} (the global batch is split evenly across ranks)")
+        self.batches = torch.utils.data.BatchSampler(
+            torch.utils.data.RandomSampler(data, generator=generator), batch_size, True)
+        self.rank, self.per_rank = rank, batch_size // world
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+    def __iter__(self):
+        lo = self.rank * self.per_rank
+        for batch in self.batches:
+            yield batch[lo:lo + self.per_rank]
+
+
+def _distributed() -> tuple[int, int, bool]:
+    """(rank, world size, whether this call started the process group): joins a gloo group
+    when torchrun's environment variables are set."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size(), False
+    if not all(k in os.environ for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK")) \
+            or int(os.environ["WORLD_SIZE"]) < 2:
+        return 0, 1, False
+    if not dist.is_available():
+        raise ConfigError("WORLD_SIZE > 1 but this torch build has no torch.distributed")
+    dist.init_process_group("gloo")
+    return dist.get_rank(), dist.get_world_size(), True
+
+
+def _config_diff(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """``key: old -> new`` for every differing entry of two (nested) config dicts."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k, "(absent)"), new.get(k, "(absent)")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _config_diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} there, {b!r} asked")
+    return out
+
+
+def _weights_digest(policy) -> str:
+    h = hashlib.sha256()
+    for k, v in sorted(policy.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().contiguous().cpu().numpy().tobytes())
+    return h.hexdigest()
+
+
 def train(config: TrainConfig, progress: bool = True) -> dict:
-    """Train (or resume) and return a summary: epochs, final loss, samples/s, best eval."""
+    """Train (or resume) and return a summary: epochs, final loss, samples/s, best eval.
+
+    Under ``torchrun`` every rank runs this; see the module docstring.
+    """
+    rank, world, owns_group = _distributed()
+    try:
+        return _train(config, progress, rank, world)
+    finally:
+        if owns_group:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+
+
+def _train(config: TrainConfig, progress: bool, rank: int, world: int) -> dict:
     from tqdm import tqdm
 
     pc = config.policy
+    if config.batch_size % world:
+        raise ConfigError(f"batch_size {config.batch_size} is not divisible by the world size "
+                          f"{world} (the global batch is split evenly across ranks)")
     data = WindowDataset(config.dataset, WindowConfig(pc.obs_horizon, pc.pred_horizon,
                                                       _form(pc.kind), config.demos))
     if len(data) < config.batch_size:
-        raise ConfigError(f"{config.dataset}: {len(data)} windows, fewer than one batch of "
-                          f"{config.batch_size}")
+        raise ConfigError(f"{config.dataset}: {len(data)} windows ({len(data.episodes)} "
+                          f"demos), fewer than one batch of {config.batch_size}")
     first = data[0]
     if data.config.form == "vector":
         sizes = {"obs_dim": first["obs"].shape[-1], "action_dim": first["action"].shape[-1]}
@@ -156,44 +251,48 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     start_epoch, best = 0, {"success_rate": -1.0, "epoch": None}
     state_json = out / "train_state.json"
     if state_json.is_file():  # resume
-        meta = json.loads(state_json.read_text())
-        same = {k: meta["config"][k] for k in ("epochs", "out")}  # may differ on resume
-        if meta["config"] != config.to_json() | same:
-            raise CheckpointError(f"{out}: holds a run with another configuration; choose "
-                                  "another --out")
-        policy.load_state_dict(load_file(str(out / "model.safetensors")))
-        if ema is not None:
-            ema = load_file(str(out / "ema.safetensors"))
-        opt.load_state_dict(_unflat_optimizer(load_file(str(out / "train_state.safetensors")),
-                                              meta["optimizer"]))
-        start_epoch, best = meta["epoch"], meta["best"]
+        start_epoch, best, ema = _resume(out, config, policy, ema, opt)
+    elif (out / "policy.json").is_file():
+        held = _held_kind(out)
+        if held is not None and held != pc.kind:
+            raise CheckpointError(f"{out}: holds a {held!r} checkpoint, not {pc.kind!r}; "
+                                  "choose another --out")
     bundle = PolicyBundle(policy, data.normalizer, data.env_args, keys)
+    lead = rank == 0  # the one rank that writes files and shows progress
+    model = policy
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(policy)  # all-reduces gradients
     log_path = out / "log.csv"
     new_log = not log_path.exists() or start_epoch == 0
-    log = open(log_path, "w" if new_log else "a", newline="")
-    writer = csv.writer(log)
-    if new_log:
+    log = open(log_path, "w" if new_log else "a", newline="") if lead else None
+    writer = csv.writer(log) if lead else None
+    if new_log and lead:
         writer.writerow(["epoch", "step", "loss", "lr", "samples_per_s", "eval_success"])
     losses: list[float] = []
     bar = tqdm(total=total, initial=start_epoch * steps_per_epoch, unit="step",
-               desc=f"{pc.kind} on {Path(config.dataset).name}", disable=not progress)
+               desc=f"{pc.kind} on {Path(config.dataset).name}", disable=not progress or not lead)
     step = start_epoch * steps_per_epoch
     try:
         for epoch in range(start_epoch, config.epochs):
             order = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
-            noise = torch.Generator().manual_seed(config.seed * 100_003 + epoch + 7919)
-            loader = torch.utils.data.DataLoader(data, batch_size=config.batch_size,
-                                                 shuffle=True, drop_last=True,
-                                                 generator=order)
+            noise = torch.Generator().manual_seed(config.seed * 100_003 + epoch + 7919
+                                                  + rank * 1_000_003)
+            loader = torch.utils.data.DataLoader(
+                data, batch_sampler=RankBatches(data, config.batch_size, rank, world, order),
+                generator=order)
             policy.train()
             t0, epoch_losses = time.perf_counter(), []
             for batch in loader:
                 for group in opt.param_groups:
                     group["lr"] = config.lr * _lr_factor(step, warmup, total)
-                loss = policy(_normalise(batch, data), noise)
+                loss = model(_normalise(batch, data), noise)  # through DDP: synced gradients
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
+                if world > 1:  # log the global batch's loss
+                    loss = loss.detach().clone()
+                    torch.distributed.all_reduce(loss)
+                    loss /= world
                 if ema is not None:
                     with torch.no_grad():
                         for k, v in policy.state_dict().items():
@@ -207,6 +306,8 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
                 bar.set_postfix(loss=f"{epoch_losses[-1]:.4f}")
             rate = len(epoch_losses) * config.batch_size / (time.perf_counter() - t0)
             losses.extend(epoch_losses)
+            if not lead:
+                continue
             success = ""
             _save(out, bundle, sizes, ema, opt, config, epoch + 1, best)
             if config.eval_every and (epoch + 1) % config.eval_every == 0:
@@ -223,9 +324,48 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             log.flush()
     finally:
         bar.close()
-        log.close()
+        if log is not None:
+            log.close()
+    if world > 1:
+        torch.distributed.barrier()  # rank 0's last checkpoint is written when all return
+    if os.environ.get("KINBI_RANK_DIGEST"):
+        Path(f"{os.environ['KINBI_RANK_DIGEST']}.{rank}").write_text(_weights_digest(policy))
     return {"epochs": config.epochs, "steps": step, "losses": losses,
-            "final_loss": losses[-1] if losses else None, "best": best, "out": str(out)}
+            "final_loss": losses[-1] if losses else None, "best": best, "out": str(out),
+            "rank": rank, "world_size": world}
+
+
+def _held_kind(out: Path) -> str | None:
+    try:
+        return json.loads((out / "policy.json").read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _resume(out: Path, config: TrainConfig, policy, ema, opt) -> tuple[int, dict, dict | None]:
+    """Restore weights, EMA and optimiser from ``out``; (start epoch, best eval, EMA)."""
+    try:
+        meta = json.loads((out / "train_state.json").read_text())
+        held = meta["config"]
+        same = {k: held[k] for k in ("epochs", "out")}  # may differ on resume
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{out / 'train_state.json'}: corrupt ({exc!r}); delete the "
+                              "directory or choose another --out") from None
+    if held != config.to_json() | same:
+        diff = _config_diff(held, config.to_json() | same)
+        raise CheckpointError(f"{out}: holds a run with another configuration ("
+                              f"{'; '.join(diff)}); choose another --out")
+    try:
+        policy.load_state_dict(load_file(str(out / "model.safetensors")))
+        if ema is not None:
+            ema = load_file(str(out / "ema.safetensors"))
+        opt.load_state_dict(_unflat_optimizer(load_file(str(out / "train_state.safetensors")),
+                                              meta["optimizer"]))
+        return meta["epoch"], meta["best"], ema
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError, SafetensorError) as exc:
+        raise CheckpointError(f"{out}: cannot resume, the checkpoint is corrupt or incomplete "
+                              f"({type(exc).__name__}: {exc}); delete the directory or choose "
+                              "another --out") from None
 
 
 def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainConfig,
