@@ -13,6 +13,9 @@
     kinbi dataset extract FILE --out NEW --view poses|images
     kinbi train --dataset FILE --policy dp|fm|actionflow|noipa [--epochs E] [--out DIR]
     kinbi eval --checkpoint DIR --episodes N [--task T] [--transform "x y z yaw"]
+               [--video FILE.mp4]
+    kinbi view --task NAME [--expert | --checkpoint DIR | --dataset FILE | --teleop]
+               [--seed S] [--host 127.0.0.1] [--port 8080] [--screenshot PNG]
 
 User errors (unknown names, bad files, impossible settings) print one line on stderr and exit
 with status 2; a failed check exits with status 1.
@@ -390,16 +393,22 @@ class Eval:
     backend: str | None = None
     action_horizon: int | None = None
     """actions executed per predicted chunk, T_a (default: the checkpoint's)"""
+    video: Path | None = None
+    """record the first episode (seed --seed) as this mp4 (overview camera, 20 frames/s)"""
+    video_size: tuple[int, int] = (640, 480)
+    """video frame width and height [px]"""
     json: Path | None = None
 
     def run(self) -> int:
         from kinbi.learn.evaluate import evaluate, parse_transform
 
         r = evaluate(self.checkpoint, self.episodes, self.seed, self.task, self.backend,
-                     parse_transform(self.transform), self.workers, self.action_horizon)
+                     parse_transform(self.transform), self.workers, self.action_horizon,
+                     self.video, self.video_size)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
-              f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s")
+              f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s"
+              + (f"; video of seed {self.seed}: {self.video}" if self.video else ""))
         _write_json(self.json, r)
         return 0
 
@@ -426,6 +435,81 @@ class BenchPolicy:
         return 0
 
 
+@dataclass(frozen=True)
+class View:
+    """Browser viewer (viser): live scene, targets, waypoints, predicted chunks, teleop."""
+
+    task: str | None = None
+    """task to show (default: the checkpoint's or dataset's)"""
+    expert: bool = False
+    """drive the episode with the waypoint expert (the default source)"""
+    checkpoint: Path | None = None
+    """drive it with a trained policy"""
+    dataset: Path | None = None
+    """play back a stored demo (scrub through it in the GUI)"""
+    episode: int = 0
+    """dataset episode index"""
+    teleop: bool = False
+    """drive it yourself: a gizmo per end-effector; demos are recorded to --out"""
+    out: Path | None = None
+    """dataset that teleoperated demos are appended to (default data/teleop-TASK.hdf5)"""
+    seed: int = 0
+    backend: str | None = None
+    """osc or ik (default: the checkpoint's or dataset's, else osc)"""
+    arm: str = "panda"
+    host: str = "127.0.0.1"
+    """interface to listen on; other machines can connect only with an explicit --host"""
+    port: int = 8080
+    speed: float = 1.0
+    """simulated seconds per wall second (inf: as fast as possible)"""
+    update_rate: float = 40.0
+    """scene updates pushed to the browser per second [Hz]"""
+    video_dir: Path = Path("videos")
+    stats: Path | None = None
+    """write live figures (update rate, real-time factor, memory, scene nodes) as JSON"""
+    screenshot: Path | None = None
+    """save a headless-Chromium screenshot at step --screenshot-step as PNG and exit"""
+    screenshot_step: int = 60
+
+    def run(self) -> int:
+        import signal
+
+        from kinbi.viewer.video import ensure_offscreen_gl
+
+        ensure_offscreen_gl()  # before mujoco is imported: MP4 recording renders offscreen
+        from kinbi.viewer.app import Viewer, ViewerConfig
+
+        chosen = [n for n, on in (("--expert", self.expert), ("--teleop", self.teleop),
+                                  ("--checkpoint", self.checkpoint is not None),
+                                  ("--dataset", self.dataset is not None and not self.teleop
+                                   and self.checkpoint is None)) if on]
+        if sum(1 for n in chosen if n != "--dataset") > 1:
+            raise KinbiError(f"choose one source: {' or '.join(chosen)}")
+        source = ("teleop" if self.teleop else "expert" if self.expert
+                  else "policy" if self.checkpoint else "dataset" if self.dataset else "expert")
+        viewer = Viewer(ViewerConfig(
+            task=self.task, source=source, checkpoint=self.checkpoint, dataset=self.dataset,
+            episode=self.episode, seed=self.seed, backend=self.backend, arm=self.arm,
+            host=self.host, port=self.port, speed=self.speed, update_rate=self.update_rate,
+            teleop_out=self.out, video_dir=self.video_dir, stats=self.stats))
+        try:
+            if self.screenshot is not None:
+                from kinbi.viewer.snapshot import take_screenshot
+
+                std = take_screenshot(viewer, self.screenshot, self.screenshot_step)
+                print(f"{self.screenshot}: screenshot (canvas grey-level std {std:.1f})")
+                return 0
+            signal.signal(signal.SIGTERM, lambda *_: viewer.stop())
+            print(f"kinbi view: {viewer.task} ({viewer.source.kind}, {viewer.backend}) at "
+                  f"http://{self.host}:{self.port}  (Ctrl-C stops)", flush=True)
+            viewer.run()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            viewer.close()
+        return 0
+
+
 COMMANDS: dict[tuple[str, ...], type] = {
     ("robots", "list"): RobotsList,
     ("robots", "check"): RobotsCheck,
@@ -436,6 +520,7 @@ COMMANDS: dict[tuple[str, ...], type] = {
     ("dataset", "extract"): DatasetExtract,
     ("train",): Train,
     ("eval",): Eval,
+    ("view",): View,
     ("bench", "control"): BenchControl,
     ("bench", "tasks"): BenchTasks,
     ("bench", "collect"): BenchCollect,
@@ -478,6 +563,9 @@ def main(argv: list[str] | None = None) -> int:
         print(_usage())
         return 0 if argv else EXIT_USAGE
     warnings.filterwarnings("ignore", module="qpsolvers")
+    from kinbi.learn.video import default_offscreen_gl
+
+    default_offscreen_gl()  # headless: render offscreen through OSMesa (videos, images)
     try:
         words, rest = _resolve(argv)
         command = tyro.cli(COMMANDS[words], args=rest, prog=f"kinbi {' '.join(words)}")

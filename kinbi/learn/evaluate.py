@@ -3,7 +3,9 @@
 Episodes use seeds ``seed, seed + 1, …``; each runs until success or the task's horizon.
 ``transform`` moves the whole scene (rig and objects; the world frame stays), for
 invariance studies: a policy that only sees world-frame observations must generalise to
-it, an SE(3)-invariant one does so by construction.
+it, an SE(3)-invariant one does so by construction. ``video``: the first episode (seed
+``seed``) is recorded as an mp4 (:mod:`kinbi.learn.video`; with several workers by the one
+that runs that seed).
 """
 
 from __future__ import annotations
@@ -46,7 +48,9 @@ def parse_transform(text: str | None) -> pin.SE3:
 
 def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
               transform: tuple[float, ...] | None, action_horizon: int | None = None,
-              workers_share_cores: bool = False) -> list[dict]:
+              workers_share_cores: bool = False, video: str | None = None,
+              video_size: tuple[int, int] | None = None) -> list[dict]:
+    """Episodes of ``seeds``; ``video``: record the first of them to this mp4."""
     import torch
 
     from kinbi.learn.checkpoint import load_policy
@@ -63,43 +67,67 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
                     action_mode="delta" if bundle.policy.form == "vector" else "pose",
                     global_transform=T)
     runner = PolicyRunner(bundle, env, action_horizon=action_horizon)
+    recorder = None
+    if video is not None and seeds:
+        from kinbi.learn.video import DEFAULT_SIZE, EpisodeVideo
+        from kinbi.tasks.base import CONTROL_DT
+
+        recorder = EpisodeVideo(video, env, 1.0 / CONTROL_DT, video_size or DEFAULT_SIZE)
     out = []
-    for seed in seeds:
-        start = time.perf_counter()
-        env.reset(seed=seed)
-        runner.reset(seed)
-        success = False
-        while True:
-            _, _, terminated, truncated, info = env.step(runner.act())
-            if terminated or truncated:
-                success = bool(info["success"])
-                break
-        out.append({"seed": seed, "success": success, "length": env.steps,
-                    "seconds": time.perf_counter() - start})
+    try:
+        for seed in seeds:
+            start = time.perf_counter()
+            env.reset(seed=seed)
+            runner.reset(seed)
+            if recorder is not None:
+                recorder.frame(env)
+            success = False
+            while True:
+                _, _, terminated, truncated, info = env.step(runner.act())
+                if recorder is not None:
+                    recorder.frame(env)
+                if terminated or truncated:
+                    success = bool(info["success"])
+                    break
+            if recorder is not None:
+                recorder.close()
+                recorder = None
+            out.append({"seed": seed, "success": success, "length": env.steps,
+                        "seconds": time.perf_counter() - start})
+    finally:
+        if recorder is not None:
+            recorder.discard()
     return out
 
 
 def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | None = None,
              backend: str | None = None, transform: pin.SE3 | None = None,
-             workers: int = 1, action_horizon: int | None = None) -> dict:
+             workers: int = 1, action_horizon: int | None = None,
+             video: str | Path | None = None,
+             video_size: tuple[int, int] | None = None) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
+    ``video``: mp4 of the first episode (seed ``seed``), frames of ``video_size`` (width,
+    height; default 640x480).
     """
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
     seeds = list(range(seed, seed + episodes))
     T = None if transform is None else (*transform.rotation.ravel(), *transform.translation)
     start = time.perf_counter()
+    video = None if video is None else str(video)
     if workers == 1:
-        results = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon)
+        results = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon,
+                            video=video, video_size=video_size)
     else:
-        chunks = [seeds[i::workers] for i in range(workers)]
+        chunks = [seeds[i::workers] for i in range(workers)]  # the first seed: worker 0
         context = multiprocessing.get_context("forkserver")
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             parts = pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
                              chunks, [backend] * workers, [T] * workers,
-                             [action_horizon] * workers, [True] * workers)
+                             [action_horizon] * workers, [True] * workers,
+                             [video] + [None] * (workers - 1), [video_size] * workers)
             results = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
@@ -107,5 +135,5 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "action_horizon": action_horizon,
             "success_rate": wins / len(results), "ci95": [lo, hi],
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],
-            "lengths": [r["length"] for r in results],
+            "lengths": [r["length"] for r in results], "video": video,
             "seconds": time.perf_counter() - start}

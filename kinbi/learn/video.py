@@ -1,0 +1,122 @@
+"""Episode videos: MuJoCo's offscreen renderer into an mp4 (imageio with imageio-ffmpeg).
+
+:class:`EpisodeVideo` renders the scene's ``overview`` camera (both arms, the table and the
+task objects) once after ``reset`` and once after every control step, so an episode of
+``n`` steps gives ``n + 1`` frames, played at the control rate (20 frames/s: real time).
+Frames are streamed to ffmpeg (an episode is never held in memory) under a temporary name
+that is renamed at the end; a failed episode leaves no partial file.
+
+On a machine without a display MuJoCo renders through OSMesa (``MUJOCO_GL=osmesa``, set
+before ``mujoco`` is imported); :func:`default_offscreen_gl` chooses it when nothing else is
+configured, and the ``kinbi`` command calls it first.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import sys
+from pathlib import Path
+
+from kinbi.errors import ConfigError
+
+CAMERA = "overview"
+DEFAULT_SIZE = (640, 480)
+"""Frame width and height [px]."""
+
+
+def default_offscreen_gl() -> None:
+    """``MUJOCO_GL=osmesa`` when no GL backend is chosen, there is no display and OSMesa is
+    installed (before ``mujoco`` is imported; afterwards it would have no effect)."""
+    if "MUJOCO_GL" in os.environ or "mujoco" in sys.modules:
+        return
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    if ctypes.util.find_library("OSMesa"):
+        os.environ["MUJOCO_GL"] = "osmesa"
+
+
+class EpisodeVideo:
+    """An mp4 of one episode of ``env`` (see the module docstring).
+
+    Call :meth:`frame` after ``env.reset`` and after every ``env.step``, then :meth:`close`
+    (writes the file) or :meth:`discard`. Creating it checks that rendering and the ffmpeg
+    writer work, so a missing library is reported before any rollout.
+    """
+
+    def __init__(self, path: str | Path, env, fps: float, size: tuple[int, int] = DEFAULT_SIZE,
+                 camera: str = CAMERA):
+        self.path = Path(path)
+        if self.path.suffix.lower() != ".mp4":
+            raise ConfigError(f"--video {self.path}: give an .mp4 file name")
+        width, height = (int(v) for v in size)
+        if width < 16 or height < 16 or width % 2 or height % 2:
+            raise ConfigError(f"video size {width}x{height}: width and height must be even "
+                              "and >= 16 (H.264)")
+        self.size, self.camera, self.fps = (width, height), camera, float(fps)
+        cameras = [env.model.camera(i).name for i in range(env.model.ncam)]
+        if camera not in cameras:
+            from kinbi.errors import UnknownNameError
+
+            raise UnknownNameError("camera", camera, cameras)
+        try:
+            import imageio.v2 as imageio
+            import imageio_ffmpeg  # noqa: F401  (the writer's ffmpeg binary)
+        except ImportError:
+            raise ConfigError("--video needs imageio-ffmpeg (pip install imageio-ffmpeg)") \
+                from None
+        self._renderer = None
+        self._model = None
+        self._ensure_renderer(env)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(self.path.stem + ".part.mp4")
+        self._writer = imageio.get_writer(self._tmp, format="FFMPEG", mode="I", fps=self.fps,
+                                          codec="libx264", macro_block_size=1,
+                                          ffmpeg_log_level="error")
+        self.frames = 0
+
+    def _ensure_renderer(self, env) -> None:
+        import mujoco
+
+        if self._model is env.model:
+            return
+        if self._renderer is not None:  # the env rebuilt its model (new task geometry)
+            self._renderer.close()
+            self._renderer = None
+        width, height = self.size
+        vis = env.model.vis.global_
+        vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
+        try:
+            self._renderer = mujoco.Renderer(env.model, height, width)
+        except Exception as exc:  # no OpenGL: name the fix
+            raise ConfigError(f"--video: offscreen rendering is unavailable ({exc}); on a "
+                              "machine without a display install libosmesa6 and set "
+                              "MUJOCO_GL=osmesa") from None
+        self._model = env.model
+
+    def frame(self, env) -> None:
+        """Render the current state of ``env`` and append it."""
+        self._ensure_renderer(env)
+        self._renderer.update_scene(env.data, camera=self.camera)
+        self._writer.append_data(self._renderer.render())
+        self.frames += 1
+
+    def _release(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+            self._model = None
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def close(self) -> Path:
+        """Finish the file; returns its path."""
+        self._release()
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def discard(self) -> None:
+        """Stop without writing (e.g. after an error)."""
+        self._release()
+        self._tmp.unlink(missing_ok=True)
