@@ -81,40 +81,70 @@ def save_policy(directory: Path, bundle: PolicyBundle, sizes: dict[str, int],
 
 
 def read_policy_json(directory: Path) -> dict:
+    """``policy.json`` of a checkpoint directory; CheckpointError if missing or not one."""
     path = Path(directory) / "policy.json"
     if not path.is_file():
         raise CheckpointError(f"{directory}: not a kinbi checkpoint (no policy.json)")
     try:
         meta = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+    except (ValueError, OSError) as exc:  # JSONDecodeError, UnicodeDecodeError
         raise CheckpointError(f"{path}: corrupt ({exc})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: corrupt (a JSON {type(meta).__name__}, not an object)")
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: unknown checkpoint format {meta.get('format')!r}")
+    missing = [k for k in ("kind", "config", "sizes", "obs_keys", "normalizer", "env_args")
+               if k not in meta]
+    if missing:
+        raise CheckpointError(f"{path}: corrupt (no {', '.join(missing)})")
     return meta
 
 
 def load_policy(directory: str | Path, use_ema: bool = True,
                 kind: str | None = None) -> PolicyBundle:
-    """Rebuild a policy from a checkpoint; ``kind``: refuse a checkpoint of another type."""
+    """Rebuild a policy from a checkpoint; ``kind``: refuse a checkpoint of another type.
+
+    Every way a checkpoint can be missing, corrupt or inconsistent raises CheckpointError.
+    """
     directory = Path(directory)
     meta = read_policy_json(directory)
+    path = directory / "policy.json"
     if kind is not None and meta["kind"] != kind:
         raise CheckpointError(f"{directory}: holds a {meta['kind']!r} policy, not {kind!r}")
-    config = PolicyConfig(**meta["config"])
+    try:
+        config = PolicyConfig(**meta["config"])
+        policy = build_policy(config, meta["sizes"])
+        normalizer = Normalizer.from_json(meta["normalizer"])
+        obs_keys = tuple(str(k) for k in meta["obs_keys"])
+        env_args = dict(meta["env_args"])
+        for key in ("task", "backend", "arm"):
+            env_args[key]  # noqa: B018  (KeyError below when absent)
+    except (KinbiError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise CheckpointError(f"{path}: corrupt or from another kinbi "
+                              f"({type(exc).__name__}: {exc})") from None
+    if config.kind != meta["kind"]:
+        raise CheckpointError(f"{path}: corrupt (kind {meta['kind']!r}, config of a "
+                              f"{config.kind!r} policy)")
     if config.kind in ("dp", "fm") and meta.get("obs_layout") != OBS_LAYOUT:
         raise CheckpointError(f"{directory}: observation layout {meta.get('obs_layout')!r}, "
                               f"this kinbi builds {OBS_LAYOUT!r} (retrain the policy)")
-    policy = build_policy(config, meta["sizes"])
-    weights = directory / ("ema.safetensors" if use_ema and
-                           (directory / "ema.safetensors").is_file() else "model.safetensors")
+    name = "ema.safetensors" if use_ema and (directory / "ema.safetensors").is_file() \
+        else "model.safetensors"
+    weights = directory / name
+    if not weights.is_file():
+        raise CheckpointError(f"{directory}: no {name} (the weights are missing)")
     try:
         state = load_file(str(weights))
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(f"{weights}: corrupt or unreadable ({exc})") from None
-    missing, unexpected = policy.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = policy.load_state_dict(state, strict=False)
+    except RuntimeError as exc:  # a tensor of another shape
+        first = str(exc).split("\n\t")[1] if "\n\t" in str(exc) else str(exc)
+        raise CheckpointError(f"{weights}: does not fit the {config.kind} policy that "
+                              f"policy.json describes ({first.strip()})") from None
     if missing or unexpected:
         raise CheckpointError(f"{weights}: does not fit a {config.kind} policy of this size "
                               f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     policy.eval()
-    return PolicyBundle(policy, Normalizer.from_json(meta["normalizer"]), meta["env_args"],
-                        tuple(meta["obs_keys"]))
+    return PolicyBundle(policy, normalizer, env_args, obs_keys)

@@ -181,12 +181,31 @@ class WindowDataset(torch.utils.data.Dataset):
         try:
             out = {"action": group["actions"][()].astype(np.float32),
                    "action_poses": group["action_poses"][()].astype(np.float32)}
+            n = len(out["action"])
+            if n == 0:
+                raise DatasetError(f"{self.path}: {name} has no steps (0 actions); a demo "
+                                   "needs at least one")
+            steps = {"action_poses": len(out["action_poses"])}
             if self.config.form == "vector":
                 keys = self.config.obs_keys or tuple(sorted(group["obs"]))
                 missing = [k for k in keys if k not in group["obs"]]
                 if missing:
                     raise DatasetError(f"{self.path}: {name} has no observation {missing[0]!r} "
                                        f"(has {', '.join(sorted(group['obs']))})")
+                steps.update({f"obs/{k}": len(group["obs"][k]) for k in keys})
+            else:
+                steps["states"] = len(group["states"])
+            wrong = {k: v for k, v in steps.items() if v != n}
+            if wrong:
+                raise DatasetError(f"{self.path}: {name} has {n} actions but "
+                                   + ", ".join(f"{v} {k}" for k, v in wrong.items())
+                                   + " (every per-step array needs one row per action)")
+            if self.config.form == "vector":
+                first = getattr(self, "obs_keys", keys)
+                if keys != first:
+                    raise DatasetError(f"{self.path}: {name} observes "
+                                       f"{', '.join(sorted(set(keys) ^ set(first)))} unlike "
+                                       "the demos before it (one observation set per file)")
                 self.obs_keys = keys
                 out["obs"] = observation_vector({k: group["obs"][k][()] for k in keys},
                                                 keys, len(out["action"])).astype(np.float32)

@@ -7,6 +7,10 @@ for evaluation: executing more of each chunk is action chunking). Vector policie
 actions (the env runs in ``delta`` mode); pose policies predict absolute TCP targets (the
 env runs in ``pose`` mode). :meth:`predict_chunk` also gives the chunk as PoseTargets, the
 delta actions chained through the current end-effector pose, e.g. for the viewer.
+
+:func:`check_fits` (run by the constructor) refuses an env whose observations or actions
+differ from the checkpoint's (another task's observation keys or poses, another action
+size) with a CheckpointError naming what differs, before any step.
 """
 
 from __future__ import annotations
@@ -18,9 +22,55 @@ import torch
 
 from kinbi.errors import ConfigError
 from kinbi.ik.targets import PoseTargets, delta_to_targets
-from kinbi.learn.checkpoint import PolicyBundle
+from kinbi.learn.checkpoint import CheckpointError, PolicyBundle
 from kinbi.learn.data import observation_vector
 from kinbi.tasks.base import BimanualTask
+
+
+def _names(names) -> str:
+    return ", ".join(sorted(names)) or "none"
+
+
+def check_fits(bundle: PolicyBundle, env: BimanualTask) -> None:
+    """CheckpointError unless ``env`` gives the observations the policy of ``bundle`` reads
+    and takes the actions it predicts (see the module docstring)."""
+    policy = bundle.policy
+    task = getattr(env.task, "name", type(env.task).__name__)
+    trained = bundle.env_args.get("task", "?")
+    if policy.form == "vector":
+        obs = env.observe()
+        need, have = set(bundle.obs_keys), set(obs)
+        if need - have:
+            raise CheckpointError(
+                f"the {policy.config.kind} policy (trained on {trained}) reads observation "
+                f"keys this {task} env lacks: missing {_names(need - have)}; the env has "
+                f"extra {_names(have - need)}")
+        width = observation_vector(obs, bundle.obs_keys, 1).shape[1]
+        if width != policy.obs_dim:
+            sizes = ", ".join(f"{k} {np.asarray(obs[k]).size}" for k in bundle.obs_keys)
+            raise CheckpointError(f"{task} observations give a vector of {width} values "
+                                  f"({sizes}), the policy takes {policy.obs_dim}")
+        if env.action_dim != policy.action_dim:
+            raise CheckpointError(f"the policy predicts {policy.action_dim}-value actions, "
+                                  f"this {task} env takes {env.action_dim}")
+        return
+    from kinbi.data.extract import pose_view
+
+    view = pose_view(env)
+    have = {k[:-5] for k in view if k.endswith("_pose")}
+    need = set(bundle.obs_keys)
+    if need - have:
+        raise CheckpointError(
+            f"the {policy.config.kind} policy (trained on {trained}) observes poses this "
+            f"{task} env lacks: missing {_names(need - have)}; the env has extra "
+            f"{_names(have - need)}")
+    width = getattr(policy, "features", None)
+    if width is not None:
+        wide = {n: len(view[f"{n}_features"]) for n in need
+                if len(view[f"{n}_features"]) > width}
+        if wide:
+            raise CheckpointError(f"pose features wider than the policy's {width}: "
+                                  + ", ".join(f"{n} {w}" for n, w in sorted(wide.items())))
 
 
 class PolicyRunner:
@@ -37,6 +87,7 @@ class PolicyRunner:
         if not 1 <= self.action_horizon <= T_p:
             raise ConfigError(f"action_horizon T_a = {self.action_horizon} must be in "
                               f"[1, T_p = {T_p}]")
+        check_fits(bundle, env)
         self.env = env
         self.generator = torch.Generator().manual_seed(seed)
         self.history: deque[dict[str, np.ndarray]] = deque(maxlen=self.config.obs_horizon)
