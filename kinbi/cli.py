@@ -14,6 +14,8 @@
     kinbi train --dataset FILE --policy dp|fm|actionflow|noipa [--epochs E] [--out DIR]
     kinbi eval --checkpoint DIR --episodes N [--task T] [--transform "x y z yaw"]
                [--video FILE.mp4]
+    kinbi view --task NAME [--expert | --checkpoint DIR | --dataset FILE | --teleop]
+               [--seed S] [--host 127.0.0.1] [--port 8080] [--screenshot PNG]
 
 User errors (unknown names, bad files, impossible settings) print one line on stderr and exit
 with status 2; a failed check exits with status 1.
@@ -433,6 +435,84 @@ class BenchPolicy:
         return 0
 
 
+@dataclass(frozen=True)
+class View:
+    """Browser viewer (viser): live scene, targets, waypoints, predicted chunks, teleop."""
+
+    task: str | None = None
+    """task to show (default: the checkpoint's or dataset's)"""
+    expert: bool = False
+    """drive the episode with the waypoint expert (the default source)"""
+    checkpoint: Path | None = None
+    """drive it with a trained policy"""
+    dataset: Path | None = None
+    """play back a stored demo (scrub through it in the GUI)"""
+    episode: int = 0
+    """dataset episode index"""
+    teleop: bool = False
+    """drive it yourself: a gizmo per end-effector; demos are recorded to --out"""
+    out: Path | None = None
+    """dataset that teleoperated demos are appended to (default data/teleop-TASK.hdf5)"""
+    seed: int = 0
+    backend: str | None = None
+    """osc or ik (default: the checkpoint's or dataset's, else osc)"""
+    arm: str = "panda"
+    host: str = "127.0.0.1"
+    """interface to listen on; other machines can connect only with an explicit --host"""
+    port: int = 8080
+    speed: float = 1.0
+    """simulated seconds per wall second (inf: as fast as possible)"""
+    update_rate: float = 40.0
+    """scene updates pushed to the browser per second [Hz]"""
+    video_dir: Path = Path("videos")
+    stats: Path | None = None
+    """write live figures (update rate, real-time factor, memory, scene nodes) as JSON"""
+    shadows: bool = True
+    """shadows in the browser (--no-shadows: faster software rendering)"""
+    screenshot: Path | None = None
+    """save a headless-Chromium screenshot at step --screenshot-step as PNG and exit"""
+    screenshot_step: int = 60
+
+    def run(self) -> int:
+        import signal
+
+        from kinbi.viewer.video import ensure_offscreen_gl
+
+        ensure_offscreen_gl()  # before mujoco is imported: MP4 recording renders offscreen
+        from kinbi.viewer.app import Viewer, ViewerConfig
+
+        chosen = [n for n, on in (("--expert", self.expert), ("--teleop", self.teleop),
+                                  ("--checkpoint", self.checkpoint is not None),
+                                  ("--dataset", self.dataset is not None and not self.teleop
+                                   and self.checkpoint is None)) if on]
+        if sum(1 for n in chosen if n != "--dataset") > 1:
+            raise KinbiError(f"choose one source: {' or '.join(chosen)}")
+        source = ("teleop" if self.teleop else "expert" if self.expert
+                  else "policy" if self.checkpoint else "dataset" if self.dataset else "expert")
+        viewer = Viewer(ViewerConfig(
+            task=self.task, source=source, checkpoint=self.checkpoint, dataset=self.dataset,
+            episode=self.episode, seed=self.seed, backend=self.backend, arm=self.arm,
+            host=self.host, port=self.port, speed=self.speed, update_rate=self.update_rate,
+            teleop_out=self.out, video_dir=self.video_dir, stats=self.stats,
+            shadows=self.shadows))
+        try:
+            if self.screenshot is not None:
+                from kinbi.viewer.snapshot import take_screenshot
+
+                std = take_screenshot(viewer, self.screenshot, self.screenshot_step)
+                print(f"{self.screenshot}: screenshot (canvas grey-level std {std:.1f})")
+                return 0
+            signal.signal(signal.SIGTERM, lambda *_: viewer.stop())
+            print(f"kinbi view: {viewer.task} ({viewer.source.kind}, {viewer.backend}) at "
+                  f"http://{self.host}:{self.port}  (Ctrl-C stops)", flush=True)
+            viewer.run()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            viewer.close()
+        return 0
+
+
 COMMANDS: dict[tuple[str, ...], type] = {
     ("robots", "list"): RobotsList,
     ("robots", "check"): RobotsCheck,
@@ -443,6 +523,7 @@ COMMANDS: dict[tuple[str, ...], type] = {
     ("dataset", "extract"): DatasetExtract,
     ("train",): Train,
     ("eval",): Eval,
+    ("view",): View,
     ("bench", "control"): BenchControl,
     ("bench", "tasks"): BenchTasks,
     ("bench", "collect"): BenchCollect,

@@ -1,0 +1,1 @@
+"""Browser viewer (viser): scene mirror, overlays, GUI, teleoperation (see docs/viewer.md)."""

@@ -1,0 +1,114 @@
+"""Recording the viewed episode to MP4 with MuJoCo's offscreen renderer.
+
+The control loop only copies the kinematic state of each control step (``qpos``, mocap
+poses: a few hundred floats) into a queue; a writer thread restores it into its own
+``MjData``, renders it with ``mujoco.Renderer`` from the scene's ``overview`` camera and
+appends the frame to an H.264 MP4 through imageio (imageio-ffmpeg), one frame per control
+step (20 fps: the video plays at real time). Rendering therefore never slows the control
+loop; on CPU-only machines MuJoCo renders through OSMesa (:func:`ensure_offscreen_gl`).
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import queue
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from kinbi.errors import KinbiError
+
+FPS = 20
+"""Frames per second of a recording: one per 20 Hz control step (real time)."""
+
+
+class VideoError(KinbiError):
+    """An MP4 cannot be recorded here (no offscreen OpenGL, no ffmpeg)."""
+
+
+def ensure_offscreen_gl() -> None:
+    """Choose OSMesa for MuJoCo's offscreen rendering when nothing else is chosen, there is
+    no display, and the library is installed. Call before ``mujoco`` is first imported."""
+    if "MUJOCO_GL" in os.environ or "mujoco" in sys.modules:
+        return
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    if ctypes.util.find_library("OSMesa"):
+        os.environ["MUJOCO_GL"] = "osmesa"
+
+
+class VideoRecorder:
+    """Writes the frames of one recording to ``path`` from a background thread.
+
+    Attributes:
+        path: the MP4 file.
+        frames: frames queued so far.
+        error: the error that stopped the writer thread, if any.
+    """
+
+    def __init__(self, path: Path, height: int = 480, width: int = 640,
+                 camera: str = "overview"):
+        self.path = Path(path)
+        self.height, self.width, self.camera = height, width, camera
+        self.frames = 0
+        self.error: Exception | None = None
+        self._queue: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="kinbi-video", daemon=True)
+        self._started = False
+
+    def add(self, model, data) -> None:
+        """Queue the current state of ``data`` (of ``model``) as the next frame."""
+        if self.error is not None:
+            raise VideoError(f"{self.path}: recording failed ({self.error})")
+        if not self._started:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._thread.start()
+            self._started = True
+        self._queue.put((model, data.qpos.copy(), data.mocap_pos.copy(),
+                         data.mocap_quat.copy()))
+        self.frames += 1
+
+    def close(self, timeout: float | None = None) -> Path:
+        """Finish writing (waits for the queued frames); returns the file."""
+        if self._started:
+            self._queue.put(None)
+            self._thread.join(timeout)
+        if self.error is not None:
+            raise VideoError(f"{self.path}: recording failed ({self.error})")
+        return self.path
+
+    def _run(self) -> None:
+        import imageio.v2 as imageio
+        import mujoco
+
+        writer = renderer = None
+        model_now = data = None
+        try:
+            writer = imageio.get_writer(self.path, fps=FPS, codec="libx264", quality=7,
+                                        macro_block_size=16)
+            while (item := self._queue.get()) is not None:
+                model, qpos, mocap_pos, mocap_quat = item
+                if model is not model_now:  # the scene was rebuilt (new geometry)
+                    if renderer is not None:
+                        renderer.close()
+                    renderer = mujoco.Renderer(model, self.height, self.width)
+                    data, model_now = mujoco.MjData(model), model
+                data.qpos[:] = qpos
+                data.mocap_pos[:] = mocap_pos
+                data.mocap_quat[:] = mocap_quat
+                mujoco.mj_kinematics(model, data)
+                mujoco.mj_camlight(model, data)
+                renderer.update_scene(data, camera=self.camera)
+                writer.append_data(np.asarray(renderer.render()))
+        except Exception as exc:  # reported by add()/close()
+            self.error = exc
+            while self._queue.get() is not None:  # drain so close() returns
+                pass
+        finally:
+            if writer is not None:
+                writer.close()
+            if renderer is not None:
+                renderer.close()
