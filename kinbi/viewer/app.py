@@ -35,7 +35,13 @@ from kinbi.robots.rig import SIDES
 from kinbi.tasks import list_tasks, make_task
 from kinbi.tasks.base import CONTROL_DT, BimanualTask
 from kinbi.viewer.mirror import BodyPoses, SceneMirror
-from kinbi.viewer.server import DEFAULT_HOST, DEFAULT_PORT, start_server
+from kinbi.viewer.server import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    PortInUseError,
+    port_is_free,
+    start_server,
+)
 from kinbi.viewer.sources import (
     SOURCES,
     DatasetSource,
@@ -134,6 +140,8 @@ class Viewer:
     def __init__(self, config: ViewerConfig):
         self.config = config
         # ---- everything that can fail on bad input, before the server starts
+        if not port_is_free(config.host, config.port):  # again at the bind (start_server)
+            raise PortInUseError(config.host, config.port)
         self.policy = PolicySource(config.checkpoint) if config.checkpoint else None
         self.dataset = DatasetSource(config.dataset, config.episode) if config.dataset \
             else None
@@ -173,6 +181,7 @@ class Viewer:
         if config.source == "dataset":
             self.backend = self.dataset.env_args["backend"]
             self.arm = self.dataset.env_args["arm"]
+            self.seed = self.dataset.seed
         self.env = self._env_for(self.source)
 
         # ---- the server and what it shows
@@ -312,6 +321,9 @@ class Viewer:
             raise UnknownNameError("source", kind, self.sources)
         self.source = self.sources[kind]
         self.env = self._env_for(self.source)
+        if self.source is self.dataset:
+            self.task, self.seed = self.dataset.task, self.dataset.seed
+            self.backend = self.dataset.env_args["backend"]
         self.auto_advance = self.config.auto_advance and kind in ("expert", "policy")
         self.panel.advance.value = self.auto_advance
         self.reset()

@@ -62,24 +62,31 @@ def geom_rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
 
 def capsule_mesh(radius: float, half_length: float, segments: int = 24,
                  rings: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """A capsule along z: a cylinder of half-length ``half_length`` [m] with hemispherical
-    caps of ``radius`` [m]. Returns vertices (V, 3) and outward triangles (F, 3)."""
-    # latitude rings from the north pole to the south pole, the two hemispheres shifted
-    lat = np.concatenate([np.linspace(0.0, np.pi / 2, rings + 1),
-                          np.linspace(np.pi / 2, np.pi, rings + 1)])
-    shift = np.concatenate([np.full(rings + 1, half_length), np.full(rings + 1, -half_length)])
+    """A closed capsule along z: a cylinder of half-length ``half_length`` [m] with
+    hemispherical caps of ``radius`` [m]. Returns vertices (V, 3) and outward triangles
+    (F, 3)."""
+    # latitude rings from below the north pole to above the south pole; the top hemisphere
+    # is shifted up by half_length, the bottom one down (the two equators bound the side)
+    step = (np.pi / 2) / rings
+    lat = np.concatenate([step * np.arange(1, rings + 1), np.pi / 2 + step * np.arange(rings)])
+    shift = np.r_[np.full(rings, half_length), np.full(rings, -half_length)]
     lon = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
-    ring_r = radius * np.sin(lat)[:, None]
-    verts = np.stack([np.broadcast_to(ring_r * np.cos(lon), (len(lat), segments)),
-                      np.broadcast_to(ring_r * np.sin(lon), (len(lat), segments)),
-                      np.broadcast_to((radius * np.cos(lat) + shift)[:, None],
-                                      (len(lat), segments))], axis=-1).reshape(-1, 3)
+    n = len(lat)
+    ring = np.stack([radius * np.sin(lat)[:, None] * np.cos(lon),
+                     radius * np.sin(lat)[:, None] * np.sin(lon),
+                     np.broadcast_to((radius * np.cos(lat) + shift)[:, None], (n, segments))],
+                    axis=-1).reshape(-1, 3)
+    top, bottom = n * segments, n * segments + 1
+    verts = np.vstack([ring, [[0, 0, half_length + radius], [0, 0, -half_length - radius]]])
     faces = []
-    for i in range(len(lat) - 1):
-        for j in range(segments):
-            a, b = i * segments + j, i * segments + (j + 1) % segments
-            c, d = a + segments, b + segments
-            faces += [(a, c, b), (b, c, d)]
+    for j in range(segments):
+        k = (j + 1) % segments
+        faces.append((top, j, k))
+        for i in range(n - 1):
+            a, b = i * segments + j, i * segments + k
+            faces += [(a, a + segments, b), (b, a + segments, b + segments)]
+        last = (n - 1) * segments
+        faces.append((last + j, bottom, last + k))
     return verts.astype(np.float32), np.array(faces, dtype=np.uint32)
 
 

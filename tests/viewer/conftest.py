@@ -1,4 +1,4 @@
-"""Fixtures of the viewer tests: a one-demo lift dataset."""
+"""Fixtures of the viewer tests: a two-demo lift dataset."""
 
 from pathlib import Path
 
@@ -8,8 +8,8 @@ from kinbi.data.collect import CollectConfig, collect
 
 
 @pytest.fixture(scope="session")
-def lift1(tmp_path_factory) -> Path:
-    """A lift dataset with one expert demonstration (seed 0)."""
+def lift2(tmp_path_factory) -> Path:
+    """A lift dataset with two expert demonstrations (seeds 0, 1)."""
     path = tmp_path_factory.mktemp("viewer") / "lift.hdf5"
-    collect(CollectConfig("lift", 1, path), progress=False)
+    collect(CollectConfig("lift", 2, path), progress=False)
     return path
