@@ -18,13 +18,21 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 setup: $(STAMP) system
 
-# offscreen rendering on CPU (dataset image extraction, videos): OSMesa from apt
+# offscreen rendering on CPU (dataset image extraction, videos): OSMesa from apt;
+# headless Chromium for the viewer's browser test and screenshots: Debian's chromium
 system:
 	@if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO=sudo; \
 	  else echo "note: libosmesa6 missing and no root: image tests will be skipped"; exit 0; fi; \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libosmesa6 >/dev/null \
 	  || echo "note: could not install libosmesa6: image tests will be skipped"; \
+	fi
+	@if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1 \
+	    && ! command -v google-chrome >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO=sudo; \
+	  else echo "note: chromium missing and no root: the browser test will be skipped"; exit 0; fi; \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium >/dev/null \
+	  || echo "note: could not install chromium: the browser test will be skipped"; \
 	fi
 
 demo: setup

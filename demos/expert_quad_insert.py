@@ -1,20 +1,27 @@
 """The scripted bimanual expert solves quad-insert: a bracket onto four pins, 1 mm clearance.
 
 Runs a few seeded episodes headless and prints, per episode, success, length and wall time;
-exits non-zero if any episode fails.
+exits non-zero if any episode fails. With ``--view`` it opens the browser viewer on the same
+expert instead (http://127.0.0.1:8080; the waypoints, targets and both TCP frames drawn over
+the live scene; Ctrl-C stops).
 
     python demos/expert_quad_insert.py [--episodes 5] [--seed 0] [--backend osc|ik]
+    python demos/expert_quad_insert.py --view [--port 8080]
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
+from kinbi.viewer.video import ensure_offscreen_gl
 
-from kinbi.cli import run_script
-from kinbi.tasks import make_task
-from kinbi.tasks.expert import WaypointExpert
+ensure_offscreen_gl()  # before mujoco is imported: the viewer's MP4 button renders offscreen
+
+import numpy as np  # noqa: E402
+
+from kinbi.cli import run_script  # noqa: E402
+from kinbi.tasks import make_task  # noqa: E402
+from kinbi.tasks.expert import WaypointExpert  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -23,9 +30,29 @@ class Args:
     seed: int = 0
     backend: str = "osc"
     arm: str = "panda"
+    view: bool = False
+    """open the browser viewer on the expert instead of running headless"""
+    port: int = 8080
+
+
+def view(args: Args) -> int:
+    from kinbi.viewer.app import Viewer, ViewerConfig
+
+    viewer = Viewer(ViewerConfig(task="quad_insert", source="expert", seed=args.seed,
+                                 backend=args.backend, arm=args.arm, port=args.port))
+    print(f"quad_insert expert at http://127.0.0.1:{args.port}  (Ctrl-C stops)", flush=True)
+    try:
+        viewer.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
+    return 0
 
 
 def main(args: Args) -> int:
+    if args.view:
+        return view(args)
     env = make_task("quad_insert", backend=args.backend, arm=args.arm)
     expert = WaypointExpert(env)
     d = env.task.dims

@@ -1,0 +1,32 @@
+"""`demos/expert_quad_insert.py --view` serves the viewer on the quad-insert expert."""
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from kinbi.viewer.server import free_port, port_is_free
+
+DEMO = Path(__file__).parents[2] / "demos" / "expert_quad_insert.py"
+
+
+def test_demo_view_serves_and_stops_on_ctrl_c():
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, str(DEMO), "--view", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = ""
+        deadline = time.monotonic() + 60
+        while "quad_insert expert at" not in line:
+            line = proc.stdout.readline()
+            assert line or proc.poll() is None, "the demo exited"
+            assert time.monotonic() < deadline
+        assert f"http://127.0.0.1:{port}" in line
+        assert not port_is_free("127.0.0.1", port)
+        time.sleep(1.0)  # a few control steps
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert port_is_free("127.0.0.1", port)
