@@ -207,6 +207,8 @@ class Viewer:
             self._stop = threading.Event()
             self._prev = self._cur = None
             self._tcp_prev = self._tcp_cur = None
+            self._dirty = True
+            self.status = "paused"
             self._t_cur = 0.0
             self._done_at = 0.0
             self.episodes = 0
@@ -281,6 +283,7 @@ class Viewer:
     def toggle_play(self) -> None:
         self.playing = not self.playing
         self._t_cur = time.perf_counter() - CONTROL_DT  # no interpolation across a pause
+        self._dirty = True
         self.panel.sync()
 
     def set_playing(self, playing: bool) -> None:
@@ -445,9 +448,7 @@ class Viewer:
                 self.panel.teleop_status.content = (
                     f"Episode over ({'success' if outcome.success else outcome.reason}): "
                     f"save or discard the {self.recorder.steps} recorded steps")
-            self._banner()
-        if self.source is self.dataset:
-            self.panel.show_frame(self.dataset.frame)
+            self._dirty = True
         return outcome
 
     def _state_changed(self, jump: bool) -> None:
@@ -466,14 +467,18 @@ class Viewer:
             self._prev, self._tcp_prev = self._cur, self._tcp_cur
         self._cur, self._tcp_cur = cur, tcp_cur
         self._t_cur = time.perf_counter() - (CONTROL_DT if jump else 0.0)
-        src = self.source
-        with self.server.atomic():
-            self.overlays.show_targets(src.targets(env))
-            self.overlays.show_plan(src.plan if src.kind == "expert" else None, self.episodes,
-                                    src.waypoint)
-            self.overlays.show_chunk(src.chunk if src.kind == "policy" else None,
-                                     src.predictions)
+        self._dirty = True  # overlays and banner follow at the next push
+
+    def _show_overlays(self) -> None:
+        src, env = self.source, self.env
+        self.overlays.show_targets(src.targets(env))
+        self.overlays.show_plan(src.plan if src.kind == "expert" else None, self.episodes,
+                                src.waypoint)
+        self.overlays.show_chunk(src.chunk if src.kind == "policy" else None, src.predictions)
+        if src is self.dataset:
+            self.panel.show_frame(self.dataset.frame)
         self._banner()
+        self._dirty = False
 
     def _banner(self) -> None:
         from kinbi.viewer.overlays import banner_html
@@ -493,14 +498,18 @@ class Viewer:
         else:
             status = "running" if self.playing else "paused"
             text = f"{where} · {step}"
-        self.panel.banner.content = banner_html(status, text)
-        self.overlays.show_banner(f"{status.upper()} · seed {self.seed} · {step}")
+        html = banner_html(status, text)
+        if html != self.panel.banner.content:
+            self.panel.banner.content = html
+            self.overlays.show_banner(f"{status.upper()} · seed {self.seed} · {step}")
         self.status = status
 
     # ---------------------------------------------------------- publishing
     def publish(self, now: float | None = None) -> int:
-        """Push the scene for wall time ``now``: body poses and TCP frames interpolated
-        between the last two control steps; returns the bodies sent."""
+        """Push the scene for wall time ``now``, as one atomic batch: body poses and TCP
+        frames interpolated between the last two control steps, and, if a step happened
+        since the last push, the overlays (targets, waypoints, predicted chunk) and the
+        banner. Returns the bodies sent."""
         now = time.perf_counter() if now is None else now
         period = CONTROL_DT / self.speed
         alpha = 1.0 if (not self.playing or period <= 0 or self.done) else \
@@ -510,6 +519,8 @@ class Viewer:
         with self.server.atomic():
             sent = self.mirror.show(bodies)
             self.overlays.show_tcp(tcp.position, tcp.wxyz)
+            if self._dirty:
+                self._show_overlays()
         self.updates.add(1.0, now)
         return sent
 

@@ -93,7 +93,8 @@ class Browser:
         if exe is None:
             raise BrowserError("no Chromium found (install Debian's 'chromium' package or set "
                                "KINBI_CHROMIUM)")
-        self._profile = tempfile.TemporaryDirectory(prefix="kinbi-chromium-")
+        self._profile = tempfile.TemporaryDirectory(prefix="kinbi-chromium-",
+                                                    ignore_cleanup_errors=True)
         args = [exe, *FLAGS, f"--user-data-dir={self._profile.name}",
                 f"--window-size={self.size[0]},{self.size[1]}", "about:blank"]
         self._log = open(Path(self._profile.name) / "chromium.log", "w")

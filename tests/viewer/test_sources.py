@@ -32,10 +32,11 @@ def test_dataset_playback_scrubs_to_the_stored_states(lift2, tmp_path):
             states, final = g["states"][()], g["final_state"][()]
         assert v.task == "lift" and v.seed == 1 and v.dataset.length == len(states)
         v.seek(10)
-        assert np.array_equal(v.env.get_state(), states[10])
-        assert v.panel.frame.value == 10 or v.dataset.frame == 10
+        v.publish()
+        assert np.array_equal(v.env.get_state(), states[10]) and v.panel.frame.value == 10
         while v.step() is not None:
             pass
+        v.publish()
         assert np.array_equal(v.env.get_state(), final)
         assert v.done and v.outcome.success and v.status == "success"
         assert v.panel.frame.value == len(states)
@@ -79,6 +80,7 @@ def test_policy_chunk_is_redrawn_at_every_prediction(lift2, tmp_path):
         assert v.task == "lift" and v.source.action_mode == "delta"
         for _ in range(6):
             v.step()
+            v.publish()
         assert v.source.predictions == 3  # T_a = 2: a new chunk every second step
         assert v.overlays.chunks == 3
         assert v.overlays.chunk["left"].count == 8 and v.overlays.chunk["right"].axes.visible

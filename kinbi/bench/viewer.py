@@ -1,0 +1,188 @@
+"""Viewer figures: scene update rate, real-time factor with the viewer off and on, memory.
+
+    python -m kinbi.bench.viewer [--task lift] [--wall-seconds 20] [--sim-seconds 600]
+                                 [--browser] [--json FILE]
+
+1. *Off*: expert episodes back to back without a viewer; simulated over wall time.
+2. *Real time*: the viewer at speed 1 for ``wall_seconds``: scene updates per second pushed
+   to the browser, the real-time factor, the time one push takes.
+3. *Soak*: the viewer at ``max`` speed (episodes back to back, pushes still every 1/40 s of
+   wall time) until ``sim_seconds`` of simulated episodes; the real-time factor with the
+   viewer on and the resident memory at the start and every simulated minute.
+
+With ``--browser`` a headless Chromium stays connected during 2 and 3 (what a user's open
+tab costs the server); the process measured is the viewer's alone.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from kinbi.tasks.base import CONTROL_DT
+
+
+def rtf_without_viewer(task: str, sim_seconds: float) -> dict:
+    """Expert episodes back to back, no viewer: simulated seconds per wall second."""
+    from kinbi.tasks import make_task
+    from kinbi.tasks.expert import WaypointExpert
+
+    env = make_task(task)
+    expert = WaypointExpert(env)
+    steps, seed = 0, 0
+    start = time.perf_counter()
+    while steps * CONTROL_DT < sim_seconds:
+        steps += expert.rollout(seed).length
+        seed += 1
+    wall = time.perf_counter() - start
+    return {"episodes": seed, "sim_seconds": steps * CONTROL_DT, "wall_seconds": wall,
+            "real_time_factor": steps * CONTROL_DT / wall}
+
+
+def _viewer(task: str, speed: float):
+    from kinbi.viewer.app import Viewer, ViewerConfig
+    from kinbi.viewer.server import free_port
+
+    viewer = Viewer(ViewerConfig(task=task, port=free_port(), speed=speed))
+    pushes: list[float] = []
+    publish = viewer.publish
+
+    def timed(now=None):  # the cost of one push, on the control loop
+        t = time.perf_counter()
+        out = publish(now)
+        pushes.append(time.perf_counter() - t)
+        return out
+
+    viewer.publish = timed
+    return viewer, pushes
+
+
+class _Tab:
+    """A headless Chromium showing the viewer for the duration of a ``with`` block (or
+    nothing, if not ``enabled``)."""
+
+    def __init__(self, viewer, enabled: bool):
+        self.viewer, self.enabled, self.browser = viewer, enabled, None
+
+    def __enter__(self):
+        if self.enabled:
+            from kinbi.viewer.browser import Browser
+
+            self.browser = Browser((800, 450), timeout=120).__enter__()
+            self.browser.open(f"http://127.0.0.1:{self.viewer.server.get_port()}/")
+            self.browser.wait_for_scene(timeout=120)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.browser is not None:
+            self.browser.close()
+
+
+def real_time_run(task: str, wall_seconds: float, browser: bool) -> dict:
+    """The viewer at speed 1: update rate and real-time factor over ``wall_seconds``."""
+    from kinbi.viewer.stats import rss_mb
+
+    viewer, pushes = _viewer(task, 1.0)
+    try:
+        with _Tab(viewer, browser):
+            steps0, updates0, active0 = viewer.steps, viewer.updates.total, viewer.active.total
+            pushes.clear()
+            start = time.perf_counter()
+            viewer.run(duration=wall_seconds)
+            wall = time.perf_counter() - start
+            clients = len(viewer.server.get_clients())
+            steps = viewer.steps - steps0
+            active = viewer.active.total - active0
+            return {"wall_seconds": wall, "clients": clients,
+                    "updates_per_second": (viewer.updates.total - updates0) / wall,
+                    "real_time_factor_while_playing": steps * CONTROL_DT / active,
+                    "push_ms_mean": 1e3 * sum(pushes) / max(len(pushes), 1),
+                    "push_ms_max": 1e3 * max(pushes, default=0.0),
+                    "rss_mb": rss_mb()[0]}
+    finally:
+        viewer.close()
+
+
+def soak(task: str, sim_seconds: float, browser: bool, sample_every: float = 60.0) -> dict:
+    """The viewer at max speed until ``sim_seconds`` simulated: RTF on, memory samples."""
+    from kinbi.viewer.stats import rss_mb
+
+    viewer, pushes = _viewer(task, float("inf"))
+    samples = []
+    try:
+        with _Tab(viewer, browser):
+            loop = threading.Thread(target=viewer.run, daemon=True)
+            pushes.clear()
+            start = time.perf_counter()
+            sim0 = viewer.sim.total
+            samples.append({"sim_seconds": 0.0, "wall_seconds": 0.0,
+                            "rss_mb": rss_mb()[0], "peak_rss_mb": rss_mb()[1]})
+            loop.start()
+            next_sample = sample_every
+            while (sim := viewer.sim.total - sim0) < sim_seconds:
+                if sim >= next_sample:
+                    rss, peak = rss_mb()
+                    samples.append({"sim_seconds": sim,
+                                    "wall_seconds": time.perf_counter() - start,
+                                    "rss_mb": rss, "peak_rss_mb": peak})
+                    next_sample += sample_every
+                time.sleep(0.2)
+            viewer.stop()
+            loop.join()
+            wall = time.perf_counter() - start
+            rss, peak = rss_mb()
+            samples.append({"sim_seconds": viewer.sim.total - sim0, "wall_seconds": wall,
+                            "rss_mb": rss, "peak_rss_mb": peak})
+            clients = len(viewer.server.get_clients())
+        return {"sim_seconds": viewer.sim.total - sim0, "wall_seconds": wall,
+                "episodes": viewer.episodes, "clients": clients,
+                "real_time_factor": (viewer.sim.total - sim0) / wall,
+                "updates_per_second": len(pushes) / wall,
+                "push_ms_mean": 1e3 * sum(pushes) / max(len(pushes), 1),
+                "memory": samples}
+    finally:
+        viewer.close()
+
+
+@dataclass(frozen=True)
+class Args:
+    task: str = "lift"
+    wall_seconds: float = 20.0
+    """length of the real-time run [s]"""
+    sim_seconds: float = 600.0
+    """simulated time of the soak (and of the run without viewer) [s]"""
+    browser: bool = False
+    """keep a headless Chromium connected"""
+    json: Path | None = None
+
+
+def main(args: Args) -> int:
+    result = {"task": args.task, "browser": args.browser}
+    # the soak first: its memory at the start is that of a freshly started viewer
+    result["soak"] = soak(args.task, args.sim_seconds, args.browser)
+    s = result["soak"]
+    m = s["memory"]
+    print(f"viewer on, max speed: {s['real_time_factor']:.2f}x real time, "
+          f"{s['updates_per_second']:.1f} updates/s, {s['episodes']} episodes; RSS "
+          f"{m[0]['rss_mb']:.0f} MB at start, {m[-1]['rss_mb']:.0f} MB after "
+          f"{s['sim_seconds']:.0f} s simulated (peak {m[-1]['peak_rss_mb']:.0f} MB)", flush=True)
+    result["real_time"] = real_time_run(args.task, args.wall_seconds, args.browser)
+    r = result["real_time"]
+    print(f"viewer on, speed 1: {r['updates_per_second']:.1f} updates/s, "
+          f"{r['real_time_factor_while_playing']:.3f}x real time, push "
+          f"{r['push_ms_mean']:.2f} ms (max {r['push_ms_max']:.1f})", flush=True)
+    result["off"] = rtf_without_viewer(args.task, min(args.sim_seconds, 120.0))
+    print(f"viewer off: {result['off']['real_time_factor']:.2f}x real time", flush=True)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    from kinbi.cli import run_script
+
+    run_script(main, Args)
