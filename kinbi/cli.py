@@ -14,6 +14,8 @@
     kinbi train --dataset FILE --policy dp|fm|actionflow|noipa [--epochs E] [--out DIR]
     kinbi eval --checkpoint DIR --episodes N [--task T] [--transform "x y z yaw"]
                [--video FILE.mp4]
+    kinbi experiment sanity|sample_efficiency|invariance --preset ci|cpu|thesis [--out DIR]
+                     [--workers W] [--transform "x y z yaw_deg" ...]
     kinbi view --task NAME [--expert | --checkpoint DIR | --dataset FILE | --teleop]
                [--seed S] [--host 127.0.0.1] [--port 8080] [--screenshot PNG]
 
@@ -414,6 +416,48 @@ class Eval:
 
 
 @dataclass(frozen=True)
+class Experiment:
+    """Rerun a thesis study (sanity, sample_efficiency, invariance): JSON + figure; cached."""
+
+    name: tyro.conf.Positional[str]
+    """sanity (9.1), sample_efficiency (9.2) or invariance (9.3)"""
+    preset: str
+    """ci (seconds), cpu (hours on 2 cores) or thesis (the thesis's protocol)"""
+    out: Path | None = None
+    """step cache and results (default runs/experiments/<preset>; studies share it)"""
+    workers: int = 1
+    """collection and evaluation processes"""
+    transform: tyro.conf.UseAppendAction[tuple[str, ...]] = ()
+    """invariance: evaluate on global transform 'x y z yaw_deg' (repeatable; replaces the
+    preset's extra transforms)"""
+    quiet: bool = False
+
+    def run(self) -> int:
+        from kinbi.experiments import run_study
+        from kinbi.experiments.presets import check_preset
+        from kinbi.experiments.studies import get_study
+
+        get_study(self.name)
+        check_preset(self.preset)
+        out = self.out or Path("runs") / "experiments" / self.preset
+        say = None if self.quiet else (lambda line: print(line, flush=True))
+        try:
+            r = run_study(self.name, self.preset, out, self.workers, self.transform, say)
+        except KeyboardInterrupt:
+            print(f"interrupted: {out} keeps every finished step; run the same command "
+                  "again to continue", file=sys.stderr)
+            return EXIT_FAILED
+        for row in r["results"]:
+            ref = row["thesis"]
+            lo, hi = row["wilson95"]
+            print(f"  {row['policy']:10s} {row['task']:15s} K={row['demos']:<5d} "
+                  f"{row['setup']:18s} {row['mean']:.2f} [{row['min']:.2f}-{row['max']:.2f}] "
+                  f"({row['successes']}/{row['rollouts']}, 95 % CI {lo:.2f}-{hi:.2f})"
+                  + (f"  thesis {ref['mean']:.2f}" if ref else ""))
+        return 0
+
+
+@dataclass(frozen=True)
 class BenchPolicy:
     """Train-step time (batch 128) and chunk latency (batch 1) per policy vs a bare encoder."""
 
@@ -523,6 +567,7 @@ COMMANDS: dict[tuple[str, ...], type] = {
     ("dataset", "extract"): DatasetExtract,
     ("train",): Train,
     ("eval",): Eval,
+    ("experiment",): Experiment,
     ("view",): View,
     ("bench", "control"): BenchControl,
     ("bench", "tasks"): BenchTasks,

@@ -1,0 +1,132 @@
+"""The step cache: every collect, train and evaluate step of a study, keyed by its inputs.
+
+A step's key is the SHA-256 (first 16 hex digits) of the canonical JSON (sorted keys, no
+whitespace) of its kind, :data:`CACHE_VERSION` and its inputs: the collect / train / eval
+configuration plus the keys of the steps it consumes (a model names its dataset's key, an
+evaluation its model's). Paths, worker counts and progress output are not inputs: they do
+not change a step's result. Each step owns the directory ``ROOT/steps/<kind>-<key>/``:
+
+    inputs.json   the step's inputs (written before it starts; for people and tools)
+    done.json     written atomically after the artefact is complete: the step's record
+                  (report, summary or success rates) and its compute ``seconds``
+    elapsed.json  seconds spent by attempts that did not finish
+    ...           the artefact: ``demos.hdf5``, ``checkpoint/``, ``eval.json``
+
+A step with ``done.json`` is never run again; one without it is run again in place, and the
+artefact's own resume takes over (collection keeps every finished episode, training
+continues bit for bit from its last epoch). Every executed step is appended to
+``ROOT/steps.log`` (one JSON line: kind, key, seconds).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+CACHE_VERSION = 1
+"""Raised when a step's meaning changes, so that older artefacts are not reused."""
+
+
+def canonical_json(payload: dict) -> str:
+    return json.dumps(payload, sort_keys=True, separators=(",", ":"))
+
+
+def step_key(kind: str, inputs: dict) -> str:
+    """16 hex digits identifying a step of ``kind`` with ``inputs`` (JSON-serialisable)."""
+    text = canonical_json({"kind": kind, "cache_version": CACHE_VERSION, "inputs": inputs})
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def atomic_json(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """A finished step: ``record`` as stored in ``done.json``; ``executed``: run by this
+    call (``False``: taken from the cache)."""
+
+    kind: str
+    key: str
+    path: Path
+    record: dict
+    executed: bool
+
+
+@dataclass
+class StepCache:
+    """Steps under ``root`` (see the module docstring); ``executed`` lists this object's
+    runs in order, ``cached`` the steps it found finished."""
+
+    root: Path
+    say: Callable[[str], None] | None = None
+    """Progress lines (``None``: silent)."""
+    executed: list[tuple[str, str]] = field(default_factory=list)
+    cached: list[tuple[str, str]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.root = Path(self.root)
+
+    def path(self, kind: str, key: str) -> Path:
+        return self.root / "steps" / f"{kind}-{key}"
+
+    def done(self, kind: str, key: str) -> dict | None:
+        """The record of a finished step, or ``None``."""
+        marker = self.path(kind, key) / "done.json"
+        if not marker.is_file():
+            return None
+        try:
+            return json.loads(marker.read_text())
+        except ValueError:  # never written half (atomic); unreadable: run it again
+            return None
+
+    def _say(self, text: str) -> None:
+        if self.say is not None:
+            self.say(text)
+
+    def run(self, kind: str, inputs: dict, work: Callable[[Path], dict],
+            label: str = "") -> StepResult:
+        """The cached record of step (``kind``, ``inputs``), or run ``work(directory)``,
+        which builds the artefact in ``directory`` and returns the record to keep;
+        ``label`` names the step in progress lines."""
+        key = step_key(kind, inputs)
+        where = self.path(kind, key)
+        record = self.done(kind, key)
+        name = f"{kind} {label} [{key}]".replace("  ", " ")
+        if record is not None:
+            self.cached.append((kind, key))
+            self._say(f"{name}: cached")
+            return StepResult(kind, key, where, record, executed=False)
+        self._say(f"{name}: running")
+        where.mkdir(parents=True, exist_ok=True)
+        atomic_json(where / "inputs.json", {"kind": kind, "key": key, "inputs": inputs})
+        elapsed_path = where / "elapsed.json"
+        earlier = json.loads(elapsed_path.read_text())["seconds"] \
+            if elapsed_path.is_file() else 0.0
+        start = time.perf_counter()
+        finished = False
+        try:
+            record = dict(work(where))
+            finished = True
+        finally:
+            seconds = time.perf_counter() - start
+            if not finished:  # interrupted or failed: keep what the attempt cost
+                atomic_json(elapsed_path, {"seconds": earlier + seconds})
+        record["seconds"] = earlier + seconds
+        record["attempt_seconds"] = seconds
+        atomic_json(where / "done.json", record)
+        elapsed_path.unlink(missing_ok=True)
+        self.executed.append((kind, key))
+        self._say(f"{name}: done in {seconds:.1f} s")
+        with open(self.root / "steps.log", "a") as log:
+            log.write(canonical_json({"kind": kind, "key": key, "seconds": seconds,
+                                      "time": time.time()}) + "\n")
+        return StepResult(kind, key, where, record, executed=True)

@@ -1,0 +1,152 @@
+"""Figures in the style of the thesis's figures 9.1-9.3, kinbi's rates beside the thesis's.
+
+kinbi's bars are solid, the thesis's hatched and lighter in the same colour; black whiskers
+span the smallest to the largest single-seed rate (the thesis's range marks). Rendered with
+matplotlib's Agg canvas (no display, no pyplot state).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from kinbi.experiments import thesis_results as thesis
+
+COLORS = {"dp": "#1f77b4", "fm": "#ff7f0e", "noipa": "#2ca02c", "actionflow": "#d62728"}
+LABELS = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "ActionFlow"}
+ORDER = thesis.POLICIES
+THESIS_STYLE = {"alpha": 0.45, "hatch": "///", "edgecolor": "black", "linewidth": 0.5}
+
+
+def _policies(rows: list[dict]) -> list[str]:
+    present = {r["policy"] for r in rows}
+    return [p for p in ORDER if p in present]
+
+
+def _whisker(row_or_rate) -> tuple[float, list[list[float]]]:
+    mean, lo, hi = row_or_rate["mean"], row_or_rate["min"], row_or_rate["max"]
+    return mean, [[mean - lo], [hi - mean]]
+
+
+def _legend(ax, policies: list[str], with_thesis: bool) -> None:
+    handles = [Patch(color=COLORS[p], label=LABELS[p]) for p in policies]
+    handles.append(Patch(facecolor="grey", label="kinbi"))
+    if with_thesis:
+        handles.append(Patch(facecolor="grey", label="thesis", **THESIS_STYLE))
+    ax.legend(handles=handles, fontsize=8, ncol=len(handles), loc="upper center",
+              bbox_to_anchor=(0.5, -0.12), frameon=False)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    FigureCanvasAgg(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    fig.savefig(tmp, dpi=150, bbox_inches="tight")
+    tmp.replace(path)
+    return path
+
+
+def _grouped_bars(ax, groups: list[str], rows: list[dict], policies: list[str],
+                  thesis_of) -> bool:
+    """Per group a block of bars: per policy kinbi's bar and the thesis's beside it."""
+    width = 0.8 / (2 * len(policies))
+    drew_thesis = False
+    index = {(r["group"], r["policy"]): r for r in rows}
+    for g, group in enumerate(groups):
+        for j, policy in enumerate(policies):
+            x = g - 0.4 + (2 * j + 0.5) * width
+            row = index.get((group, policy))
+            if row is not None:
+                mean, err = _whisker(row)
+                ax.bar(x, mean, width, color=COLORS[policy], yerr=err, capsize=2,
+                       error_kw={"elinewidth": 0.8})
+            ref = thesis_of(group, policy)
+            if ref is not None:
+                mean, err = _whisker(ref._asdict())
+                ax.bar(x + width, mean, width, color=COLORS[policy], yerr=err, capsize=2,
+                       error_kw={"elinewidth": 0.8}, **THESIS_STYLE)
+                drew_thesis = True
+    ax.set_xticks(np.arange(len(groups)), groups, fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.grid(axis="y", alpha=0.3)
+    return drew_thesis
+
+
+def sanity_figure(rows: list[dict], path: Path, title: str) -> Path:
+    """Figure 9.1: success per task (groups) and policy (bars)."""
+    tasks = [t for t in thesis.SANITY_TASKS if any(r["task"] == t for r in rows)]
+    tasks += sorted({r["task"] for r in rows} - set(tasks))
+    policies = _policies(rows)
+    fig = Figure(figsize=(max(5.0, 1.6 * len(tasks)), 3.6))
+    ax = fig.add_subplot()
+    grouped = [r | {"group": r["task"]} for r in rows]
+    drew = _grouped_bars(ax, tasks, grouped, policies,
+                         lambda t, p: thesis.thesis_rate("sanity", t, p))
+    ax.set_title(title, fontsize=9)
+    _legend(ax, policies, drew)
+    return _save(fig, path)
+
+
+def invariance_figure(rows: list[dict], path: Path, title: str) -> Path:
+    """Figure 9.3: success per evaluation setup (groups) and policy (bars)."""
+    setups = list(dict.fromkeys(r["setup"] for r in rows))
+    policies = _policies(rows)
+    fig = Figure(figsize=(max(5.0, 1.8 * len(setups)), 3.6))
+    ax = fig.add_subplot()
+    grouped = [r | {"group": r["setup"]} for r in rows]
+    drew = _grouped_bars(ax, setups, grouped, policies,
+                         lambda s, p: thesis.thesis_rate("invariance", "lift", p, setup=s))
+    ax.set_title(title, fontsize=9)
+    _legend(ax, policies, drew)
+    return _save(fig, path)
+
+
+def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
+    """Figure 9.2: success over K (log axis), one panel per task, one line per policy;
+    the thesis's curves dashed and lighter."""
+    tasks = [t for t in thesis.SAMPLE_EFFICIENCY_TASKS if any(r["task"] == t for r in rows)]
+    tasks += sorted({r["task"] for r in rows} - set(tasks))
+    policies = _policies(rows)
+    fig = Figure(figsize=(4.0 * len(tasks), 3.4))
+    axes = fig.subplots(1, len(tasks), squeeze=False)[0]
+    drew_thesis = False
+    for ax, task in zip(axes, tasks, strict=True):
+        for policy in policies:
+            ref = thesis.SAMPLE_EFFICIENCY.get(task, {}).get(policy)
+            if ref:
+                ks = sorted(ref)
+                ax.plot(ks, [ref[k].mean for k in ks], "--", color=COLORS[policy], alpha=0.5,
+                        marker="s", markersize=3)
+                drew_thesis = True
+            mine = sorted((r for r in rows if r["task"] == task and r["policy"] == policy),
+                          key=lambda r: r["demos"])
+            if mine:
+                ks = [r["demos"] for r in mine]
+                means = [r["mean"] for r in mine]
+                err = [[r["mean"] - r["min"] for r in mine], [r["max"] - r["mean"] for r in mine]]
+                ax.errorbar(ks, means, yerr=err, color=COLORS[policy], marker="o",
+                            markersize=4, capsize=2, linewidth=1.5)
+        ax.set_xscale("log")
+        ax.set_xticks(thesis.SAMPLE_EFFICIENCY_DEMOS,
+                      [str(k) for k in thesis.SAMPLE_EFFICIENCY_DEMOS], fontsize=8)
+        ax.minorticks_off()
+        ax.set_ylim(-0.02, 1.05)
+        ax.set_xlabel("demonstrations K")
+        ax.set_title(task, fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success rate")
+    fig.suptitle(title, fontsize=9)
+    handles = [Patch(color=COLORS[p], label=LABELS[p]) for p in policies]
+    from matplotlib.lines import Line2D
+
+    handles.append(Line2D([], [], color="grey", marker="o", label="kinbi"))
+    if drew_thesis:
+        handles.append(Line2D([], [], color="grey", linestyle="--", alpha=0.5, label="thesis"))
+    fig.legend(handles=handles, fontsize=8, ncol=len(handles), loc="lower center",
+               bbox_to_anchor=(0.5, -0.08), frameon=False)
+    return _save(fig, path)

@@ -1,0 +1,70 @@
+"""Invariance (thesis section 9.3, table C.3, figure 9.3): models trained on ``lift``,
+evaluated on ``lift``, on ``lift_rotated`` (rig and cup turned 90 degrees and moved to the
+table's left edge, world frame unchanged) and on further global transforms.
+
+Extra transforms default to :data:`EXTRA_TRANSFORMS` (``ci``: the first); ``kinbi experiment
+invariance --transform "x y z yaw_deg"`` (repeatable) replaces them. The expert solves
+``lift`` under each default transform (3 of 3 seeded episodes each).
+
+Presets:
+
+* ``ci``: ``fm`` and ``actionflow``, 2 demonstrations, one epoch of the tiny test network,
+  2 episodes per setup.
+* ``cpu``: 100 ``lift`` demonstrations, ``dp``, ``fm``, ``actionflow``, ``noipa``, one seed
+  each, 300 epochs (~13 500 steps) at lr 5e-4 (the best setting measured on this CPU), 100
+  episodes on every setup. Estimate on the idle 2-core machine: ~2.5 h of training (13 500 x
+  (0.07 + 0.07 + 0.32 + 0.21) s), ~2-3 h of rollouts (4 models x 4 setups x 100 episodes of
+  60-150 steps) with ``--workers 2``: about 5 h.
+* ``thesis``: 1 000 demonstrations, seeds 0-4, the best 3 by periodic evaluation, 400 epochs
+  (table B.1: the thesis reuses its sanity-check ``lift`` models, and so does the cache with
+  the same ``--out``), 100 rollouts per setup.
+"""
+
+from __future__ import annotations
+
+from kinbi.experiments import thesis_results as thesis
+from kinbi.experiments.plan import Cell, EvalSetup, Plan
+from kinbi.experiments.presets import (
+    CI_DEMOS,
+    CI_EPISODES,
+    CI_TRAIN,
+    CPU_TRAIN,
+    THESIS_TRAIN,
+    check_preset,
+)
+from kinbi.learn.policies.base import KINDS
+
+NAME = "invariance"
+TASK = "lift"
+POLICIES = KINDS
+EXTRA_TRANSFORMS = ("0 -0.35 0 -90", "0.1 0.1 0 45")
+"""The rig on the table's right edge (lift_rotated mirrored), and turned 45 degrees."""
+CPU_DEMOS = 100
+CPU_EPOCHS = 300
+CPU_EPISODES = 100
+
+LIFT = EvalSetup("lift")
+LIFT_ROTATED = EvalSetup("lift_rotated", task="lift_rotated")
+
+
+def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
+    """The invariance study at ``preset``; ``transforms`` replace the default extra ones."""
+    check_preset(preset)
+    if not transforms:
+        defaults = EXTRA_TRANSFORMS[:1] if preset == "ci" else EXTRA_TRANSFORMS
+        transforms = tuple(EvalSetup.from_text(t) for t in defaults)
+    evals = (LIFT, LIFT_ROTATED, *transforms)
+    if preset == "ci":
+        cells = tuple(Cell(TASK, p, CI_DEMOS, 0, epochs=1) for p in ("fm", "actionflow"))
+        return Plan(NAME, preset, "fm and actionflow, 2 lift demos, 1 epoch, 2 episodes",
+                    {TASK: CI_DEMOS}, cells, evals, CI_EPISODES, train=CI_TRAIN)
+    if preset == "cpu":
+        cells = tuple(Cell(TASK, p, CPU_DEMOS, 0, epochs=CPU_EPOCHS) for p in POLICIES)
+        return Plan(NAME, preset, f"4 policies, {CPU_DEMOS} lift demos, 1 seed, {CPU_EPOCHS} "
+                    f"epochs at lr 5e-4, {CPU_EPISODES} episodes per setup (about 5 h on 2 "
+                    "cores)", {TASK: CPU_DEMOS}, cells, evals, CPU_EPISODES, train=CPU_TRAIN)
+    cells = tuple(Cell(TASK, p, 1000, s, epochs=thesis.EPOCHS_SANITY[TASK])
+                  for p in POLICIES for s in range(5))
+    return Plan(NAME, preset, "the thesis's protocol: 1000 lift demos, best 3 of 5 seeds, "
+                "400 epochs, 100 rollouts per setup", {TASK: 1000}, cells, evals, 100,
+                keep_seeds=3, train=THESIS_TRAIN)

@@ -1,0 +1,155 @@
+"""What a study measures, as plain data: datasets, trained models, evaluation setups.
+
+A :class:`Plan` is a study at one preset: per task the demonstrations to collect, the
+models to train (:class:`Cell`: task, policy, K demonstrations, seed, training length),
+the setups every model is evaluated on (:class:`EvalSetup`) and how (episodes, seeds,
+selection of the best seeds). The studies (:mod:`kinbi.experiments.studies`) build plans;
+:mod:`kinbi.experiments.runner` executes them through the step cache.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from kinbi.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class EvalSetup:
+    """Where a model is rolled out.
+
+    Attributes:
+        label: the name results and figures use (``lift``, ``lift_rotated``,
+            ``T(0 -0.35 0 -90)``).
+        task: the evaluation task (``None``: the task the model was trained on).
+        transform: a global scene transform ``(x, y, z, yaw_deg)`` [m, m, m, deg] on top
+            of the task's own (``None``: none).
+    """
+
+    label: str
+    task: str | None = None
+    transform: tuple[float, float, float, float] | None = None
+
+    @classmethod
+    def from_text(cls, text: str) -> EvalSetup:
+        """A transform given as ``"x y z yaw_deg"`` (the CLI's ``--transform``)."""
+        try:
+            values = tuple(float(v) for v in text.split())
+        except ValueError:
+            values = ()
+        if len(values) != 4:
+            raise ConfigError(f"--transform must be 'x y z yaw_deg', got {text!r}")
+        return cls(label="T(" + " ".join(f"{v:g}" for v in values) + ")", transform=values)
+
+    def transform_text(self) -> str | None:
+        return None if self.transform is None else " ".join(f"{v:g}" for v in self.transform)
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Optimisation and network settings shared by every model of a plan.
+
+    Attributes:
+        batch_size: minibatch (clipped to the windows of a tiny dataset, e.g. one demo).
+        lr: peak AdamW learning rate of the cosine schedule.
+        warmup_epochs: linear warm-up.
+        periodic_eval_episodes: rollouts of each periodic evaluation during training, whose
+            best checkpoint is the one evaluated in full (0: no periodic evaluation; the
+            final weights are evaluated).
+        periodic_evals: periodic evaluations per training run (every ``epochs / n``).
+        policy: :class:`~kinbi.learn.policies.base.PolicyConfig` fields other than
+            ``kind`` (empty: the thesis's appendix B defaults).
+    """
+
+    batch_size: int = 128
+    lr: float = 1e-4
+    warmup_epochs: int = 5
+    periodic_eval_episodes: int = 0
+    periodic_evals: int = 10
+    policy: tuple[tuple[str, int | float], ...] = ()
+
+    def eval_every(self, epochs: int) -> int:
+        """Epochs between periodic evaluations (0: none)."""
+        if self.periodic_eval_episodes <= 0:
+            return 0
+        return max(1, epochs // max(1, self.periodic_evals))
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One model to train.
+
+    Attributes:
+        task: training task.
+        policy: ``dp``, ``fm``, ``actionflow`` or ``noipa``.
+        demos: K, train on the first K demonstrations of the task's dataset.
+        seed: training seed (initial weights, data order, noise).
+        epochs: training epochs; or ``None`` and ``step_budget`` set: as many epochs as
+            make about ``step_budget`` optimiser steps on this K (at least one).
+        step_budget: see ``epochs``.
+    """
+
+    task: str
+    policy: str
+    demos: int
+    seed: int
+    epochs: int | None = None
+    step_budget: int | None = None
+
+    def __post_init__(self) -> None:
+        if (self.epochs is None) == (self.step_budget is None):
+            raise ConfigError(f"{self}: give exactly one of epochs and step_budget")
+        if self.demos < 1 or (self.epochs or self.step_budget or 0) < 1:
+            raise ConfigError(f"{self}: demos, epochs and step_budget must be >= 1")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A study at one preset (see the module docstring).
+
+    Attributes:
+        study, preset: names.
+        description: what the preset runs and what it costs (shown by the CLI).
+        collect: per task, the demonstrations to collect (>= every K trained on it).
+        cells: the models.
+        evals: the setups every model is evaluated on.
+        eval_episodes: rollouts per model and setup.
+        eval_seed: first rollout seed (episodes ``eval_seed, eval_seed + 1, ...``; disjoint
+            from the collection seeds 0, 1, ... and the periodic evaluation's 10 000, ...).
+        keep_seeds: evaluate only the best ``keep_seeds`` seeds of each (task, policy, K)
+            by their best periodic evaluation, as the thesis's "3 best of 5" (``None``: all).
+        train: optimisation settings.
+        backend: PoseTracker backend of collection and evaluation.
+    """
+
+    study: str
+    preset: str
+    description: str
+    collect: dict[str, int]
+    cells: tuple[Cell, ...]
+    evals: tuple[EvalSetup, ...]
+    eval_episodes: int
+    eval_seed: int = 100_000
+    keep_seeds: int | None = None
+    train: TrainSettings = field(default_factory=TrainSettings)
+    backend: str = "osc"
+
+    def __post_init__(self) -> None:
+        for cell in self.cells:
+            if self.collect.get(cell.task, 0) < cell.demos:
+                raise ConfigError(f"{self.study}/{self.preset}: {cell.task} trains on "
+                                  f"{cell.demos} demos but collects {self.collect.get(cell.task)}")
+        if self.eval_episodes < 1 or not self.evals:
+            raise ConfigError("a plan needs at least one evaluation setup and episode")
+        if self.keep_seeds is not None and self.train.periodic_eval_episodes <= 0:
+            raise ConfigError("keep_seeds selects seeds by their periodic evaluation; set "
+                              "periodic_eval_episodes > 0")
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["cells"] = len(self.cells)
+        d["tasks"] = sorted({c.task for c in self.cells})
+        d["policies"] = sorted({c.policy for c in self.cells})
+        d["demos"] = sorted({c.demos for c in self.cells})
+        d["seeds"] = sorted({c.seed for c in self.cells})
+        return d

@@ -1,0 +1,42 @@
+"""The three sizes every study comes in, and the training settings they share.
+
+* ``ci``: the smallest run that goes through every step (one task, two demonstrations, one
+  epoch of a tiny network with batch 16, two evaluation episodes); for tests, seconds.
+* ``cpu``: the largest version that finishes on the project's 2-core development machine in
+  a few hours per study (each study's docstring gives its estimate). Training budgets are
+  ~10x below the thesis's, so the learning rate is 5e-4 instead of 1e-4 (the best setting
+  measured on this machine for 100 ``lift`` demonstrations and 300 epochs).
+* ``thesis``: the thesis's protocol (chapter 9, appendix B): 1 000 demonstrations (500 for
+  ``transport``), 5 seeds of which the best 3 by periodic evaluation (10 rollouts, every
+  tenth of the run) are evaluated with 100 rollouts (sections 9.1, 9.3), or 3 seeds
+  (section 9.2), the epochs of table B.1, lr 1e-4, batch 128. Days on a GPU cluster.
+"""
+
+from __future__ import annotations
+
+from kinbi.errors import UnknownNameError
+from kinbi.experiments.plan import EvalSetup, TrainSettings
+
+PRESETS = ("ci", "cpu", "thesis")
+
+CI_POLICY = (("d_emb", 16), ("heads", 2), ("layers", 1), ("inference_steps", 2),
+             ("action_horizon", 8))
+"""A network small enough for tests: width 16, one block, 2 sampling steps, 8 actions
+executed per prediction (T_a = T_p) so that a rollout predicts 20 times, not 150."""
+
+CI_TRAIN = TrainSettings(batch_size=16, lr=1e-3, warmup_epochs=0, policy=CI_POLICY)
+CPU_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5)
+THESIS_TRAIN = TrainSettings(batch_size=128, lr=1e-4, warmup_epochs=5,
+                             periodic_eval_episodes=10, periodic_evals=10)
+
+CI_DEMOS = 2
+CI_EPISODES = 2
+
+SAME_TASK = EvalSetup("train_task")
+"""Evaluate on the task the model was trained on."""
+
+
+def check_preset(name: str) -> str:
+    if name not in PRESETS:
+        raise UnknownNameError("preset", name, PRESETS)
+    return name

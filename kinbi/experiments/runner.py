@@ -1,0 +1,126 @@
+"""Run a study: collect, train, select seeds, evaluate, summarise, plot.
+
+``run_study(name, preset, out)`` executes the study's :class:`~kinbi.experiments.plan.Plan`
+step by step through the :class:`~kinbi.experiments.cache.StepCache` under ``out``: every
+dataset first, then every model, then (after the thesis's best-seed selection where the
+plan asks for it) every evaluation. A finished step is never recomputed, so a run that was
+interrupted (Ctrl-C, a crash, a reboot) continues where it stopped when started again with
+the same arguments, and studies started with the same ``out`` share their datasets, models
+and evaluations wherever their inputs agree.
+
+Writes ``out/<study>.json`` (every measured success rate, see
+:func:`kinbi.experiments.results.summarize`, plus the models, the compute and the plan)
+and ``out/<study>.png`` (the thesis-style figure).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import textwrap
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import kinbi
+from kinbi.errors import ConfigError
+from kinbi.experiments.cache import StepCache, StepResult, atomic_json
+from kinbi.experiments.plan import Cell, EvalSetup, Plan
+from kinbi.experiments.results import Measured, summarize
+from kinbi.experiments.steps import collect_step, eval_step, train_step
+from kinbi.experiments.studies import get_study
+
+
+def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
+    """The cells to evaluate: all, or per (task, policy, K) the ``plan.keep_seeds`` seeds
+    with the best periodic evaluation during training (ties: the lower seed)."""
+    if plan.keep_seeds is None:
+        return list(plan.cells)
+    groups: dict[tuple, list[Cell]] = {}
+    for cell in plan.cells:
+        groups.setdefault((cell.task, cell.policy, cell.demos), []).append(cell)
+    keep = set()
+    for cells in groups.values():
+        ranked = sorted(cells, key=lambda c: (-models[c].record["best"]["success_rate"],
+                                              c.seed))
+        keep.update(ranked[:plan.keep_seeds])
+    return [c for c in plan.cells if c in keep]
+
+
+def _machine() -> dict:
+    import torch
+
+    return {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(), "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads()}
+
+
+def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
+              transforms: tuple[str, ...] = (),
+              say: Callable[[str], None] | None = None) -> dict:
+    """Run study ``name`` at ``preset`` under ``out`` (see the module docstring) and return
+    what ``out/<study>.json`` holds. ``transforms``: ``"x y z yaw_deg"`` texts replacing the
+    study's extra evaluation transforms (studies without transforms refuse them)."""
+    study = get_study(name)
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if transforms and not study.transforms:
+        raise ConfigError(f"study {name!r} evaluates on its training tasks only; --transform "
+                          "applies to: invariance")
+    plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = StepCache(out, say=say)
+    start = time.perf_counter()
+    if say:
+        say(f"{name} ({preset}): {plan.description}")
+
+    datasets = {task: collect_step(cache, task, n, plan.backend, workers)
+                for task, n in plan.collect.items()}
+    models = {cell: train_step(cache, cell, plan.train, datasets[cell.task])
+              for cell in plan.cells}
+    chosen = select_seeds(plan, models)
+    measured, evals = [], []
+    for cell in chosen:
+        for setup in plan.evals:
+            r = eval_step(cache, models[cell], cell.task, setup, plan.eval_episodes,
+                          plan.eval_seed, plan.backend, workers,
+                          label=f"{cell.policy} {cell.task} K={cell.demos} seed {cell.seed}")
+            evals.append(r)
+            measured.append(Measured(cell.task, cell.policy, cell.demos, cell.seed,
+                                     setup.label, int(sum(r.record["success"])),
+                                     int(r.record["episodes"])))
+    rows = summarize(plan.study, measured)
+
+    steps = list(datasets.values()) + list(models.values()) + evals
+    compute = {kind: sum(s.record["seconds"] for s in steps if s.kind == kind)
+               for kind in ("collect", "train", "eval")}
+    payload = {
+        "study": name, "section": study.section, "preset": preset,
+        "description": plan.description, "kinbi_version": kinbi.__version__,
+        "results": rows,
+        "models": [{"task": c.task, "policy": c.policy, "demos": c.demos, "seed": c.seed,
+                    "key": models[c].key, "epochs": models[c].record["epochs"],
+                    "steps": models[c].record["steps"],
+                    "batch_size": models[c].record["batch_size"],
+                    "final_loss": models[c].record["final_loss"],
+                    "weights": models[c].record["weights"],
+                    "best_periodic": models[c].record["best"], "evaluated": c in chosen}
+                   for c in plan.cells],
+        "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"]}
+                     for t, d in datasets.items()},
+        "compute": {"seconds": compute, "total_seconds": sum(compute.values()),
+                    "this_run_seconds": time.perf_counter() - start,
+                    "steps_executed": len(cache.executed), "steps_cached": len(cache.cached),
+                    "workers": workers, "machine": _machine()},
+        "plan": plan.to_json(),
+        "figure": f"{name}.png",
+    }
+    title = (f"kinbi {name} ({preset} preset) vs thesis section {study.section}\n"
+             + textwrap.fill(plan.description, 100))
+    study.figure(rows, out / f"{name}.png", title)
+    atomic_json(out / f"{name}.json", payload)
+    if say:
+        say(f"{out / (name + '.json')}, {out / (name + '.png')}: {len(rows)} rates; "
+            f"{len(cache.executed)} steps run, {len(cache.cached)} from the cache")
+    return payload

@@ -1,0 +1,62 @@
+"""Sanity check (thesis section 9.1, table C.1, figure 9.1): every policy on every gripper task.
+
+Presets:
+
+* ``ci``: ``lift``, ``fm`` and ``actionflow`` (one policy of each form: vector and pose),
+  2 demonstrations, one epoch of the tiny test network, 2 episodes.
+* ``cpu``: all seven tasks and four policies, 100 demonstrations per task, one seed, about
+  2 500 optimiser steps per model (epochs chosen per task from its dataset: ~55 on ``lift``,
+  ~9 on ``transport``), lr 5e-4, 20 evaluation episodes. Estimate on the idle 2-core machine
+  (train-step and chunk times of docs/policies.md): ~3.5 h of training (2 500 steps x
+  (0.07 + 0.07 + 0.32 + 0.21) s per task, 2 torch threads), ~1-2 h of rollouts with
+  ``--workers 2``, ~15 min of collection: about 5 h. A small fraction of the thesis's
+  budget (400-3 000 epochs on 1 000 demos), so rates below the thesis's are expected on the
+  longer tasks.
+* ``thesis``: 1 000 demonstrations (``transport``: 500), seeds 0-4, the best 3 by periodic
+  evaluation evaluated with 100 rollouts, table B.1's epochs.
+"""
+
+from __future__ import annotations
+
+from kinbi.experiments import thesis_results as thesis
+from kinbi.experiments.plan import Cell, EvalSetup, Plan
+from kinbi.experiments.presets import (
+    CI_DEMOS,
+    CI_EPISODES,
+    CI_TRAIN,
+    CPU_TRAIN,
+    SAME_TASK,
+    THESIS_TRAIN,
+    check_preset,
+)
+from kinbi.learn.policies.base import KINDS
+
+NAME = "sanity"
+TASKS = thesis.SANITY_TASKS
+POLICIES = KINDS
+CPU_DEMOS = 100
+CPU_STEP_BUDGET = 2500
+CPU_EPISODES = 20
+
+
+def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
+    """The sanity study at ``preset`` (``transforms`` are not used by this study)."""
+    check_preset(preset)
+    evals = (SAME_TASK,)
+    if preset == "ci":
+        tasks, policies = ("lift",), ("fm", "actionflow")
+        cells = tuple(Cell(t, p, CI_DEMOS, 0, epochs=1) for t in tasks for p in policies)
+        return Plan(NAME, preset, "lift, fm and actionflow, 2 demos, 1 epoch, 2 episodes",
+                    dict.fromkeys(tasks, CI_DEMOS), cells, evals, CI_EPISODES, train=CI_TRAIN)
+    if preset == "cpu":
+        cells = tuple(Cell(t, p, CPU_DEMOS, 0, step_budget=CPU_STEP_BUDGET)
+                      for t in TASKS for p in POLICIES)
+        return Plan(NAME, preset, f"7 tasks x 4 policies, {CPU_DEMOS} demos, 1 seed, "
+                    f"~{CPU_STEP_BUDGET} steps per model, lr 5e-4, {CPU_EPISODES} episodes "
+                    "(about 5 h on 2 cores)", dict.fromkeys(TASKS, CPU_DEMOS), cells, evals,
+                    CPU_EPISODES, train=CPU_TRAIN)
+    cells = tuple(Cell(t, p, thesis.TRAIN_DEMOS_SANITY[t], s, epochs=thesis.EPOCHS_SANITY[t])
+                  for t in TASKS for p in POLICIES for s in range(5))
+    return Plan(NAME, preset, "the thesis's protocol: 1000 demos (transport 500), best 3 of "
+                "5 seeds, 100 rollouts each, table B.1 epochs", dict(thesis.TRAIN_DEMOS_SANITY),
+                cells, evals, 100, keep_seeds=3, train=THESIS_TRAIN)

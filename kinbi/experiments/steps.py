@@ -1,0 +1,120 @@
+"""The three kinds of study step, each run through the :class:`StepCache`.
+
+* :func:`collect_step`: expert demonstrations of a task (``demos.hdf5``; seeds 0, 1, ...);
+* :func:`train_step`: one :class:`~kinbi.experiments.plan.Cell` on the first K demos of a
+  dataset (``checkpoint/``, with ``checkpoint/best`` when trained with periodic
+  evaluation);
+* :func:`eval_step`: rollouts of a trained model on one :class:`EvalSetup` (the record is
+  :func:`~kinbi.learn.evaluate.evaluate`'s result).
+
+``workers`` (collection and evaluation processes) is not part of any key: collection keeps
+the first successful seeds and every rollout is seeded, whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from kinbi.experiments.cache import StepCache, StepResult
+from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
+
+ARM = "panda"
+COLLECT_SEED = 0
+
+
+def collect_step(cache: StepCache, task: str, episodes: int, backend: str = "osc",
+                 workers: int = 1) -> StepResult:
+    """``episodes`` expert demonstrations of ``task`` (the first successful seeds from 0)."""
+    from kinbi.data.collect import CollectConfig, collect
+
+    inputs = {"task": task, "episodes": episodes, "seed": COLLECT_SEED, "backend": backend,
+              "arm": ARM}
+
+    def work(where: Path) -> dict:
+        r = collect(CollectConfig(task, episodes, where / "demos.hdf5", workers, COLLECT_SEED,
+                                  backend, ARM), progress=False)
+        return {"file": "demos.hdf5", "kept": r.kept, "tried": r.tried,
+                "failures": r.failures, "new_episodes": r.new_episodes}
+
+    return cache.run("collect", inputs, work, f"{task} x{episodes}")
+
+
+def dataset_windows(path: Path, demos: int) -> int:
+    """Training windows (one per action step) of the first ``demos`` demos of a dataset."""
+    from kinbi.data.store import demo_names, reading
+
+    with reading(path) as f:
+        names = demo_names(f)[:demos]
+        return int(sum(int(f["data"][n].attrs["num_samples"]) for n in names))
+
+
+def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path):
+    """The :class:`~kinbi.learn.train.TrainConfig` of ``cell``: batch clipped to the
+    dataset's windows, epochs from ``cell.step_budget`` where given."""
+    from kinbi.learn.policies.base import PolicyConfig
+    from kinbi.learn.train import TrainConfig
+
+    windows = dataset_windows(dataset, cell.demos)
+    batch = max(1, min(settings.batch_size, windows))
+    epochs = cell.epochs
+    if epochs is None:
+        epochs = max(1, math.ceil(cell.step_budget / max(1, windows // batch)))
+    return TrainConfig(dataset, out, PolicyConfig(kind=cell.policy, **dict(settings.policy)),
+                       epochs=epochs, batch_size=batch, lr=settings.lr,
+                       warmup_epochs=min(settings.warmup_epochs, epochs - 1),
+                       demos=cell.demos, seed=cell.seed,
+                       eval_every=settings.eval_every(epochs),
+                       eval_episodes=max(1, settings.periodic_eval_episodes))
+
+
+def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
+               dataset: StepResult) -> StepResult:
+    """Train ``cell`` on ``dataset`` (a finished collect step); resumes an interrupted run."""
+    from kinbi.learn.train import train
+
+    path = dataset.path / dataset.record["file"]
+    probe = train_config(cell, settings, path, Path("checkpoint"))
+    inputs = {"dataset": dataset.key, "config": {k: v for k, v in probe.to_json().items()
+                                                 if k not in ("dataset", "out")}}
+
+    def work(where: Path) -> dict:
+        config = train_config(cell, settings, path, where / "checkpoint")
+        summary = train(config, progress=False)
+        best = summary["best"]
+        return {"checkpoint": "checkpoint", "epochs": summary["epochs"],
+                "steps": summary["steps"], "final_loss": summary["final_loss"],
+                "best": best, "batch_size": config.batch_size,
+                "weights": "best" if best.get("epoch") else "final"}
+
+    return cache.run("train", inputs, work, f"{cell.policy} on {cell.task} K={cell.demos} "
+                     f"seed {cell.seed} ({probe.epochs} epochs)")
+
+
+def checkpoint_dir(model: StepResult) -> Path:
+    """The weights a trained model is evaluated with: its best periodic checkpoint if it
+    was trained with periodic evaluation, else its final weights."""
+    base = model.path / model.record["checkpoint"]
+    return base / "best" if model.record["weights"] == "best" else base
+
+
+def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalSetup,
+              episodes: int, seed: int, backend: str = "osc", workers: int = 1,
+              label: str = "") -> StepResult:
+    """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``)."""
+    from kinbi.learn.evaluate import evaluate, parse_transform
+
+    task = setup.task or train_task
+    transform = setup.transform_text()
+    inputs = {"model": model.key, "weights": model.record["weights"], "task": task,
+              "transform": transform, "episodes": episodes, "seed": seed,
+              "backend": backend}
+
+    def work(where: Path) -> dict:
+        r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,
+                     parse_transform(transform), workers)
+        r.pop("checkpoint", None)
+        return r | {"setup": setup.label, "transform": transform, "task": task}
+
+    return cache.run("eval", inputs, work,
+                     f"{label or model.key} on {setup.label} x{episodes}")

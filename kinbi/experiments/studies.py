@@ -1,0 +1,42 @@
+"""The study registry: ``sanity``, ``sample_efficiency``, ``invariance``.
+
+A :class:`Study` pairs a plan builder (preset -> :class:`~kinbi.experiments.plan.Plan`) with
+its figure. Adding a study is one module with a ``plan`` function and one entry here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from kinbi.errors import UnknownNameError
+from kinbi.experiments import figures, invariance, sample_efficiency, sanity
+from kinbi.experiments.plan import EvalSetup, Plan
+
+
+@dataclass(frozen=True)
+class Study:
+    """A named study: ``plan(preset, transforms)`` and ``figure(rows, path, title)``;
+    ``transforms``: whether extra evaluation transforms apply (``--transform``)."""
+
+    name: str
+    section: str
+    plan: Callable[[str, tuple[EvalSetup, ...]], Plan]
+    figure: Callable[[list[dict], Path, str], Path]
+    transforms: bool = False
+
+
+STUDIES: dict[str, Study] = {
+    "sanity": Study("sanity", "9.1", sanity.plan, figures.sanity_figure),
+    "sample_efficiency": Study("sample_efficiency", "9.2", sample_efficiency.plan,
+                               figures.sample_efficiency_figure),
+    "invariance": Study("invariance", "9.3", invariance.plan, figures.invariance_figure,
+                        transforms=True),
+}
+
+
+def get_study(name: str) -> Study:
+    if name not in STUDIES:
+        raise UnknownNameError("study", name, STUDIES)
+    return STUDIES[name]
