@@ -58,8 +58,8 @@ ADVANCE_AFTER = 1.5
 seconds at real time; none at ``max`` speed)."""
 STATS_EVERY = 0.5
 """Wall seconds between two writes of the stats file."""
-CAMERA_POSITION = (1.05, -0.95, 0.85)
-CAMERA_LOOK_AT = (0.0, 0.0, 0.2)
+CAMERA_POSITION = (0.85, -0.78, 0.68)
+CAMERA_LOOK_AT = (0.0, 0.0, 0.12)
 """Initial browser camera [m], world frame (the rig stands around the origin)."""
 
 
@@ -83,7 +83,8 @@ class ViewerConfig:
         teleop_out: the dataset teleoperated demos are appended to
             (default ``data/teleop-<task>.hdf5``).
         video_dir: where MP4 recordings are written.
-        auto_advance: start the next seed when an episode ends (expert, policy).
+        auto_advance: start the next episode when one ends (the next seed, or the
+            dataset's next demo; never while teleoperating).
         stats: a JSON file rewritten twice a second with live figures (update rate,
             real-time factor, memory, scene nodes, clients).
         shadows: the browser's lights cast shadows (off: cheaper software rendering).
@@ -167,7 +168,7 @@ class Viewer:
         self.arm = config.arm
         self.seed = config.seed
         self.speed = config.speed
-        self.auto_advance = config.auto_advance
+        self.auto_advance = config.auto_advance and config.source != "teleop"
         self.video_dir = Path(config.video_dir)
         self.teleop_path = Path(config.teleop_out or f"data/teleop-{task}.hdf5")
         self._envs: dict[tuple, BimanualTask] = {}
@@ -280,6 +281,14 @@ class Viewer:
         self._state_changed(jump=True)
         self.panel.sync()
 
+    def advance(self) -> None:
+        """The next episode: the next seed, or a dataset's next demo (after the last: the
+        first)."""
+        if self.source is self.dataset:
+            self.set_episode((self.dataset.episode + 1) % self.dataset.episodes)
+        else:
+            self.reset(self.seed + 1)
+
     def toggle_play(self) -> None:
         self.playing = not self.playing
         self._t_cur = time.perf_counter() - CONTROL_DT  # no interpolation across a pause
@@ -327,7 +336,7 @@ class Viewer:
         if self.source is self.dataset:
             self.task, self.seed = self.dataset.task, self.dataset.seed
             self.backend = self.dataset.env_args["backend"]
-        self.auto_advance = self.config.auto_advance and kind in ("expert", "policy")
+        self.auto_advance = self.config.auto_advance and kind != "teleop"
         self.panel.advance.value = self.auto_advance
         self.reset()
 
@@ -548,7 +557,7 @@ class Viewer:
                 next_step = max(next_step + period, time.perf_counter() - 2 * period)
             elif (self.done and self.auto_advance
                   and now - self._done_at >= ADVANCE_AFTER / self.speed):
-                self.reset(self.seed + 1)
+                self.advance()
             elif not self.playing or self.done:
                 next_step = now
             now = time.perf_counter()
@@ -609,8 +618,9 @@ class Viewer:
     def _write_stats(self, now: float) -> None:
         s = self.stats(now)
         rtf = s["real_time_factor"]
+        pace = f"{rtf:.2f}x real time" if self.playing and not self.done else "not stepping"
         self.panel.stats.content = (
-            f"{s['updates_per_second']:.0f} scene updates/s · {rtf:.2f}x real time · "
+            f"{s['updates_per_second']:.0f} scene updates/s · {pace} · "
             f"RSS {s['rss_mb']:.0f} MB" + (f"  \n{self._status_note}" if self._status_note
                                            else ""))
         path = self.config.stats

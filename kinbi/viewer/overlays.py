@@ -109,7 +109,7 @@ class Overlays:
                                            axes_radius=0.004, origin_color=ARM_RGB[s],
                                            visible=False) for s in SIDES}
         self.chunk = {s: _Trail(server, f"{ROOT}/chunk/{s}", ARM_RGB[s], 0.03) for s in SIDES}
-        self.label = scene.add_label(f"{ROOT}/banner", "", position=(0.0, 0.0, 1.15),
+        self.label = scene.add_label(f"{ROOT}/banner", "", position=(0.0, 0.0, 0.8),
                                      font_screen_scale=1.2)
         self.chunks = 0
         self._plan_id: int | None = None

@@ -1,7 +1,8 @@
 """A screenshot of a running viewer, taken by headless Chromium (``kinbi view --screenshot``).
 
 The viewer's control loop runs in a background thread while the calling thread opens the
-page, waits until the 3-D canvas shows the scene, lets the episode play to ``after_steps``
+page, waits until the 3-D canvas shows the scene, starts the episode of the viewer's seed,
+lets it play to ``after_steps``
 control steps, pauses it there (a reproducible picture), hides viser's notifications and
 saves the page as PNG. The README's docs/img/viewer.png is made this way.
 """
@@ -21,13 +22,20 @@ def take_screenshot(viewer: Viewer, path: Path, after_steps: int = 60,
     """Save a screenshot of ``viewer`` at step ``after_steps`` of its episode to ``path``;
     returns the canvas region's grey-level standard deviation (0–255)."""
     path = Path(path)
+    seed = viewer.seed
+    viewer.set_playing(False)  # the episode starts once the browser shows the scene
     loop = threading.Thread(target=viewer.run, name="kinbi-viewer-loop", daemon=True)
     loop.start()
     try:
         with Browser(size, timeout=timeout) as browser:
             browser.open(f"http://{viewer.server.get_host()}:{viewer.server.get_port()}/")
             browser.wait_for_scene(timeout=timeout)
+            episodes = viewer.episodes
+            viewer.submit(viewer.reset, seed)
+            viewer.submit(viewer.set_playing, True)
             deadline = time.monotonic() + timeout
+            while viewer.episodes == episodes and time.monotonic() < deadline:
+                time.sleep(0.05)
             while (viewer.env.steps < after_steps and not viewer.done
                    and time.monotonic() < deadline):
                 time.sleep(0.05)

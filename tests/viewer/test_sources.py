@@ -40,8 +40,8 @@ def test_dataset_playback_scrubs_to_the_stored_states(lift2, tmp_path):
         assert np.array_equal(v.env.get_state(), final)
         assert v.done and v.outcome.success and v.status == "success"
         assert v.panel.frame.value == len(states)
-        v.set_episode(0)
-        assert v.seed == 0 and v.dataset.frame == 0 and not v.done
+        v.advance()  # after the last demo: the first
+        assert v.dataset.episode == 0 and v.seed == 0 and v.dataset.frame == 0 and not v.done
     finally:
         v.close()
 

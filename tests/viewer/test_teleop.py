@@ -24,6 +24,7 @@ def teleop_viewer(tmp_path):
 
 def test_gizmo_pose_moves_the_arm_there_and_the_demo_verifies(teleop_viewer, tmp_path, capsys):
     v = teleop_viewer
+    assert not v.auto_advance  # a person's episode never moves on by itself
     v.start_recording()
     assert v.recorder.active and v.seed == 0
     start = v.env.tcp_poses()
