@@ -525,11 +525,10 @@ class View:
         ensure_offscreen_gl()  # before mujoco is imported: MP4 recording renders offscreen
         from kinbi.viewer.app import Viewer, ViewerConfig
 
+        # a --dataset can go with another source (then it is one choice of the GUI's)
         chosen = [n for n, on in (("--expert", self.expert), ("--teleop", self.teleop),
-                                  ("--checkpoint", self.checkpoint is not None),
-                                  ("--dataset", self.dataset is not None and not self.teleop
-                                   and self.checkpoint is None)) if on]
-        if sum(1 for n in chosen if n != "--dataset") > 1:
+                                  ("--checkpoint", self.checkpoint is not None)) if on]
+        if len(chosen) > 1:
             raise KinbiError(f"choose one source: {' or '.join(chosen)}")
         source = ("teleop" if self.teleop else "expert" if self.expert
                   else "policy" if self.checkpoint else "dataset" if self.dataset else "expert")
