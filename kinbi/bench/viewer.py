@@ -72,8 +72,12 @@ class _Tab:
             from kinbi.viewer.browser import Browser
 
             self.browser = Browser((800, 450), timeout=120).__enter__()
-            self.browser.open(f"http://127.0.0.1:{self.viewer.server.get_port()}/")
-            self.browser.wait_for_scene(timeout=120)
+            try:
+                self.browser.open(f"http://127.0.0.1:{self.viewer.server.get_port()}/")
+                self.browser.wait_for_scene(timeout=120)
+            except BaseException:
+                self.browser.close()
+                raise
         return self
 
     def __exit__(self, *exc) -> None:

@@ -89,6 +89,8 @@ class Browser:
     def __enter__(self) -> Browser:
         from websockets.sync.client import connect
 
+        if self._proc is not None:
+            raise BrowserError("this Browser is already open")
         exe = find_chromium()
         if exe is None:
             raise BrowserError("no Chromium found (install Debian's 'chromium' package or set "
@@ -99,19 +101,23 @@ class Browser:
                 f"--window-size={self.size[0]},{self.size[1]}", "about:blank"]
         self._log = open(Path(self._profile.name) / "chromium.log", "w")
         self._proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=self._log)
-        url = self._devtools_url()
-        self._ws = connect(url, max_size=None, open_timeout=self.timeout)
-        pages = [t for t in self._call("Target.getTargets")["targetInfos"]
-                 if t["type"] == "page"]
-        target = pages[0]["targetId"] if pages else \
-            self._call("Target.createTarget", {"url": "about:blank"})["targetId"]
-        self._session = self._call("Target.attachToTarget",
-                                   {"targetId": target, "flatten": True})["sessionId"]
-        self._call("Page.enable")
-        self._call("Page.bringToFront")
-        self._call("Emulation.setDeviceMetricsOverride", {
-            "width": self.size[0], "height": self.size[1], "deviceScaleFactor": 1,
-            "mobile": False})
+        try:
+            url = self._devtools_url()
+            self._ws = connect(url, max_size=None, open_timeout=self.timeout)
+            pages = [t for t in self._call("Target.getTargets")["targetInfos"]
+                     if t["type"] == "page"]
+            target = pages[0]["targetId"] if pages else \
+                self._call("Target.createTarget", {"url": "about:blank"})["targetId"]
+            self._session = self._call("Target.attachToTarget",
+                                       {"targetId": target, "flatten": True})["sessionId"]
+            self._call("Page.enable")
+            self._call("Page.bringToFront")
+            self._call("Emulation.setDeviceMetricsOverride", {
+                "width": self.size[0], "height": self.size[1], "deviceScaleFactor": 1,
+                "mobile": False})
+        except BaseException:  # never leave a Chromium behind
+            self.close()
+            raise
         return self
 
     def _devtools_url(self) -> str:
