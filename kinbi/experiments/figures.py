@@ -64,6 +64,8 @@ def _grouped_bars(ax, groups: list[str], rows: list[dict], policies: list[str],
                 mean, err = _whisker(row)
                 ax.bar(x, mean, width, color=COLORS[policy], yerr=err, capsize=2,
                        error_kw={"elinewidth": 0.8})
+                ax.text(x, row["max"] + 0.015, f"{mean:.2f}", ha="center", va="bottom",
+                        fontsize=5, rotation=90)  # a zero bar is visible by its label
             ref = thesis_of(group, policy)
             if ref is not None:
                 mean, err = _whisker(ref._asdict())
@@ -71,7 +73,7 @@ def _grouped_bars(ax, groups: list[str], rows: list[dict], policies: list[str],
                        error_kw={"elinewidth": 0.8}, **THESIS_STYLE)
                 drew_thesis = True
     ax.set_xticks(np.arange(len(groups)), groups, fontsize=8)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.12)
     ax.set_ylabel("success rate")
     ax.grid(axis="y", alpha=0.3)
     return drew_thesis

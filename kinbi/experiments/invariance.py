@@ -8,8 +8,8 @@ invariance --transform "x y z yaw_deg"`` (repeatable) replaces them. The expert 
 
 Presets:
 
-* ``ci``: ``fm`` and ``actionflow``, 2 demonstrations, one epoch of the tiny test network,
-  2 episodes per setup.
+* ``ci``: ``actionflow``, 2 demonstrations, one epoch of the tiny test network, 2 episodes
+  on ``lift``, ``lift_rotated`` and one extra transform.
 * ``cpu``: 100 ``lift`` demonstrations, ``dp``, ``fm``, ``actionflow``, ``noipa``, one seed
   each, 300 epochs (~13 500 steps) at lr 5e-4 (the best setting measured on this CPU), 100
   episodes on every setup. Estimate on the idle 2-core machine: ~2.5 h of training (13 500 x
@@ -55,8 +55,8 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
         transforms = tuple(EvalSetup.from_text(t) for t in defaults)
     evals = (LIFT, LIFT_ROTATED, *transforms)
     if preset == "ci":
-        cells = tuple(Cell(TASK, p, CI_DEMOS, 0, epochs=1) for p in ("fm", "actionflow"))
-        return Plan(NAME, preset, "fm and actionflow, 2 lift demos, 1 epoch, 2 episodes",
+        cells = (Cell(TASK, "actionflow", CI_DEMOS, 0, epochs=1),)
+        return Plan(NAME, preset, "actionflow, 2 lift demos, 1 epoch, 2 episodes per setup",
                     {TASK: CI_DEMOS}, cells, evals, CI_EPISODES, train=CI_TRAIN)
     if preset == "cpu":
         cells = tuple(Cell(TASK, p, CPU_DEMOS, 0, epochs=CPU_EPOCHS) for p in POLICIES)

@@ -5,7 +5,8 @@ Every K trains on the first K demonstrations (in seed order) of one dataset per 
 
 Presets:
 
-* ``ci``: ``pick_place``, ``fm``, K in {1, 2}, one epoch of the tiny test network, 2 episodes.
+* ``ci``: ``lift`` (a rollout of one of the study's tasks costs 2-3x more; the code path is
+  the same), ``fm``, K in {1, 2}, one epoch of the tiny test network, 2 episodes.
 * ``cpu``: the three tasks and four policies, K in {4, 16, 64}, one seed, about 1 500
   optimiser steps per model (a fixed budget: the thesis's fixed epochs would give K = 64 64x
   the steps of K = 1), lr 5e-4, 20 evaluation episodes. Estimate on the idle 2-core
@@ -54,9 +55,9 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
     check_preset(preset)
     evals = (SAME_TASK,)
     if preset == "ci":
-        cells = tuple(Cell("pick_place", "fm", k, 0, epochs=1) for k in (1, CI_DEMOS))
-        return Plan(NAME, preset, "pick_place, fm, K = 1 and 2, 1 epoch, 2 episodes",
-                    {"pick_place": CI_DEMOS}, cells, evals, CI_EPISODES, train=CI_TRAIN)
+        cells = tuple(Cell("lift", "fm", k, 0, epochs=1) for k in (1, CI_DEMOS))
+        return Plan(NAME, preset, "lift, fm, K = 1 and 2, 1 epoch, 2 episodes",
+                    {"lift": CI_DEMOS}, cells, evals, CI_EPISODES, train=CI_TRAIN)
     if preset == "cpu":
         cells = tuple(Cell(t, p, k, 0, step_budget=CPU_STEP_BUDGET)
                       for t in TASKS for p in POLICIES for k in CPU_DEMOS)

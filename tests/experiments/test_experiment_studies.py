@@ -1,0 +1,83 @@
+"""Each study end to end on the ci preset: datasets, models, rollouts, JSON and figure;
+a rerun takes every step from the cache; an interrupted study resumes where it stopped."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from kinbi.experiments import run_study
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def executed(out: Path) -> list[dict]:
+    """Every step executed under ``out`` so far (the cache's ``steps.log``)."""
+    log = out / "steps.log"
+    return [json.loads(line) for line in log.read_text().splitlines()] if log.is_file() else []
+
+
+def check_outputs(out: Path, payload: dict, name: str) -> None:
+    on_disk = json.loads((out / f"{name}.json").read_text())
+    assert on_disk == json.loads(json.dumps(payload))
+    assert (out / f"{name}.png").read_bytes()[:8] == PNG
+    assert payload["study"] == name and payload["preset"] == "ci"
+    for row in payload["results"]:
+        assert row["rollouts"] == 2 * len(row["seeds"])
+        assert 0.0 <= row["min"] <= row["mean"] <= row["max"] <= 1.0
+        lo, hi = row["wilson95"]
+        assert 0.0 <= lo <= row["successes"] / row["rollouts"] <= hi <= 1.0
+    assert payload["compute"]["total_seconds"] > 0
+
+
+def test_invariance_ci(invariance_run, ci_out):
+    rows = invariance_run["results"]
+    assert [r["setup"] for r in rows] == ["lift", "lift_rotated", "T(0 -0.35 0 -90)"]
+    assert {r["policy"] for r in rows} == {"actionflow"}
+    thesis = {r["setup"]: r["thesis"] for r in rows}
+    assert thesis["lift_rotated"]["mean"] == 0.99 and thesis["T(0 -0.35 0 -90)"] is None
+    before = len(executed(ci_out))
+    again = run_study("invariance", "ci", ci_out)  # (the CLI test may have run in between)
+    assert len(executed(ci_out)) == before  # nothing recomputed
+    assert again["compute"]["steps_executed"] == 0 and again["compute"]["steps_cached"] == 5
+    assert again["results"] == rows
+    check_outputs(ci_out, again, "invariance")
+
+
+def test_sample_efficiency_ci(ci_out):
+    r = run_study("sample_efficiency", "ci", ci_out)
+    check_outputs(ci_out, r, "sample_efficiency")
+    assert [(row["policy"], row["demos"]) for row in r["results"]] == [("fm", 1), ("fm", 2)]
+    assert [m["demos"] for m in r["models"]] == [1, 2]
+    assert all(m["steps"] >= 1 and m["batch_size"] == 16 for m in r["models"])
+
+
+def test_sanity_ci_interrupted_and_resumed(tmp_path, monkeypatch):
+    import kinbi.experiments.runner as runner
+
+    real = runner.eval_step
+    calls = []
+
+    def crash_on_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # Ctrl-C during the second evaluation
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "eval_step", crash_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        run_study("sanity", "ci", tmp_path)
+    first = [s["kind"] for s in executed(tmp_path)]
+    assert first == ["collect", "train", "train", "eval"]
+    assert not (tmp_path / "sanity.json").exists()
+
+    monkeypatch.setattr(runner, "eval_step", real)
+    r = run_study("sanity", "ci", tmp_path)
+    second = [s["kind"] for s in executed(tmp_path)][len(first):]
+    assert second == ["eval"]  # only the evaluation that had not finished
+    check_outputs(tmp_path, r, "sanity")
+    assert {row["policy"] for row in r["results"]} == {"fm", "actionflow"}
+    assert all(row["thesis"] is not None for row in r["results"])
+    assert r["compute"]["steps_cached"] == 4 and r["compute"]["steps_executed"] == 1
