@@ -3,15 +3,18 @@
     python -m kinbi.bench.viewer [--task lift] [--wall-seconds 20] [--sim-seconds 600]
                                  [--browser] [--json FILE]
 
-1. *Off*: expert episodes back to back without a viewer; simulated over wall time.
-2. *Real time*: the viewer at speed 1 for ``wall_seconds``: scene updates per second pushed
-   to the browser, the real-time factor, the time one push takes.
-3. *Soak*: the viewer at ``max`` speed (episodes back to back, pushes still every 1/40 s of
+1. *Soak*: the viewer at ``max`` speed (episodes back to back, pushes still every 1/40 s of
    wall time) until ``sim_seconds`` of simulated episodes; the real-time factor with the
    viewer on and the resident memory at the start and every simulated minute.
+2. *Real time*: the viewer at speed 1 for ``wall_seconds``: scene updates per second pushed
+   to the browser, the real-time factor, the time one push takes.
+3. *On vs off*: ``rounds`` alternating rounds of ``round_seconds`` simulated, expert episodes
+   back to back without a viewer, then in the viewer at ``max`` speed (no browser), so that
+   the load of a shared machine drifts out of the ratio; per-round figures and the median.
 
-With ``--browser`` a headless Chromium stays connected during 2 and 3 (what a user's open
-tab costs the server); the process measured is the viewer's alone.
+With ``--browser`` a headless Chromium stays connected during 1 and 2 (what a user's open
+tab costs; here it renders in software on the same cores); the memory measured is the
+viewer process's alone.
 """
 
 from __future__ import annotations
@@ -23,23 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kinbi.tasks.base import CONTROL_DT
-
-
-def rtf_without_viewer(task: str, sim_seconds: float) -> dict:
-    """Expert episodes back to back, no viewer: simulated seconds per wall second."""
-    from kinbi.tasks import make_task
-    from kinbi.tasks.expert import WaypointExpert
-
-    env = make_task(task)
-    expert = WaypointExpert(env)
-    steps, seed = 0, 0
-    start = time.perf_counter()
-    while steps * CONTROL_DT < sim_seconds:
-        steps += expert.rollout(seed).length
-        seed += 1
-    wall = time.perf_counter() - start
-    return {"episodes": seed, "sim_seconds": steps * CONTROL_DT, "wall_seconds": wall,
-            "real_time_factor": steps * CONTROL_DT / wall}
 
 
 def _viewer(task: str, speed: float):
@@ -151,6 +137,42 @@ def soak(task: str, sim_seconds: float, browser: bool, sample_every: float = 60.
         viewer.close()
 
 
+def compare(task: str, rounds: int, round_seconds: float) -> dict:
+    """Alternating rounds without and with the viewer (max speed): real-time factors."""
+    import statistics
+
+    from kinbi.tasks import make_task
+    from kinbi.tasks.expert import WaypointExpert
+
+    env = make_task(task)
+    expert = WaypointExpert(env)
+    viewer, _ = _viewer(task, float("inf"))
+    off, on = [], []
+    seed = 0
+    try:
+        for _ in range(rounds):
+            steps, start = 0, time.perf_counter()
+            while steps * CONTROL_DT < round_seconds:
+                steps += expert.rollout(seed).length
+                seed += 1
+            off.append(steps * CONTROL_DT / (time.perf_counter() - start))
+            stop = threading.Event()
+            loop = threading.Thread(target=viewer.run, kwargs={"stop": stop}, daemon=True)
+            sim0, start = viewer.sim.total, time.perf_counter()
+            loop.start()
+            while viewer.sim.total - sim0 < round_seconds:
+                time.sleep(0.05)
+            stop.set()
+            loop.join()
+            on.append((viewer.sim.total - sim0) / (time.perf_counter() - start))
+    finally:
+        viewer.close()
+    ratios = [b / a for a, b in zip(off, on, strict=True)]
+    return {"round_seconds": round_seconds, "off": off, "on": on, "on_over_off": ratios,
+            "median_off": statistics.median(off), "median_on": statistics.median(on),
+            "median_on_over_off": statistics.median(ratios)}
+
+
 @dataclass(frozen=True)
 class Args:
     task: str = "lift"
@@ -159,7 +181,10 @@ class Args:
     sim_seconds: float = 600.0
     """simulated time of the soak (and of the run without viewer) [s]"""
     browser: bool = False
-    """keep a headless Chromium connected"""
+    """keep a headless Chromium connected (soak, real time)"""
+    rounds: int = 5
+    round_seconds: float = 30.0
+    """simulated seconds per round of the on/off comparison"""
     json: Path | None = None
 
 
@@ -178,8 +203,10 @@ def main(args: Args) -> int:
     print(f"viewer on, speed 1: {r['updates_per_second']:.1f} updates/s, "
           f"{r['real_time_factor_while_playing']:.3f}x real time, push "
           f"{r['push_ms_mean']:.2f} ms (max {r['push_ms_max']:.1f})", flush=True)
-    result["off"] = rtf_without_viewer(args.task, min(args.sim_seconds, 120.0))
-    print(f"viewer off: {result['off']['real_time_factor']:.2f}x real time", flush=True)
+    result["compare"] = c = compare(args.task, args.rounds, args.round_seconds)
+    print(f"max speed, {args.rounds} alternating rounds of {args.round_seconds:.0f} s "
+          f"simulated: viewer off {c['median_off']:.2f}x, on {c['median_on']:.2f}x real time "
+          f"(median ratio {c['median_on_over_off']:.2f})", flush=True)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
