@@ -82,3 +82,19 @@ def test_figures_of_complete_studies(tmp_path):
                              (figures.invariance_figure, invariance, "c.png")):
         path = draw(rows, tmp_path / name, "title")
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
+
+
+def test_report_tables(invariance_run):
+    from kinbi.experiments.report import (
+        NOT_RUN,
+        invariance_table,
+        sample_efficiency_table,
+        sanity_table,
+    )
+
+    assert sanity_table().count(NOT_RUN) == 7 * 4
+    assert sample_efficiency_table().count(NOT_RUN) == 3 * 4 * 6
+    assert "0.99 [0.98-1.00]" in invariance_table()  # AF on lift_rotated
+    table = invariance_table(invariance_run)
+    af = next(line for line in table.splitlines() if line.startswith("| AF"))
+    assert NOT_RUN not in af and "/2)" in af and "T(0 -0.35 0 -90) kinbi" in table
