@@ -81,3 +81,41 @@ def test_sanity_ci_interrupted_and_resumed(tmp_path, monkeypatch):
     assert {row["policy"] for row in r["results"]} == {"fm", "actionflow"}
     assert all(row["thesis"] is not None for row in r["results"])
     assert r["compute"]["steps_cached"] == 4 and r["compute"]["steps_executed"] == 1
+
+
+def test_interrupted_training_resumes_from_its_last_epoch(tmp_path, monkeypatch):
+    """Ctrl-C after the first of two epochs: the rerun continues the same checkpoint
+    directory from epoch 1 (the trainer's bit-exact resume), not from scratch."""
+    import csv
+    import dataclasses
+
+    import kinbi.learn.train as trainer
+    from kinbi.experiments import studies
+
+    base = studies.STUDIES["sanity"]
+
+    def two_epochs_fm(preset, transforms):
+        plan = base.plan(preset, transforms)
+        return dataclasses.replace(plan, cells=(dataclasses.replace(plan.cells[0],
+                                                                    epochs=2),))
+
+    monkeypatch.setitem(studies.STUDIES, "sanity", dataclasses.replace(base, plan=two_epochs_fm))
+    real = trainer.train
+
+    def killed_after_one_epoch(config, progress=True):
+        real(dataclasses.replace(config, epochs=1), progress)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "train", killed_after_one_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        run_study("sanity", "ci", tmp_path)
+    assert [s["kind"] for s in executed(tmp_path)] == ["collect"]
+    monkeypatch.setattr(trainer, "train", real)
+    r = run_study("sanity", "ci", tmp_path)
+    assert [s["kind"] for s in executed(tmp_path)] == ["collect", "train", "eval"]
+    (model,) = r["models"]
+    assert model["epochs"] == 2
+    log = tmp_path / "steps" / f"train-{model['key']}" / "checkpoint" / "log.csv"
+    epochs = [row["epoch"] for row in csv.DictReader(log.open())]
+    assert epochs == ["1", "2"]  # epoch 1 from the interrupted attempt, 2 from the rerun
+    assert r["compute"]["seconds"]["train"] > 0
