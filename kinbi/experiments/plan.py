@@ -52,7 +52,9 @@ class TrainSettings:
     Attributes:
         batch_size: minibatch (clipped to the windows of a tiny dataset, e.g. one demo).
         lr: peak AdamW learning rate of the cosine schedule.
-        warmup_epochs: linear warm-up.
+        warmup_epochs: linear warm-up, at most a twentieth of the run (at least one epoch
+            of runs longer than one): 5 of 300-3 000 epochs as in the thesis, 1 of a short
+            step-budget run's 9.
         periodic_eval_episodes: rollouts of each periodic evaluation during training, whose
             best checkpoint is the one evaluated in full (0: no periodic evaluation; the
             final weights are evaluated).
@@ -67,6 +69,12 @@ class TrainSettings:
     periodic_eval_episodes: int = 0
     periodic_evals: int = 10
     policy: tuple[tuple[str, int | float], ...] = ()
+
+    def warmup(self, epochs: int) -> int:
+        """Warm-up epochs of a run of ``epochs`` (see ``warmup_epochs``)."""
+        if epochs <= 1:
+            return 0
+        return min(self.warmup_epochs, max(1, epochs // 20))
 
     def eval_every(self, epochs: int) -> int:
         """Epochs between periodic evaluations (0: none)."""

@@ -62,7 +62,7 @@ def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path):
         epochs = max(1, math.ceil(cell.step_budget / max(1, windows // batch)))
     return TrainConfig(dataset, out, PolicyConfig(kind=cell.policy, **dict(settings.policy)),
                        epochs=epochs, batch_size=batch, lr=settings.lr,
-                       warmup_epochs=min(settings.warmup_epochs, epochs - 1),
+                       warmup_epochs=settings.warmup(epochs),
                        demos=cell.demos, seed=cell.seed,
                        eval_every=settings.eval_every(epochs),
                        eval_episodes=max(1, settings.periodic_eval_episodes))

@@ -75,6 +75,11 @@ def test_cell_needs_one_training_length():
         Cell("lift", "fm", 10, 0, epochs=5, step_budget=100)
 
 
+def test_warmup_is_short_on_short_runs():
+    settings = TrainSettings(warmup_epochs=5)
+    assert [settings.warmup(e) for e in (1, 2, 9, 55, 300, 3000)] == [0, 1, 1, 2, 5, 5]
+
+
 def test_periodic_evaluation_interval():
     assert TrainSettings().eval_every(400) == 0
     assert TrainSettings(periodic_eval_episodes=10).eval_every(400) == 40
