@@ -399,6 +399,9 @@ class Eval:
     """record the first episode (seed --seed) as this mp4 (overview camera, 20 frames/s)"""
     video_size: tuple[int, int] = (640, 480)
     """video frame width and height [px]"""
+    compile: bool = False
+    """compile the sampler with torch.compile: about 2x faster chunks after a compile of
+    tens of seconds per worker (cached on disk for later runs)"""
     json: Path | None = None
 
     def run(self) -> int:
@@ -406,7 +409,7 @@ class Eval:
 
         r = evaluate(self.checkpoint, self.episodes, self.seed, self.task, self.backend,
                      parse_transform(self.transform), self.workers, self.action_horizon,
-                     self.video, self.video_size)
+                     self.video, self.video_size, self.compile)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s"
@@ -464,17 +467,20 @@ class BenchPolicy:
     policies: tuple[str, ...] = ("dp", "fm", "actionflow", "noipa")
     repeats: int = 5
     threads: int = 1
+    compile: bool = False
+    """time chunks with the sampler compiled by torch.compile (tens of seconds per policy)"""
     json: Path | None = None
 
     def run(self) -> int:
         from kinbi.bench.policy import bench_policies
 
-        results = bench_policies(self.policies, self.repeats, self.threads)
+        results = bench_policies(self.policies, self.repeats, self.threads, self.compile)
         for kind, r in results.items():
             ratio = r["train_step_ms"] / r["bare_train_step_ms"]
             print(f"{kind:11s} train step {r['train_step_ms']:7.1f} ms (bare "
                   f"{r['bare_train_step_ms']:6.1f} ms, {ratio:.2f}x)  chunk "
-                  f"{r['chunk_latency_ms']:6.1f} ms (bare {r['bare_chunk_latency_ms']:6.1f} ms)")
+                  f"{r['chunk_latency_ms']:6.1f} ms (bare {r['bare_chunk_latency_ms']:6.1f} ms"
+                  f"; first chunk {r['first_chunk_s']:.1f} s)")
         _write_json(self.json, results)
         return 0
 

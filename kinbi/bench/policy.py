@@ -4,6 +4,9 @@ next to a bare ``torch.nn.TransformerEncoder`` of the same width, depth and toke
 Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vector form:
 29 observation values and 14 actions; pose form: 5 observed poses with 1 feature). The
 bare encoder's "chunk" is as many forward passes as the policy's inference steps.
+``compile_sampler`` times the chunk with the policy's sampler compiled by ``torch.compile``
+(:attr:`kinbi.learn.policies.base.Policy.compile_sampler`); ``first_chunk_s`` is the first
+chunk's time, tracing or compiling included.
 """
 
 from __future__ import annotations
@@ -43,7 +46,8 @@ def _time(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats * 1e3
 
 
-def bench_policy(kind: str, repeats: int = 5, threads: int = 1) -> dict:
+def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
+                 compile_sampler: bool = False) -> dict:
     """Train step (batch 128) and chunk latency (batch 1) of ``kind`` and its bare twin."""
     torch.set_num_threads(threads)
     config = PolicyConfig(kind=kind)
@@ -61,7 +65,11 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1) -> dict:
         opt.step()
     train_ms = _time(step, repeats)
     policy.eval()
+    policy.compile_sampler = compile_sampler
     one = _batch(kind, config, 1, g)
+    start = time.perf_counter()
+    policy.sample(one, g)  # traces or compiles
+    first_chunk_s = time.perf_counter() - start
     chunk_ms = _time(lambda: policy.sample(one, g), repeats)
 
     tokens = (config.pred_horizon + config.obs_horizon + 1 if kind in ("dp", "fm")
@@ -87,11 +95,12 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1) -> dict:
             bare(x1)
     bare_chunk_ms = _time(bare_chunk, repeats)
     return {"policy": kind, "train_step_ms": train_ms, "chunk_latency_ms": chunk_ms,
+            "first_chunk_s": first_chunk_s, "compile_sampler": compile_sampler,
             "bare_train_step_ms": bare_train_ms, "bare_chunk_latency_ms": bare_chunk_ms,
             "tokens": tokens, "inference_steps": config.inference_steps, "threads": threads,
             "parameters": sum(p.numel() for p in policy.parameters())}
 
 
-def bench_policies(kinds: tuple[str, ...] = KINDS, repeats: int = 5,
-                   threads: int = 1) -> dict[str, dict]:
-    return {k: bench_policy(k, repeats, threads) for k in kinds}
+def bench_policies(kinds: tuple[str, ...] = KINDS, repeats: int = 5, threads: int = 1,
+                   compile_sampler: bool = False) -> dict[str, dict]:
+    return {k: bench_policy(k, repeats, threads, compile_sampler) for k in kinds}

@@ -49,7 +49,8 @@ def parse_transform(text: str | None) -> pin.SE3:
 def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
               transform: tuple[float, ...] | None, action_horizon: int | None = None,
               workers_share_cores: bool = False, video: str | None = None,
-              video_size: tuple[int, int] | None = None) -> list[dict]:
+              video_size: tuple[int, int] | None = None,
+              compile_sampler: bool = False) -> list[dict]:
     """Episodes of ``seeds``; ``video``: record the first of them to this mp4."""
     import torch
 
@@ -60,6 +61,7 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
     if workers_share_cores:
         torch.set_num_threads(1)  # W processes on W cores: one thread each
     bundle = load_policy(checkpoint)
+    bundle.policy.compile_sampler = compile_sampler
     args = bundle.env_args
     T = pin.SE3.Identity() if transform is None else pin.SE3(
         np.asarray(transform[:9]).reshape(3, 3), np.asarray(transform[9:]))
@@ -104,12 +106,14 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              backend: str | None = None, transform: pin.SE3 | None = None,
              workers: int = 1, action_horizon: int | None = None,
              video: str | Path | None = None,
-             video_size: tuple[int, int] | None = None) -> dict:
+             video_size: tuple[int, int] | None = None,
+             compile_sampler: bool = False) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
     ``video``: mp4 of the first episode (seed ``seed``), frames of ``video_size`` (width,
-    height; default 640x480).
+    height; default 640x480). ``compile_sampler``: see
+    :attr:`kinbi.learn.policies.base.Policy.compile_sampler`.
     """
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
@@ -119,7 +123,8 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     video = None if video is None else str(video)
     if workers == 1:
         results = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon,
-                            video=video, video_size=video_size)
+                            video=video, video_size=video_size,
+                            compile_sampler=compile_sampler)
     else:
         chunks = [seeds[i::workers] for i in range(workers)]  # the first seed: worker 0
         context = multiprocessing.get_context("forkserver")
@@ -127,7 +132,8 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             parts = pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
                              chunks, [backend] * workers, [T] * workers,
                              [action_horizon] * workers, [True] * workers,
-                             [video] + [None] * (workers - 1), [video_size] * workers)
+                             [video] + [None] * (workers - 1), [video_size] * workers,
+                             [compile_sampler] * workers)
             results = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))

@@ -72,12 +72,7 @@ def interpolate(p0: Tensor, R0: Tensor, p1: Tensor, R1: Tensor,
     p_t = t p1 + (1 − t) p0 (straight line in the world frame), R_t = R0 Exp(t Log(R0ᵀ R1))
     (geodesic). ``t`` is a float or a tensor of shape () or (...) (the batch dims).
     """
-    _check_pose(p0, R0, "noise pose")
-    _check_pose(p1, R1, "target pose")
-    t = _time(t, p0)
-    p_t = t[..., None] * p1 + (1.0 - t[..., None]) * p0
-    u_r = so3_log(R0.transpose(-1, -2) @ R1)
-    R_t = R0 @ so3_exp(t[..., None] * u_r)
+    p_t, R_t, _, _ = interpolate_with_target(p0, R0, p1, R1, t)
     return p_t, R_t
 
 
@@ -87,10 +82,22 @@ def target_velocity(p0: Tensor, R0: Tensor, p1: Tensor, R1: Tensor,
 
     u_p = R_tᵀ (p1 − p0),  u_r = Log(R0ᵀ R1)  with R_t from :func:`interpolate`.
     """
-    _, R_t = interpolate(p0, R0, p1, R1, t)
-    u_p = (R_t.transpose(-1, -2) @ (p1 - p0)[..., None]).squeeze(-1)
-    u_r = so3_log(R0.transpose(-1, -2) @ R1)
+    _, _, u_p, u_r = interpolate_with_target(p0, R0, p1, R1, t)
     return u_p, u_r
+
+
+def interpolate_with_target(p0: Tensor, R0: Tensor, p1: Tensor, R1: Tensor,
+                            t: Tensor | float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """(p_t, R_t) of :func:`interpolate` and (u_p, u_r) of :func:`target_velocity` at once
+    (one Log and one Exp for both)."""
+    _check_pose(p0, R0, "noise pose")
+    _check_pose(p1, R1, "target pose")
+    t = _time(t, p0)
+    p_t = t[..., None] * p1 + (1.0 - t[..., None]) * p0
+    u_r = so3_log(R0.transpose(-1, -2) @ R1)
+    R_t = R0 @ so3_exp(t[..., None] * u_r)
+    u_p = (R_t.transpose(-1, -2) @ (p1 - p0)[..., None]).squeeze(-1)
+    return p_t, R_t, u_p, u_r
 
 
 def velocity_to_target(p_t: Tensor, R_t: Tensor, p1: Tensor, R1: Tensor,

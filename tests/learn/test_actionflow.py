@@ -2,6 +2,8 @@
 equivariance of the whole sampler (float64), overfitting a tiny batch, input checks."""
 
 import math
+import os
+import warnings
 
 import pytest
 import torch
@@ -292,3 +294,35 @@ def test_invalid_construction_raises():
     for bad in [(1, 1), (0, N), (0,)]:
         with pytest.raises(ConfigError, match="tcp_index"):
             ActionFlowPolicy(_config("actionflow"), N, F, tcp_index=bad)
+
+
+# ------------------------------------------------------------------ compiled sampler
+def test_compile_sampler_falls_back_to_the_trace(monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(torch, "compile", broken)
+    scene = _scene(2)
+    del scene["action_poses"]
+    policy = _policy("actionflow").eval()
+    expected = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+    policy.compile_sampler = True
+    with pytest.warns(RuntimeWarning, match="tracing with TorchScript instead"):
+        chunk = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+    assert (chunk - expected).abs().max() <= 1e-12
+    assert all(isinstance(m, torch.jit.ScriptModule) for m in policy._traced.values())
+
+
+@pytest.mark.skipif(os.environ.get("KINBI_TEST_COMPILE") != "1",
+                    reason="compiles for about a minute; set KINBI_TEST_COMPILE=1")
+@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
+def test_compiled_sampler_matches_the_trace(kind):
+    scene = _scene(2)
+    del scene["action_poses"]
+    policy = _policy(kind).eval()
+    traced = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+    policy.compile_sampler = True
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no fallback
+        compiled = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+    assert (compiled - traced).abs().max() <= 1e-9

@@ -145,3 +145,119 @@ def test_float32_default_shapes_and_errors():
         m(s, R, p, torch.ones(2, 5, dtype=torch.bool))  # every token padded
     with pytest.raises(InvalidTargetError):
         m(s, R, p, torch.zeros(2, 5))  # not bool
+
+
+# ------------------------------------------------------------------ layout, backward
+def _reference_ipa(state: dict, s, R, p, heads: int, qk_points: int, v_points: int,
+                   mask=None):
+    """IPA as first written (separate to_qkv / to_qk_points / to_v_points layers, the
+    distance term in full, per-head einsums) on a state dict of that layout."""
+    lin = torch.nn.functional.linear
+    B, N, D = s.shape
+    H, C, P, V = heads, D // heads, qk_points, v_points
+    q, k, v = lin(s, state["to_qkv.weight"], state["to_qkv.bias"]).view(B, N, 3, H, C).unbind(2)
+    qk = lin(s, state["to_qk_points.weight"], state["to_qk_points.bias"]).view(B, N, 2, H * P, 3)
+    vp = lin(s, state["to_v_points.weight"], state["to_v_points.bias"]).view(B, N, H * V, 3)
+
+    def world(x):
+        return torch.einsum("bnxy,bnmy->bnmx", R, x) + p[:, :, None]
+
+    qp, kp, vp = world(qk[:, :, 0]).view(B, N, H, P, 3), world(qk[:, :, 1]).view(B, N, H, P, 3), \
+        world(vp).view(B, N, H, V, 3)
+    dist2 = (qp[:, :, None] - kp[:, None]).square().sum((-1, -2))  # (B, N_i, N_j, H)
+    gamma = torch.nn.functional.softplus(state["point_weight"])
+    w_c = (2.0 / (9.0 * P)) ** 0.5
+    logits = 0.5 ** 0.5 * (torch.einsum("bihc,bjhc->bijh", q, k) / C ** 0.5
+                           - 0.5 * w_c * gamma * dist2)
+    if mask is not None:
+        logits = logits.masked_fill(mask[:, None, :, None], float("-inf"))
+    a = logits.softmax(2)
+    o_s = torch.einsum("bijh,bjhc->bihc", a, v).reshape(B, N, H * C)
+    o_p = torch.einsum("bijh,bjhvx->bihvx", a, vp).reshape(B, N, H * V, 3)
+    o_p = torch.einsum("bnyx,bnmy->bnmx", R, o_p - p[:, :, None])
+    o_n = torch.sqrt(o_p.square().sum(-1) + 1e-8)
+    out = torch.cat([o_s, o_p.reshape(B, N, -1), o_n], dim=-1)
+    return lin(out, state["to_out.weight"], state["to_out.bias"])
+
+
+def test_fused_layout_matches_the_separate_layer_ipa_and_loads_its_checkpoints():
+    """The fused to_in / augmented-logit IPA computes the first formulation; a seed gives
+    the same network; state dicts of the separate-layer layout load (converted)."""
+    H, P, V = 4, 4, 8
+    torch.manual_seed(3)  # the separate layers, drawn in the order the old module drew them
+    layers = {"to_qkv": nn.Linear(D, 3 * D), "to_qk_points": nn.Linear(D, 2 * H * P * 3),
+              "to_v_points": nn.Linear(D, H * V * 3)}
+    to_out = nn.Linear(H * (D // H + 4 * V), D)
+    old = {f"{n}.{w}": getattr(m, w).detach().to(F64) for n, m in layers.items()
+           for w in ("weight", "bias")}
+    old.update({"to_out.weight": to_out.weight.detach().to(F64),
+                "to_out.bias": to_out.bias.detach().to(F64),
+                "point_weight": torch.linspace(-1.0, 1.0, H, dtype=F64)})
+    torch.manual_seed(3)
+    seeded = InvariantPointAttention(D, H, P, V).to(F64)
+    m = InvariantPointAttention(D, H, P, V).to(F64)
+    m.load_state_dict(old)
+    for name in ("to_in.weight", "to_in.bias", "to_out.weight", "to_out.bias"):
+        assert torch.equal(seeded.state_dict()[name], m.state_dict()[name]), name
+    s, R, p = _inputs()
+    mask = torch.zeros(B, N, dtype=torch.bool)
+    mask[0, -2:] = True
+    with torch.no_grad():
+        for mk in (None, mask):
+            ref = _reference_ipa(old, s, R, p, H, P, V, mk)
+            assert (m(s, R, p, mk) - ref).abs().max() <= 1e-12
+
+
+def test_queries_give_the_first_tokens_outputs():
+    s, R, p = _inputs()
+    for cls, options in ((InvariantPointAttention, IPA_OPTIONS), (IPABlock, IPA_OPTIONS),
+                         (MHABlock, {"d_emb": D, "heads": 4})):
+        m = _model(cls, **options)
+        with torch.no_grad():
+            full, first = m(s, R, p), m(s, R, p, queries=4)
+        assert first.shape == (B, 4, D)
+        assert (first - full[:, :4]).abs().max() <= 1e-12, cls.__name__
+
+
+def test_ipa_hand_written_backward_passes_gradcheck():
+    """The training path (_IPACore) against numerical gradients, float64: all inputs
+    (features, frames) and the point weights, with queries and a key-padding mask."""
+    torch.manual_seed(0)
+    m = InvariantPointAttention(d_emb=8, heads=2, qk_points=2, v_points=3).to(F64)
+    with torch.no_grad():
+        m.point_weight.copy_(torch.tensor([-0.5, 0.7], dtype=F64))
+    g = torch.Generator().manual_seed(1)
+    s = torch.randn(2, 5, 8, generator=g, dtype=F64, requires_grad=True)
+    R = random_rotation((2, 5), g, dtype=F64).requires_grad_(True)
+    p = torch.randn(2, 5, 3, generator=g, dtype=F64, requires_grad=True)
+    w = m.point_weight
+    mask = torch.zeros(2, 5, dtype=torch.bool)
+    mask[1, -2:] = True
+    for queries, mk in ((None, None), (3, mask)):  # w is m.point_weight itself
+        assert torch.autograd.gradcheck(
+            lambda s, R, p, w, mk=mk, queries=queries: m(s, R, p, mk, queries),
+            (s, R, p, w))
+
+
+def test_ipa_training_gradients_match_autograd_at_batch_size():
+    """Large enough for the eager rotation by row sums (>= 1024 tokens): the hand-written
+    backward against autograd through the same forward."""
+    from kinbi.learn.nets.ipa import _ipa_core
+
+    m = _model(InvariantPointAttention, **IPA_OPTIONS)
+    g = torch.Generator().manual_seed(2)
+    s = torch.randn(40, 30, D, generator=g, dtype=F64, requires_grad=True)
+    R = random_rotation((40, 30), g, dtype=F64)
+    p = torch.randn(40, 30, 3, generator=g, dtype=F64)
+    params = list(m.parameters())
+    out = m(s, R, p, queries=20)
+    grad_out = torch.randn(out.shape, generator=g, dtype=F64)
+    fast = torch.autograd.grad(out, [s, *params], grad_out)
+    c = 0.5 * m.w_logits * m.w_points * torch.nn.functional.softplus(m.point_weight)
+    dims = (m.heads, m.head_dim, m.qk_points, m.v_points)
+    ref_out = m.to_out(_ipa_core(m.to_in(s), R, p, c, None, 20, dims,
+                                 m.w_logits / m.head_dim ** 0.5))
+    ref = torch.autograd.grad(ref_out, [s, *params], grad_out)
+    assert (out - ref_out).abs().max() == 0
+    for a, b in zip(fast, ref, strict=True):
+        assert (a - b).abs().max() <= 1e-12 * max(1.0, float(b.abs().max()))

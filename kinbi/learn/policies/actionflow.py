@@ -58,9 +58,13 @@ the local frame of A_t, loss eq. 8.14 with w_p = 2, w_r = 1, w_grip = 2. Samplin
 (algorithm 8.6): Euler (eq. 8.15) over ``exponential_flow_times(inference_steps)``; the
 gripper is the last prediction clipped to [-1, 1]. Per chunk, the observation tokens' input
 embeddings (features, positions and, for noIPA, poses) and the time embeddings of all K
-steps are computed once; each step then runs only the encoder blocks, the head and the
-Euler update (every token attends to every other, so the blocks cannot be cached); in eval
-mode the blocks and head run as a TorchScript trace per input shape.
+steps are computed once; for ActionFlow also the first IPA's input projection, which is
+linear in the tokens: its part of the fixed token embeddings once per chunk, its part of
+the K time embeddings in one product. Each step then runs only the encoder blocks, the head
+and the Euler update (every token attends to every other, so the blocks cannot be cached);
+the last block computes only the action tokens' outputs (the head reads nothing else). In
+eval mode the whole step (:class:`_Step`) runs as a TorchScript trace per input shape, or
+with ``compile_sampler`` compiled by ``torch.compile``.
 """
 
 from __future__ import annotations
@@ -76,8 +80,8 @@ from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
 from kinbi.learn.nets.ipa import IPABlock, MHABlock
 from kinbi.learn.nets.transformer import SinusoidalEmbedding
-from kinbi.learn.policies.base import Policy, PolicyConfig
-from kinbi.learn.pose_flow import euler_step, interpolate, pose_flow_loss, target_velocity
+from kinbi.learn.policies.base import Policy, PolicyConfig, compile_for_inference
+from kinbi.learn.pose_flow import euler_step, interpolate_with_target, pose_flow_loss
 from kinbi.learn.schedules import exponential_flow_times, sample_flow_times
 
 ARMS = 2
@@ -132,8 +136,9 @@ class Velocity(NamedTuple):
 class _Encoder(nn.Module):
     """The encoder blocks and the linear head (a module of its own so it can be traced).
 
-    ``forward(s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3)) -> (B, n_action, 7)``: the
-    head's output for the first ``n_action`` tokens (the action tokens).
+    ``forward(s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3), proj) -> (B, n_action, 7)``:
+    the head's output for the first ``n_action`` tokens (the action tokens); ``proj``: the
+    first IPA block's ``to_in(s)`` if the caller computed it (ActionFlow only).
     """
 
     def __init__(self, blocks: list[nn.Module], head: nn.Linear, n_action: int):
@@ -142,14 +147,72 @@ class _Encoder(nn.Module):
         self.head = head
         self.n_action = n_action
 
-    def forward(self, s: Tensor, R: Tensor, p: Tensor) -> Tensor:
-        for block in self.blocks:
-            s = block(s, R, p)
-        return self.head(s[:, :self.n_action])
+    def forward(self, s: Tensor, R: Tensor, p: Tensor, proj: Tensor | None = None) -> Tensor:
+        last = len(self.blocks) - 1
+        for i, block in enumerate(self.blocks):
+            # the last block computes only the action tokens' outputs (all are attended to)
+            queries = self.n_action if i == last else None
+            if i == 0 and proj is not None:  # the first IPA's to_in(s), given
+                s = block(s, R, p, queries=queries, proj=proj)
+            else:
+                s = block(s, R, p, queries=queries)
+        return self.head(s)
+
+
+def _action_tokens(action_pos: Tensor, pose_in: nn.Module | None, p: Tensor, R: Tensor,
+                   obs_s: Tensor, obs_R: Tensor, obs_p: Tensor, t_emb: Tensor
+                   ) -> tuple[Tensor, Tensor, Tensor]:
+    """All tokens (s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3)), action tokens first, for
+    action frames p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3), the observation tokens and t_emb
+    (B, D); ``pose_in``: noIPA's pose embedding (None for ActionFlow)."""
+    B, n = p.shape[0], action_pos.shape[0]
+    R_a = R.reshape(B, n, 3, 3)
+    p_a = LENGTH_SCALE * p.reshape(B, n, 3)
+    s_a = action_pos.to(p.dtype).expand(B, -1, -1)
+    if pose_in is not None:
+        s_a = s_a + pose_in(torch.cat([p_a, R_a.flatten(-2)], dim=-1))
+    s = torch.cat([s_a, obs_s], dim=1) + t_emb[:, None, :]
+    return s, torch.cat([R_a, obs_R], dim=1), torch.cat([p_a, obs_p], dim=1)
+
+
+class _Step(nn.Module):
+    """One Euler step of the sampler: tokens at the current action poses, encoder, head and
+    the update of eq. 8.15 (a module of its own so that the whole step is traced or compiled
+    as one graph; it shares the policy's parameters and is not one of its submodules).
+
+    ``forward(p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3), obs_s, obs_R, obs_p, t_emb (B, D), dt
+    (), *first) -> (p, R, grip (B, T_p, 2))``: the next poses and this step's gripper
+    prediction; ``first`` (ActionFlow): the parts of the first IPA's input projection, see
+    :meth:`ActionFlowPolicy._first_projection`.
+    """
+
+    def __init__(self, policy: ActionFlowPolicy):
+        super().__init__()
+        self.action_pos = policy.action_pos
+        self.pose_in = policy.pose_in
+        self.encoder = policy.encoder
+
+    def forward(self, p: Tensor, R: Tensor, obs_s: Tensor, obs_R: Tensor, obs_p: Tensor,
+                t_emb: Tensor, dt: Tensor, *first: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        tokens = _action_tokens(self.action_pos, self.pose_in, p, R, obs_s, obs_R, obs_p, t_emb)
+        # ActionFlow: the first IPA's to_in of the tokens = a part fixed over the chunk plus
+        # this step's time term (first = (base (B, N_t, F), time (B, F)))
+        proj = first[0] + first[1][:, None] if first else None
+        out = self.encoder(*tokens, proj=proj).view(*p.shape[:-1], 7)
+        p, R = euler_step(p, R, out[..., :3], out[..., 3:6], dt)
+        return p, R, out[..., 6]
+
+
+class _Mish(nn.Module):
+    """Mish, x tanh(softplus(x)): the function of ``nn.Mish`` from three ATen kernels, about
+    1.6x faster forward and backward than its fused CPU kernel."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x * torch.tanh(nn.functional.softplus(x))
 
 
 def _mlp(d_in: int, d_emb: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(d_in, d_emb), nn.Mish(), nn.Linear(d_emb, d_emb))
+    return nn.Sequential(nn.Linear(d_in, d_emb), _Mish(), nn.Linear(d_emb, d_emb))
 
 
 def _check_tcp_index(tcp_index: tuple[int, int] | None, poses: int) -> tuple[int, int]:
@@ -196,7 +259,7 @@ class ActionFlowPolicy(Policy):
         self.action_pos = nn.Parameter(0.02 * torch.randn(T_p * ARMS, D))
         self.obs_pos = nn.Parameter(0.02 * torch.randn(T_o * poses, D))
         self.time_in = nn.Sequential(SinusoidalEmbedding(D, float(config.train_steps)),
-                                     nn.Linear(D, 4 * D), nn.Mish(), nn.Linear(4 * D, D))
+                                     nn.Linear(D, 4 * D), _Mish(), nn.Linear(4 * D, D))
         if config.kind == "actionflow":
             blocks = [IPABlock(D, config.heads, dropout=config.dropout)
                       for _ in range(config.layers)]
@@ -204,7 +267,8 @@ class ActionFlowPolicy(Policy):
             blocks = [MHABlock(D, config.heads, dropout=config.dropout)
                       for _ in range(config.layers)]
         self.encoder = _Encoder(blocks, nn.Linear(D, 7), T_p * ARMS)
-        self._traced: dict[tuple, torch.jit.ScriptModule] = {}
+        self._traced: dict[tuple, nn.Module] = {}
+        self.compile_sampler = False
 
     # ------------------------------------------------------------------ tracing
     def train(self, mode: bool = True) -> ActionFlowPolicy:
@@ -215,17 +279,24 @@ class ActionFlowPolicy(Policy):
         self._traced.clear()  # .to() / .double() may replace the tensors a trace holds
         return super()._apply(fn, recurse)
 
-    def _inference_encoder(self, s: Tensor, R: Tensor, p: Tensor) -> nn.Module:
-        """The encoder traced with TorchScript for this input shape (about half the
-        per-step time at batch 1 on CPU, the same operations); eager in training mode."""
+    def _inference_step(self, args: tuple[Tensor, ...]) -> nn.Module:
+        """The sampler step (:class:`_Step`) for these inputs, per input shape: eager in
+        training mode; in eval mode traced with TorchScript (the same operations with far
+        less per-operation overhead at batch 1 on CPU) or, with ``compile_sampler``,
+        compiled by Inductor (about half the trace's time per chunk at batch 1 on CPU, after
+        a compile of tens of seconds per shape, cached on disk by Inductor; the trace if
+        compiling fails)."""
+        step = _Step(self)
         if self.training:
-            return self.encoder
-        key = (tuple(s.shape), s.dtype, s.device)
+            return step
+        key = tuple((tuple(a.shape), a.dtype, a.device) for a in args) + (self.compile_sampler,)
         if key not in self._traced:
-            with warnings.catch_warnings():  # the blocks' shape checks become constants
-                warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                self._traced[key] = torch.jit.trace(self.encoder, (s, R, p),
-                                                    check_trace=False)
+            compiled = compile_for_inference(step, args) if self.compile_sampler else None
+            if compiled is None:
+                with warnings.catch_warnings():  # the blocks' shape checks become constants
+                    warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                    compiled = torch.jit.trace(step, args, check_trace=False)
+            self._traced[key] = compiled
         return self._traced[key]
 
     # ------------------------------------------------------------------ inputs
@@ -287,20 +358,32 @@ class ActionFlowPolicy(Policy):
 
     def velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t: Tensor) -> Velocity:
         """v_θ(A_t, O, t): action frames p (B, T_p, 2, 3) [m], R (B, T_p, 2, 3, 3), t (B,)."""
-        return self._split(self.encoder(*self._tokens(p, R, obs, self.time_in(t))))
+        t_emb = self.time_in(t)
+        tokens = self._tokens(p, R, obs, t_emb)
+        first = self._first_projection(obs, t_emb)
+        proj = None if first is None else first[0] + first[1][:, None]
+        return self._split(self.encoder(*tokens, proj=proj))
+
+    def _first_projection(self, obs: ObsTokens, t_emb: Tensor) -> tuple[Tensor, Tensor] | None:
+        """ActionFlow: the first IPA's to_in(s) of the tokens s = [action_pos; obs.s] + t_emb
+        as (base (B, N_t, F), time (B', F)) with to_in(s) = base + time[:, None] (it is
+        linear): the action tokens' part is computed once for the batch, and in sampling
+        the base once per chunk and the time part for all steps at once. None for noIPA
+        (its action tokens embed their poses)."""
+        if self.pose_in is not None:
+            return None
+        lin = self.encoder.blocks[0].attn.to_in
+        B = obs.s.shape[0]
+        # (2 T_p, F)
+        base_a = nn.functional.linear(self.action_pos.to(obs.s.dtype), lin.weight, lin.bias)
+        base = torch.cat([base_a.expand(B, -1, -1), lin(obs.s)], dim=1)
+        return base, nn.functional.linear(t_emb, lin.weight)
 
     def _tokens(self, p: Tensor, R: Tensor, obs: ObsTokens, t_emb: Tensor
                 ) -> tuple[Tensor, Tensor, Tensor]:
         """All tokens (s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3)), action tokens first,
         for action frames p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3) and t_emb (B, D)."""
-        B, n = p.shape[0], self.config.pred_horizon * ARMS
-        R_a = R.reshape(B, n, 3, 3)
-        p_a = LENGTH_SCALE * p.reshape(B, n, 3)
-        s_a = self.action_pos.to(p.dtype).expand(B, -1, -1)
-        if self.pose_in is not None:
-            s_a = s_a + self._pose_embedding(R_a, p_a)
-        s = torch.cat([s_a, obs.s], dim=1) + t_emb[:, None, :]
-        return s, torch.cat([R_a, obs.R], dim=1), torch.cat([p_a, obs.p], dim=1)
+        return _action_tokens(self.action_pos, self.pose_in, p, R, obs.s, obs.R, obs.p, t_emb)
 
     def _split(self, out: Tensor) -> Velocity:
         """Head output (B, 2 T_p, 7) as per-arm velocities and gripper."""
@@ -335,8 +418,7 @@ class ActionFlowPolicy(Policy):
         p0, R0 = self.initial_poses(obs, generator)
         p1, R1 = action[..., :3], quat_to_matrix(action[..., 3:7])
         t_b = t[:, None, None]  # (B, 1, 1) against the (B, T_p, 2) poses
-        p_t, R_t = interpolate(p0, R0, p1, R1, t_b)
-        u_p, u_r = target_velocity(p0, R0, p1, R1, t_b)
+        p_t, R_t, u_p, u_r = interpolate_with_target(p0, R0, p1, R1, t_b)
         v = self.velocity(p_t, R_t, obs, t)
         return pose_flow_loss(v.u_p, v.u_r, v.grip, u_p, u_r, action[..., 7]).total
 
@@ -351,14 +433,15 @@ class ActionFlowPolicy(Policy):
         times = exponential_flow_times(self.config.inference_steps, self.config.train_steps,
                                        dtype=obs_poses.dtype, device=obs_poses.device)
         t_emb = self.time_in(times[:-1])  # (K, D): every step's embedding in one call
+        first = self._first_projection(obs, t_emb)  # (base, (K, F)) or None
         grip = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
-        encoder = None
+        step = None
         for k, dt in enumerate(times[1:] - times[:-1]):
-            tokens = self._tokens(p, R, obs, t_emb[k].expand(B, -1))
-            if encoder is None:
-                encoder = self._inference_encoder(*tokens)
-            v = self._split(encoder(*tokens))
-            p, R = euler_step(p, R, v.u_p, v.u_r, dt)
-            grip = v.grip
+            args = (p, R, obs.s, obs.R, obs.p, t_emb[k].expand(B, -1), dt)
+            if first is not None:
+                args += (first[0], first[1][k].expand(B, -1))
+            if step is None:
+                step = self._inference_step(args)
+            p, R, grip = step(*args)
         chunk = torch.cat([p, matrix_to_quat(R), grip.clamp(-1.0, 1.0)[..., None]], dim=-1)
         return {"action_poses": chunk}

@@ -70,6 +70,10 @@ class Policy(nn.Module, abc.ABC):
     config: PolicyConfig
     form: str
     """The window form it trains on: ``vector`` or ``pose``."""
+    compile_sampler: bool = False
+    """Eval-mode sampling: compile the network (or flow step) with ``torch.compile``
+    (Inductor, C++ on CPU) instead of tracing it with TorchScript; see
+    :func:`compile_for_inference`. An instance attribute, not saved with the weights."""
 
     @abc.abstractmethod
     def forward(self, batch: dict[str, Tensor],
@@ -80,3 +84,28 @@ class Policy(nn.Module, abc.ABC):
     def sample(self, batch: dict[str, Tensor],
                generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """An action chunk for each observation window of ``batch`` (normalised)."""
+
+
+COMPILE_OPTIONS = {"cpp_wrapper": True}
+"""Inductor options of :func:`compile_for_inference` (the C++ wrapper: less per-call
+overhead at batch 1)."""
+
+
+def compile_for_inference(module: nn.Module, args: tuple[Tensor, ...]) -> nn.Module | None:
+    """``torch.compile`` of ``module`` for inputs shaped like ``args``, compiled now (by one
+    call, whose result is discarded: the module must be free of side effects), or None
+    with a warning if that fails (no C++ compiler, an unsupported platform, ...), for the
+    caller to fall back to a TorchScript trace. Compiling takes tens of seconds per input
+    shape the first time; Inductor caches the result on disk for later processes."""
+    import warnings
+
+    try:
+        compiled = torch.compile(module, fullgraph=True, dynamic=False,
+                                 options=COMPILE_OPTIONS)
+        with torch.no_grad():
+            compiled(*args)
+    except Exception as exc:  # noqa: BLE001 - whatever failed, the trace still works
+        warnings.warn(f"torch.compile failed, tracing with TorchScript instead: {exc!r:.300}",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    return compiled

@@ -61,7 +61,9 @@ class VectorPolicy(Policy):
 
     def _inference_net(self, a: Tensor, obs: Tensor, t: Tensor):
         """The network traced with TorchScript for this input shape (2-3x less per-call
-        overhead at batch 1 on CPU); eager in training mode."""
+        overhead at batch 1 on CPU); eager in training mode. (``torch.compile`` needs a
+        graph break in ``nn.MultiheadAttention`` with the causal mask here, and is then
+        slower than the trace: ``compile_sampler`` is ignored.)"""
         if self.training:
             return self.net
         key = (tuple(a.shape), tuple(obs.shape), a.dtype)
