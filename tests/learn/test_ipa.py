@@ -220,8 +220,8 @@ def test_queries_give_the_first_tokens_outputs():
 
 
 def test_ipa_hand_written_backward_passes_gradcheck():
-    """The training path (_IPACore) against numerical gradients, float64: all inputs
-    (features, frames) and the point weights, with queries and a key-padding mask."""
+    """The training path (_IPATrain) against numerical gradients, float64: features, frames
+    and every parameter, with queries and a key-padding mask."""
     torch.manual_seed(0)
     m = InvariantPointAttention(d_emb=8, heads=2, qk_points=2, v_points=3).to(F64)
     with torch.no_grad():
@@ -230,34 +230,58 @@ def test_ipa_hand_written_backward_passes_gradcheck():
     s = torch.randn(2, 5, 8, generator=g, dtype=F64, requires_grad=True)
     R = random_rotation((2, 5), g, dtype=F64).requires_grad_(True)
     p = torch.randn(2, 5, 3, generator=g, dtype=F64, requires_grad=True)
-    w = m.point_weight
     mask = torch.zeros(2, 5, dtype=torch.bool)
     mask[1, -2:] = True
-    for queries, mk in ((None, None), (3, mask)):  # w is m.point_weight itself
+    for queries, mk in ((None, None), (3, mask)):  # the parameters are m's own tensors
         assert torch.autograd.gradcheck(
-            lambda s, R, p, w, mk=mk, queries=queries: m(s, R, p, mk, queries),
-            (s, R, p, w))
+            lambda s, R, p, *params, mk=mk, queries=queries: m(s, R, p, mk, queries),
+            (s, R, p, *m.parameters()))
 
 
-def test_ipa_training_gradients_match_autograd_at_batch_size():
-    """Large enough for the eager rotation by row sums (>= 1024 tokens): the hand-written
-    backward against autograd through the same forward."""
+def test_feature_major_and_token_major_ipa_agree():
+    """Many tokens run feature-major, few token-major: the same function (float64)."""
     from kinbi.learn.nets.ipa import _ipa_core
 
+    m = _model(InvariantPointAttention, **IPA_OPTIONS)
+    g = torch.Generator().manual_seed(4)
+    s = torch.randn(40, 30, D, generator=g, dtype=F64)
+    R = random_rotation((40, 30), g, dtype=F64)
+    p = torch.randn(40, 30, 3, generator=g, dtype=F64)
+    mask = torch.zeros(40, 30, dtype=torch.bool)
+    mask[::3, -4:] = True
+    c = 0.5 * m.w_logits * m.w_points * torch.nn.functional.softplus(m.point_weight)
+    dims = (m.heads, m.head_dim, m.qk_points, m.v_points)
+    with torch.no_grad():
+        for queries, mk in ((None, None), (20, mask)):
+            fast = m(s, R, p, mk, queries)
+            ref = m.to_out(_ipa_core(m.to_in(s), R, p, c, mk, queries or 30, dims,
+                                     m.w_logits / m.head_dim ** 0.5))
+            assert (fast - ref).abs().max() <= 1e-12
+
+
+def test_ipa_training_gradients_match_finite_differences_at_batch_size():
+    """The hand-written backward at a training-like size, against a central difference
+    along one random direction of the features and all parameters at once (float64)."""
     m = _model(InvariantPointAttention, **IPA_OPTIONS)
     g = torch.Generator().manual_seed(2)
     s = torch.randn(40, 30, D, generator=g, dtype=F64, requires_grad=True)
     R = random_rotation((40, 30), g, dtype=F64)
     p = torch.randn(40, 30, 3, generator=g, dtype=F64)
     params = list(m.parameters())
-    out = m(s, R, p, queries=20)
-    grad_out = torch.randn(out.shape, generator=g, dtype=F64)
-    fast = torch.autograd.grad(out, [s, *params], grad_out)
-    c = 0.5 * m.w_logits * m.w_points * torch.nn.functional.softplus(m.point_weight)
-    dims = (m.heads, m.head_dim, m.qk_points, m.v_points)
-    ref_out = m.to_out(_ipa_core(m.to_in(s), R, p, c, None, 20, dims,
-                                 m.w_logits / m.head_dim ** 0.5))
-    ref = torch.autograd.grad(ref_out, [s, *params], grad_out)
-    assert (out - ref_out).abs().max() == 0
-    for a, b in zip(fast, ref, strict=True):
-        assert (a - b).abs().max() <= 1e-12 * max(1.0, float(b.abs().max()))
+    grad_out = torch.randn(40, 20, D, generator=g, dtype=F64)
+    grads = torch.autograd.grad((m(s, R, p, queries=20) * grad_out).sum(), [s, *params])
+    directions = [torch.randn(t.shape, generator=g, dtype=F64) for t in [s, *params]]
+    predicted = sum((gr * u).sum() for gr, u in zip(grads, directions, strict=True))
+
+    def loss(eps: float) -> torch.Tensor:
+        with torch.no_grad():
+            for t, u in zip(params, directions[1:], strict=True):
+                t.add_(eps * u)
+            value = (m(s + eps * directions[0], R, p, queries=20) * grad_out).sum()
+            for t, u in zip(params, directions[1:], strict=True):
+                t.sub_(eps * u)
+        return value
+
+    eps = 1e-6
+    numeric = (loss(eps) - loss(-eps)) / (2 * eps)
+    assert abs(float(numeric - predicted)) <= 1e-6 * max(1.0, abs(float(predicted)))

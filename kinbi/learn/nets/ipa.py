@@ -39,6 +39,11 @@ from kinbi.errors import ConfigError, InvalidTargetError
 _NORM_EPS = 1e-8
 """Added under the square root of the output-point norms (finite gradient at 0)."""
 
+_FEATURES_FIRST_TOKENS = 1024
+"""From this many tokens (B N) on, or whenever gradients are needed, IPA runs in the
+feature-major layout (:func:`_ipa_features_first`); below, token-major (:func:`_ipa_core`,
+fewer operations: batch-1 sampling)."""
+
 
 def _check_inputs(s: Tensor, R: Tensor, p: Tensor, mask: Tensor | None, d_emb: int) -> None:
     if s.ndim != 3 or s.shape[-1] != d_emb:
@@ -62,19 +67,12 @@ def _check_heads(d_emb: int, heads: int) -> None:
 
 
 def _rotate(R: Tensor, x: Tensor) -> Tensor:
-    """R @ x for per-token 3x3 rotations R (..., 3, 3) and coordinate-major points x (..., 3, M).
-
-    Under ``torch.compile`` the sum of products, which Inductor fuses with its neighbours;
-    eagerly a batched matrix product, except for many tokens with few points (9 M < 400,
-    where ATen's bmm falls back to a slow naive loop): there three row-times-points sums,
-    about twice as fast at batch 128.
-    """
+    """R @ x for per-token 3x3 rotations R (..., 3, 3) and coordinate-major points x (..., 3, M):
+    a batched matrix product, or under ``torch.compile`` the sum of products, which Inductor
+    fuses with its neighbours instead of calling a 3x3 GEMM per token."""
     if torch.compiler.is_compiling():
         return (R[..., :, :, None] * x[..., None, :, :]).sum(-2)
-    if 9 * x.shape[-1] >= 400 or R.numel() < 9 * 1024:
-        return R @ x
-    x0, x1, x2 = x[..., None, 0, :], x[..., None, 1, :], x[..., None, 2, :]  # (..., 1, M)
-    return R[..., 0:1] * x0 + R[..., 1:2] * x1 + R[..., 2:3] * x2
+    return R @ x
 
 
 def _per_head(x: Tensor, heads: int) -> Tensor:
@@ -88,12 +86,12 @@ def _heads(x: Tensor, heads: int) -> Tensor:
 
 
 def _ipa_core(proj: Tensor, R: Tensor, p: Tensor, c: Tensor, mask: Tensor | None,
-              queries: int, dims: tuple[int, int, int, int], scalar_weight: float,
-              keep: bool = False):
-    """IPA between ``to_in`` and ``to_out``: proj (B, N, 3 H C + 3 M) -> (B, N_q, H (C + 4 V)).
+              queries: int, dims: tuple[int, int, int, int], scalar_weight: float) -> Tensor:
+    """IPA between ``to_in`` and ``to_out``: proj (B, N, 3 H C + 3 M) -> (B, N_q, H (C + 4 V)),
+    token-major (few tokens: batch-1 sampling, and what ``torch.compile`` sees).
 
     ``c`` (H,): c_h = w_L γ_h w_C / 2; ``dims`` = (H, C, N_qk, N_v); ``scalar_weight`` =
-    w_L / √C. With ``keep`` also the intermediate tensors :class:`_IPACore` needs.
+    w_L / √C.
     """
     H, C, P, V = dims
     B, N = proj.shape[:2]
@@ -101,7 +99,7 @@ def _ipa_core(proj: Tensor, R: Tensor, p: Tensor, c: Tensor, mask: Tensor | None
     q, k, v, pts = proj.split([H * C, H * C, H * C, 3 * M], dim=-1)
     pts = pts.unflatten(-1, (3, M))  # local coordinates (B, N, 3, M)
     # local -> world: x̃ = R_i x + p_i for every point of token i
-    world = _rotate(R, pts) + p[..., None]
+    world = _rotate(R, pts).add_(p[..., None])
     q_pts, k_pts, v_pts = world.split([H * P, H * P, H * V], dim=-1)
     q_pts, k_pts, v_pts = _per_head(q_pts[:, :Nq], H), _per_head(k_pts, H), _per_head(v_pts, H)
     cc = c[:, None, None]  # (H, 1, 1)
@@ -119,78 +117,168 @@ def _ipa_core(proj: Tensor, R: Tensor, p: Tensor, c: Tensor, mask: Tensor | None
     d = o[..., C:].unflatten(-1, (3, V)).transpose(2, 3).reshape(B, Nq, 3, H * V) \
         - p[:, :Nq, :, None]
     loc = _rotate(R[:, :Nq].transpose(-1, -2), d)
-    norm = torch.sqrt(loc.square().sum(-2) + _NORM_EPS)  # (B, N_q, H·V)
-    out = torch.cat([o_s, loc.flatten(2), norm], dim=-1)
-    if keep:
-        return out, (pts, q_pts, q_aug, k_aug, v_aug, k_pts, attn, d, loc, norm)
+    norm = loc.square().sum(-2).add_(_NORM_EPS).sqrt_()  # (B, N_q, H·V)
+    return torch.cat([o_s, loc.flatten(2), norm], dim=-1)
+
+
+def _rotate_rows(RT: Tensor, x: Tensor, out: Tensor, transpose: bool = False) -> Tensor:
+    """Feature-major R x: out[i] = Σ_j R[i, j] x[j] (R[j, i] with ``transpose``) for
+    rotations RT (3, 3, T) (entry (i, j) of every token's R) and points x, out (3, m, T)."""
+    for i in range(3):
+        r = [RT[j, i] if transpose else RT[i, j] for j in range(3)]
+        torch.mul(x[0], r[0], out=out[i])
+        out[i].addcmul_(x[1], r[1])
+        out[i].addcmul_(x[2], r[2])
     return out
 
 
-class _IPACore(torch.autograd.Function):
-    """:func:`_ipa_core` with a hand-written backward: the same gradients as autograd's in
-    about a third of the memory passes (no zero-filled slice gradients, no copies between
-    layouts beyond one per tensor); training at batch 128 spends much of IPA's time there."""
+def _ipa_features_first(projT: Tensor, RT: Tensor, pT: Tensor, c: Tensor, mask: Tensor | None,
+                        B: int, N: int, Nq: int, dims: tuple[int, int, int, int], a: float,
+                        W_out: Tensor, b_out: Tensor, keep: bool = False):
+    """:func:`_ipa_core` and ``to_out`` in the feature-major layout, for many tokens.
+
+    projT (F, T = B N) is ``to_in`` of the tokens with the token as the last, contiguous
+    dimension; RT (3, 3, T) and pT (3, T) the frames likewise. Every elementwise step then
+    runs over runs of T (or N) contiguous values, instead of the few values per head and
+    coordinate of the token-major layout, and the batched products read their operands in
+    place: about 15 % less time than the token-major forward and backward at batch 128.
+    Returns out (B, N_q, D) and, with ``keep``, what :class:`_IPATrain` needs.
+    """
+    H, C, P, V = dims
+    T, Tq = B * N, B * Nq
+    HC, HP, HV, M = H * C, H * P, H * V, H * (2 * P + V)
+    E, Ev = C + 3 * P + 1, C + 3 * V
+    q, k, v = projT[:HC].view(H, C, B, N), projT[HC:2 * HC].view(H, C, T), \
+        projT[2 * HC:3 * HC].view(H, C, T)
+    pts = projT[3 * HC:].view(3, M, T)
+    world = _rotate_rows(RT, pts, projT.new_empty(3, M, T))
+    world += pT[:, None]
+    cc = c[None, None, :, None, None]  # broadcast over (3, P, H, B, Nq)
+    q_aug = projT.new_empty(E, H, B, Nq)
+    torch.mul(q[..., :Nq].transpose(0, 1), a, out=q_aug[:C])
+    q_w = world[:, :HP].view(3, H, P, B, N)[..., :Nq]  # q̃ (3, H, P, B, Nq)
+    torch.mul(q_w.transpose(1, 2), 2.0 * cc, out=q_aug[C:C + 3 * P].view(3, P, H, B, Nq))
+    q_aug[-1] = -c[:, None, None]
+    k_aug = projT.new_empty(E, H, T)
+    k_aug[:C] = k.transpose(0, 1)
+    k_aug[C:C + 3 * P].view(3, P, H, T).copy_(world[:, HP:2 * HP].view(3, H, P, T).transpose(1, 2))
+    torch.sum(k_aug[C:C + 3 * P].square(), 0, out=k_aug[-1])
+    v_aug = projT.new_empty(Ev, H, T)
+    v_aug[:C] = v.transpose(0, 1)
+    v_aug[C:].view(3, V, H, T).copy_(world[:, 2 * HP:].view(3, H, V, T).transpose(1, 2))
+    Q = q_aug.view(E, H * B, Nq).permute(1, 2, 0)  # (HB, Nq, E)
+    KT = k_aug.view(E, H * B, N).permute(1, 0, 2)  # (HB, E, N)
+    logits = torch.bmm(Q, KT)  # (HB, Nq, N)
+    if mask is not None:
+        logits.view(H, B, Nq, N).masked_fill_(mask[None, :, None, :], float("-inf"))
+    attn = logits.softmax(-1)
+    VT = v_aug.view(Ev, H * B, N).permute(1, 0, 2)  # (HB, Ev, N)
+    oT = torch.bmm(VT, attn.transpose(1, 2)).view(H, B, Ev, Nq)
+    X = projT.new_empty(HC + 4 * HV, B, Nq)
+    X[:HC].view(H, C, B, Nq).copy_(oT[:, :, :C].transpose(1, 2))
+    d = projT.new_empty(3, H, V, B, Nq)
+    pq = pT.view(3, B, N)[..., :Nq]
+    torch.sub(oT[:, :, C:].view(H, B, 3, V, Nq).permute(2, 0, 3, 1, 4), pq[:, None, None], out=d)
+    d = d.view(3, HV, Tq)
+    RTq = RT.view(3, 3, B, N)[..., :Nq].reshape(3, 3, Tq)
+    loc = _rotate_rows(RTq, d, X[HC:HC + 3 * HV].view(3, HV, Tq), transpose=True)
+    norm = X[-HV:].view(HV, Tq)
+    torch.sum(loc.square(), 0, out=norm)
+    norm.add_(_NORM_EPS).sqrt_()
+    X2 = X.view(-1, Tq)
+    out = torch.addmm(b_out, X2.t(), W_out.t()).view(B, Nq, -1)
+    if keep:
+        return out, (world, pts, q_aug, k_aug, v_aug, attn, d, loc, norm, X2, RTq)
+    return out
+
+
+def _frames_first(R: Tensor, p: Tensor) -> tuple[Tensor, Tensor]:
+    """Frames R (B, N, 3, 3), p (B, N, 3) as RT (3, 3, B N), pT (3, B N)."""
+    T = R.shape[0] * R.shape[1]
+    return R.reshape(T, 9).t().contiguous().view(3, 3, T), p.reshape(T, 3).t().contiguous()
+
+
+class _IPATrain(torch.autograd.Function):
+    """IPA after ``to_in`` (and with ``to_out``) in the feature-major layout, with a
+    hand-written backward (the same gradients as autograd through the forward, tested
+    against finite differences, without its zero-filled slice gradients and layout copies).
+
+    ``apply(projT (F, B N), R, p, c (H,), W_out, b_out, mask, N_q, dims, a) -> (B, N_q, D)``.
+    """
 
     @staticmethod
-    def forward(ctx, proj, R, p, c, mask, queries, dims, scalar_weight):
-        out, saved = _ipa_core(proj, R, p, c, mask, queries, dims, scalar_weight, keep=True)
-        ctx.save_for_backward(R, p, c, *saved)
-        ctx.queries, ctx.dims, ctx.scalar_weight = queries, dims, scalar_weight
+    def forward(ctx, projT, R, p, c, W_out, b_out, mask, Nq, dims, a):
+        B, N = R.shape[:2]
+        RT, pT = _frames_first(R, p)
+        out, saved = _ipa_features_first(projT.contiguous(), RT, pT, c, mask, B, N, Nq, dims,
+                                         a, W_out, b_out, keep=True)
+        ctx.save_for_backward(RT, c, W_out, *saved)
+        ctx.B, ctx.N, ctx.Nq, ctx.dims, ctx.a = B, N, Nq, dims, a
         return out
 
     @staticmethod
-    def backward(ctx, g_out):
-        R, p, c, pts, q_pts, q_aug, k_aug, v_aug, k_pts, attn, d, loc, norm = ctx.saved_tensors
-        H, C, P, V = ctx.dims
-        Nq, a = ctx.queries, ctx.scalar_weight
-        B, N = R.shape[:2]
+    def backward(ctx, g_out):  # noqa: C901 - one pass back through the forward
+        RT, c, W_out, world, pts, q_aug, k_aug, v_aug, attn, d, loc, norm, X2, RTq = \
+            ctx.saved_tensors
+        B, N, Nq, (H, C, P, V), a = ctx.B, ctx.N, ctx.Nq, ctx.dims, ctx.a
+        T, Tq = B * N, B * Nq
         HC, HP, HV, M = H * C, H * P, H * V, H * (2 * P + V)
-        g_os, g_loc, g_norm = g_out.split([HC, 3 * HV, HV], dim=-1)
-        g_loc = g_loc.unflatten(-1, (3, HV)) + loc * (g_norm / norm)[..., None, :]
-        g_d = _rotate(R[:, :Nq], g_loc)  # (B, N_q, 3, H·V)
-        g_o = g_out.new_empty(B, H, Nq, C + 3 * V)
-        g_o[..., :C].copy_(g_os.unflatten(-1, (H, C)).transpose(1, 2))
-        g_o[..., C:].unflatten(-1, (3, V)).copy_(
-            g_d.unflatten(-1, (H, V)).permute(0, 3, 1, 2, 4))
-        g_attn = g_o @ v_aug.transpose(-1, -2)  # (B, H, N_q, N)
-        g_v_aug = attn.transpose(-1, -2) @ g_o  # (B, H, N, C + 3 V)
+        E, Ev = C + 3 * P + 1, C + 3 * V
+        g2 = g_out.reshape(Tq, -1)
+        g_W_out = g2.t() @ X2.t()
+        g_b_out = g2.sum(0)
+        g_X = W_out.t() @ g2.t()  # (F_out, Tq)
+        g_os = g_X[:HC].view(H, C, B, Nq)
+        g_loc = torch.addcmul(g_X[HC:HC + 3 * HV].view(3, HV, Tq), loc,
+                              (g_X[-HV:] / norm)[None])
+        g_d = _rotate_rows(RTq, g_loc, g_loc.new_empty(3, HV, Tq))  # g_d[y] = sum_x R[y,x] g_loc[x]
+        g_oT = g_out.new_empty(H, B, Ev, Nq)
+        g_oT[:, :, :C].copy_(g_os.transpose(1, 2))
+        g_oT[:, :, C:].view(H, B, 3, V, Nq).copy_(g_d.view(3, H, V, B, Nq).permute(1, 3, 0, 2, 4))
+        g_oT = g_oT.view(H * B, Ev, Nq)
+        g_VT = torch.bmm(g_oT, attn).view(H, B, Ev, N)  # (HB, Ev, N)
+        VT = v_aug.view(Ev, H * B, N).permute(1, 0, 2)
+        g_attn = torch.bmm(g_oT.transpose(1, 2), VT)  # (HB, Nq, N)
         g_logits = torch._softmax_backward_data(g_attn, attn, -1, attn.dtype)
-        g_q_aug = g_logits @ k_aug  # (B, H, N_q, E)
-        g_k_aug = g_logits.transpose(-1, -2) @ q_aug  # (B, H, N, E)
-        g_qp = g_q_aug[..., C:C + 3 * P]  # gradient of 2 c q̃
-        g_c = 2.0 * (g_qp * q_pts).sum((0, 2, 3)) - g_q_aug[..., -1].sum((0, 2))
-        # gradient of proj = [q | k | v | local points (3, M)]
-        g_proj = g_out.new_empty(B, N, 3 * HC + 3 * M)
-        g_q = g_proj[..., :HC].unflatten(-1, (H, C)).transpose(1, 2)  # views into g_proj
-        g_k = g_proj[..., HC:2 * HC].unflatten(-1, (H, C)).transpose(1, 2)
-        g_v = g_proj[..., 2 * HC:3 * HC].unflatten(-1, (H, C)).transpose(1, 2)
-        torch.mul(g_q_aug[..., :C], a, out=g_q[:, :, :Nq])
-        g_k.copy_(g_k_aug[..., :C])
-        g_v.copy_(g_v_aug[..., :C])
-        g_world = g_out.new_empty(B, N, 3, M)
-
-        def world_part(start: int, m: int) -> Tensor:  # (B, H, N, 3, m) view of g_world
-            return g_world[..., start:start + H * m].unflatten(-1, (H, m)).permute(0, 3, 1, 2, 4)
-
-        g_wq = world_part(0, P)
-        torch.mul(g_qp.unflatten(-1, (3, P)), 2.0 * c[:, None, None, None], out=g_wq[:, :, :Nq])
-        # |k̃|² column: d|k̃|²/dk̃ = 2 k̃
-        torch.addcmul(g_k_aug[..., C:C + 3 * P].unflatten(-1, (3, P)),
-                      k_pts.unflatten(-1, (3, P)), g_k_aug[..., -1:, None], value=2.0,
-                      out=world_part(HP, P))
-        world_part(2 * HP, V).copy_(g_v_aug[..., C:].unflatten(-1, (3, V)))
+        QT = q_aug.view(E, H * B, Nq).permute(1, 0, 2)  # (HB, E, Nq)
+        KT = k_aug.view(E, H * B, N).permute(1, 0, 2)  # (HB, E, N)
+        g_QT = torch.bmm(KT, g_logits.transpose(1, 2)).view(H, B, E, Nq)
+        g_KT = torch.bmm(QT, g_logits).view(H, B, E, N)
+        # c: q_aug = [a q, 2 c q̃, -c]
+        q_w = world[:, :HP].view(3, H, P, B, N)[..., :Nq]
+        g_qp = g_QT[:, :, C:C + 3 * P].view(H, B, 3, P, Nq)
+        g_c = 2.0 * (g_qp * q_w.permute(1, 3, 0, 2, 4)).sum((1, 2, 3, 4)) \
+            - g_QT[:, :, -1].sum((1, 2))
+        g_projT = g_out.new_empty(3 * HC + 3 * M, T)
+        g_q = g_projT[:HC].view(H, C, B, N)
+        torch.mul(g_QT[:, :, :C].transpose(1, 2), a, out=g_q[..., :Nq])
+        g_projT[HC:2 * HC].view(H, C, B, N).copy_(g_KT[:, :, :C].transpose(1, 2))
+        g_projT[2 * HC:3 * HC].view(H, C, B, N).copy_(g_VT[:, :, :C].transpose(1, 2))
+        g_world = g_out.new_empty(3, M, T)
+        g_wq = g_world[:, :HP].view(3, H, P, B, N)
+        torch.mul(g_qp.permute(2, 0, 3, 1, 4), 2.0 * c[None, :, None, None, None],
+                  out=g_wq[..., :Nq])
         if Nq < N:
-            g_q[:, :, Nq:].zero_()
-            g_wq[:, :, Nq:].zero_()
-        g_proj[..., 3 * HC:].unflatten(-1, (3, M)).copy_(_rotate(R.transpose(-1, -2), g_world))
+            g_q[..., Nq:].zero_()
+            g_wq[..., Nq:].zero_()
+        k_w = k_aug[C:C + 3 * P].view(3, P, H, B, N).transpose(1, 2)  # k̃ (3, H, P, B, N)
+        torch.addcmul(g_KT[:, :, C:C + 3 * P].view(H, B, 3, P, N).permute(2, 0, 3, 1, 4),
+                      k_w, g_KT[:, :, -1][None, :, None], value=2.0,
+                      out=g_world[:, HP:2 * HP].view(3, H, P, B, N))
+        g_world[:, 2 * HP:].view(3, H, V, B, N).copy_(
+            g_VT[:, :, C:].view(H, B, 3, V, N).permute(2, 0, 3, 1, 4))
+        _rotate_rows(RT, g_world, g_projT[3 * HC:].view(3, M, T), transpose=True)
         g_R = g_p = None
         if ctx.needs_input_grad[1]:
-            g_R = g_world @ pts.transpose(-1, -2)  # (B, N, 3, 3)
-            g_R[:, :Nq] += d @ g_loc.transpose(-1, -2)
+            gRT = torch.einsum("xmt,ymt->xyt", g_world, pts)  # world[x] = sum_y R[x,y] pts[y]
+            gRTq = torch.einsum("ymt,xmt->yxt", d, g_loc)  # loc[x] = sum_y R[y,x] d[y]
+            gRT.view(3, 3, B, N)[..., :Nq] += gRTq.view(3, 3, B, Nq)
+            g_R = gRT.reshape(9, T).t().reshape(B, N, 3, 3)
         if ctx.needs_input_grad[2]:
-            g_p = g_world.sum(-1)
-            g_p[:, :Nq] -= g_d.sum(-1)
-        return g_proj, g_R, g_p, g_c, None, None, None, None
+            gpT = g_world.sum(1)  # (3, T)
+            gpT.view(3, B, N)[..., :Nq] -= g_d.sum(1).view(3, B, Nq)
+            g_p = gpT.t().reshape(B, N, 3)
+        return g_projT, g_R, g_p, g_c, g_W_out, g_b_out, None, None, None, None
 
 
 class InvariantPointAttention(nn.Module):
@@ -282,18 +370,31 @@ class InvariantPointAttention(nn.Module):
         queries = s.shape[1] if queries is None else queries
         dims = (self.heads, self.head_dim, self.qk_points, self.v_points)
         c = (0.5 * self.w_logits * self.w_points) * F.softplus(self.point_weight)
-        if proj is None:
-            proj = self.to_in(s)
-        elif proj.shape != (*s.shape[:2], self.to_in.out_features):
+        if proj is not None and proj.shape != (*s.shape[:2], self.to_in.out_features):
             raise InvalidTargetError(f"proj must be to_in(s) (B, N, {self.to_in.out_features}),"
                                      f" got {tuple(proj.shape)}")
-        args = (proj, R, p, c, mask, queries, dims, self.w_logits / math.sqrt(self.head_dim))
-        if torch.is_grad_enabled() and not torch.compiler.is_compiling() and any(
-                t.requires_grad for t in (proj, R, p, c)):
-            out = _IPACore.apply(*args)
-        else:
-            out = _ipa_core(*args)
-        return self.to_out(out)
+        a = self.w_logits / math.sqrt(self.head_dim)
+        B, N, D = s.shape
+        grad = torch.is_grad_enabled() and (
+            s.requires_grad or R.requires_grad or p.requires_grad
+            or (proj is not None and proj.requires_grad)
+            or any(t.requires_grad for t in self.parameters()))
+        if not torch.compiler.is_compiling() and (grad or B * N >= _FEATURES_FIRST_TOKENS):
+            # training, or many tokens: the feature-major layout
+            if proj is None:
+                projT = torch.addmm(self.to_in.bias[:, None], self.to_in.weight,
+                                    s.reshape(B * N, D).t())
+            else:
+                projT = proj.reshape(B * N, -1).t()
+            W_out, b_out = self.to_out.weight, self.to_out.bias
+            if grad:
+                return _IPATrain.apply(projT, R, p, c, W_out, b_out, mask, queries, dims, a)
+            RT, pT = _frames_first(R, p)
+            return _ipa_features_first(projT.contiguous(), RT, pT, c, mask, B, N, queries,
+                                       dims, a, W_out, b_out)
+        if proj is None:
+            proj = self.to_in(s)
+        return self.to_out(_ipa_core(proj, R, p, c, mask, queries, dims, a))
 
 
 class _Transition(nn.Module):

@@ -358,18 +358,16 @@ class ActionFlowPolicy(Policy):
 
     def velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t: Tensor) -> Velocity:
         """v_θ(A_t, O, t): action frames p (B, T_p, 2, 3) [m], R (B, T_p, 2, 3, 3), t (B,)."""
-        t_emb = self.time_in(t)
-        tokens = self._tokens(p, R, obs, t_emb)
-        first = self._first_projection(obs, t_emb)
-        proj = None if first is None else first[0] + first[1][:, None]
-        return self._split(self.encoder(*tokens, proj=proj))
+        # (training: the first IPA's to_in is one product over all tokens, which measured
+        # as fast as :meth:`_first_projection`'s split at batch 128)
+        return self._split(self.encoder(*self._tokens(p, R, obs, self.time_in(t))))
 
     def _first_projection(self, obs: ObsTokens, t_emb: Tensor) -> tuple[Tensor, Tensor] | None:
         """ActionFlow: the first IPA's to_in(s) of the tokens s = [action_pos; obs.s] + t_emb
         as (base (B, N_t, F), time (B', F)) with to_in(s) = base + time[:, None] (it is
-        linear): the action tokens' part is computed once for the batch, and in sampling
-        the base once per chunk and the time part for all steps at once. None for noIPA
-        (its action tokens embed their poses)."""
+        linear): in sampling the base once per chunk and the time part for all K steps at
+        once, saving one product per step. None for noIPA (its action tokens embed their
+        poses)."""
         if self.pose_in is not None:
             return None
         lin = self.encoder.blocks[0].attn.to_in
