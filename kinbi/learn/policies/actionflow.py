@@ -69,6 +69,7 @@ with ``compile_sampler`` compiled by ``torch.compile``.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -201,6 +202,15 @@ class _Step(nn.Module):
         out = self.encoder(*tokens, proj=proj).view(*p.shape[:-1], 7)
         p, R = euler_step(p, R, out[..., :3], out[..., 3:6], dt)
         return p, R, out[..., 6]
+
+
+def _unchecked_guards() -> contextlib.AbstractContextManager:
+    """Calls of compiled functions skip re-evaluating their guards (``torch.compile`` stance
+    ``skip_guard_eval_unsafe``, torch >= 2.6; no change on older versions)."""
+    try:
+        return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
+    except (AttributeError, TypeError):
+        return contextlib.nullcontext()
 
 
 class _Mish(nn.Module):
@@ -433,13 +443,18 @@ class ActionFlowPolicy(Policy):
         t_emb = self.time_in(times[:-1])  # (K, D): every step's embedding in one call
         first = self._first_projection(obs, t_emb)  # (base, (K, F)) or None
         grip = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
-        step = None
-        for k, dt in enumerate(times[1:] - times[:-1]):
-            args = (p, R, obs.s, obs.R, obs.p, t_emb[k].expand(B, -1), dt)
-            if first is not None:
-                args += (first[0], first[1][k].expand(B, -1))
-            if step is None:
-                step = self._inference_step(args)
-            p, R, grip = step(*args)
+
+        def step_args(k: int, p: Tensor, R: Tensor) -> tuple[Tensor, ...]:
+            args = (p, R, obs.s, obs.R, obs.p, t_emb[k].expand(B, -1), times[k + 1] - times[k])
+            return args if first is None else args + (first[0], first[1][k].expand(B, -1))
+
+        step = self._inference_step(step_args(0, p, R))
+        # a compiled step was compiled (guards evaluated) for exactly these inputs: the
+        # loop skips re-checking its guards on every call (about 5 % of a chunk)
+        compiled = self.compile_sampler and not self.training \
+            and not isinstance(step, torch.jit.ScriptModule)
+        with _unchecked_guards() if compiled else contextlib.nullcontext():
+            for k in range(times.numel() - 1):
+                p, R, grip = step(*step_args(k, p, R))
         chunk = torch.cat([p, matrix_to_quat(R), grip.clamp(-1.0, 1.0)[..., None]], dim=-1)
         return {"action_poses": chunk}
