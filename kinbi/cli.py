@@ -400,8 +400,7 @@ class Eval:
     video_size: tuple[int, int] = (640, 480)
     """video frame width and height [px]"""
     compile: bool = False
-    """compile the sampler with torch.compile: about 2x faster chunks after a compile of
-    tens of seconds per worker (cached on disk for later runs)"""
+    """torch.compile the sampler (actionflow, noipa): ~2x faster chunks, ~1 min compile"""
     json: Path | None = None
 
     def run(self) -> int:
@@ -468,7 +467,7 @@ class BenchPolicy:
     repeats: int = 5
     threads: int = 1
     compile: bool = False
-    """time chunks with the sampler compiled by torch.compile (tens of seconds per policy)"""
+    """time chunks with the sampler compiled by torch.compile (actionflow, noipa)"""
     json: Path | None = None
 
     def run(self) -> int:

@@ -71,9 +71,9 @@ class Policy(nn.Module, abc.ABC):
     form: str
     """The window form it trains on: ``vector`` or ``pose``."""
     compile_sampler: bool = False
-    """Eval-mode sampling: compile the network (or flow step) with ``torch.compile``
-    (Inductor, C++ on CPU) instead of tracing it with TorchScript; see
-    :func:`compile_for_inference`. An instance attribute, not saved with the weights."""
+    """Eval-mode sampling: compile the flow step with ``torch.compile`` (Inductor, C++ on
+    CPU) instead of tracing it with TorchScript (ActionFlow and noIPA; the vector policies
+    keep the trace); see :func:`compile_for_inference`. Not saved with the weights."""
 
     @abc.abstractmethod
     def forward(self, batch: dict[str, Tensor],
