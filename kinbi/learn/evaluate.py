@@ -48,7 +48,7 @@ def parse_transform(text: str | None) -> pin.SE3:
 
 def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
               transform: tuple[float, ...] | None, action_horizon: int | None = None,
-              workers_share_cores: bool = False, video: str | None = None,
+              video: str | None = None,
               video_size: tuple[int, int] | None = None,
               compile_sampler: bool = False) -> list[dict]:
     """Episodes of ``seeds``; ``video``: record the first of them to this mp4."""
@@ -58,8 +58,9 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
     from kinbi.learn.runner import PolicyRunner
     from kinbi.tasks import make_task
 
-    if workers_share_cores:
-        torch.set_num_threads(1)  # W processes on W cores: one thread each
+    # batch-1 inference is as fast on one thread as on two here (fm chunk 46 vs 50 ms), and
+    # a second thread that has to wait for a busy core makes every chunk seconds long
+    torch.set_num_threads(1)
     bundle = load_policy(checkpoint)
     bundle.policy.compile_sampler = compile_sampler
     args = bundle.env_args
@@ -131,7 +132,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             parts = pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
                              chunks, [backend] * workers, [T] * workers,
-                             [action_horizon] * workers, [True] * workers,
+                             [action_horizon] * workers,
                              [video] + [None] * (workers - 1), [video_size] * workers,
                              [compile_sampler] * workers)
             results = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
