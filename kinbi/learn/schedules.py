@@ -138,13 +138,21 @@ def diffuse(a0: Tensor, eps: Tensor, alpha_bar_t: Tensor | float) -> Tensor:
 
 
 def ddim_step(a_t: Tensor, eps_hat: Tensor, alpha_bar_t: Tensor | float,
-              alpha_bar_tau: Tensor | float) -> Tensor:
+              alpha_bar_tau: Tensor | float, clip: float | None = None) -> Tensor:
     """Deterministic DDIM update, eq. 8.3: a_t -> a_τ for any τ < t.
 
     â_0 = (a_t − √(1 − ᾱ_t) ε̂) / √ᾱ_t;  a_τ = √ᾱ_τ â_0 + √(1 − ᾱ_τ) ε̂.
     With the true noise ε̂ = ε this lands exactly on the forward process at τ.
+
+    ``clip``: clamp â_0 to [−clip, clip] (the data's normalised range) and use the ε̂ that
+    is consistent with the clamped â_0, ε̂ = (a_t − √ᾱ_t â_0) / √(1 − ᾱ_t), as Diffusion
+    Policy's sampler does. Needed at the first step: the cosine schedule ends at
+    ᾱ_T ≈ 2.4e-7, so â_0 amplifies an error of ε̂ by 1 / √ᾱ_T ≈ 2000.
     """
     ab_t = torch.as_tensor(alpha_bar_t, dtype=a_t.dtype, device=a_t.device)
     ab_tau = torch.as_tensor(alpha_bar_tau, dtype=a_t.dtype, device=a_t.device)
     a0_hat = (a_t - (1.0 - ab_t).sqrt() * eps_hat) / ab_t.sqrt()
+    if clip is not None:
+        a0_hat = a0_hat.clamp(-clip, clip)
+        eps_hat = (a_t - ab_t.sqrt() * a0_hat) / (1.0 - ab_t).clamp_min(1e-12).sqrt()
     return ab_tau.sqrt() * a0_hat + (1.0 - ab_tau).sqrt() * eps_hat

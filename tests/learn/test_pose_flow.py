@@ -172,6 +172,16 @@ def test_cosine_schedule_and_ddim_recover_the_clean_sample():
     t = torch.tensor([5, 60, 100, 33])
     a_t = diffuse(a0, eps, ab[t][:, None, None])
     assert (ddim_step(a_t, eps, ab[t][:, None, None], 1.0) - a0).abs().max() < 1e-10
+    # clipped: inside [-1, 1] still exact; a wrong ε̂ at t = T stays bounded (unclipped the
+    # error is amplified by 1 / √ᾱ_T ≈ 2000)
+    inside = a0.clamp(-1, 1)
+    a_t = diffuse(inside, eps, ab[60])
+    assert (ddim_step(a_t, eps, ab[60], ab[0], clip=1.0) - inside).abs().max() < 1e-10
+    a_T = diffuse(inside, eps, ab[100])
+    wrong = eps + 0.05 * torch.randn(eps.shape, generator=g, dtype=F64)
+    assert (ddim_step(a_T, wrong, ab[100], ab[96]) - diffuse(inside, eps, ab[96])).abs().max() > 3
+    assert (ddim_step(a_T, wrong, ab[100], ab[96], clip=1.0)
+            - diffuse(inside, eps, ab[96])).abs().max() < 0.5
     steps = ddim_timesteps(25)
     assert len(steps) == 25 and steps[0] == 100 and steps[-1] == 4 and steps == sorted(steps)[::-1]
 

@@ -7,7 +7,8 @@ Diffusion Policy (algorithms 8.1, 8.2): ε prediction over the cosine schedule's
 
     a_t = √ᾱ_t a + √(1 − ᾱ_t) ε,   L = ‖ε − ε_θ(a_t, o, t)‖²,
 
-and deterministic DDIM inference over ``inference_steps`` steps (eq. 8.3).
+and deterministic DDIM inference over ``inference_steps`` steps (eq. 8.3), the predicted
+clean chunk clamped to the normalised range [-1, 1] at every step (see ``ddim_step``).
 
 Flow Matching (algorithms 8.3, 8.4): the straight flow from noise a⁰ ~ N(0, I) to the data
 a¹ (eq. 8.5), t uniform on the linear training grid,
@@ -100,7 +101,7 @@ class VectorPolicy(Policy):
             for i, t in enumerate(steps):
                 tau = steps[i + 1] if i + 1 < len(steps) else 0
                 eps = net(a, obs, torch.full((B,), float(t), dtype=obs.dtype))
-                a = ddim_step(a, eps, self.alpha_bar[t], self.alpha_bar[tau])
+                a = ddim_step(a, eps, self.alpha_bar[t], self.alpha_bar[tau], clip=1.0)
         else:
             times = exponential_flow_times(self.config.inference_steps,
                                            self.config.train_steps, dtype=obs.dtype)
