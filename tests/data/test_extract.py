@@ -1,7 +1,7 @@
 import h5py
 import numpy as np
 import pytest
-from conftest import offscreen_rendering_available
+from support import offscreen_rendering_available
 
 from kinbi.cli import main
 from kinbi.data.collect import CollectConfig, collect

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import assert_no_mujoco_warnings, make_tracked_scene
+from support import assert_no_mujoco_warnings, make_tracked_scene
 
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.ik.diffik import DiffIKBackend, DiffIKConfig, _arm_geoms

@@ -2,7 +2,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import assert_no_mujoco_warnings, make_tracked_scene
+from support import assert_no_mujoco_warnings, make_tracked_scene
 
 from kinbi.errors import InvalidTargetError, UnknownNameError
 from kinbi.ik.targets import ArmTarget, PoseTargets, delta_to_targets

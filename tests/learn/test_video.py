@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import offscreen_rendering_available
+from support import offscreen_rendering_available
 
 from kinbi.cli import main
 from kinbi.data.collect import CollectConfig, collect

@@ -1,7 +1,7 @@
 import mujoco
 import numpy as np
 import pytest
-from conftest import assert_no_mujoco_warnings
+from support import assert_no_mujoco_warnings
 
 import kinbi.tasks.hinged_bin  # noqa: F401 (registers hinged_bin)
 from kinbi.ik.lie import matrix_to_quat, quat_to_matrix

@@ -2,7 +2,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import assert_no_mujoco_warnings
+from support import assert_no_mujoco_warnings
 
 import kinbi.tasks.place_ball  # noqa: F401 (registers place_ball)
 from kinbi.ik.lie import quat_to_matrix

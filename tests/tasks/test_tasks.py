@@ -6,8 +6,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from conftest import assert_no_mujoco_warnings
 from gymnasium.utils.env_checker import check_env
+from support import assert_no_mujoco_warnings
 
 from kinbi.errors import ConfigError, InvalidTargetError, UnknownNameError
 from kinbi.tasks import list_tasks, make_task
