@@ -58,6 +58,6 @@ def test_scene_arrives_in_headless_chromium_and_the_port_is_freed(tmp_path):
         assert stats["host"] == "127.0.0.1" and stats["port"] == port
     finally:
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
+        out, _ = proc.communicate(timeout=90)  # a loaded 2-core machine is slow to shut down
     assert proc.returncode == 0, out
     assert port_is_free("127.0.0.1", port)

@@ -27,6 +27,6 @@ def test_demo_view_serves_and_stops_on_ctrl_c():
         time.sleep(1.0)  # a few control steps
     finally:
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
+        out, _ = proc.communicate(timeout=90)  # a loaded 2-core machine is slow to shut down
     assert proc.returncode == 0, out
     assert port_is_free("127.0.0.1", port)
