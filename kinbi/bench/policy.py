@@ -2,7 +2,7 @@
 next to a bare ``torch.nn.TransformerEncoder`` of the same width, depth and token count.
 
 Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vector form:
-29 observation values and 14 actions; pose form: 5 observed poses with 1 feature). The
+35 observation values (quaternions as 6-D rotation codes) and 14 actions; pose form: 5 observed poses with 1 feature). The
 bare encoder's "chunk" is as many forward passes as the policy's inference steps.
 ``compile_sampler`` times the chunk with the policy's sampler compiled by ``torch.compile``
 (:attr:`kinbi.learn.policies.base.Policy.compile_sampler`); ``first_chunk_s`` is the first
@@ -20,7 +20,7 @@ from kinbi.learn.checkpoint import build_policy
 from kinbi.learn.lie_torch import matrix_to_quat, random_rotation
 from kinbi.learn.policies.base import KINDS, PolicyConfig
 
-OBS_DIM, ACTION_DIM, POSES, FEATURES = 29, 14, 5, 1
+OBS_DIM, ACTION_DIM, POSES, FEATURES = 35, 14, 5, 1
 
 
 def _batch(kind: str, config: PolicyConfig, B: int, g: torch.Generator) -> dict:
