@@ -3,7 +3,8 @@ next to a bare ``torch.nn.TransformerEncoder`` of the same width, depth and toke
 
 Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vector form:
 35 observation values (quaternions as 6-D rotation codes) and 14 actions; pose form: 5
-observed poses with 1 feature). The bare encoder's "chunk" is as many forward passes as the policy's inference steps.
+observed poses with 1 feature). The bare encoder's "chunk" is as many forward passes as
+the policy's inference steps.
 ``compile_sampler`` times the chunk with the policy's sampler compiled by ``torch.compile``
 (:attr:`kinbi.learn.policies.base.Policy.compile_sampler`); ``first_chunk_s`` is the first
 chunk's time, tracing or compiling included.
