@@ -28,6 +28,13 @@ def _read(path):
         return None
 
 
+def default_sigint() -> None:
+    """In the child: SIGINT back to its default. A child inherits an *ignored* SIGINT (a
+    pool worker of an earlier test may leave it so), and Python then never raises
+    KeyboardInterrupt: in a full run the viewer ignored the test's Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_scene_arrives_in_headless_chromium_and_the_port_is_freed(tmp_path):
     port = free_port()
     stats_path = tmp_path / "stats.json"
@@ -35,7 +42,8 @@ def test_scene_arrives_in_headless_chromium_and_the_port_is_freed(tmp_path):
         [sys.executable, "-m", "kinbi.cli", "view", "--task", "lift", "--port", str(port),
          "--stats", str(stats_path), "--video-dir", str(tmp_path / "videos"),
          "--no-shadows"],  # software WebGL renders shadows slowly; they are not under test
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        preexec_fn=default_sigint)
     try:
         deadline = time.monotonic() + 60
         while _read(stats_path) is None:

@@ -11,10 +11,18 @@ from kinbi.viewer.server import free_port, port_is_free
 DEMO = Path(__file__).parents[2] / "demos" / "expert_quad_insert.py"
 
 
+def default_sigint() -> None:
+    """In the child: SIGINT back to its default. A child inherits an *ignored* SIGINT (a
+    pool worker of an earlier test may leave it so), and Python then never raises
+    KeyboardInterrupt: in a full run the viewer ignored the test's Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_demo_view_serves_and_stops_on_ctrl_c():
     port = free_port()
     proc = subprocess.Popen([sys.executable, str(DEMO), "--view", "--port", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=default_sigint)
     try:
         line = ""
         deadline = time.monotonic() + 60
