@@ -10,16 +10,14 @@ loop; on CPU-only machines MuJoCo renders through OSMesa (:func:`ensure_offscree
 
 from __future__ import annotations
 
-import ctypes.util
-import os
 import queue
-import sys
 import threading
 from pathlib import Path
 
 import numpy as np
 
 from kinbi.errors import KinbiError
+from kinbi.learn.video import default_offscreen_gl as ensure_offscreen_gl  # noqa: F401
 
 FPS = 20
 """Frames per second of a recording: one per 20 Hz control step (real time)."""
@@ -27,17 +25,6 @@ FPS = 20
 
 class VideoError(KinbiError):
     """An MP4 cannot be recorded here (no offscreen OpenGL, no ffmpeg)."""
-
-
-def ensure_offscreen_gl() -> None:
-    """Choose OSMesa for MuJoCo's offscreen rendering when nothing else is chosen, there is
-    no display, and the library is installed. Call before ``mujoco`` is first imported."""
-    if "MUJOCO_GL" in os.environ or "mujoco" in sys.modules:
-        return
-    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-        return
-    if ctypes.util.find_library("OSMesa"):
-        os.environ["MUJOCO_GL"] = "osmesa"
 
 
 class VideoRecorder:
