@@ -41,12 +41,7 @@ def view(args: Args) -> int:
     viewer = Viewer(ViewerConfig(task="quad_insert", source="expert", seed=args.seed,
                                  backend=args.backend, arm=args.arm, port=args.port))
     print(f"quad_insert expert at http://127.0.0.1:{args.port}  (Ctrl-C stops)", flush=True)
-    try:
-        viewer.run()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        viewer.close()
+    viewer.serve()
     return 0
 
 

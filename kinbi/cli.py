@@ -543,21 +543,21 @@ class View:
             host=self.host, port=self.port, speed=self.speed, update_rate=self.update_rate,
             teleop_out=self.out, video_dir=self.video_dir, stats=self.stats,
             shadows=self.shadows))
-        try:
-            if self.screenshot is not None:
-                from kinbi.viewer.snapshot import take_screenshot
+        if self.screenshot is not None:
+            from kinbi.viewer.snapshot import take_screenshot
 
+            try:
                 std = take_screenshot(viewer, self.screenshot, self.screenshot_step)
-                print(f"{self.screenshot}: screenshot (canvas grey-level std {std:.1f})")
+            except KeyboardInterrupt:
                 return 0
-            signal.signal(signal.SIGTERM, lambda *_: viewer.stop())
-            print(f"kinbi view: {viewer.task} ({viewer.source.kind}, {viewer.backend}) at "
-                  f"http://{self.host}:{self.port}  (Ctrl-C stops)", flush=True)
-            viewer.run()
-        except KeyboardInterrupt:
-            pass
-        finally:
-            viewer.close()
+            finally:
+                viewer.close()
+            print(f"{self.screenshot}: screenshot (canvas grey-level std {std:.1f})")
+            return 0
+        signal.signal(signal.SIGTERM, lambda *_: viewer.stop())
+        print(f"kinbi view: {viewer.task} ({viewer.source.kind}, {viewer.backend}) at "
+              f"http://{self.host}:{self.port}  (Ctrl-C stops)", flush=True)
+        viewer.serve()
         return 0
 
 

@@ -578,6 +578,15 @@ class Viewer:
         """Ask :meth:`run` to return (thread-safe)."""
         self._stop.set()
 
+    def serve(self) -> None:
+        """:meth:`run` until Ctrl-C or :meth:`stop`, then :meth:`close` (the port is free)."""
+        try:
+            self.run()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.close()
+
     def close(self) -> None:
         """Stop the loop, finish a video, stop the server (its port is free afterwards)."""
         self._stop.set()
