@@ -11,10 +11,13 @@ Presets:
 * ``ci``: ``actionflow``, 2 demonstrations, one epoch of the tiny test network, 2 episodes
   on ``lift``, ``lift_rotated`` and one extra transform.
 * ``cpu``: 100 ``lift`` demonstrations, ``dp``, ``fm``, ``actionflow``, ``noipa``, one seed
-  each, 300 epochs (~13 500 steps) at lr 5e-4 (the best setting measured on this CPU), 100
-  episodes on every setup. Estimate on the idle 2-core machine: ~2.5 h of training (13 500 x
-  (0.07 + 0.07 + 0.32 + 0.21) s), ~2-3 h of rollouts (4 models x 4 setups x 100 episodes of
-  60-150 steps) with ``--workers 2``: about 5 h.
+  each, trained within the 30 CPU minutes of one model each (lr 5e-4, the best setting
+  measured on this CPU): 300 epochs (13 500 steps) of ``dp`` and ``fm``, 70 (3 150) of
+  ``actionflow``, 100 (4 500) of ``noipa``; 100 episodes on ``lift`` and ``lift_rotated``,
+  50 on each extra transform; T_a = 1. With ``--workers 2`` on the idle 2-core machine
+  (two models trained at a time, one torch thread each): ~3 min collection, ~50 min
+  training, ~1 h of rollouts (most of them the 150-step timeouts of the models that fail):
+  about 2 h.
 * ``thesis``: 1 000 demonstrations, seeds 0-4, the best 3 by periodic evaluation, 400 epochs
   (table B.1: the thesis reuses its sanity-check ``lift`` models, and so does the cache with
   the same ``--out``), 100 rollouts per setup.
@@ -40,8 +43,10 @@ POLICIES = KINDS
 EXTRA_TRANSFORMS = ("0 -0.35 0 -90", "0.1 0.1 0 45")
 """The rig on the table's right edge (lift_rotated mirrored), and turned 45 degrees."""
 CPU_DEMOS = 100
-CPU_EPOCHS = 300
+CPU_EPOCHS = {"dp": 300, "fm": 300, "actionflow": 70, "noipa": 100}
+"""About 22-26 min of one core each (train steps of 97, 105, 354 and 268 ms, docs/policies.md)."""
 CPU_EPISODES = 100
+CPU_EXTRA_EPISODES = 50
 
 LIFT = EvalSetup("lift")
 LIFT_ROTATED = EvalSetup("lift_rotated", task="lift_rotated")
@@ -53,16 +58,22 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
     if not transforms:
         defaults = EXTRA_TRANSFORMS[:1] if preset == "ci" else EXTRA_TRANSFORMS
         transforms = tuple(EvalSetup.from_text(t) for t in defaults)
+    if preset == "cpu":
+        transforms = tuple(t.with_episodes(t.episodes or CPU_EXTRA_EPISODES)
+                           for t in transforms)
     evals = (LIFT, LIFT_ROTATED, *transforms)
     if preset == "ci":
         cells = (Cell(TASK, "actionflow", CI_DEMOS, 0, epochs=1),)
         return Plan(NAME, preset, "actionflow, 2 lift demos, 1 epoch, 2 episodes per setup",
                     {TASK: CI_DEMOS}, cells, evals, CI_EPISODES, train=CI_TRAIN)
     if preset == "cpu":
-        cells = tuple(Cell(TASK, p, CPU_DEMOS, 0, epochs=CPU_EPOCHS) for p in POLICIES)
-        return Plan(NAME, preset, f"4 policies, {CPU_DEMOS} lift demos, 1 seed, {CPU_EPOCHS} "
-                    f"epochs at lr 5e-4, {CPU_EPISODES} episodes per setup (about 5 h on 2 "
-                    "cores)", {TASK: CPU_DEMOS}, cells, evals, CPU_EPISODES, train=CPU_TRAIN)
+        cells = tuple(Cell(TASK, p, CPU_DEMOS, 0, epochs=CPU_EPOCHS[p]) for p in POLICIES)
+        epochs = ", ".join(f"{p} {e}" for p, e in CPU_EPOCHS.items())
+        return Plan(NAME, preset, f"4 policies, {CPU_DEMOS} lift demos, 1 seed, epochs "
+                    f"{epochs} (<= 30 CPU min each) at lr 5e-4, {CPU_EPISODES} episodes on "
+                    f"lift and lift_rotated, {CPU_EXTRA_EPISODES} per extra transform (about "
+                    "2 h on 2 cores with --workers 2)", {TASK: CPU_DEMOS}, cells, evals,
+                    CPU_EPISODES, train=CPU_TRAIN)
     cells = tuple(Cell(TASK, p, 1000, s, epochs=thesis.EPOCHS_SANITY[TASK])
                   for p in POLICIES for s in range(5))
     return Plan(NAME, preset, "the thesis's protocol: 1000 lift demos, best 3 of 5 seeds, "

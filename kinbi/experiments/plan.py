@@ -9,7 +9,7 @@ selection of the best seeds). The studies (:mod:`kinbi.experiments.studies`) bui
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from kinbi.errors import ConfigError
 
@@ -24,11 +24,14 @@ class EvalSetup:
         task: the evaluation task (``None``: the task the model was trained on).
         transform: a global scene transform ``(x, y, z, yaw_deg)`` [m, m, m, deg] on top
             of the task's own (``None``: none).
+        episodes: rollouts per model on this setup (``None``: the plan's
+            ``eval_episodes``).
     """
 
     label: str
     task: str | None = None
     transform: tuple[float, float, float, float] | None = None
+    episodes: int | None = None
 
     @classmethod
     def from_text(cls, text: str) -> EvalSetup:
@@ -40,6 +43,9 @@ class EvalSetup:
         if len(values) != 4:
             raise ConfigError(f"--transform must be 'x y z yaw_deg', got {text!r}")
         return cls(label="T(" + " ".join(f"{v:g}" for v in values) + ")", transform=values)
+
+    def with_episodes(self, episodes: int | None) -> EvalSetup:
+        return replace(self, episodes=episodes)
 
     def transform_text(self) -> str | None:
         return None if self.transform is None else " ".join(f"{v:g}" for v in self.transform)
@@ -121,13 +127,15 @@ class Plan:
         collect: per task, the demonstrations to collect (>= every K trained on it).
         cells: the models.
         evals: the setups every model is evaluated on.
-        eval_episodes: rollouts per model and setup.
+        eval_episodes: rollouts per model and setup (unless the setup gives its own).
         eval_seed: first rollout seed (episodes ``eval_seed, eval_seed + 1, ...``; disjoint
             from the collection seeds 0, 1, ... and the periodic evaluation's 10 000, ...).
         keep_seeds: evaluate only the best ``keep_seeds`` seeds of each (task, policy, K)
             by their best periodic evaluation, as the thesis's "3 best of 5" (``None``: all).
         train: optimisation settings.
         backend: PoseTracker backend of collection and evaluation.
+        eval_action_horizon: per policy, the actions T_a executed per predicted chunk in
+            evaluation (a policy not named: its checkpoint's T_a, the thesis's 1).
     """
 
     study: str
@@ -141,13 +149,18 @@ class Plan:
     keep_seeds: int | None = None
     train: TrainSettings = field(default_factory=TrainSettings)
     backend: str = "osc"
+    eval_action_horizon: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        for policy, t_a in self.eval_action_horizon.items():
+            if t_a < 1:
+                raise ConfigError(f"{self.study}/{self.preset}: T_a of {policy} must be >= 1")
         for cell in self.cells:
             if self.collect.get(cell.task, 0) < cell.demos:
                 raise ConfigError(f"{self.study}/{self.preset}: {cell.task} trains on "
                                   f"{cell.demos} demos but collects {self.collect.get(cell.task)}")
-        if self.eval_episodes < 1 or not self.evals:
+        if self.eval_episodes < 1 or not self.evals or \
+                any(e.episodes is not None and e.episodes < 1 for e in self.evals):
             raise ConfigError("a plan needs at least one evaluation setup and episode")
         if self.keep_seeds is not None and self.train.periodic_eval_episodes <= 0:
             raise ConfigError("keep_seeds selects seeds by their periodic evaluation; set "

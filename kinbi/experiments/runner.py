@@ -15,11 +15,13 @@ and ``out/<study>.png`` (the thesis-style figure).
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import platform
 import textwrap
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import kinbi
@@ -45,6 +47,36 @@ def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
                                               c.seed))
         keep.update(ranked[:plan.keep_seeds])
     return [c for c in plan.cells if c in keep]
+
+
+def _train_in_worker(root: Path, cell: Cell, settings, dataset: StepResult,
+                     talk: bool) -> StepResult:
+    """One train step in a pool process, on one torch thread (two processes with two threads
+    each on two cores run several times slower than one thread each)."""
+    import torch
+
+    torch.set_num_threads(1)
+    say = (lambda text: print(text, flush=True)) if talk else None
+    return train_step(StepCache(root, say=say), cell, settings, dataset)
+
+
+def train_all(cache: StepCache, plan: Plan, datasets: dict[str, StepResult], workers: int,
+              say: Callable[[str], None] | None = None) -> dict[Cell, StepResult]:
+    """Every model of ``plan``: in this process (``workers == 1``), or ``workers`` at a time
+    in spawned processes, one torch thread each. The cache records which ran and which were
+    cached either way; the keys do not depend on ``workers``."""
+    if workers == 1 or len(plan.cells) == 1:
+        return {cell: train_step(cache, cell, plan.train, datasets[cell.task])
+                for cell in plan.cells}
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(min(workers, len(plan.cells)), mp_context=context) as pool:
+        futures = {cell: pool.submit(_train_in_worker, cache.root, cell, plan.train,
+                                     datasets[cell.task], say is not None)
+                   for cell in plan.cells}
+        models = {cell: f.result() for cell, f in futures.items()}
+    for m in models.values():
+        (cache.executed if m.executed else cache.cached).append((m.kind, m.key))
+    return models
 
 
 def _machine() -> dict:
@@ -77,14 +109,15 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
 
     datasets = {task: collect_step(cache, task, n, plan.backend, workers)
                 for task, n in plan.collect.items()}
-    models = {cell: train_step(cache, cell, plan.train, datasets[cell.task])
-              for cell in plan.cells}
+    models = train_all(cache, plan, datasets, workers, say)
     chosen = select_seeds(plan, models)
     measured, evals = [], []
     for cell in chosen:
         for setup in plan.evals:
-            r = eval_step(cache, models[cell], cell.task, setup, plan.eval_episodes,
+            r = eval_step(cache, models[cell], cell.task, setup,
+                          setup.episodes or plan.eval_episodes,
                           plan.eval_seed, plan.backend, workers,
+                          plan.eval_action_horizon.get(cell.policy),
                           label=f"{cell.policy} {cell.task} K={cell.demos} seed {cell.seed}")
             evals.append(r)
             measured.append(Measured(cell.task, cell.policy, cell.demos, cell.seed,

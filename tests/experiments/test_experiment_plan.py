@@ -42,10 +42,14 @@ def test_thesis_presets_follow_the_thesis():
 
 def test_cpu_invariance_is_the_known_good_setting():
     plan = get_study("invariance").plan("cpu", ())
-    assert {c.policy for c in plan.cells} == {"dp", "fm", "actionflow", "noipa"}
-    assert {(c.demos, c.epochs, c.seed) for c in plan.cells} == {(100, 300, 0)}
+    epochs = {c.policy: c.epochs for c in plan.cells}
+    assert epochs == {"dp": 300, "fm": 300, "actionflow": 70, "noipa": 100}
+    assert {(c.demos, c.seed) for c in plan.cells} == {(100, 0)}
     assert plan.train.lr == 5e-4 and plan.eval_episodes == 100
-    assert len(plan.evals) == 4  # lift, lift_rotated, two further transforms
+    # lift and lift_rotated at 100 rollouts, the two further transforms at 50
+    assert [(e.label, e.episodes) for e in plan.evals] == [
+        ("lift", None), ("lift_rotated", None), ("T(0 -0.35 0 -90)", 50),
+        ("T(0.1 0.1 0 45)", 50)]
 
 
 def test_transforms_replace_the_extra_ones():
@@ -53,6 +57,7 @@ def test_transforms_replace_the_extra_ones():
     plan = get_study("invariance").plan("cpu", setups)
     assert [e.label for e in plan.evals] == ["lift", "lift_rotated", "T(0.1 -0.2 0 30)"]
     assert plan.evals[2].transform == (0.1, -0.2, 0.0, 30.0)
+    assert plan.evals[2].episodes == 50
 
 
 @pytest.mark.parametrize("text", ["1 2 3", "a b c d", "", "1 2 3 4 5"])

@@ -119,3 +119,16 @@ def test_interrupted_training_resumes_from_its_last_epoch(tmp_path, monkeypatch)
     epochs = [row["epoch"] for row in csv.DictReader(log.open())]
     assert epochs == ["1", "2"]  # epoch 1 from the interrupted attempt, 2 from the rerun
     assert r["compute"]["seconds"]["train"] > 0
+
+
+def test_two_workers_train_two_models_at_once_and_share_the_cache(tmp_path):
+    """--workers 2 trains the ci sanity study's two models in two processes; the rerun with
+    one worker finds every step in the cache (worker counts are not part of any key)."""
+    r = run_study("sanity", "ci", tmp_path, workers=2)
+    check_outputs(tmp_path, r, "sanity")
+    kinds = [s["kind"] for s in executed(tmp_path)]
+    assert kinds.count("train") == 2 and kinds.count("eval") == 2
+    assert r["compute"]["steps_executed"] == 5 and r["compute"]["steps_cached"] == 0
+    again = run_study("sanity", "ci", tmp_path, workers=1)
+    assert again["compute"]["steps_executed"] == 0 and again["compute"]["steps_cached"] == 5
+    assert again["results"] == r["results"]
