@@ -16,6 +16,7 @@
                [--video FILE.mp4]
     kinbi experiment sanity|sample_efficiency|invariance --preset ci|cpu|thesis [--out DIR]
                      [--workers W] [--transform "x y z yaw_deg" ...]
+                     [--tasks T ...] [--policies P ...]
     kinbi view --task NAME [--expert | --checkpoint DIR | --dataset FILE | --teleop]
                [--seed S] [--host 127.0.0.1] [--port 8080] [--screenshot PNG]
 
@@ -428,10 +429,15 @@ class Experiment:
     out: Path | None = None
     """step cache and results (default runs/experiments/<preset>; studies share it)"""
     workers: int = 1
-    """collection and evaluation processes"""
+    """collection and evaluation processes, and models trained at once (one torch thread
+    each)"""
     transform: tyro.conf.UseAppendAction[tuple[str, ...]] = ()
     """invariance: evaluate on global transform 'x y z yaw_deg' (repeatable; replaces the
     preset's extra transforms)"""
+    tasks: tuple[str, ...] = ()
+    """run only these tasks of the study (default: all; the rest can follow later, cached)"""
+    policies: tuple[str, ...] = ()
+    """run only these policies of the study (default: all)"""
     quiet: bool = False
 
     def run(self) -> int:
@@ -444,7 +450,8 @@ class Experiment:
         out = self.out or Path("runs") / "experiments" / self.preset
         say = None if self.quiet else (lambda line: print(line, flush=True))
         try:
-            r = run_study(self.name, self.preset, out, self.workers, self.transform, say)
+            r = run_study(self.name, self.preset, out, self.workers, self.transform, say,
+                          self.tasks, self.policies)
         except KeyboardInterrupt:
             print(f"interrupted: {out} keeps every finished step; run the same command "
                   "again to continue", file=sys.stderr)

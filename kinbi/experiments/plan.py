@@ -166,6 +166,26 @@ class Plan:
             raise ConfigError("keep_seeds selects seeds by their periodic evaluation; set "
                               "periodic_eval_episodes > 0")
 
+    def subset(self, tasks: tuple[str, ...] = (), policies: tuple[str, ...] = ()) -> Plan:
+        """This plan restricted to ``tasks`` and ``policies`` (empty: all of them); the
+        cells keep their settings, so their cache keys, and results, are the full plan's."""
+        for kind, wanted, have in (("task", tasks, {c.task for c in self.cells}),
+                                   ("policy", policies, {c.policy for c in self.cells})):
+            unknown = sorted(set(wanted) - have)
+            if unknown:
+                raise ConfigError(f"{self.study} ({self.preset}) has no {kind} "
+                                  f"{', '.join(map(repr, unknown))}; it has: "
+                                  f"{', '.join(sorted(have))}")
+        if not tasks and not policies:
+            return self
+        cells = tuple(c for c in self.cells if (not tasks or c.task in tasks)
+                      and (not policies or c.policy in policies))
+        only = " and ".join(f"{k} {', '.join(v)}" for k, v in (("tasks", tasks),
+                                                               ("policies", policies)) if v)
+        return replace(self, cells=cells, description=f"{self.description}; only {only}",
+                       collect={t: n for t, n in self.collect.items()
+                                if t in {c.task for c in cells}})
+
     def to_json(self) -> dict:
         d = asdict(self)
         d["cells"] = len(self.cells)

@@ -89,17 +89,21 @@ def _machine() -> dict:
 
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
-              say: Callable[[str], None] | None = None) -> dict:
+              say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
+              policies: tuple[str, ...] = ()) -> dict:
     """Run study ``name`` at ``preset`` under ``out`` (see the module docstring) and return
     what ``out/<study>.json`` holds. ``transforms``: ``"x y z yaw_deg"`` texts replacing the
-    study's extra evaluation transforms (studies without transforms refuse them)."""
+    study's extra evaluation transforms (studies without transforms refuse them).
+    ``tasks``, ``policies``: run only these cells of the study (empty: all); the rest of the
+    study can follow later through the same cache."""
     study = get_study(name)
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     if transforms and not study.transforms:
         raise ConfigError(f"study {name!r} evaluates on its training tasks only; --transform "
                           "applies to: invariance")
-    plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms))
+    plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms)) \
+        .subset(tuple(tasks), tuple(policies))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cache = StepCache(out, say=say)

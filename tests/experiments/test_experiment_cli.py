@@ -30,6 +30,10 @@ def test_cli_adds_a_transform_and_reuses_everything_else(invariance_run, ci_out,
     (["experiment", "sanity", "--preset", "ci", "--transform", "0 0 0 90"],
      "--transform applies to: invariance"),
     (["experiment", "sanity", "--preset", "ci", "--workers", "0"], "--workers must be >= 1"),
+    (["experiment", "sanity", "--preset", "ci", "--tasks", "transport"],
+     "sanity (ci) has no task 'transport'; it has: lift"),
+    (["experiment", "sanity", "--preset", "ci", "--policies", "bc", "fm"],
+     "has no policy 'bc'; it has: actionflow, fm"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(argv, message, tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path / "out")]) == 2

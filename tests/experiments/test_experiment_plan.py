@@ -102,3 +102,13 @@ def test_best_seeds_are_selected_by_periodic_evaluation():
     chosen = select_seeds(plan, models)
     assert len(chosen) == 4 * 3
     assert {c.seed for c in chosen} == {1, 3, 4}
+
+
+def test_a_subset_keeps_the_cells_of_the_full_plan():
+    full = get_study("sanity").plan("cpu", ())
+    part = full.subset(("place_ball",), ("fm", "noipa"))
+    assert [(c.task, c.policy) for c in part.cells] == [("place_ball", "fm"),
+                                                        ("place_ball", "noipa")]
+    assert set(part.cells) <= set(full.cells)  # same settings, so the same cache keys
+    assert part.collect == {"place_ball": 100} and "only tasks place_ball" in part.description
+    assert full.subset() is full
