@@ -63,11 +63,20 @@ def _train_in_worker(root: Path, cell: Cell, settings, dataset: StepResult,
 def train_all(cache: StepCache, plan: Plan, datasets: dict[str, StepResult], workers: int,
               say: Callable[[str], None] | None = None) -> dict[Cell, StepResult]:
     """Every model of ``plan``: in this process (``workers == 1``), or ``workers`` at a time
-    in spawned processes, one torch thread each. The cache records which ran and which were
-    cached either way; the keys do not depend on ``workers``."""
+    in spawned processes. Training always runs on one torch thread, so that a model is the
+    same bits whatever ``workers`` was (the thread count changes the order of floating-point
+    sums) and its cache key, which does not name ``workers``, stays truthful. The cache
+    records which steps ran and which were cached either way."""
     if workers == 1 or len(plan.cells) == 1:
-        return {cell: train_step(cache, cell, plan.train, datasets[cell.task])
-                for cell in plan.cells}
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # as in the workers: same floating-point sums, same model
+        try:
+            return {cell: train_step(cache, cell, plan.train, datasets[cell.task])
+                    for cell in plan.cells}
+        finally:
+            torch.set_num_threads(threads)
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(min(workers, len(plan.cells)), mp_context=context) as pool:
         futures = {cell: pool.submit(_train_in_worker, cache.root, cell, plan.train,

@@ -121,14 +121,20 @@ def test_interrupted_training_resumes_from_its_last_epoch(tmp_path, monkeypatch)
     assert r["compute"]["seconds"]["train"] > 0
 
 
-def test_two_workers_train_two_models_at_once_and_share_the_cache(tmp_path):
-    """--workers 2 trains the ci sanity study's two models in two processes; the rerun with
-    one worker finds every step in the cache (worker counts are not part of any key)."""
-    r = run_study("sanity", "ci", tmp_path, workers=2)
-    check_outputs(tmp_path, r, "sanity")
-    kinds = [s["kind"] for s in executed(tmp_path)]
+def test_two_workers_train_the_same_models_as_one(tmp_path):
+    """--workers 2 trains the ci sanity study's two models in two processes: the same keys,
+    the same weights to the bit and the same results as one worker; a rerun is cached."""
+    two = run_study("sanity", "ci", tmp_path / "two", workers=2)
+    check_outputs(tmp_path / "two", two, "sanity")
+    kinds = [s["kind"] for s in executed(tmp_path / "two")]
     assert kinds.count("train") == 2 and kinds.count("eval") == 2
-    assert r["compute"]["steps_executed"] == 5 and r["compute"]["steps_cached"] == 0
-    again = run_study("sanity", "ci", tmp_path, workers=1)
+    assert two["compute"]["steps_executed"] == 5
+    one = run_study("sanity", "ci", tmp_path / "one", workers=1)
+    assert [m["key"] for m in one["models"]] == [m["key"] for m in two["models"]]
+    for m in one["models"]:
+        weights = [(tmp_path / run / "steps" / f"train-{m['key']}" / "checkpoint" /
+                    "model.safetensors").read_bytes() for run in ("one", "two")]
+        assert weights[0] == weights[1]
+    assert one["results"] == two["results"]
+    again = run_study("sanity", "ci", tmp_path / "two", workers=1)
     assert again["compute"]["steps_executed"] == 0 and again["compute"]["steps_cached"] == 5
-    assert again["results"] == r["results"]
