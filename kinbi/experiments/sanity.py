@@ -7,9 +7,10 @@ Presets:
 * ``cpu``: all seven tasks and four policies, 100 demonstrations per task, one seed, about
   2 500 optimiser steps per model (epochs chosen per task from its dataset: ~55 on ``lift``,
   ~9 on ``transport``), lr 5e-4, 20 evaluation episodes. Estimate on the idle 2-core machine
-  (train-step and chunk times of docs/policies.md): ~3.5 h of training (2 500 steps x
-  (0.07 + 0.07 + 0.32 + 0.21) s per task, 2 torch threads), ~1-2 h of rollouts with
-  ``--workers 2``, ~15 min of collection: about 5 h. A small fraction of the thesis's
+  (train-step times of docs/policies.md at one torch thread, two models at a time with
+  ``--workers 2``): ~2.5 h of training (2 500 steps x (0.10 + 0.10 + 0.35 + 0.27) s per
+  task, halved), ~1-2 h of rollouts, ~2 min of collection: about 4-5 h. ``--tasks`` runs
+  part of it (one task: ~20 min of training, ~10 min of rollouts). A small fraction of the thesis's
   budget (400-3 000 epochs on 1 000 demos), so rates below the thesis's are expected on the
   longer tasks.
 * ``thesis``: 1 000 demonstrations (``transport``: 500), seeds 0-4, the best 3 by periodic
