@@ -134,8 +134,6 @@ class Plan:
             by their best periodic evaluation, as the thesis's "3 best of 5" (``None``: all).
         train: optimisation settings.
         backend: PoseTracker backend of collection and evaluation.
-        eval_action_horizon: per policy, the actions T_a executed per predicted chunk in
-            evaluation (a policy not named: its checkpoint's T_a, the thesis's 1).
     """
 
     study: str
@@ -149,12 +147,8 @@ class Plan:
     keep_seeds: int | None = None
     train: TrainSettings = field(default_factory=TrainSettings)
     backend: str = "osc"
-    eval_action_horizon: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for policy, t_a in self.eval_action_horizon.items():
-            if t_a < 1:
-                raise ConfigError(f"{self.study}/{self.preset}: T_a of {policy} must be >= 1")
         for cell in self.cells:
             if self.collect.get(cell.task, 0) < cell.demos:
                 raise ConfigError(f"{self.study}/{self.preset}: {cell.task} trains on "

@@ -130,7 +130,6 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
             r = eval_step(cache, models[cell], cell.task, setup,
                           setup.episodes or plan.eval_episodes,
                           plan.eval_seed, plan.backend, workers,
-                          plan.eval_action_horizon.get(cell.policy),
                           label=f"{cell.policy} {cell.task} K={cell.demos} seed {cell.seed}")
             evals.append(r)
             measured.append(Measured(cell.task, cell.policy, cell.demos, cell.seed,

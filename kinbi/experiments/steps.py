@@ -100,9 +100,8 @@ def checkpoint_dir(model: StepResult) -> Path:
 
 def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalSetup,
               episodes: int, seed: int, backend: str = "osc", workers: int = 1,
-              action_horizon: int | None = None, label: str = "") -> StepResult:
-    """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``),
-    executing ``action_horizon`` actions per predicted chunk (``None``: the model's T_a)."""
+              label: str = "") -> StepResult:
+    """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``)."""
     from kinbi.learn.evaluate import evaluate, parse_transform
 
     task = setup.task or train_task
@@ -110,12 +109,10 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
     inputs = {"model": model.key, "weights": model.record["weights"], "task": task,
               "transform": transform, "episodes": episodes, "seed": seed,
               "backend": backend}
-    if action_horizon is not None:  # (absent otherwise: keys of T_a-default runs unchanged)
-        inputs["action_horizon"] = action_horizon
 
     def work(where: Path) -> dict:
         r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,
-                     parse_transform(transform), workers, action_horizon)
+                     parse_transform(transform), workers)
         r.pop("checkpoint", None)
         return r | {"setup": setup.label, "transform": transform, "task": task}
 
