@@ -27,7 +27,7 @@ from pathlib import Path
 import kinbi
 from kinbi.errors import ConfigError
 from kinbi.experiments.cache import StepCache, StepResult, atomic_json
-from kinbi.experiments.plan import Cell, EvalSetup, Plan
+from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.results import Measured, summarize
 from kinbi.experiments.steps import collect_step, eval_step, train_step
 from kinbi.experiments.studies import get_study
@@ -49,7 +49,7 @@ def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
     return [c for c in plan.cells if c in keep]
 
 
-def _train_in_worker(root: Path, cell: Cell, settings, dataset: StepResult,
+def _train_in_worker(root: Path, cell: Cell, settings: TrainSettings, dataset: StepResult,
                      talk: bool) -> StepResult:
     """One train step in a pool process, on one torch thread (two processes with two threads
     each on two cores run several times slower than one thread each)."""
