@@ -80,6 +80,8 @@ from torch import Tensor, nn
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
 from kinbi.learn.nets.ipa import IPABlock, MHABlock
+from kinbi.learn.native.actionflow import NativeSampler
+from kinbi.learn.native.build import NativeUnavailableError
 from kinbi.learn.nets.transformer import SinusoidalEmbedding
 from kinbi.learn.policies.base import Policy, PolicyConfig, compile_for_inference
 from kinbi.learn.pose_flow import euler_step, interpolate_with_target, pose_flow_loss
@@ -106,6 +108,29 @@ def tcp_index_from_names(pose_names: Sequence[str]) -> tuple[int, int]:
     if missing:
         raise ConfigError(f"pose names {list(pose_names)} lack {missing}")
     return pose_names.index(TCP_NAMES[0]), pose_names.index(TCP_NAMES[1])
+
+
+class NativeFallbackWarning(UserWarning):
+    """The C sampler could not be built or loaded; the torch sampler runs instead."""
+
+
+_NATIVE_UNAVAILABLE: list[str] = []
+"""Why the C sampler cannot run in this process, once that is known (per process)."""
+
+
+class _NativePlan(NamedTuple):
+    """The C sampler of one token count and its chunk-independent inputs."""
+
+    sampler: NativeSampler
+    dt: Tensor
+    """Steps Δt_k of the exponential schedule (K,)."""
+    t_emb: Tensor
+    """Time embeddings of the K steps (K, D)."""
+    time_part: Tensor
+    """The first IPA's to_in weight times each t_emb (K, F)."""
+    params: list[Tensor]
+    versions: tuple[int, ...]
+    """The parameters' in-place versions when packed (a change means stale weights)."""
 
 
 class ObsTokens(NamedTuple):
@@ -204,6 +229,19 @@ class _Step(nn.Module):
         return p, R, out[..., 6]
 
 
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    """torch's intra-op threads set to ``n`` inside the block, restored after it."""
+    before = torch.get_num_threads()
+    if before != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if before != n:
+            torch.set_num_threads(before)
+
+
 def _unchecked_guards() -> contextlib.AbstractContextManager:
     """Calls of compiled functions skip re-evaluating their guards (``torch.compile`` stance
     ``skip_guard_eval_unsafe``, torch >= 2.6; no change on older versions)."""
@@ -249,6 +287,14 @@ class ActionFlowPolicy(Policy):
     """
 
     form = "pose"
+    native_sampler: bool = True
+    """Eval-mode sampling in float32 on CPU (ActionFlow, not noIPA): all flow steps of a
+    chunk in one call of the C sampler (:mod:`kinbi.learn.native.actionflow`), the same
+    arithmetic to float32 rounding and about twice as fast as ``compile_sampler``; where it
+    cannot be built (no C compiler, no AVX2/FMA) the TorchScript / compiled step runs,
+    after one warning. Not saved with the weights."""
+    native_threads: int | None = None
+    """Threads of the C sampler (1 or 2); None: ``min(2, torch.get_num_threads())``."""
 
     def __init__(self, config: PolicyConfig, poses: int, features: int,
                  tcp_index: tuple[int, int] | None = None):
@@ -278,16 +324,70 @@ class ActionFlowPolicy(Policy):
                       for _ in range(config.layers)]
         self.encoder = _Encoder(blocks, nn.Linear(D, 7), T_p * ARMS)
         self._traced: dict[tuple, nn.Module] = {}
+        self._native: dict[int, _NativePlan] = {}  # per observation-token count
         self.compile_sampler = False
 
     # ------------------------------------------------------------------ tracing
     def train(self, mode: bool = True) -> ActionFlowPolicy:
         self._traced.clear()  # traced graphs are for inference only
+        self._native.clear()
         return super().train(mode)
 
     def _apply(self, fn, recurse: bool = True):
         self._traced.clear()  # .to() / .double() may replace the tensors a trace holds
+        self._native.clear()
         return super()._apply(fn, recurse)
+
+    def _native_plan(self, obs_poses: Tensor) -> _NativePlan | None:
+        """The C sampler, packed from the current weights, with the chunk-independent time
+        inputs; None where it does not apply (training, noIPA, observations not float32 on
+        CPU, switched off, or not buildable here: warned once)."""
+        if (self.training or not self.native_sampler or _NATIVE_UNAVAILABLE
+                or self.pose_in is not None
+                or obs_poses.dtype != torch.float32 or obs_poses.device.type != "cpu"):
+            return None
+        n_obs = self.config.obs_horizon * self.poses
+        plan = self._native.get(n_obs)
+        # weights changed in place (load_state_dict, an optimiser step) bump their versions
+        if plan is not None and plan.versions == tuple(t._version for t in plan.params):
+            return plan
+        self._native.clear()
+        try:
+            n_action = ARMS * self.config.pred_horizon
+            K = self.config.inference_steps
+            sampler = NativeSampler(self.encoder, n_action, n_action + n_obs, K, LENGTH_SCALE)
+        except NativeUnavailableError as exc:
+            _NATIVE_UNAVAILABLE.append(str(exc))  # one warning, one failed build
+            warnings.warn(f"C sampler unavailable, using the torch sampler: {exc}",
+                          NativeFallbackWarning, stacklevel=3)
+            return None
+        except ConfigError as exc:  # sizes the C sampler does not implement
+            warnings.warn(f"C sampler not used for this model, using the torch sampler: {exc}",
+                          NativeFallbackWarning, stacklevel=3)
+            self.native_sampler = False
+            return None
+        times = exponential_flow_times(K, self.config.train_steps)
+        t_emb = self.time_in(times[:-1])  # (K, D)
+        time_part = nn.functional.linear(t_emb, self.encoder.blocks[0].attn.to_in.weight)
+        params = list(self.parameters())
+        plan = _NativePlan(sampler, times[1:] - times[:-1], t_emb, time_part, params,
+                           tuple(t._version for t in params))
+        self._native[n_obs] = plan
+        return plan
+
+    def _sample_native(self, plan: _NativePlan, obs: ObsTokens, p: Tensor, R: Tensor,
+                       threads: int) -> Tensor:
+        """The flow of :meth:`sample` in C, one scene of the batch at a time: the chunk
+        (B, T_p, 2, 8)."""
+        B = p.shape[0]
+        s_fixed = torch.cat([self.action_pos.expand(B, -1, -1), obs.s], dim=1)
+        to_in = self.encoder.blocks[0].attn.to_in
+        base = to_in(s_fixed)  # the first IPA's to_in without the time term
+        chunks = [plan.sampler.run(s_fixed[b], obs.R[b], obs.p[b], base[b], plan.time_part,
+                                   plan.t_emb, plan.dt, p[b].reshape(-1, 3),
+                                   R[b].reshape(-1, 3, 3), threads)[2]
+                  for b in range(B)]
+        return torch.stack(chunks).view(*p.shape[:-1], 8)
 
     def _inference_step(self, args: tuple[Tensor, ...]) -> nn.Module:
         """The sampler step (:class:`_Step`) for these inputs, per input shape: eager in
@@ -435,6 +535,15 @@ class ActionFlowPolicy(Policy):
                generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """A chunk {"action_poses": (B, T_p, 2, 8)} (position, wxyz with w ≥ 0, gripper)."""
         obs_poses, obs_features = self._check_obs(batch)
+        plan = self._native_plan(obs_poses)
+        if plan is not None:
+            threads = self.native_threads or min(2, torch.get_num_threads())
+            # torch on one thread meanwhile: its idle OpenMP workers would otherwise spin on
+            # the core of the C sampler's second thread (measured: 19.5 instead of 12.9 ms)
+            with _torch_threads(1):
+                obs = self.encode_observations(obs_poses, obs_features)
+                p, R = self.initial_poses(obs, generator)
+                return {"action_poses": self._sample_native(plan, obs, p, R, threads)}
         B = obs_poses.shape[0]
         obs = self.encode_observations(obs_poses, obs_features)
         p, R = self.initial_poses(obs, generator)

@@ -1,0 +1,89 @@
+"""Compile and load kinbi's C kernels (plain C, no Python or torch headers) with ctypes.
+
+A kernel is compiled once per source text and compiler command into a shared library under
+``$KINBI_NATIVE_CACHE`` (default ``~/.cache/kinbi/native``), named by their hash; later
+processes load it directly. The compiler is ``$CC`` or ``cc``; compiling takes about a
+second. Kernels use AVX2 and FMA, so they load only on x86-64 CPUs that have both.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from functools import cache
+from pathlib import Path
+
+from kinbi.errors import KinbiError
+
+FLAGS = ("-O3", "-mavx2", "-mfma", "-fPIC", "-shared", "-pthread", "-fno-math-errno",
+         "-fno-trapping-math", "-fassociative-math", "-fno-signed-zeros")
+"""Compiler flags: AVX2 + FMA code; float reductions may be reassociated (vectorised), but
+no finite-math assumption (NaN and inf keep their meaning)."""
+
+SOURCE_DIR = Path(__file__).parent
+
+
+class NativeUnavailableError(KinbiError, RuntimeError):
+    """A C kernel cannot be used here: no compiler, a CPU without AVX2/FMA, or a failed
+    build (the message says which); callers fall back to the torch path."""
+
+
+def cpu_supported() -> bool:
+    """x86-64 Linux with AVX2 and FMA (read from /proc/cpuinfo)."""
+    if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
+        return False
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines()
+                  if line.startswith("flags")), [])
+    return "avx2" in flags and "fma" in flags
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("KINBI_NATIVE_CACHE",
+                               Path.home() / ".cache" / "kinbi" / "native"))
+
+
+@cache
+def load(name: str) -> ctypes.CDLL:
+    """The shared library of ``<name>.c`` (beside this module), compiled if needed.
+
+    Raises:
+        NativeUnavailableError: unsupported CPU, no compiler, or the build failed.
+    """
+    if not cpu_supported():
+        raise NativeUnavailableError(f"{name}: needs an x86-64 Linux CPU with AVX2 and FMA")
+    source = SOURCE_DIR / f"{name}.c"
+    compiler = os.environ.get("CC", "cc")
+    path = shutil.which(compiler)
+    if path is None:
+        raise NativeUnavailableError(f"{name}: no C compiler ({compiler!r} not on PATH)")
+    text = source.read_bytes()
+    key = hashlib.sha256(text + repr((compiler, FLAGS)).encode()).hexdigest()[:16]
+    target = cache_dir() / f"{name}-{key}.so"
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        # build beside the target and rename: concurrent builders never see a partial file
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+        os.close(fd)
+        try:
+            result = subprocess.run([path, *FLAGS, str(source), "-o", tmp, "-lm"],
+                                    capture_output=True, text=True)
+            if result.returncode != 0:
+                raise NativeUnavailableError(
+                    f"{name}: {compiler} failed ({result.returncode}): {result.stderr[-2000:]}")
+            os.replace(tmp, target)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    try:
+        return ctypes.CDLL(str(target))
+    except OSError as exc:
+        raise NativeUnavailableError(f"{name}: cannot load {target}: {exc}") from exc
