@@ -1,0 +1,179 @@
+"""The C sampler of ActionFlow (kinbi.learn.native): the same chunks as the torch sampler to
+float32 rounding, identical on one or two threads, equivariant, following new weights,
+falling back with a warning, rejecting bad input, and faster than the trace."""
+
+import shutil
+import time
+
+import pytest
+import torch
+
+from kinbi.errors import InvalidTargetError
+from kinbi.learn.lie_torch import quat_to_matrix
+from kinbi.learn.native import build
+from kinbi.learn.native.actionflow import NativeSampler, pack_linear
+from kinbi.learn.policies import actionflow
+from kinbi.learn.policies.actionflow import ActionFlowPolicy, NativeFallbackWarning
+from kinbi.learn.policies.base import PolicyConfig
+
+from test_actionflow import N, T_O, T_P, _global_transform, _scene, _transform_poses, \
+    _transform_scene
+
+pytestmark = pytest.mark.skipif(not build.cpu_supported() or shutil.which("cc") is None,
+                                reason="the C sampler needs x86-64 with AVX2/FMA and a cc")
+F32 = torch.float32
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _policy(seed: int = 0, **options) -> ActionFlowPolicy:
+    """A float32 ActionFlow whose weights are moved away from their initial values (the
+    zero-ish initial head would make every chunk nearly the noise)."""
+    base = dict(kind="actionflow", obs_horizon=T_O, pred_horizon=T_P, d_emb=64, heads=4,
+                layers=2, inference_steps=10)
+    torch.manual_seed(seed)
+    policy = ActionFlowPolicy(PolicyConfig(**{**base, **options}), N, 1)
+    g = torch.Generator().manual_seed(seed + 1)
+    with torch.no_grad():
+        for t in policy.parameters():
+            t.add_(0.05 * torch.randn(t.shape, generator=g))
+    return policy.eval()
+
+
+def _obs(B: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    scene = _scene(B, seed, dtype=F32)
+    del scene["action_poses"]
+    return scene
+
+
+def _chunk(policy, scene, seed: int = 4) -> torch.Tensor:
+    return policy.sample(scene, torch.Generator().manual_seed(seed))["action_poses"]
+
+
+def test_pack_linear_layout():
+    W = torch.arange(20 * 3, dtype=F32).view(20, 3)  # (N, K): 2 panels, the second padded
+    packed = pack_linear(W)
+    assert packed.shape == (2, 3, 16)
+    assert torch.equal(packed[0], W[:16].t()) and torch.equal(packed[1, :, :4], W[16:].t())
+    assert not packed[1, :, 4:].any()
+
+
+@pytest.mark.parametrize("options", [{}, {"d_emb": 32, "layers": 3, "inference_steps": 25}])
+def test_native_chunks_match_the_torch_sampler(options):
+    policy, scene = _policy(**options), _obs(3)
+    native = _chunk(policy, scene)
+    assert policy._native, "the C sampler did not run"
+    policy.native_sampler = False
+    torch_chunk = _chunk(policy, scene)
+    assert policy._traced
+    err = (native - torch_chunk).abs().max()
+    assert err <= 2e-5, f"C vs torch sampler: {float(err):.2e}"
+    # ... and the flow moved the poses well away from the noise (a non-trivial check)
+    noise_p, _ = policy.initial_poses(
+        policy.encode_observations(scene["obs_poses"], scene["obs_features"]),
+        torch.Generator().manual_seed(4))
+    assert (native[..., :3] - noise_p).abs().max() > 1e-2
+
+
+def test_one_and_two_threads_give_identical_chunks():
+    policy, scene = _policy(), _obs(2)
+    policy.native_threads = 1
+    one = _chunk(policy, scene)
+    policy.native_threads = 2
+    assert torch.equal(_chunk(policy, scene), one)
+    assert torch.get_num_threads() == 1  # torch's thread count is restored
+
+
+def test_native_sampler_is_equivariant():
+    B = 2
+    policy, scene = _policy(), _obs(B)
+    Rd, pd = _global_transform(B, dtype=F32)
+    chunk = _chunk(policy, scene, 5)
+    moved = _chunk(policy, _transform_scene(scene, Rd, pd), 5)
+    expected = _transform_poses(chunk, Rd, pd)
+    p_err = (moved[..., :3] - expected[..., :3]).abs().max()
+    R_err = (quat_to_matrix(moved[..., 3:7]) - quat_to_matrix(expected[..., 3:7])).abs().max()
+    g_err = (moved[..., 7] - chunk[..., 7]).abs().max()
+    # float32 with ~1 m translations: the torch sampler itself is equivariant to ~1e-5 here
+    assert p_err <= 5e-5 and R_err <= 5e-5 and g_err <= 5e-5, (p_err, R_err, g_err)
+
+
+def test_native_sampler_follows_new_weights():
+    policy, other, scene = _policy(0), _policy(1), _obs(2)
+    before = _chunk(policy, scene)
+    policy.load_state_dict(other.state_dict())  # in place: the packed copy is stale
+    after = _chunk(policy, scene)
+    assert torch.equal(after, _chunk(other, scene))
+    assert (after - before).abs().max() > 1e-3
+
+
+def test_falls_back_with_a_warning_when_unavailable(monkeypatch):
+    def unavailable(*args, **kwargs):
+        raise build.NativeUnavailableError("actionflow_sampler: no C compiler")
+
+    monkeypatch.setattr(actionflow, "NativeSampler", unavailable)
+    monkeypatch.setattr(actionflow, "_NATIVE_UNAVAILABLE", [])
+    policy, scene = _policy(), _obs(2)
+    with pytest.warns(NativeFallbackWarning, match="no C compiler"):
+        chunk = _chunk(policy, scene)
+    assert not policy._native and policy._traced
+    policy.native_sampler = False
+    assert torch.equal(chunk, _chunk(policy, scene))
+
+
+def test_unsupported_sizes_fall_back():
+    policy, scene = _policy(d_emb=24), _obs(1)  # d_emb not a multiple of 16
+    with pytest.warns(NativeFallbackWarning, match="not used for this model"):
+        chunk = _chunk(policy, scene)
+    assert chunk.shape == (1, T_P, 2, 8) and policy._traced and not policy._native
+
+
+def test_run_rejects_wrong_shapes():
+    policy = _policy()
+    sampler = NativeSampler(policy.encoder, 2 * T_P, 2 * T_P + T_O * N, 10, 10.0)
+    z = sampler.sizes
+    with pytest.raises(InvalidTargetError, match=r"s_fixed must be \(14, 64\)"):
+        sampler.run(torch.zeros(13, 64), torch.zeros(8, 3, 3), torch.zeros(8, 3),
+                    torch.zeros(14, 384), torch.zeros(10, 384), torch.zeros(10, 64),
+                    torch.zeros(10), torch.zeros(z["n_action"], 3),
+                    torch.zeros(z["n_action"], 3, 3))
+
+
+def test_a_failed_build_is_a_typed_error(monkeypatch, tmp_path):
+    monkeypatch.setenv("KINBI_NATIVE_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    build.load.cache_clear()
+    try:
+        with pytest.raises(build.NativeUnavailableError, match="false failed"):
+            build.load("actionflow_sampler")
+        monkeypatch.setenv("CC", "no-such-compiler")
+        with pytest.raises(build.NativeUnavailableError, match="no C compiler"):
+            build.load("actionflow_sampler")
+    finally:
+        build.load.cache_clear()
+    assert not list(tmp_path.iterdir())  # no partial library left behind
+
+
+def test_native_is_much_faster_than_the_trace():
+    policy = _policy(layers=4, inference_steps=25)
+    scene = _obs(1)
+
+    def median_ms() -> float:
+        _chunk(policy, scene)  # packs / traces
+        times = []
+        for _ in range(5):
+            start = time.perf_counter()
+            _chunk(policy, scene)
+            times.append(time.perf_counter() - start)
+        return 1e3 * sorted(times)[2]
+
+    native = median_ms()
+    policy.native_sampler = False
+    traced = median_ms()
+    assert native < 0.5 * traced, f"C sampler {native:.1f} ms vs trace {traced:.1f} ms"
