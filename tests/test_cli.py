@@ -58,6 +58,26 @@ def test_bench_control_json(tmp_path):
     assert set(result["per_substep_us"]) == {"controller", "physics"}
 
 
+def test_bench_policy_json(tmp_path):
+    """`kinbi bench policy`: per policy the train step and chunk latency next to the bare
+    encoder's; ActionFlow's chunk runs in the C sampler and beats the bare encoder's 25
+    passes, whose per-call overhead it does not pay."""
+    path = tmp_path / "policy.json"
+    assert main(["bench", "policy", "--policies", "actionflow", "fm", "--repeats", "1",
+                 "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    assert set(result) == {"actionflow", "fm"}
+    for r in result.values():
+        for key in ("train_step_ms", "chunk_latency_ms", "bare_train_step_ms",
+                    "bare_chunk_latency_ms"):
+            assert r[key] > 0, key
+        assert r["inference_steps"] == 25
+    af = result["actionflow"]
+    assert af["tokens"] == 36 and result["fm"]["sampler"] == "traced"
+    if af["sampler"] == "native":  # where the C sampler can be built (x86-64, AVX2, cc)
+        assert af["chunk_latency_ms"] < af["bare_chunk_latency_ms"]
+
+
 def test_console_script_runs():
     out = subprocess.run([sys.executable, "-m", "kinbi.cli", "robots", "list"],
                          capture_output=True, text=True, check=True)

@@ -5,9 +5,11 @@ Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vec
 35 observation values (quaternions as 6-D rotation codes) and 14 actions; pose form: 5
 observed poses with 1 feature). The bare encoder's "chunk" is as many forward passes as
 the policy's inference steps.
-``compile_sampler`` times the chunk with the policy's sampler compiled by ``torch.compile``
-(:attr:`kinbi.learn.policies.base.Policy.compile_sampler`); ``first_chunk_s`` is the first
-chunk's time, tracing or compiling included.
+ActionFlow's chunks run in its C sampler (:mod:`kinbi.learn.native.actionflow`) on
+``threads`` threads (1 or 2); ``compile_sampler`` times the other pose policy (noIPA) with its
+step compiled by ``torch.compile`` (:attr:`kinbi.learn.policies.base.Policy.compile_sampler`);
+``sampler`` says which ran; ``first_chunk_s`` is the first chunk's time, packing, tracing or
+compiling included.
 """
 
 from __future__ import annotations
@@ -47,6 +49,17 @@ def _time(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats * 1e3
 
 
+def _sampler_used(policy: nn.Module) -> str:
+    """Which sampler timed the chunks: ``native`` (ActionFlow's C sampler), ``compiled``
+    (torch.compile), ``traced`` (TorchScript) or ``eager``."""
+    if getattr(policy, "_native", None):
+        return "native"
+    traced = getattr(policy, "_traced", {})
+    if any(isinstance(m, torch.jit.ScriptModule) for m in traced.values()):
+        return "traced"
+    return "compiled" if traced else "eager"
+
+
 def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
                  compile_sampler: bool = False) -> dict:
     """Train step (batch 128) and chunk latency (batch 1) of ``kind`` and its bare twin."""
@@ -72,6 +85,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     policy.sample(one, g)  # traces or compiles
     first_chunk_s = time.perf_counter() - start
     chunk_ms = _time(lambda: policy.sample(one, g), repeats)
+    sampler = _sampler_used(policy)
 
     tokens = (config.pred_horizon + config.obs_horizon + 1 if kind in ("dp", "fm")
               else 2 * config.pred_horizon + POSES * config.obs_horizon)
@@ -97,6 +111,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     bare_chunk_ms = _time(bare_chunk, repeats)
     return {"policy": kind, "train_step_ms": train_ms, "chunk_latency_ms": chunk_ms,
             "first_chunk_s": first_chunk_s, "compile_sampler": compile_sampler,
+            "sampler": sampler,
             "bare_train_step_ms": bare_train_ms, "bare_chunk_latency_ms": bare_chunk_ms,
             "tokens": tokens, "inference_steps": config.inference_steps, "threads": threads,
             "parameters": sum(p.numel() for p in policy.parameters())}
