@@ -7,6 +7,15 @@ import time
 
 import pytest
 import torch
+from test_actionflow import (
+    T_O,
+    T_P,
+    N,
+    _global_transform,
+    _scene,
+    _transform_poses,
+    _transform_scene,
+)
 
 from kinbi.errors import InvalidTargetError
 from kinbi.learn.lie_torch import quat_to_matrix
@@ -15,9 +24,6 @@ from kinbi.learn.native.actionflow import NativeSampler, pack_linear
 from kinbi.learn.policies import actionflow
 from kinbi.learn.policies.actionflow import ActionFlowPolicy, NativeFallbackWarning
 from kinbi.learn.policies.base import PolicyConfig
-
-from test_actionflow import N, T_O, T_P, _global_transform, _scene, _transform_poses, \
-    _transform_scene
 
 pytestmark = pytest.mark.skipif(not build.cpu_supported() or shutil.which("cc") is None,
                                 reason="the C sampler needs x86-64 with AVX2/FMA and a cc")

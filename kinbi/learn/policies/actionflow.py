@@ -79,9 +79,9 @@ from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
-from kinbi.learn.nets.ipa import IPABlock, MHABlock
 from kinbi.learn.native.actionflow import NativeSampler
 from kinbi.learn.native.build import NativeUnavailableError
+from kinbi.learn.nets.ipa import IPABlock, MHABlock
 from kinbi.learn.nets.transformer import SinusoidalEmbedding
 from kinbi.learn.policies.base import Policy, PolicyConfig, compile_for_inference
 from kinbi.learn.pose_flow import euler_step, interpolate_with_target, pose_flow_loss
