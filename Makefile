@@ -19,8 +19,15 @@ $(STAMP): pyproject.toml | $(BIN)/python
 setup: $(STAMP) system
 
 # offscreen rendering on CPU (dataset image extraction, videos): OSMesa from apt;
-# headless Chromium for the viewer's browser test and screenshots: Debian's chromium
+# headless Chromium for the viewer's browser test and screenshots: Debian's chromium;
+# a C compiler for ActionFlow's C sampler (kinbi/learn/native; torch fallback without one)
 system:
+	@if ! command -v cc >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO=sudo; \
+	  else echo "note: no C compiler and no root: ActionFlow samples with torch"; exit 0; fi; \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq gcc libc6-dev >/dev/null \
+	  || echo "note: could not install gcc: ActionFlow samples with torch"; \
+	fi
 	@if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO=sudo; \
 	  else echo "note: libosmesa6 missing and no root: image tests will be skipped"; exit 0; fi; \

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import threading
 
 import torch
 from torch import Tensor, nn
@@ -109,6 +110,7 @@ class NativeSampler:
         self.consts = (ctypes.c_float * len(consts))(*consts)
         self.weights = (ctypes.c_void_p * len(self.tensors))(
             *(t.data_ptr() for t in self.tensors))
+        self._lock = threading.Lock()  # one chunk at a time: the workspace is shared
 
     def run(self, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor, base0: Tensor, time0: Tensor,
             t_emb: Tensor, dt: Tensor, p0: Tensor, R0: Tensor, threads: int = 1
@@ -141,10 +143,11 @@ class NativeSampler:
         p = p0.detach().to(torch.float32, copy=True).contiguous()
         R = R0.detach().to(torch.float32, copy=True).contiguous()
         chunk = torch.empty(n_act, 8, dtype=torch.float32)
-        rc = self.lib.kinbi_af_sample(self.dims, self.consts, self.weights,
-                                      *(t.data_ptr() for t in inputs), p.data_ptr(),
-                                      R.data_ptr(), chunk.data_ptr(),
-                                      self.workspace.data_ptr(), int(threads))
+        with self._lock:  # ctypes releases the GIL: another thread could enter
+            rc = self.lib.kinbi_af_sample(self.dims, self.consts, self.weights,
+                                          *(t.data_ptr() for t in inputs), p.data_ptr(),
+                                          R.data_ptr(), chunk.data_ptr(),
+                                          self.workspace.data_ptr(), int(threads))
         if rc != 0:
             raise ConfigError(f"the native sampler rejected its sizes {self.sizes}")
         return p, R, chunk

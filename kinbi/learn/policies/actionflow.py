@@ -64,7 +64,10 @@ the K time embeddings in one product. Each step then runs only the encoder block
 and the Euler update (every token attends to every other, so the blocks cannot be cached);
 the last block computes only the action tokens' outputs (the head reads nothing else). In
 eval mode the whole step (:class:`_Step`) runs as a TorchScript trace per input shape, or
-with ``compile_sampler`` compiled by ``torch.compile``.
+with ``compile_sampler`` compiled by ``torch.compile``; ActionFlow in float32 on CPU runs
+all K steps of a chunk in one call of its C sampler instead (:attr:`native_sampler`,
+:mod:`kinbi.learn.native.actionflow`: 17 ms per chunk on one core of the 2-core EPYC,
+13 ms on two, against 79 ms traced and 35 ms compiled).
 """
 
 from __future__ import annotations
