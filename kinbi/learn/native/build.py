@@ -2,8 +2,8 @@
 
 A kernel is compiled once per source text and compiler command into a shared library under
 ``$KINBI_NATIVE_CACHE`` (default ``~/.cache/kinbi/native``), named by their hash; later
-processes load it directly. The compiler is ``$CC`` or ``cc``; compiling takes about a
-second. Kernels use AVX2 and FMA, so they load only on x86-64 CPUs that have both.
+processes load it directly. The compiler is ``$CC`` or ``cc``; compiling takes about
+1.5 s. Kernels use AVX2 and FMA, so they load only on x86-64 CPUs that have both.
 """
 
 from __future__ import annotations

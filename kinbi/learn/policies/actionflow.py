@@ -132,8 +132,8 @@ class _NativePlan(NamedTuple):
     time_part: Tensor
     """The first IPA's to_in weight times each t_emb (K, F)."""
     params: list[Tensor]
-    versions: tuple[int, ...]
-    """The parameters' in-place versions when packed (a change means stale weights)."""
+    versions: tuple[tuple[int, int], ...]
+    """:func:`_weights_key` of the parameters when packed (a change means stale weights)."""
 
 
 class ObsTokens(NamedTuple):
@@ -230,6 +230,12 @@ class _Step(nn.Module):
         out = self.encoder(*tokens, proj=proj).view(*p.shape[:-1], 7)
         p, R = euler_step(p, R, out[..., :3], out[..., 3:6], dt)
         return p, R, out[..., 6]
+
+
+def _weights_key(params: list[Tensor]) -> tuple[tuple[int, int], ...]:
+    """(in-place version, storage address) of every parameter: weights changed in place
+    (load_state_dict, an optimiser step) bump the version, ``.data =`` moves the address."""
+    return tuple((t._version, t.data_ptr()) for t in params)
 
 
 @contextlib.contextmanager
@@ -351,8 +357,7 @@ class ActionFlowPolicy(Policy):
             return None
         n_obs = self.config.obs_horizon * self.poses
         plan = self._native.get(n_obs)
-        # weights changed in place (load_state_dict, an optimiser step) bump their versions
-        if plan is not None and plan.versions == tuple(t._version for t in plan.params):
+        if plan is not None and plan.versions == _weights_key(plan.params):
             return plan
         self._native.clear()
         try:
@@ -374,7 +379,7 @@ class ActionFlowPolicy(Policy):
         time_part = nn.functional.linear(t_emb, self.encoder.blocks[0].attn.to_in.weight)
         params = list(self.parameters())
         plan = _NativePlan(sampler, times[1:] - times[:-1], t_emb, time_part, params,
-                           tuple(t._version for t in params))
+                           _weights_key(params))
         self._native[n_obs] = plan
         return plan
 
