@@ -10,7 +10,8 @@
  *
  * Every matrix product is C (M x N) = A (M x K, row stride lda) . B + bias, with B packed as
  * ceil(N / 16) panels of K x 16 (column n of B is lane n % 16 of panel n / 16, zero-padded):
- * a 6 x 16 register tile of FMAs per panel, the panel staying in L1 across the row tiles.
+ * register tiles of 3 rows x 32 columns (two panels; 6 x 16 for an odd last panel), the
+ * panels staying in L1 across the row tiles.
  * Attention is two such products per head: logits = [q_aug] . [k_aug]^T with the keys
  * packed as panels, and o = softmax(logits) . [v_aug] with the values packed likewise.
  *
@@ -497,6 +498,7 @@ static int setup(Sampler *S, const int *dims) {
   S->Ev_pad = round_up(S->Ev, NR);
   S->n_pad = round_up(S->n_tok, NR);
   if (S->F_in % NR || S->D > MAX_K || S->FF > MAX_K || S->F_out > MAX_K || S->E > MAX_K ||
+      S->Ev_pad > MAX_K ||
       S->n_tok > MAX_K)
     return -1;
   return 0;

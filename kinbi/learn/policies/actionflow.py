@@ -349,11 +349,12 @@ class ActionFlowPolicy(Policy):
 
     def _native_plan(self, obs_poses: Tensor) -> _NativePlan | None:
         """The C sampler, packed from the current weights, with the chunk-independent time
-        inputs; None where it does not apply (training, noIPA, observations not float32 on
-        CPU, switched off, or not buildable here: warned once)."""
+        inputs; None where it does not apply (training, noIPA, weights or observations not
+        float32 on CPU, switched off, or not buildable here: warned once)."""
         if (self.training or not self.native_sampler or _NATIVE_UNAVAILABLE
                 or self.pose_in is not None
-                or obs_poses.dtype != torch.float32 or obs_poses.device.type != "cpu"):
+                or obs_poses.dtype != torch.float32 or obs_poses.device.type != "cpu"
+                or self.action_pos.dtype != torch.float32):
             return None
         n_obs = self.config.obs_horizon * self.poses
         plan = self._native.get(n_obs)
