@@ -1,6 +1,7 @@
-"""The C sampler of ActionFlow (kinbi.learn.native): the same chunks as the torch sampler to
-float32 rounding, identical on one or two threads, equivariant, following new weights,
-falling back with a warning, rejecting bad input, and faster than the trace."""
+"""The C sampler of ActionFlow and noIPA (kinbi.learn.native): the same chunks as the torch
+sampler to float32 rounding, identical on one or two threads, equivariant (ActionFlow),
+following new weights, falling back with a warning, rejecting bad input, and faster than the
+trace."""
 
 import shutil
 import time
@@ -17,7 +18,7 @@ from test_actionflow import (
     _transform_scene,
 )
 
-from kinbi.errors import InvalidTargetError
+from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.lie_torch import quat_to_matrix
 from kinbi.learn.native import build
 from kinbi.learn.native.actionflow import NativeSampler, pack_linear
@@ -38,10 +39,10 @@ def _one_thread():
     torch.set_num_threads(threads)
 
 
-def _policy(seed: int = 0, **options) -> ActionFlowPolicy:
+def _policy(seed: int = 0, kind: str = "actionflow", **options) -> ActionFlowPolicy:
     """A float32 ActionFlow whose weights are moved away from their initial values (the
     zero-ish initial head would make every chunk nearly the noise)."""
-    base = dict(kind="actionflow", obs_horizon=T_O, pred_horizon=T_P, d_emb=64, heads=4,
+    base = dict(kind=kind, obs_horizon=T_O, pred_horizon=T_P, d_emb=64, heads=4,
                 layers=2, inference_steps=10)
     torch.manual_seed(seed)
     policy = ActionFlowPolicy(PolicyConfig(**{**base, **options}), N, 1)
@@ -70,7 +71,8 @@ def test_pack_linear_layout():
     assert not packed[1, :, 4:].any()
 
 
-@pytest.mark.parametrize("options", [{}, {"d_emb": 32, "layers": 3, "inference_steps": 25}])
+@pytest.mark.parametrize("options", [{}, {"d_emb": 32, "layers": 3, "inference_steps": 25},
+                                     {"kind": "noipa"}])
 def test_native_chunks_match_the_torch_sampler(options):
     policy, scene = _policy(**options), _obs(3)
     native = _chunk(policy, scene)
@@ -87,8 +89,9 @@ def test_native_chunks_match_the_torch_sampler(options):
     assert (native[..., :3] - noise_p).abs().max() > 1e-2
 
 
-def test_one_and_two_threads_give_identical_chunks():
-    policy, scene = _policy(), _obs(2)
+@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
+def test_one_and_two_threads_give_identical_chunks(kind):
+    policy, scene = _policy(kind=kind), _obs(2)
     policy.native_threads = 1
     one = _chunk(policy, scene)
     policy.native_threads = 2
@@ -110,8 +113,9 @@ def test_native_sampler_is_equivariant():
     assert p_err <= 5e-5 and R_err <= 5e-5 and g_err <= 5e-5, (p_err, R_err, g_err)
 
 
-def test_native_sampler_follows_new_weights():
-    policy, other, scene = _policy(0), _policy(1), _obs(2)
+@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
+def test_native_sampler_follows_new_weights(kind):
+    policy, other, scene = _policy(0, kind), _policy(1, kind), _obs(2)
     before = _chunk(policy, scene)
     policy.load_state_dict(other.state_dict())  # in place: the packed copy is stale
     after = _chunk(policy, scene)
@@ -151,6 +155,14 @@ def test_run_rejects_wrong_shapes():
                     torch.zeros(z["n_action"], 3, 3))
 
 
+def test_encoder_and_pose_embedding_must_agree():
+    af, noipa = _policy(), _policy(kind="noipa")
+    with pytest.raises(ConfigError, match="IPA blocks without a pose embedding"):
+        NativeSampler(af.encoder, 2 * T_P, 2 * T_P + T_O * N, 10, 10.0, noipa.pose_in)
+    with pytest.raises(ConfigError, match="attention blocks with one"):
+        NativeSampler(noipa.encoder, 2 * T_P, 2 * T_P + T_O * N, 10, 10.0)
+
+
 def test_a_failed_build_is_a_typed_error(monkeypatch, tmp_path):
     monkeypatch.setenv("KINBI_NATIVE_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
@@ -166,8 +178,9 @@ def test_a_failed_build_is_a_typed_error(monkeypatch, tmp_path):
     assert not list(tmp_path.iterdir())  # no partial library left behind
 
 
-def test_native_is_much_faster_than_the_trace():
-    policy = _policy(layers=4, inference_steps=25)
+@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
+def test_native_is_much_faster_than_the_trace(kind):
+    policy = _policy(kind=kind, layers=4, inference_steps=25)
     scene = _obs(1)
 
     def median_ms() -> float:

@@ -1,15 +1,17 @@
-"""ActionFlow's Euler sampler in C (``actionflow_sampler.c``): the K flow steps of a chunk
-in one call, float32 on CPU, about twice as fast as the Inductor-compiled step at batch 1.
+"""The Euler sampler of ActionFlow and noIPA in C (``actionflow_sampler.c``): the K flow
+steps of a chunk in one call, float32 on CPU, about twice as fast as the Inductor-compiled
+step at batch 1.
 
-:class:`NativeSampler` packs an ActionFlow policy's encoder (IPA blocks and head) once:
-every linear layer's weight Wᵀ (K, N) as ceil(N / 16) column panels (K, 16), zero-padded,
-its bias padded likewise. :meth:`NativeSampler.run` then takes what
+:class:`NativeSampler` packs a policy's encoder (IPA or plain attention blocks, the head,
+and for noIPA the pose embedding) once: every linear layer's weight Wᵀ (K, N) as
+ceil(N / 16) column panels (K, 16), zero-padded, its bias padded likewise.
+:meth:`NativeSampler.run` then takes what
 :meth:`~kinbi.learn.policies.actionflow.ActionFlowPolicy.sample` prepares per chunk — the
-token embeddings without the time term, the first IPA's input projection split into its
-fixed part and its per-step time part, the time embeddings and steps Δt_k, the initial
-action poses — and returns the final poses and the last gripper prediction. The C code
-does exactly the torch step's arithmetic in float32 (other summation orders, erf to
-1.5e-7), so chunks agree with the torch sampler to float32 rounding.
+token embeddings without the time term, for ActionFlow the first IPA's input projection
+split into its fixed part and its per-step time part, the time embeddings and steps Δt_k,
+the initial action poses — and returns the final poses and the chunk. The C code does the
+torch step's arithmetic in float32 (other summation orders, erf to 1.5e-7), so chunks agree
+with the torch sampler to float32 rounding.
 
 Threads: 1 or 2. Two split every step's tokens between the calling thread and one helper
 (spin barriers), for when the second core is free; with ``OMP_NUM_THREADS=1`` (evaluation
@@ -27,13 +29,15 @@ from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.native.build import load
+from kinbi.learn.nets.ipa import _NORM_EPS, InvariantPointAttention
 
 PANEL = 16
 """Column-panel width of the packed weights (two AVX2 registers)."""
 
 _WEIGHTS_PER_LAYER = 12
 _DIMS = ("d_emb", "heads", "head_dim", "qk_points", "v_points", "d_ff", "layers", "n_action",
-         "n_tokens", "steps")
+         "n_tokens", "steps", "attention")
+_IPA, _MHA = 0, 1
 
 
 def pack_linear(weight: Tensor) -> Tensor:
@@ -60,9 +64,12 @@ class NativeSampler:
     """The packed encoder of one ActionFlow policy (see the module doc).
 
     Args:
-        encoder: the policy's ``_Encoder`` (IPA blocks and the 7-output head).
+        encoder: the policy's ``_Encoder``: IPA blocks (ActionFlow) or plain attention
+            blocks (noIPA), and the 7-output head.
         n_action: action tokens 2 T_p; n_tokens: all tokens N_t; steps: K.
         length_scale: the policy's position scale (positions enter the network × it).
+        pose_in: noIPA's pose embedding MLP (Linear(12, D), Mish, Linear(D, D)), added to
+            the action tokens every step; None for ActionFlow.
 
     Raises:
         NativeUnavailableError: the C kernel cannot be built or loaded here.
@@ -70,7 +77,7 @@ class NativeSampler:
     """
 
     def __init__(self, encoder: nn.Module, n_action: int, n_tokens: int, steps: int,
-                 length_scale: float):
+                 length_scale: float, pose_in: nn.Module | None = None):
         self.lib = load("actionflow_sampler")
         self.lib.kinbi_af_workspace.restype = ctypes.c_long
         self.lib.kinbi_af_workspace.argtypes = [ctypes.c_void_p]
@@ -78,49 +85,70 @@ class NativeSampler:
         self.lib.kinbi_af_sample.argtypes = [ctypes.c_void_p] * 14 + [ctypes.c_int]
         blocks = list(encoder.blocks)
         attn = blocks[0].attn
-        if not hasattr(attn, "qk_points"):
-            raise ConfigError("the native sampler runs IPA blocks (ActionFlow), not noIPA")
+        self.ipa = isinstance(attn, InvariantPointAttention)
+        if self.ipa == (pose_in is not None):
+            raise ConfigError("the native sampler takes IPA blocks without a pose embedding "
+                              "(ActionFlow) or attention blocks with one (noIPA)")
+        d_emb = blocks[0].norm1.normalized_shape[0]
+        heads = attn.heads if self.ipa else attn.num_heads
         d_ff = blocks[0].mlp.net[0].out_features
-        self.sizes = dict(d_emb=attn.d_emb, heads=attn.heads, head_dim=attn.head_dim,
-                          qk_points=attn.qk_points, v_points=attn.v_points, d_ff=d_ff,
+        self.sizes = dict(d_emb=d_emb, heads=heads, head_dim=d_emb // heads,
+                          qk_points=attn.qk_points if self.ipa else 0,
+                          v_points=attn.v_points if self.ipa else 0, d_ff=d_ff,
                           layers=len(blocks), n_action=n_action, n_tokens=n_tokens,
-                          steps=steps)
+                          steps=steps, attention=_IPA if self.ipa else _MHA)
         self.dims = (ctypes.c_int * len(_DIMS))(*(self.sizes[k] for k in _DIMS))
         floats = self.lib.kinbi_af_workspace(self.dims)
         if floats < 0:
             raise ConfigError(f"the native sampler does not support these sizes: {self.sizes}")
         self.workspace = torch.zeros(int(floats), dtype=torch.float32)
-        consts = [attn.w_logits / math.sqrt(attn.head_dim), blocks[0].norm1.eps, 1e-8,
-                  float(length_scale)]
+        # scalar-logit weight: IPA's w_L / √C, plain attention's 1 / √C
+        scale = (attn.w_logits if self.ipa else 1.0) / math.sqrt(d_emb // heads)
+        consts = [scale, blocks[0].norm1.eps, _NORM_EPS, float(length_scale)]
         self.tensors: list[Tensor] = []  # keeps every packed tensor alive
         for block in blocks:
             a = block.attn
             if block.norm1.eps != blocks[0].norm1.eps or block.norm2.eps != blocks[0].norm1.eps:
                 raise ConfigError("the native sampler needs one LayerNorm eps for all blocks")
-            c = (0.5 * a.w_logits * a.w_points) * nn.functional.softplus(a.point_weight)
-            consts += c.detach().double().tolist()
+            if self.ipa:  # c_h = w_L γ_h w_C / 2
+                c = (0.5 * a.w_logits * a.w_points) * nn.functional.softplus(a.point_weight)
+                consts += c.detach().double().tolist()
+                w_in, b_in = a.to_in.weight, a.to_in.bias
+                w_out, b_out = a.to_out.weight, a.to_out.bias
+            else:
+                consts += [0.0] * heads
+                w_in, b_in = a.in_proj_weight, a.in_proj_bias
+                w_out, b_out = a.out_proj.weight, a.out_proj.bias
             lin1, lin2 = block.mlp.net[0], block.mlp.net[-1]
-            self.tensors += [pack_linear(a.to_in.weight), pad_bias(a.to_in.bias),
-                             pack_linear(a.to_out.weight), pad_bias(a.to_out.bias),
+            self.tensors += [pack_linear(w_in), pad_bias(b_in),
+                             pack_linear(w_out), pad_bias(b_out),
                              _f32(block.norm1.weight), _f32(block.norm1.bias),
                              pack_linear(lin1.weight), pad_bias(lin1.bias),
                              pack_linear(lin2.weight), pad_bias(lin2.bias),
                              _f32(block.norm2.weight), _f32(block.norm2.bias)]
         self.tensors += [pack_linear(encoder.head.weight), pad_bias(encoder.head.bias)]
+        if pose_in is not None:
+            first, last = pose_in[0], pose_in[-1]
+            if first.in_features != 12:
+                raise ConfigError(f"noIPA's pose embedding takes 12 inputs, got "
+                                  f"{first.in_features}")
+            self.tensors += [pack_linear(first.weight), pad_bias(first.bias),
+                             pack_linear(last.weight), pad_bias(last.bias)]
         self.consts = (ctypes.c_float * len(consts))(*consts)
         self.weights = (ctypes.c_void_p * len(self.tensors))(
             *(t.data_ptr() for t in self.tensors))
         self._lock = threading.Lock()  # one chunk at a time: the workspace is shared
 
-    def run(self, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor, base0: Tensor, time0: Tensor,
-            t_emb: Tensor, dt: Tensor, p0: Tensor, R0: Tensor, threads: int = 1
-            ) -> tuple[Tensor, Tensor, Tensor]:
+    def run(self, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor, base0: Tensor | None,
+            time0: Tensor | None, t_emb: Tensor, dt: Tensor, p0: Tensor, R0: Tensor,
+            threads: int = 1) -> tuple[Tensor, Tensor, Tensor]:
         """One chunk for one scene (no batch dimension; float32):
 
         s_fixed (N_t, D): token embeddings without the time term (action tokens first);
         R_obs (N_o, 3, 3), p_obs (N_o, 3): observation frames (positions × length scale);
         base0 (N_t, F): the first IPA's to_in(s_fixed) with bias; time0 (K, F): its weight
-        times each step's time embedding; t_emb (K, D); dt (K,): the steps Δt_k;
+        times each step's time embedding (both None for noIPA, which projects every step);
+        t_emb (K, D); dt (K,): the steps Δt_k;
         p0 (n_action, 3) [m], R0 (n_action, 3, 3): the initial action poses.
         Returns p (n_action, 3), R (n_action, 3, 3) after K steps, and the chunk
         (n_action, 8): position, wxyz quaternion (w ≥ 0) and the last step's gripper
@@ -135,17 +163,20 @@ class NativeSampler:
         given = dict(s_fixed=s_fixed, R_obs=R_obs, p_obs=p_obs, base0=base0, time0=time0,
                      t_emb=t_emb, dt=dt, p0=p0, R0=R0)
         for name, shape in expected.items():
-            if tuple(given[name].shape) != shape:
-                raise InvalidTargetError(f"native sampler: {name} must be {shape}, "
-                                         f"got {tuple(given[name].shape)}")
-        inputs = [_f32(given[n]) for n in ("s_fixed", "R_obs", "p_obs", "base0", "time0",
-                                            "t_emb", "dt")]
+            if given[name] is None and name in ("base0", "time0") and not self.ipa:
+                continue
+            if given[name] is None or tuple(given[name].shape) != shape:
+                got = None if given[name] is None else tuple(given[name].shape)
+                raise InvalidTargetError(f"native sampler: {name} must be {shape}, got {got}")
+        inputs = [None if given[n] is None else _f32(given[n])
+                  for n in ("s_fixed", "R_obs", "p_obs", "base0", "time0", "t_emb", "dt")]
         p = p0.detach().to(torch.float32, copy=True).contiguous()
         R = R0.detach().to(torch.float32, copy=True).contiguous()
         chunk = torch.empty(n_act, 8, dtype=torch.float32)
         with self._lock:  # ctypes releases the GIL: another thread could enter
             rc = self.lib.kinbi_af_sample(self.dims, self.consts, self.weights,
-                                          *(t.data_ptr() for t in inputs), p.data_ptr(),
+                                          *(None if t is None else t.data_ptr()
+                                            for t in inputs), p.data_ptr(),
                                           R.data_ptr(), chunk.data_ptr(),
                                           self.workspace.data_ptr(), int(threads))
         if rc != 0:

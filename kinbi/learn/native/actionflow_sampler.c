@@ -4,7 +4,9 @@
  * It computes what kinbi.learn.policies.actionflow._Step computes K times, with the same
  * weights (packed by kinbi/learn/native/actionflow.py): tokens s = s_fixed + t_emb[k], the
  * encoder of IPA blocks (kinbi.learn.nets.ipa), the linear head and the Euler update of
- * eq. 8.15, p <- p + R u_p dt, R <- R Exp(u_r dt). Differences from the torch path are
+ * eq. 8.15, p <- p + R u_p dt, R <- R Exp(u_r dt). For noIPA (ATTENTION = MHA) the blocks
+ * use plain multi-head attention and the action tokens add the pose embedding
+ * MLP(10 p, R) = W2 Mish(W1 [10 p, vec R] + b1) + b2 every step. Differences from the torch path are
  * float32 rounding only (other summation orders; erf as Abramowitz-Stegun 7.1.26, |error|
  * < 1.5e-7, as ATen's vectorised erf).
  *
@@ -35,8 +37,11 @@
 #define MAX_HEADS 16
 #define MAX_THREADS 2
 #define W_PER_LAYER 12
+#define POSE_IN 12 /* noIPA's pose embedding input: scaled position (3), R row-major (9) */
 
-enum { D_EMB, HEADS, HEAD_DIM, QK_POINTS, V_POINTS, D_FF, LAYERS, N_ACT, N_TOK, STEPS, N_DIMS };
+enum { D_EMB, HEADS, HEAD_DIM, QK_POINTS, V_POINTS, D_FF, LAYERS, N_ACT, N_TOK, STEPS, ATTENTION,
+       N_DIMS };
+enum { IPA, MHA }; /* ActionFlow's Invariant Point Attention; noIPA's plain attention */
 
 static int round_up(int n, int m) { return (n + m - 1) / m * m; }
 
@@ -177,6 +182,18 @@ static void gelu(float *x, int n) {
   }
 }
 
+/* Mish(x) = x tanh(softplus(x)) in place, n % 8 == 0: with u = e^x, tanh(log(1 + u)) =
+ * u (u + 2) / (u (u + 2) + 2); x is clamped at 20 inside the ratio (where it is 1 - 4e-18). */
+static void mish(float *x, int n) {
+  const __m256 two = _mm256_set1_ps(2.0f), cap = _mm256_set1_ps(20.0f);
+  for (int i = 0; i < n; i += 8) {
+    const __m256 v = _mm256_loadu_ps(x + i);
+    const __m256 u = exp256(_mm256_min_ps(v, cap));
+    const __m256 m = _mm256_mul_ps(u, _mm256_add_ps(u, two));
+    _mm256_storeu_ps(x + i, _mm256_mul_ps(v, _mm256_div_ps(m, _mm256_add_ps(m, two))));
+  }
+}
+
 /* Row softmax over the first n of n_pad (a multiple of 8) entries; the rest become 0. */
 static void softmax_row(float *x, int n, int n_pad) {
   float m = x[0];
@@ -276,17 +293,18 @@ typedef struct {
 
 typedef struct {
   /* sizes */
-  int D, H, C, P, V, FF, L, n_act, n_tok, K;
+  int D, H, C, P, V, FF, L, n_act, n_tok, K, attention;
   int F_in, F_out, E, Ev, Ev_pad, n_pad, M;
   float a, ln_eps, norm_eps, length_scale;
   float c[MAX_LAYERS][MAX_HEADS];
   Layer layer[MAX_LAYERS];
   const float *w_head, *b_head;
+  const float *pose_w1, *pose_b1, *pose_w2, *pose_b2; /* MHA only */
   /* chunk inputs */
   const float *s_fixed, *R_obs, *p_obs, *base0, *time0, *t_emb, *dt;
   float *p_act, *R_act, *chunk;
   /* workspace */
-  float *s, *frame_R, *frame_p, *proj, *world, *qa[2], *kp[2], *vp[2], *logits, *o, *x, *ao, *h, *y, *out;
+  float *s, *frame_R, *frame_p, *proj, *world, *qa[2], *kp[2], *vp[2], *logits, *o, *x, *ao, *h, *y, *out, *pose;
   Barrier barrier;
   int threads;
 } Sampler;
@@ -342,6 +360,25 @@ static void prepare_attention(Sampler *S, int l, int buf, int r0, int r1) {
   }
 }
 
+/* Rows [r0, r1): plain multi-head q (scaled by a = 1/sqrt(C)), k, v of layer l into `buf`. */
+static void prepare_mha(Sampler *S, int buf, int r0, int r1) {
+  const int H = S->H, C = S->C, E = S->E, HC = H * C;
+  for (int i = r0; i < r1; i++) {
+    const float *pr = S->proj + (size_t)i * S->F_in;
+    const int lane = i % NR, panel = i / NR;
+    for (int h = 0; h < H; h++) {
+      float *q = S->qa[buf] + ((size_t)h * S->n_tok + i) * E;
+      float *kk = S->kp[buf] + ((size_t)h * (S->n_pad / NR) + panel) * E * NR + lane;
+      float *vv = S->vp[buf] + (size_t)h * (S->Ev_pad / NR) * S->n_tok * NR + (size_t)i * NR;
+      for (int c = 0; c < C; c++) {
+        q[c] = pr[h * C + c] * S->a;
+        kk[c * NR] = pr[HC + h * C + c];
+        vv[(size_t)(c / NR) * S->n_tok * NR + c % NR] = pr[2 * HC + h * C + c];
+      }
+    }
+  }
+}
+
 /* One head's output points o (3 x V, coordinate-major, world frame) into the token's frame
  * (R, p): l = R^T (o - p) as rows l0, l1, l2 (V each), and their norms sqrt(|l|^2 + eps). */
 static void to_local(const float *restrict o, int V, const float *restrict R,
@@ -376,6 +413,7 @@ static void attend_and_update(Sampler *S, int l, int buf, int r0, int r1) {
     float *X = S->x + (size_t)i * S->F_out;
     for (int h = 0; h < H; h++)
       for (int c = 0; c < C; c++) X[h * C + c] = o[h * Ev_pad + c];
+    if (S->attention == MHA) continue;
     float *loc = X + HC, *norm = X + HC + 3 * HV;
     for (int h = 0; h < H; h++) {
       float *l0 = loc + h * V;
@@ -411,15 +449,31 @@ static void *run(void *arg) {
   for (int k = 0; k < S->K; k++) {
     for (int i = t0; i < t1; i++) {
       for (int j = 0; j < D; j++) S->s[(size_t)i * D + j] = S->s_fixed[(size_t)i * D + j] + S->t_emb[(size_t)k * D + j];
-      for (int j = 0; j < F_in; j++)
-        S->proj[(size_t)i * F_in + j] = S->base0[(size_t)i * F_in + j] + S->time0[(size_t)k * F_in + j];
+      if (S->attention == IPA) /* the first projection: its fixed part plus its time part */
+        for (int j = 0; j < F_in; j++)
+          S->proj[(size_t)i * F_in + j] = S->base0[(size_t)i * F_in + j] + S->time0[(size_t)k * F_in + j];
+    }
+    const int p1 = t1 < S->n_act ? t1 : S->n_act; /* this thread's action tokens [t0, p1) */
+    if (S->attention == MHA && p1 > t0) { /* s += MLP(10 p, R) for the action tokens */
+      float *in = S->pose + (size_t)t0 * POSE_IN, *hid = S->h + (size_t)t0 * D;
+      for (int i = t0; i < p1; i++) {
+        float *row = S->pose + (size_t)i * POSE_IN;
+        memcpy(row, S->frame_p + 3 * i, 3 * sizeof(float));
+        memcpy(row + 3, S->frame_R + 9 * i, 9 * sizeof(float));
+      }
+      gemm(p1 - t0, D, POSE_IN, in, POSE_IN, S->pose_w1, S->pose_b1, hid, D);
+      mish(hid, (p1 - t0) * D);
+      gemm(p1 - t0, D, D, hid, D, S->pose_w2, S->pose_b2, S->y + (size_t)t0 * D, D);
+      for (int i = t0; i < p1; i++)
+        for (int j = 0; j < D; j++) S->s[(size_t)i * D + j] += S->y[(size_t)i * D + j];
     }
     for (int l = 0; l < S->L; l++) {
       const int buf = (k * S->L + l) & 1, last = l == S->L - 1;
-      if (l > 0)
+      if (l > 0 || S->attention == MHA)
         gemm(t1 - t0, F_in, D, S->s + (size_t)t0 * D, D, S->layer[l].w_in, S->layer[l].b_in,
              S->proj + (size_t)t0 * F_in, F_in);
-      prepare_attention(S, l, buf, t0, t1);
+      if (S->attention == IPA) prepare_attention(S, l, buf, t0, t1);
+      else prepare_mha(S, buf, t0, t1);
       barrier_wait(&S->barrier, &sense);
       if (last) attend_and_update(S, l, buf, a0, a1);
       else attend_and_update(S, l, buf, t0, t1);
@@ -479,6 +533,7 @@ static size_t layout(Sampler *S, float *ws) {
   TAKE(S->h, T * S->FF);
   TAKE(S->y, T * S->D);
   TAKE(S->out, T * NR);
+  TAKE(S->pose, T * POSE_IN);
 #undef TAKE
   return off;
 }
@@ -486,14 +541,16 @@ static size_t layout(Sampler *S, float *ws) {
 static int setup(Sampler *S, const int *dims) {
   S->D = dims[D_EMB], S->H = dims[HEADS], S->C = dims[HEAD_DIM], S->P = dims[QK_POINTS];
   S->V = dims[V_POINTS], S->FF = dims[D_FF], S->L = dims[LAYERS], S->n_act = dims[N_ACT];
-  S->n_tok = dims[N_TOK], S->K = dims[STEPS];
+  S->n_tok = dims[N_TOK], S->K = dims[STEPS], S->attention = dims[ATTENTION];
   if (S->L < 1 || S->L > MAX_LAYERS || S->H < 1 || S->H > MAX_HEADS || S->D % NR || S->FF % NR ||
       S->D != S->H * S->C || S->n_act < 1 || S->n_act > S->n_tok || S->K < 1)
     return -1;
+  if (S->attention != IPA && S->attention != MHA) return -1;
+  if (S->attention == MHA) S->P = S->V = 0; /* no points: q, k, v and the output are C wide */
   S->M = S->H * (2 * S->P + S->V);
   S->F_in = 3 * S->H * S->C + 3 * S->M;
   S->F_out = S->H * (S->C + 4 * S->V);
-  S->E = S->C + 3 * S->P + 1;
+  S->E = S->attention == IPA ? S->C + 3 * S->P + 1 : S->C;
   S->Ev = S->C + 3 * S->V;
   S->Ev_pad = round_up(S->Ev, NR);
   S->n_pad = round_up(S->n_tok, NR);
@@ -512,7 +569,9 @@ long kinbi_af_workspace(const int *dims) {
 }
 
 /* One chunk. dims: N_DIMS ints; consts: a, ln_eps, norm_eps, length_scale, then c (L x H);
- * weights: W_PER_LAYER pointers per layer then the head's two; p_act (n_act x 3), R_act
+ * weights: W_PER_LAYER pointers per layer, the head's two, and for MHA the pose
+ * embedding's four (W1 packed, b1, W2 packed, b2); base0 / time0: IPA only (NULL for MHA);
+ * p_act (n_act x 3), R_act
  * (n_act x 9): the initial action poses, replaced by the final ones; chunk (n_act x 8): the
  * final poses as position, wxyz quaternion and the last gripper prediction clipped to
  * [-1, 1]. Returns 0, or -1 for unsupported dims. */
@@ -529,7 +588,9 @@ int kinbi_af_sample(const int *dims, const float *consts, const float *const *we
     const float *const *w = weights + W_PER_LAYER * l;
     S.layer[l] = (Layer){w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11]};
   }
-  S.w_head = weights[W_PER_LAYER * S.L], S.b_head = weights[W_PER_LAYER * S.L + 1];
+  const float *const *w = weights + W_PER_LAYER * S.L;
+  S.w_head = w[0], S.b_head = w[1];
+  if (S.attention == MHA) S.pose_w1 = w[2], S.pose_b1 = w[3], S.pose_w2 = w[4], S.pose_b2 = w[5];
   S.s_fixed = s_fixed, S.R_obs = R_obs, S.p_obs = p_obs, S.base0 = base0, S.time0 = time0;
   S.t_emb = t_emb, S.dt = dt, S.p_act = p_act, S.R_act = R_act, S.chunk = chunk;
   const int n_obs = S.n_tok - S.n_act;

@@ -64,10 +64,10 @@ the K time embeddings in one product. Each step then runs only the encoder block
 and the Euler update (every token attends to every other, so the blocks cannot be cached);
 the last block computes only the action tokens' outputs (the head reads nothing else). In
 eval mode the whole step (:class:`_Step`) runs as a TorchScript trace per input shape, or
-with ``compile_sampler`` compiled by ``torch.compile``; ActionFlow in float32 on CPU runs
-all K steps of a chunk in one call of its C sampler instead (:attr:`native_sampler`,
-:mod:`kinbi.learn.native.actionflow`: 17 ms per chunk on one core of the 2-core EPYC,
-13 ms on two, against 79 ms traced and 35 ms compiled).
+with ``compile_sampler`` compiled by ``torch.compile``; in float32 on CPU all K steps of a
+chunk run in one call of the C sampler instead (:attr:`native_sampler`,
+:mod:`kinbi.learn.native.actionflow`; ActionFlow: 17 ms per chunk on one core of the 2-core
+EPYC, 13 ms on two, against 79 ms traced and 35 ms compiled).
 """
 
 from __future__ import annotations
@@ -129,8 +129,8 @@ class _NativePlan(NamedTuple):
     """Steps Δt_k of the exponential schedule (K,)."""
     t_emb: Tensor
     """Time embeddings of the K steps (K, D)."""
-    time_part: Tensor
-    """The first IPA's to_in weight times each t_emb (K, F)."""
+    time_part: Tensor | None
+    """ActionFlow: the first IPA's to_in weight times each t_emb (K, F); noIPA: None."""
     params: list[Tensor]
     versions: tuple[tuple[int, int], ...]
     """:func:`_weights_key` of the parameters when packed (a change means stale weights)."""
@@ -297,11 +297,11 @@ class ActionFlowPolicy(Policy):
 
     form = "pose"
     native_sampler: bool = True
-    """Eval-mode sampling in float32 on CPU (ActionFlow, not noIPA): all flow steps of a
-    chunk in one call of the C sampler (:mod:`kinbi.learn.native.actionflow`), the same
-    arithmetic to float32 rounding and about twice as fast as ``compile_sampler``; where it
-    cannot be built (no C compiler, no AVX2/FMA) the TorchScript / compiled step runs,
-    after one warning. Not saved with the weights."""
+    """Eval-mode sampling in float32 on CPU: all flow steps of a chunk in one call of the C
+    sampler (:mod:`kinbi.learn.native.actionflow`), the same arithmetic to float32 rounding
+    and about twice as fast as ``compile_sampler``; where it cannot be built (no C
+    compiler, no AVX2/FMA) the TorchScript / compiled step runs, after one warning. Not
+    saved with the weights."""
     native_threads: int | None = None
     """Threads of the C sampler (1 or 2); None: ``min(2, torch.get_num_threads())``."""
 
@@ -349,10 +349,9 @@ class ActionFlowPolicy(Policy):
 
     def _native_plan(self, obs_poses: Tensor) -> _NativePlan | None:
         """The C sampler, packed from the current weights, with the chunk-independent time
-        inputs; None where it does not apply (training, noIPA, weights or observations not
-        float32 on CPU, switched off, or not buildable here: warned once)."""
+        inputs; None where it does not apply (training, weights or observations not float32
+        on CPU, switched off, or not buildable here: warned once)."""
         if (self.training or not self.native_sampler or _NATIVE_UNAVAILABLE
-                or self.pose_in is not None
                 or obs_poses.dtype != torch.float32 or obs_poses.device.type != "cpu"
                 or self.action_pos.dtype != torch.float32):
             return None
@@ -364,7 +363,8 @@ class ActionFlowPolicy(Policy):
         try:
             n_action = ARMS * self.config.pred_horizon
             K = self.config.inference_steps
-            sampler = NativeSampler(self.encoder, n_action, n_action + n_obs, K, LENGTH_SCALE)
+            sampler = NativeSampler(self.encoder, n_action, n_action + n_obs, K, LENGTH_SCALE,
+                                    self.pose_in)
         except NativeUnavailableError as exc:
             _NATIVE_UNAVAILABLE.append(str(exc))  # one warning, one failed build
             warnings.warn(f"C sampler unavailable, using the torch sampler: {exc}",
@@ -377,7 +377,8 @@ class ActionFlowPolicy(Policy):
             return None
         times = exponential_flow_times(K, self.config.train_steps)
         t_emb = self.time_in(times[:-1])  # (K, D)
-        time_part = nn.functional.linear(t_emb, self.encoder.blocks[0].attn.to_in.weight)
+        time_part = None if self.pose_in is not None else nn.functional.linear(
+            t_emb, self.encoder.blocks[0].attn.to_in.weight)  # ActionFlow only
         params = list(self.parameters())
         plan = _NativePlan(sampler, times[1:] - times[:-1], t_emb, time_part, params,
                            _weights_key(params))
@@ -390,9 +391,11 @@ class ActionFlowPolicy(Policy):
         (B, T_p, 2, 8)."""
         B = p.shape[0]
         s_fixed = torch.cat([self.action_pos.expand(B, -1, -1), obs.s], dim=1)
-        to_in = self.encoder.blocks[0].attn.to_in
-        base = to_in(s_fixed)  # the first IPA's to_in without the time term
-        chunks = [plan.sampler.run(s_fixed[b], obs.R[b], obs.p[b], base[b], plan.time_part,
+        base = None  # ActionFlow: the first IPA's to_in without the time term
+        if self.pose_in is None:
+            base = self.encoder.blocks[0].attn.to_in(s_fixed)
+        chunks = [plan.sampler.run(s_fixed[b], obs.R[b], obs.p[b],
+                                   None if base is None else base[b], plan.time_part,
                                    plan.t_emb, plan.dt, p[b].reshape(-1, 3),
                                    R[b].reshape(-1, 3, 3), threads)[2]
                   for b in range(B)]
