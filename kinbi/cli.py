@@ -401,8 +401,8 @@ class Eval:
     video_size: tuple[int, int] = (640, 480)
     """video frame width and height [px]"""
     compile: bool = False
-    """torch.compile the sampler step (noipa; actionflow where its C sampler is unavailable):
-    ~2x faster chunks than the trace, ~1 min compile"""
+    """torch.compile the sampler step (actionflow, noipa) where their C sampler cannot be
+    built: ~2x faster chunks than the trace, ~1 min compile"""
     json: Path | None = None
 
     def run(self) -> int:
@@ -476,8 +476,8 @@ class BenchPolicy:
     threads: int = 1
     """torch threads (ActionFlow's C sampler: the same, at most 2)"""
     compile: bool = False
-    """time chunks with the sampler compiled by torch.compile (noipa; actionflow runs its C
-    sampler where it can be built)"""
+    """time chunks with the sampler compiled by torch.compile (actionflow, noipa; only where
+    their C sampler cannot be built)"""
     json: Path | None = None
 
     def run(self) -> int:

@@ -5,10 +5,10 @@ Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vec
 35 observation values (quaternions as 6-D rotation codes) and 14 actions; pose form: 5
 observed poses with 1 feature). The bare encoder's "chunk" is as many forward passes as
 the policy's inference steps.
-ActionFlow's chunks run in its C sampler (:mod:`kinbi.learn.native.actionflow`) on
-``threads`` threads (1 or 2); ``compile_sampler`` times the other pose policy (noIPA) with its
-step compiled by ``torch.compile`` (:attr:`kinbi.learn.policies.base.Policy.compile_sampler`);
-``sampler`` says which ran; ``first_chunk_s`` is the first chunk's time, packing, tracing or
+ActionFlow's and noIPA's chunks run in their C sampler (:mod:`kinbi.learn.native.actionflow`)
+on ``threads`` threads (1 or 2); where it cannot be built, ``compile_sampler`` times them
+with the step compiled by ``torch.compile``
+(:attr:`kinbi.learn.policies.base.Policy.compile_sampler`); ``sampler`` says which ran; ``first_chunk_s`` is the first chunk's time, packing, tracing or
 compiling included.
 """
 

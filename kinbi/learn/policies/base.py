@@ -72,7 +72,7 @@ class Policy(nn.Module, abc.ABC):
     """The window form it trains on: ``vector`` or ``pose``."""
     compile_sampler: bool = False
     """Eval-mode sampling: compile the flow step with ``torch.compile`` (Inductor, C++ on
-    CPU) instead of tracing it with TorchScript (noIPA, and ActionFlow where its C sampler
+    CPU) instead of tracing it with TorchScript (ActionFlow and noIPA where their C sampler
     does not run: :attr:`~kinbi.learn.policies.actionflow.ActionFlowPolicy.native_sampler`;
     the vector policies keep the trace); see :func:`compile_for_inference`. Not saved with
     the weights."""
