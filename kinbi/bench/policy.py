@@ -8,8 +8,8 @@ the policy's inference steps.
 ActionFlow's and noIPA's chunks run in their C sampler (:mod:`kinbi.learn.native.actionflow`)
 on ``threads`` threads (1 or 2); where it cannot be built, ``compile_sampler`` times them
 with the step compiled by ``torch.compile``
-(:attr:`kinbi.learn.policies.base.Policy.compile_sampler`); ``sampler`` says which ran; ``first_chunk_s`` is the first chunk's time, packing, tracing or
-compiling included.
+(:attr:`kinbi.learn.policies.base.Policy.compile_sampler`). ``sampler`` says which ran;
+``first_chunk_s`` is the first chunk's time, packing, tracing or compiling included.
 """
 
 from __future__ import annotations
