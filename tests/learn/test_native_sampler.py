@@ -8,11 +8,12 @@ import time
 
 import pytest
 import torch
-from test_actionflow import (
+from test_actionflow import (  # _one_thread: the autouse fixture, one torch thread per test
     T_O,
     T_P,
     N,
     _global_transform,
+    _one_thread,  # noqa: F401
     _scene,
     _transform_poses,
     _transform_scene,
@@ -29,14 +30,6 @@ from kinbi.learn.policies.base import PolicyConfig
 pytestmark = pytest.mark.skipif(not build.cpu_supported() or shutil.which("cc") is None,
                                 reason="the C sampler needs x86-64 with AVX2/FMA and a cc")
 F32 = torch.float32
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _policy(seed: int = 0, kind: str = "actionflow", **options) -> ActionFlowPolicy:
