@@ -80,6 +80,8 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     train_ms = _time(step, repeats)
     policy.eval()
     policy.compile_sampler = compile_sampler
+    if hasattr(policy, "native_threads"):
+        policy.native_threads = threads  # the C sampler on as many threads as torch
     one = _batch(kind, config, 1, g)
     start = time.perf_counter()
     policy.sample(one, g)  # traces or compiles

@@ -302,8 +302,10 @@ class ActionFlowPolicy(Policy):
     and about twice as fast as ``compile_sampler``; where it cannot be built (no C
     compiler, no AVX2/FMA) the TorchScript / compiled step runs, after one warning. Not
     saved with the weights."""
-    native_threads: int | None = None
-    """Threads of the C sampler (1 or 2); None: ``min(2, torch.get_num_threads())``."""
+    native_threads: int = 1
+    """Threads of the C sampler: 1, or 2 for a second core that is otherwise idle (13.0
+    instead of 17.4 ms per ActionFlow chunk here; with that core busy, 25 ms median and up to
+    144 ms, against 17.5 ms on one thread, so one is the default)."""
 
     def __init__(self, config: PolicyConfig, poses: int, features: int,
                  tcp_index: tuple[int, int] | None = None):
@@ -549,7 +551,7 @@ class ActionFlowPolicy(Policy):
         obs_poses, obs_features = self._check_obs(batch)
         plan = self._native_plan(obs_poses)
         if plan is not None:
-            threads = self.native_threads or min(2, torch.get_num_threads())
+            threads = self.native_threads
             # torch on one thread meanwhile: its idle OpenMP workers would otherwise spin on
             # the core of the C sampler's second thread (measured: 19.5 instead of 12.9 ms)
             with _torch_threads(1):
