@@ -303,7 +303,7 @@ class ActionFlowPolicy(Policy):
     compiler, no AVX2/FMA) the TorchScript / compiled step runs, after one warning. Not
     saved with the weights."""
     native_threads: int = 1
-    """Threads of the C sampler: 1, or 2 for a second core that is otherwise idle (13.0
+    """Threads of the C sampler: 1, or 2 for a second core that is otherwise idle (13.1
     instead of 17.4 ms per ActionFlow chunk here; with that core busy, 25 ms median and up to
     144 ms, against 17.5 ms on one thread, so one is the default)."""
 
