@@ -34,7 +34,6 @@ from kinbi.learn.nets.ipa import _NORM_EPS, InvariantPointAttention
 PANEL = 16
 """Column-panel width of the packed weights (two AVX2 registers)."""
 
-_WEIGHTS_PER_LAYER = 12
 _DIMS = ("d_emb", "heads", "head_dim", "qk_points", "v_points", "d_ff", "layers", "n_action",
          "n_tokens", "steps", "attention")
 _IPA, _MHA = 0, 1
@@ -61,7 +60,7 @@ def _f32(t: Tensor) -> Tensor:
 
 
 class NativeSampler:
-    """The packed encoder of one ActionFlow policy (see the module doc).
+    """The packed encoder of one ActionFlow or noIPA policy (see the module doc).
 
     Args:
         encoder: the policy's ``_Encoder``: IPA blocks (ActionFlow) or plain attention
