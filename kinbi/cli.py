@@ -403,6 +403,9 @@ class Eval:
     compile: bool = False
     """torch.compile the sampler step (actionflow, noipa) where their C sampler cannot be
     built: ~2x faster chunks than the trace, ~1 min compile"""
+    native: bool = True
+    """sample actionflow / noipa chunks with their C sampler where it can be built
+    (--no-native: the torch sampler, e.g. to compare with runs made before it)"""
     json: Path | None = None
 
     def run(self) -> int:
@@ -410,7 +413,7 @@ class Eval:
 
         r = evaluate(self.checkpoint, self.episodes, self.seed, self.task, self.backend,
                      parse_transform(self.transform), self.workers, self.action_horizon,
-                     self.video, self.video_size, self.compile)
+                     self.video, self.video_size, self.compile, self.native)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s"

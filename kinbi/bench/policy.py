@@ -21,7 +21,7 @@ from torch import nn
 
 from kinbi.learn.checkpoint import build_policy
 from kinbi.learn.lie_torch import matrix_to_quat, random_rotation
-from kinbi.learn.policies.base import KINDS, PolicyConfig
+from kinbi.learn.policies.base import KINDS, PolicyConfig, sampler_in_use
 
 OBS_DIM, ACTION_DIM, POSES, FEATURES = 35, 14, 5, 1
 
@@ -47,17 +47,6 @@ def _time(fn, repeats: int) -> float:
     for _ in range(repeats):
         fn()
     return (time.perf_counter() - start) / repeats * 1e3
-
-
-def _sampler_used(policy: nn.Module) -> str:
-    """Which sampler timed the chunks: ``native`` (ActionFlow's C sampler), ``compiled``
-    (torch.compile), ``traced`` (TorchScript) or ``eager``."""
-    if getattr(policy, "_native", None):
-        return "native"
-    traced = getattr(policy, "_traced", {})
-    if any(isinstance(m, torch.jit.ScriptModule) for m in traced.values()):
-        return "traced"
-    return "compiled" if traced else "eager"
 
 
 def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
@@ -87,7 +76,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     policy.sample(one, g)  # traces or compiles
     first_chunk_s = time.perf_counter() - start
     chunk_ms = _time(lambda: policy.sample(one, g), repeats)
-    sampler = _sampler_used(policy)
+    sampler = sampler_in_use(policy)
 
     tokens = (config.pred_horizon + config.obs_horizon + 1 if kind in ("dp", "fm")
               else 2 * config.pred_horizon + POSES * config.obs_horizon)

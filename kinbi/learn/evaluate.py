@@ -50,11 +50,13 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
               transform: tuple[float, ...] | None, action_horizon: int | None = None,
               video: str | None = None,
               video_size: tuple[int, int] | None = None,
-              compile_sampler: bool = False) -> list[dict]:
-    """Episodes of ``seeds``; ``video``: record the first of them to this mp4."""
+              compile_sampler: bool = False, native_sampler: bool = True) -> list[dict]:
+    """Episodes of ``seeds``; ``video``: record the first of them to this mp4. Each row
+    names the sampler that ran the policy's chunks (``sampler``)."""
     import torch
 
     from kinbi.learn.checkpoint import load_policy
+    from kinbi.learn.policies.base import sampler_in_use
     from kinbi.learn.runner import PolicyRunner
     from kinbi.tasks import make_task
 
@@ -63,6 +65,8 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
     torch.set_num_threads(1)
     bundle = load_policy(checkpoint)
     bundle.policy.compile_sampler = compile_sampler
+    if hasattr(bundle.policy, "native_sampler"):
+        bundle.policy.native_sampler = native_sampler
     args = bundle.env_args
     T = pin.SE3.Identity() if transform is None else pin.SE3(
         np.asarray(transform[:9]).reshape(3, 3), np.asarray(transform[9:]))
@@ -96,7 +100,8 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
                 recorder.close()
                 recorder = None
             out.append({"seed": seed, "success": success, "length": env.steps,
-                        "seconds": time.perf_counter() - start})
+                        "seconds": time.perf_counter() - start,
+                        "sampler": sampler_in_use(bundle.policy)})
     finally:
         if recorder is not None:
             recorder.discard()
@@ -108,13 +113,16 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              workers: int = 1, action_horizon: int | None = None,
              video: str | Path | None = None,
              video_size: tuple[int, int] | None = None,
-             compile_sampler: bool = False) -> dict:
+             compile_sampler: bool = False, native_sampler: bool = True) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
     ``video``: mp4 of the first episode (seed ``seed``), frames of ``video_size`` (width,
     height; default 640x480). ``compile_sampler``: see
-    :attr:`kinbi.learn.policies.base.Policy.compile_sampler`.
+    :attr:`kinbi.learn.policies.base.Policy.compile_sampler`; ``native_sampler``: ActionFlow
+    and noIPA sample with their C sampler where it can be built
+    (:attr:`~kinbi.learn.policies.actionflow.ActionFlowPolicy.native_sampler`; False: the
+    torch sampler). ``sampler`` in the result: the samplers that ran, comma-separated.
     """
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
@@ -125,7 +133,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     if workers == 1:
         results = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon,
                             video=video, video_size=video_size,
-                            compile_sampler=compile_sampler)
+                            compile_sampler=compile_sampler, native_sampler=native_sampler)
     else:
         chunks = [seeds[i::workers] for i in range(workers)]  # the first seed: worker 0
         context = multiprocessing.get_context("forkserver")
@@ -134,7 +142,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
                              chunks, [backend] * workers, [T] * workers,
                              [action_horizon] * workers,
                              [video] + [None] * (workers - 1), [video_size] * workers,
-                             [compile_sampler] * workers)
+                             [compile_sampler] * workers, [native_sampler] * workers)
             results = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
@@ -143,4 +151,5 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "success_rate": wins / len(results), "ci95": [lo, hi],
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],
             "lengths": [r["length"] for r in results], "video": video,
+            "sampler": ",".join(sorted({r["sampler"] for r in results})),
             "seconds": time.perf_counter() - start}

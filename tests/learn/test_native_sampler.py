@@ -189,3 +189,23 @@ def test_native_is_much_faster_than_the_trace(kind):
     policy.native_sampler = False
     traced = median_ms()
     assert native < 0.5 * traced, f"C sampler {native:.1f} ms vs trace {traced:.1f} ms"
+
+
+def test_eval_runs_the_c_sampler_unless_told_not_to(tmp_path):
+    """`kinbi eval` of an ActionFlow checkpoint: the C sampler by default, the torch sampler
+    with --no-native; the JSON says which ran."""
+    import json
+
+    from kinbi.cli import main
+    from kinbi.data.collect import CollectConfig, collect
+    from kinbi.learn.train import TrainConfig, train
+
+    collect(CollectConfig("lift", 2, tmp_path / "lift.hdf5"), progress=False)
+    config = PolicyConfig(kind="actionflow", d_emb=16, heads=2, layers=1, inference_steps=2)
+    train(TrainConfig(tmp_path / "lift.hdf5", tmp_path / "af", config, epochs=1,
+                      batch_size=32, ema_decay=0.0), progress=False)
+    for flag, sampler in (([], "native"), (["--no-native"], "traced")):
+        out = tmp_path / f"{sampler}.json"
+        assert main(["eval", "--checkpoint", str(tmp_path / "af"), "--episodes", "1",
+                     "--json", str(out), *flag]) == 0
+        assert json.loads(out.read_text())["sampler"] == sampler

@@ -88,6 +88,18 @@ class Policy(nn.Module, abc.ABC):
         """An action chunk for each observation window of ``batch`` (normalised)."""
 
 
+def sampler_in_use(policy: nn.Module) -> str:
+    """Which sampler the policy's last eval-mode chunk ran: ``native`` (the C sampler of
+    ActionFlow / noIPA), ``compiled`` (torch.compile), ``traced`` (TorchScript) or
+    ``eager``."""
+    if getattr(policy, "_native", None):
+        return "native"
+    traced = getattr(policy, "_traced", {})
+    if any(isinstance(m, torch.jit.ScriptModule) for m in traced.values()):
+        return "traced"
+    return "compiled" if traced else "eager"
+
+
 COMPILE_OPTIONS = {"cpp_wrapper": True}
 """Inductor options of :func:`compile_for_inference` (the C++ wrapper: less per-call
 overhead at batch 1)."""
