@@ -121,7 +121,6 @@ def test_falls_back_with_a_warning_when_unavailable(monkeypatch):
         raise build.NativeUnavailableError("actionflow_sampler: no C compiler")
 
     monkeypatch.setattr(actionflow, "NativeSampler", unavailable)
-    monkeypatch.setattr(actionflow, "_NATIVE_UNAVAILABLE", [])
     policy, scene = _policy(), _obs(2)
     with pytest.warns(NativeFallbackWarning, match="no C compiler"):
         chunk = _chunk(policy, scene)
@@ -159,15 +158,15 @@ def test_encoder_and_pose_embedding_must_agree():
 def test_a_failed_build_is_a_typed_error(monkeypatch, tmp_path):
     monkeypatch.setenv("KINBI_NATIVE_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
-    build.load.cache_clear()
-    try:
-        with pytest.raises(build.NativeUnavailableError, match="false failed"):
-            build.load("actionflow_sampler")
-        monkeypatch.setenv("CC", "no-such-compiler")
-        with pytest.raises(build.NativeUnavailableError, match="no C compiler"):
-            build.load("actionflow_sampler")
-    finally:
-        build.load.cache_clear()
+    # (each compiler and cache directory is a new attempt; the real build stays cached)
+    with pytest.raises(build.NativeUnavailableError, match="false failed") as first:
+        build.load("actionflow_sampler")
+    with pytest.raises(build.NativeUnavailableError) as again:  # remembered, not rebuilt
+        build.load("actionflow_sampler")
+    assert again.value is first.value
+    monkeypatch.setenv("CC", "no-such-compiler")
+    with pytest.raises(build.NativeUnavailableError, match="no C compiler"):
+        build.load("actionflow_sampler")
     assert not list(tmp_path.iterdir())  # no partial library left behind
 
 

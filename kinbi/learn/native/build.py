@@ -15,7 +15,6 @@ import platform
 import shutil
 import subprocess
 import tempfile
-from functools import cache
 from pathlib import Path
 
 from kinbi.errors import KinbiError
@@ -51,13 +50,32 @@ def cache_dir() -> Path:
                                Path.home() / ".cache" / "kinbi" / "native"))
 
 
-@cache
+_LOADED: dict[tuple[str, str, str], ctypes.CDLL] = {}
+_FAILED: dict[tuple[str, str, str], NativeUnavailableError] = {}
+
+
 def load(name: str) -> ctypes.CDLL:
     """The shared library of ``<name>.c`` (beside this module), compiled if needed.
+
+    Both outcomes are remembered per (kernel, compiler, cache directory) for the process: a
+    failure is raised again without another build attempt.
 
     Raises:
         NativeUnavailableError: unsupported CPU, no compiler, or the build failed.
     """
+    key = (name, os.environ.get("CC", "cc"), str(cache_dir()))
+    if key in _FAILED:
+        raise _FAILED[key]
+    if key not in _LOADED:
+        try:
+            _LOADED[key] = _build_and_load(name)
+        except NativeUnavailableError as exc:
+            _FAILED[key] = exc
+            raise
+    return _LOADED[key]
+
+
+def _build_and_load(name: str) -> ctypes.CDLL:
     if not cpu_supported():
         raise NativeUnavailableError(f"{name}: needs an x86-64 Linux CPU with AVX2 and FMA")
     source = SOURCE_DIR / f"{name}.c"

@@ -117,10 +117,6 @@ class NativeFallbackWarning(UserWarning):
     """The C sampler could not be built or loaded; the torch sampler runs instead."""
 
 
-_NATIVE_UNAVAILABLE: list[str] = []
-"""Why the C sampler cannot run in this process, once that is known (per process)."""
-
-
 class _NativePlan(NamedTuple):
     """The C sampler of one token count and its chunk-independent inputs."""
 
@@ -352,8 +348,8 @@ class ActionFlowPolicy(Policy):
     def _native_plan(self, obs_poses: Tensor) -> _NativePlan | None:
         """The C sampler, packed from the current weights, with the chunk-independent time
         inputs; None where it does not apply (training, weights or observations not float32
-        on CPU, switched off, or not buildable here: warned once)."""
-        if (self.training or not self.native_sampler or _NATIVE_UNAVAILABLE
+        on CPU, switched off, or not buildable here: warned)."""
+        if (self.training or not self.native_sampler
                 or obs_poses.dtype != torch.float32 or obs_poses.device.type != "cpu"
                 or self.action_pos.dtype != torch.float32):
             return None
@@ -367,8 +363,7 @@ class ActionFlowPolicy(Policy):
             K = self.config.inference_steps
             sampler = NativeSampler(self.encoder, n_action, n_action + n_obs, K, LENGTH_SCALE,
                                     self.pose_in)
-        except NativeUnavailableError as exc:
-            _NATIVE_UNAVAILABLE.append(str(exc))  # one warning, one failed build
+        except NativeUnavailableError as exc:  # remembered by build.load: no rebuild per chunk
             warnings.warn(f"C sampler unavailable, using the torch sampler: {exc}",
                           NativeFallbackWarning, stacklevel=3)
             return None
@@ -387,8 +382,8 @@ class ActionFlowPolicy(Policy):
         self._native[n_obs] = plan
         return plan
 
-    def _sample_native(self, plan: _NativePlan, obs: ObsTokens, p: Tensor, R: Tensor,
-                       threads: int) -> Tensor:
+    def _sample_native(self, plan: _NativePlan, obs: ObsTokens, p: Tensor, R: Tensor
+                       ) -> Tensor:
         """The flow of :meth:`sample` in C, one scene of the batch at a time: the chunk
         (B, T_p, 2, 8)."""
         B = p.shape[0]
@@ -399,7 +394,7 @@ class ActionFlowPolicy(Policy):
         chunks = [plan.sampler.run(s_fixed[b], obs.R[b], obs.p[b],
                                    None if base is None else base[b], plan.time_part,
                                    plan.t_emb, plan.dt, p[b].reshape(-1, 3),
-                                   R[b].reshape(-1, 3, 3), threads)[2]
+                                   R[b].reshape(-1, 3, 3), self.native_threads)[2]
                   for b in range(B)]
         return torch.stack(chunks).view(*p.shape[:-1], 8)
 
@@ -551,13 +546,12 @@ class ActionFlowPolicy(Policy):
         obs_poses, obs_features = self._check_obs(batch)
         plan = self._native_plan(obs_poses)
         if plan is not None:
-            threads = self.native_threads
             # torch on one thread meanwhile: its idle OpenMP workers would otherwise spin on
             # the core of the C sampler's second thread (measured: 19.5 instead of 12.9 ms)
             with _torch_threads(1):
                 obs = self.encode_observations(obs_poses, obs_features)
                 p, R = self.initial_poses(obs, generator)
-                return {"action_poses": self._sample_native(plan, obs, p, R, threads)}
+                return {"action_poses": self._sample_native(plan, obs, p, R)}
         B = obs_poses.shape[0]
         obs = self.encode_observations(obs_poses, obs_features)
         p, R = self.initial_poses(obs, generator)
