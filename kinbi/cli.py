@@ -361,6 +361,10 @@ class Train:
     action_horizon: int = 1
     eval_every: int = 0
     eval_episodes: int = 10
+    device: str = "auto"
+    """auto (CUDA when available, else CPU), cpu, cuda, cuda:N or mps"""
+    precision: str = "fp32"
+    """fp32, or bf16 (bfloat16 autocast, float32 master weights)"""
     quiet: bool = False
 
     def run(self) -> int:
@@ -372,7 +376,8 @@ class Train:
         out = self.out or Path("runs") / f"{self.policy}-{self.dataset.stem}"
         r = train(TrainConfig(self.dataset, out, pc, self.epochs, self.batch_size, self.lr,
                               demos=self.demos, seed=self.seed, eval_every=self.eval_every,
-                              eval_episodes=self.eval_episodes), progress=not self.quiet)
+                              eval_episodes=self.eval_episodes, device=self.device,
+                              precision=self.precision), progress=not self.quiet)
         if r["rank"] != 0:  # under torchrun: rank 0 reports
             return 0
         print(f"{out}: {r['steps']} steps, final loss {r['final_loss']:.4f}"
@@ -406,17 +411,26 @@ class Eval:
     native: bool = True
     """sample actionflow / noipa chunks with their C sampler where it can be built
     (--no-native: the torch sampler, e.g. to compare with runs made before it)"""
+    batch: int | None = None
+    """episodes run in lockstep per worker, one policy call per control step for all of
+    them (default: all, up to 32); per-episode results do not depend on it"""
+    device: str = "auto"
+    """where the policy runs: auto (CUDA when available), cpu, cuda, cuda:N or mps"""
     json: Path | None = None
 
     def run(self) -> int:
         from kinbi.learn.evaluate import evaluate, parse_transform
+        from kinbi.learn.inference import SamplerOptions
 
         r = evaluate(self.checkpoint, self.episodes, self.seed, self.task, self.backend,
                      parse_transform(self.transform), self.workers, self.action_horizon,
-                     self.video, self.video_size, self.compile, self.native)
+                     self.video, self.video_size,
+                     SamplerOptions(native=self.native, compile=self.compile),
+                     self.device, self.batch)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
-              f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s"
+              f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s "
+              f"({r['sampler']} sampler on {r['device']}, batch {r['batch']})"
               + (f"; video of seed {self.seed}: {self.video}" if self.video else ""))
         _write_json(self.json, r)
         return 0
@@ -442,6 +456,9 @@ class Experiment:
     """run only these tasks of the study (default: all; the rest can follow later, cached)"""
     policies: tuple[str, ...] = ()
     """run only these policies of the study (default: all)"""
+    device: str = "cpu"
+    """where models train and run (auto, cpu, cuda, cuda:N, mps); cpu and auto without a
+    GPU share the cache, other devices get their own steps (other bits)"""
     quiet: bool = False
 
     def run(self) -> int:
@@ -455,7 +472,7 @@ class Experiment:
         say = None if self.quiet else (lambda line: print(line, flush=True))
         try:
             r = run_study(self.name, self.preset, out, self.workers, self.transform, say,
-                          self.tasks, self.policies)
+                          self.tasks, self.policies, device=self.device)
         except KeyboardInterrupt:
             print(f"interrupted: {out} keeps every finished step; run the same command "
                   "again to continue", file=sys.stderr)
@@ -481,12 +498,19 @@ class BenchPolicy:
     compile: bool = False
     """time chunks with the sampler compiled by torch.compile (actionflow, noipa; only where
     their C sampler cannot be built)"""
+    device: str = "cpu"
+    """auto, cpu, cuda, cuda:N or mps"""
+    train_batch: int = 128
+    """batch of the timed train steps"""
+    chunk_batch: int = 1
+    """observation windows per timed chunk"""
     json: Path | None = None
 
     def run(self) -> int:
         from kinbi.bench.policy import bench_policies
 
-        results = bench_policies(self.policies, self.repeats, self.threads, self.compile)
+        results = bench_policies(self.policies, self.repeats, self.threads, self.compile,
+                                 self.device, self.train_batch, self.chunk_batch)
         for kind, r in results.items():
             ratio = r["train_step_ms"] / r["bare_train_step_ms"]
             print(f"{kind:11s} train step {r['train_step_ms']:7.1f} ms (bare "
@@ -534,6 +558,9 @@ class View:
     screenshot: Path | None = None
     """save a headless-Chromium screenshot at step --screenshot-step as PNG and exit"""
     screenshot_step: int = 60
+    device: str = "cpu"
+    """where a --checkpoint's policy runs: auto (CUDA when available), cpu, cuda, cuda:N,
+    mps"""
 
     def run(self) -> int:
         import signal
@@ -555,7 +582,7 @@ class View:
             episode=self.episode, seed=self.seed, backend=self.backend, arm=self.arm,
             host=self.host, port=self.port, speed=self.speed, update_rate=self.update_rate,
             teleop_out=self.out, video_dir=self.video_dir, stats=self.stats,
-            shadows=self.shadows))
+            shadows=self.shadows, device=self.device))
         if self.screenshot is not None:
             from kinbi.viewer.snapshot import take_screenshot
 

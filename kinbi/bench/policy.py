@@ -1,15 +1,16 @@
-"""Policy speed: train-step time at batch 128 and chunk latency at batch 1, per policy,
-next to a bare ``torch.nn.TransformerEncoder`` of the same width, depth and token count.
+"""Policy speed: train-step time (batch 128 by default) and chunk latency (batch 1 by
+default), per policy, next to a bare ``torch.nn.TransformerEncoder`` of the same width,
+depth and token count, on any torch device (CUDA timings synchronise the device).
 
 Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vector form:
 35 observation values (quaternions as 6-D rotation codes) and 14 actions; pose form: 5
 observed poses with 1 feature). The bare encoder's "chunk" is as many forward passes as
 the policy's inference steps.
-ActionFlow's and noIPA's chunks run in their C sampler (:mod:`kinbi.learn.native.actionflow`)
-on ``threads`` threads (1 or 2); where it cannot be built, ``compile_sampler`` times them
-with the step compiled by ``torch.compile``
-(:attr:`kinbi.learn.policies.base.Policy.compile_sampler`). ``sampler`` says which ran;
-``first_chunk_s`` is the first chunk's time, packing, tracing or compiling included.
+Chunks run in the sampler :func:`~kinbi.learn.inference.make_sampler` chooses: on the
+CPU ActionFlow's and noIPA's C sampler on ``threads`` threads (1 or 2), else the
+TorchScript trace, or with ``compile_sampler`` the step compiled by ``torch.compile``.
+``sampler`` says which ran; ``first_chunk_s`` is the first chunk's time, packing, tracing
+or compiling included.
 """
 
 from __future__ import annotations
@@ -20,8 +21,10 @@ import torch
 from torch import nn
 
 from kinbi.learn.checkpoint import build_policy
+from kinbi.learn.devices import resolve_device
+from kinbi.learn.inference import SamplerOptions, make_sampler, sampler_in_use
 from kinbi.learn.lie_torch import matrix_to_quat, random_rotation
-from kinbi.learn.policies.base import KINDS, PolicyConfig, sampler_in_use
+from kinbi.learn.policies.base import KINDS, PolicyConfig
 
 OBS_DIM, ACTION_DIM, POSES, FEATURES = 35, 14, 5, 1
 
@@ -41,73 +44,92 @@ def _batch(kind: str, config: PolicyConfig, B: int, g: torch.Generator) -> dict:
             "action_poses": torch.cat([poses(B, T_p, 2), grip], -1)}
 
 
-def _time(fn, repeats: int) -> float:
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _time(fn, repeats: int, device: torch.device = torch.device("cpu")) -> float:
     fn()  # warm-up (and tracing)
+    _sync(device)
     start = time.perf_counter()
     for _ in range(repeats):
         fn()
+    _sync(device)
     return (time.perf_counter() - start) / repeats * 1e3
 
 
+def _on(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
 def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
-                 compile_sampler: bool = False) -> dict:
-    """Train step (batch 128) and chunk latency (batch 1) of ``kind`` and its bare twin."""
+                 compile_sampler: bool = False, device: str = "cpu",
+                 train_batch: int = 128, chunk_batch: int = 1) -> dict:
+    """Train step (``train_batch``) and chunk latency (``chunk_batch`` windows) of ``kind``
+    and its bare twin, on ``device``."""
     torch.set_num_threads(threads)
+    dev = resolve_device(device)
     config = PolicyConfig(kind=kind)
     sizes = {"obs_dim": OBS_DIM, "action_dim": ACTION_DIM, "poses": POSES,
              "features": FEATURES}
     g = torch.Generator().manual_seed(0)
-    policy = build_policy(config, sizes)
+    policy = build_policy(config, sizes).to(dev)
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
-    batch = _batch(kind, config, 128, g)
+    batch = _on(_batch(kind, config, train_batch, g), dev)
 
     def step():
         loss = policy(batch, g)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    train_ms = _time(step, repeats)
+    train_ms = _time(step, repeats, dev)
     policy.eval()
-    policy.compile_sampler = compile_sampler
-    if hasattr(policy, "native_threads"):
-        policy.native_threads = threads  # the C sampler on as many threads as torch
-    one = _batch(kind, config, 1, g)
+    # the C sampler on as many threads as torch
+    sampler = make_sampler(policy, dev, SamplerOptions(compile=compile_sampler,
+                                                       native_threads=min(threads, 2)))
+    one = _on(_batch(kind, config, chunk_batch, g), dev)
+    gens = [torch.Generator().manual_seed(i) for i in range(chunk_batch)]
     start = time.perf_counter()
-    policy.sample(one, g)  # traces or compiles
+    sampler.sample(one, gens)  # packs, traces or compiles
+    _sync(dev)
     first_chunk_s = time.perf_counter() - start
-    chunk_ms = _time(lambda: policy.sample(one, g), repeats)
-    sampler = sampler_in_use(policy)
+    chunk_ms = _time(lambda: sampler.sample(one, gens), repeats, dev)
 
     tokens = (config.pred_horizon + config.obs_horizon + 1 if kind in ("dp", "fm")
               else 2 * config.pred_horizon + POSES * config.obs_horizon)
     layer = nn.TransformerEncoderLayer(config.d_emb, config.heads, 4 * config.d_emb, 0.0,
                                        batch_first=True)
-    bare = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False)
+    bare = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False).to(dev)
     bare_opt = torch.optim.AdamW(bare.parameters(), lr=1e-4)
-    x = torch.randn(128, tokens, config.d_emb, generator=g)
+    x = torch.randn(max(train_batch, chunk_batch), tokens, config.d_emb, generator=g).to(dev)
+    x_train = x[:train_batch]
 
     def bare_step():
-        loss = bare(x).square().mean()
+        loss = bare(x_train).square().mean()
         bare_opt.zero_grad()
         loss.backward()
         bare_opt.step()
-    bare_train_ms = _time(bare_step, repeats)
+    bare_train_ms = _time(bare_step, repeats, dev)
     bare.eval()
-    x1 = x[:1]
+    x1 = x[:chunk_batch]
 
     @torch.no_grad()
     def bare_chunk():
         for _ in range(config.inference_steps):
             bare(x1)
-    bare_chunk_ms = _time(bare_chunk, repeats)
+    bare_chunk_ms = _time(bare_chunk, repeats, dev)
     return {"policy": kind, "train_step_ms": train_ms, "chunk_latency_ms": chunk_ms,
             "first_chunk_s": first_chunk_s, "compile_sampler": compile_sampler,
-            "sampler": sampler,
+            "sampler": sampler_in_use(sampler), "device": str(dev),
+            "train_batch": train_batch, "chunk_batch": chunk_batch,
             "bare_train_step_ms": bare_train_ms, "bare_chunk_latency_ms": bare_chunk_ms,
             "tokens": tokens, "inference_steps": config.inference_steps, "threads": threads,
             "parameters": sum(p.numel() for p in policy.parameters())}
 
 
 def bench_policies(kinds: tuple[str, ...] = KINDS, repeats: int = 5, threads: int = 1,
-                   compile_sampler: bool = False) -> dict[str, dict]:
-    return {k: bench_policy(k, repeats, threads, compile_sampler) for k in kinds}
+                   compile_sampler: bool = False, device: str = "cpu", train_batch: int = 128,
+                   chunk_batch: int = 1) -> dict[str, dict]:
+    return {k: bench_policy(k, repeats, threads, compile_sampler, device, train_batch,
+                            chunk_batch) for k in kinds}

@@ -50,18 +50,19 @@ def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
 
 
 def _train_in_worker(root: Path, cell: Cell, settings: TrainSettings, dataset: StepResult,
-                     talk: bool) -> StepResult:
+                     talk: bool, device: str = "cpu") -> StepResult:
     """One train step in a pool process, on one torch thread (two processes with two threads
     each on two cores run several times slower than one thread each)."""
     import torch
 
     torch.set_num_threads(1)
     say = (lambda text: print(text, flush=True)) if talk else None
-    return train_step(StepCache(root, say=say), cell, settings, dataset)
+    return train_step(StepCache(root, say=say), cell, settings, dataset, device)
 
 
 def train_all(cache: StepCache, plan: Plan, datasets: dict[str, StepResult], workers: int,
-              say: Callable[[str], None] | None = None) -> dict[Cell, StepResult]:
+              say: Callable[[str], None] | None = None, device: str = "cpu"
+              ) -> dict[Cell, StepResult]:
     """Every model of ``plan``: in this process (``workers == 1``), or ``workers`` at a time
     in spawned processes. Training always runs on one torch thread, so that a model is the
     same bits whatever ``workers`` was (the thread count changes the order of floating-point
@@ -73,14 +74,14 @@ def train_all(cache: StepCache, plan: Plan, datasets: dict[str, StepResult], wor
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # as in the workers: same floating-point sums, same model
         try:
-            return {cell: train_step(cache, cell, plan.train, datasets[cell.task])
+            return {cell: train_step(cache, cell, plan.train, datasets[cell.task], device)
                     for cell in plan.cells}
         finally:
             torch.set_num_threads(threads)
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(min(workers, len(plan.cells)), mp_context=context) as pool:
         futures = {cell: pool.submit(_train_in_worker, cache.root, cell, plan.train,
-                                     datasets[cell.task], say is not None)
+                                     datasets[cell.task], say is not None, device)
                    for cell in plan.cells}
         models = {cell: f.result() for cell, f in futures.items()}
     for m in models.values():
@@ -99,12 +100,16 @@ def _machine() -> dict:
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
               say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
-              policies: tuple[str, ...] = ()) -> dict:
+              policies: tuple[str, ...] = (), device: str = "cpu") -> dict:
     """Run study ``name`` at ``preset`` under ``out`` (see the module docstring) and return
     what ``out/<study>.json`` holds. ``transforms``: ``"x y z yaw_deg"`` texts replacing the
     study's extra evaluation transforms (studies without transforms refuse them).
     ``tasks``, ``policies``: run only these cells of the study (empty: all); the rest of the
-    study can follow later through the same cache."""
+    study can follow later through the same cache. ``device``: where models train and
+    run (steps off the CPU have their own cache keys)."""
+    from kinbi.learn.devices import resolve_device
+
+    resolve_device(device)  # an unavailable device fails before any step
     study = get_study(name)
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
@@ -122,14 +127,14 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
 
     datasets = {task: collect_step(cache, task, n, plan.backend, workers)
                 for task, n in plan.collect.items()}
-    models = train_all(cache, plan, datasets, workers, say)
+    models = train_all(cache, plan, datasets, workers, say, device)
     chosen = select_seeds(plan, models)
     measured, evals = [], []
     for cell in chosen:
         for setup in plan.evals:
             r = eval_step(cache, models[cell], cell.task, setup,
                           setup.episodes or plan.eval_episodes,
-                          plan.eval_seed, plan.backend, workers,
+                          plan.eval_seed, plan.backend, workers, device=device,
                           label=f"{cell.policy} {cell.task} K={cell.demos} seed {cell.seed}")
             evals.append(r)
             measured.append(Measured(cell.task, cell.policy, cell.demos, cell.seed,

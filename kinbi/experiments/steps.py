@@ -49,7 +49,18 @@ def dataset_windows(path: Path, demos: int) -> int:
         return int(sum(int(f["data"][n].attrs["num_samples"]) for n in names))
 
 
-def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path):
+def device_key(device: str) -> dict:
+    """The part of a step's cache key that names the torch device: nothing on the CPU
+    (the keys of every step made before devices existed stay valid; ``auto`` without a
+    GPU is the CPU), the resolved device elsewhere (other hardware, other bits)."""
+    from kinbi.learn.devices import resolve_device
+
+    resolved = resolve_device(device)
+    return {} if resolved.type == "cpu" else {"device": resolved.type}
+
+
+def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path,
+                 device: str = "cpu"):
     """The :class:`~kinbi.learn.train.TrainConfig` of ``cell``: batch clipped to the
     dataset's windows, epochs from ``cell.step_budget`` where given."""
     from kinbi.learn.policies.base import PolicyConfig
@@ -65,21 +76,24 @@ def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path):
                        warmup_epochs=settings.warmup(epochs),
                        demos=cell.demos, seed=cell.seed,
                        eval_every=settings.eval_every(epochs),
-                       eval_episodes=max(1, settings.periodic_eval_episodes))
+                       eval_episodes=max(1, settings.periodic_eval_episodes), device=device)
 
 
 def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
-               dataset: StepResult) -> StepResult:
-    """Train ``cell`` on ``dataset`` (a finished collect step); resumes an interrupted run."""
+               dataset: StepResult, device: str = "cpu") -> StepResult:
+    """Train ``cell`` on ``dataset`` (a finished collect step) on ``device``; resumes an
+    interrupted run."""
     from kinbi.learn.train import train
 
     path = dataset.path / dataset.record["file"]
-    probe = train_config(cell, settings, path, Path("checkpoint"))
-    inputs = {"dataset": dataset.key, "config": {k: v for k, v in probe.to_json().items()
-                                                 if k not in ("dataset", "out")}}
+    probe = train_config(cell, settings, path, Path("checkpoint"), device)
+    config_key = {k: v for k, v in probe.to_json().items()
+                  if k not in ("dataset", "out", "device")
+                  and not (k == "precision" and v == "fp32")}  # keys as before these fields
+    inputs = {"dataset": dataset.key, "config": config_key} | device_key(device)
 
     def work(where: Path) -> dict:
-        config = train_config(cell, settings, path, where / "checkpoint")
+        config = train_config(cell, settings, path, where / "checkpoint", device)
         summary = train(config, progress=False)
         best = summary["best"]
         return {"checkpoint": "checkpoint", "epochs": summary["epochs"],
@@ -100,19 +114,21 @@ def checkpoint_dir(model: StepResult) -> Path:
 
 def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalSetup,
               episodes: int, seed: int, backend: str = "osc", workers: int = 1,
-              label: str = "") -> StepResult:
-    """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``)."""
+              label: str = "", device: str = "cpu") -> StepResult:
+    """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``),
+    batched (:func:`~kinbi.learn.evaluate.evaluate`: the result, like the key, does not
+    depend on the batch size)."""
     from kinbi.learn.evaluate import evaluate, parse_transform
 
     task = setup.task or train_task
     transform = setup.transform_text()
     inputs = {"model": model.key, "weights": model.record["weights"], "task": task,
               "transform": transform, "episodes": episodes, "seed": seed,
-              "backend": backend}
+              "backend": backend} | device_key(device)
 
     def work(where: Path) -> dict:
         r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,
-                     parse_transform(transform), workers)
+                     parse_transform(transform), workers, device=device)
         r.pop("checkpoint", None)
         return r | {"setup": setup.label, "transform": transform, "task": task}
 

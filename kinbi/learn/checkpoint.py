@@ -101,8 +101,11 @@ def read_policy_json(directory: Path) -> dict:
 
 
 def load_policy(directory: str | Path, use_ema: bool = True,
-                kind: str | None = None) -> PolicyBundle:
-    """Rebuild a policy from a checkpoint; ``kind``: refuse a checkpoint of another type.
+                kind: str | None = None, device: str | torch.device = "cpu") -> PolicyBundle:
+    """Rebuild a policy from a checkpoint; ``kind``: refuse a checkpoint of another type;
+    ``device``: where the policy is put (the weights are read to the CPU first: a
+    checkpoint trained on any device loads on any other; ``trained_on`` in policy.json
+    only records where it was made).
 
     Every way a checkpoint can be missing, corrupt or inconsistent raises CheckpointError.
     """
@@ -146,5 +149,7 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     if missing or unexpected:
         raise CheckpointError(f"{weights}: does not fit a {config.kind} policy of this size "
                               f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
-    policy.eval()
+    from kinbi.learn.devices import resolve_device
+
+    policy.to(resolve_device(device)).eval()
     return PolicyBundle(policy, normalizer, env_args, obs_keys)

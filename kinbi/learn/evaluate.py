@@ -1,6 +1,13 @@
-"""Policy evaluation: rollouts, success rate with a Wilson 95 % interval.
+"""Policy evaluation: batched rollouts, success rate with a Wilson 95 % interval.
 
 Episodes use seeds ``seed, seed + 1, …``; each runs until success or the task's horizon.
+A process runs ``batch`` episodes in lockstep, each in its own env: at every control step
+one sampler call predicts for all live episodes that need a chunk, and a finished
+episode's slot takes the next seed. Every episode keeps its own seed and its own
+``torch.Generator``, and the samplers compute each row from that row alone (bit for bit:
+:mod:`kinbi.learn.inference`), so an episode's actions, length and outcome do not depend
+on ``batch`` or on which episodes share its batch. ``workers`` processes each batch their
+share of the seeds.
 ``transform`` moves the whole scene (rig and objects; the world frame stays), for
 invariance studies: a policy that only sees world-frame observations must generalise to
 it, an SE(3)-invariant one does so by construction. ``video``: the first episode (seed
@@ -20,6 +27,8 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError
+from kinbi.learn.devices import resolve_device
+from kinbi.learn.inference.base import SamplerOptions
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -46,66 +55,102 @@ def parse_transform(text: str | None) -> pin.SE3:
     return yaw_pose(x, y, z, np.deg2rad(yaw))
 
 
+DEFAULT_BATCH = 32
+"""Episodes run in lockstep per process unless ``batch`` says otherwise."""
+
+
+def _env_transform(transform: tuple[float, ...] | None) -> pin.SE3:
+    return pin.SE3.Identity() if transform is None else pin.SE3(
+        np.asarray(transform[:9]).reshape(3, 3), np.asarray(transform[9:]))
+
+
 def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
               transform: tuple[float, ...] | None, action_horizon: int | None = None,
-              video: str | None = None,
-              video_size: tuple[int, int] | None = None,
-              compile_sampler: bool = False, native_sampler: bool = True) -> list[dict]:
-    """Episodes of ``seeds``; ``video``: record the first of them to this mp4. Each row
-    names the sampler that ran the policy's chunks (``sampler``)."""
+              video: str | None = None, video_size: tuple[int, int] | None = None,
+              options: SamplerOptions = SamplerOptions(), device: str = "cpu",
+              batch: int | None = None) -> tuple[list[dict], dict]:
+    """Episodes of ``seeds``, ``batch`` at a time in lockstep (module doc); ``video``:
+    record the first of them to this mp4. Returns one row per episode and the time spent
+    in the policy and in simulation [s]."""
     import torch
 
     from kinbi.learn.checkpoint import load_policy
-    from kinbi.learn.policies.base import sampler_in_use
-    from kinbi.learn.runner import PolicyRunner
+    from kinbi.learn.inference import make_sampler
+    from kinbi.learn.runner import PolicyRunner, predict_chunks
     from kinbi.tasks import make_task
 
-    # batch-1 inference is as fast on one thread as on two here (fm chunk 46 vs 50 ms), and
-    # a second thread that has to wait for a busy core makes every chunk seconds long
-    torch.set_num_threads(1)
+    # on the CPU one torch thread per process: a batch-1 chunk is as fast on one thread as
+    # on two here (fm 46 vs 50 ms), and a second thread waiting for a busy core makes
+    # chunks seconds long; several processes (--workers) use the cores instead
+    if resolve_device(device).type == "cpu":
+        torch.set_num_threads(1)
     bundle = load_policy(checkpoint)
-    bundle.policy.compile_sampler = compile_sampler
-    if hasattr(bundle.policy, "native_sampler"):
-        bundle.policy.native_sampler = native_sampler
+    sampler = make_sampler(bundle.policy, device, options)
     args = bundle.env_args
-    T = pin.SE3.Identity() if transform is None else pin.SE3(
-        np.asarray(transform[:9]).reshape(3, 3), np.asarray(transform[9:]))
-    env = make_task(task or args["task"], backend=backend or args["backend"], arm=args["arm"],
-                    action_mode="delta" if bundle.policy.form == "vector" else "pose",
-                    global_transform=T)
-    runner = PolicyRunner(bundle, env, action_horizon=action_horizon)
+    n = max(1, min(batch or DEFAULT_BATCH, len(seeds)))
+    envs, runners = [], []
+    for _ in range(n):
+        env = make_task(task or args["task"], backend=backend or args["backend"],
+                        arm=args["arm"],
+                        action_mode="delta" if bundle.policy.form == "vector" else "pose",
+                        global_transform=_env_transform(transform))
+        envs.append(env)
+        runners.append(PolicyRunner(bundle, env, action_horizon=action_horizon,
+                                    sampler=sampler))
     recorder = None
     if video is not None and seeds:
         from kinbi.learn.video import DEFAULT_SIZE, EpisodeVideo
         from kinbi.tasks.base import CONTROL_DT
 
-        recorder = EpisodeVideo(video, env, 1.0 / CONTROL_DT, video_size or DEFAULT_SIZE)
-    out = []
+        recorder = EpisodeVideo(video, envs[0], 1.0 / CONTROL_DT, video_size or DEFAULT_SIZE)
+    pending = list(reversed(seeds))
+    live: dict[int, tuple[int, float]] = {}  # slot -> (seed, start time)
+    out: list[dict] = []
+    timing = {"policy_s": 0.0, "sim_s": 0.0, "control_steps": 0, "policy_calls": 0}
+
+    def start(slot: int) -> None:
+        seed = pending.pop()
+        envs[slot].reset(seed=seed)
+        runners[slot].reset(seed)
+        live[slot] = (seed, time.perf_counter())
+
     try:
-        for seed in seeds:
-            start = time.perf_counter()
-            env.reset(seed=seed)
-            runner.reset(seed)
-            if recorder is not None:
-                recorder.frame(env)
-            success = False
-            while True:
-                _, _, terminated, truncated, info = env.step(runner.act())
-                if recorder is not None:
-                    recorder.frame(env)
+        for slot in range(n):
+            start(slot)
+        if recorder is not None:
+            recorder.frame(envs[0])
+        while live:
+            slots = sorted(live)
+            for i in slots:
+                runners[i].observe()
+            need = [runners[i] for i in slots if runners[i].needs_chunk]
+            if need:  # one policy call for every live episode that needs a chunk
+                t0 = time.perf_counter()
+                predict_chunks(need)
+                timing["policy_s"] += time.perf_counter() - t0
+                timing["policy_calls"] += 1
+            t0 = time.perf_counter()
+            for i in slots:
+                _, _, terminated, truncated, info = envs[i].step(runners[i].plan.pop(0))
+                timing["control_steps"] += 1
+                if recorder is not None and i == 0:
+                    recorder.frame(envs[0])
                 if terminated or truncated:
-                    success = bool(info["success"])
-                    break
-            if recorder is not None:
-                recorder.close()
-                recorder = None
-            out.append({"seed": seed, "success": success, "length": env.steps,
-                        "seconds": time.perf_counter() - start,
-                        "sampler": sampler_in_use(bundle.policy)})
+                    seed, began = live.pop(i)
+                    out.append({"seed": seed, "success": bool(info["success"]),
+                                "length": envs[i].steps,
+                                "seconds": time.perf_counter() - began,
+                                "sampler": sampler.name})
+                    if recorder is not None and i == 0:
+                        recorder.close()
+                        recorder = None
+                    if pending:
+                        start(i)
+            timing["sim_s"] += time.perf_counter() - t0
     finally:
         if recorder is not None:
             recorder.discard()
-    return out
+    return sorted(out, key=lambda r: r["seed"]), timing
 
 
 def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | None = None,
@@ -113,43 +158,56 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              workers: int = 1, action_horizon: int | None = None,
              video: str | Path | None = None,
              video_size: tuple[int, int] | None = None,
-             compile_sampler: bool = False, native_sampler: bool = True) -> dict:
+             options: SamplerOptions = SamplerOptions(), device: str = "cpu",
+             batch: int | None = None) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
     ``video``: mp4 of the first episode (seed ``seed``), frames of ``video_size`` (width,
-    height; default 640x480). ``compile_sampler``: see
-    :attr:`kinbi.learn.policies.base.Policy.compile_sampler`; ``native_sampler``: ActionFlow
-    and noIPA sample with their C sampler where it can be built
-    (:attr:`~kinbi.learn.policies.actionflow.ActionFlowPolicy.native_sampler`; False: the
-    torch sampler). ``sampler`` in the result: the samplers that ran, comma-separated.
+    height; default 640x480). ``options``: what the sampler may be
+    (:class:`~kinbi.learn.inference.SamplerOptions`: the C sampler, torch.compile);
+    ``device``: where the policy runs (``auto``, ``cpu``, ``cuda[:N]``, ``mps``).
+    ``batch``: episodes in lockstep per worker (default: all, up to
+    :data:`DEFAULT_BATCH`); the per-episode results do not depend on it. ``sampler`` in the
+    result: the samplers that ran, comma-separated.
     """
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
+    if batch is not None and batch < 1:
+        raise ConfigError(f"batch must be >= 1, got {batch}")
+    resolve_device(device)  # an unavailable device fails here, before any rollout
     seeds = list(range(seed, seed + episodes))
     T = None if transform is None else (*transform.rotation.ravel(), *transform.translation)
     start = time.perf_counter()
     video = None if video is None else str(video)
     if workers == 1:
-        results = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon,
-                            video=video, video_size=video_size,
-                            compile_sampler=compile_sampler, native_sampler=native_sampler)
+        results, timing = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon,
+                                    video, video_size, options, device, batch)
+        timings = [timing]
     else:
         chunks = [seeds[i::workers] for i in range(workers)]  # the first seed: worker 0
         context = multiprocessing.get_context("forkserver")
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            parts = pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
-                             chunks, [backend] * workers, [T] * workers,
-                             [action_horizon] * workers,
-                             [video] + [None] * (workers - 1), [video_size] * workers,
-                             [compile_sampler] * workers, [native_sampler] * workers)
-            results = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
+            parts = list(pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
+                                  chunks, [backend] * workers, [T] * workers,
+                                  [action_horizon] * workers,
+                                  [video] + [None] * (workers - 1), [video_size] * workers,
+                                  [options] * workers, [device] * workers,
+                                  [batch] * workers))
+        results = sorted((r for p, _ in parts for r in p), key=lambda r: r["seed"])
+        timings = [t for _, t in parts]
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
+    steps = sum(t["control_steps"] for t in timings)
     return {"checkpoint": str(checkpoint), "task": task, "episodes": len(results),
             "action_horizon": action_horizon,
             "success_rate": wins / len(results), "ci95": [lo, hi],
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],
             "lengths": [r["length"] for r in results], "video": video,
             "sampler": ",".join(sorted({r["sampler"] for r in results})),
+            "device": str(resolve_device(device)),
+            "batch": max(1, min(batch or DEFAULT_BATCH, -(-len(seeds) // workers))),
+            "control_steps": steps,
+            "policy_ms_per_step": 1e3 * sum(t["policy_s"] for t in timings) / max(1, steps),
+            "sim_ms_per_step": 1e3 * sum(t["sim_s"] for t in timings) / max(1, steps),
             "seconds": time.perf_counter() - start}

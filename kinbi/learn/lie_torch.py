@@ -155,9 +155,11 @@ def random_rotation(shape: tuple[int, ...], generator: torch.Generator | None = 
 
     A Gaussian vector in R⁴ normalised to the unit sphere is a uniform unit quaternion, and
     the double cover S³ → SO(3) maps it to a uniform rotation. The same seeded ``generator``
-    gives the same rotations.
+    gives the same rotations (drawn on the CPU, then moved to ``device``).
     """
-    q = torch.randn(*shape, 4, generator=generator, dtype=dtype, device=device)
+    q = torch.randn(*shape, 4, generator=generator, dtype=dtype)
+    if device is not None:
+        q = q.to(device)
     return quat_to_matrix(q)
 
 

@@ -24,6 +24,7 @@ from kinbi.errors import ConfigError
 from kinbi.ik.targets import PoseTargets, delta_to_targets
 from kinbi.learn.checkpoint import CheckpointError, PolicyBundle
 from kinbi.learn.data import observation_vector
+from kinbi.learn.inference import Sampler, make_sampler
 from kinbi.tasks.base import BimanualTask
 
 
@@ -74,10 +75,15 @@ def check_fits(bundle: PolicyBundle, env: BimanualTask) -> None:
 
 
 class PolicyRunner:
-    """A trained policy acting in ``env`` (see the module docstring)."""
+    """A trained policy acting in ``env`` (see the module docstring).
+
+    ``sampler``: how chunks are computed (default: :func:`~kinbi.learn.inference.make_sampler`
+    of the bundle's policy on the CPU). :meth:`act` predicts alone (batch 1);
+    :func:`predict_chunks` predicts for several runners in one sampler call.
+    """
 
     def __init__(self, bundle: PolicyBundle, env: BimanualTask, seed: int = 0,
-                 action_horizon: int | None = None):
+                 action_horizon: int | None = None, sampler: Sampler | None = None):
         self.bundle = bundle
         self.policy = bundle.policy
         self.config = bundle.policy.config
@@ -89,14 +95,16 @@ class PolicyRunner:
                               f"[1, T_p = {T_p}]")
         check_fits(bundle, env)
         self.env = env
+        self.sampler = sampler if sampler is not None else make_sampler(self.policy, "cpu")
         self.generator = torch.Generator().manual_seed(seed)
         self.history: deque[dict[str, np.ndarray]] = deque(maxlen=self.config.obs_horizon)
         self.plan: list[np.ndarray] = []
-        self.last_chunk: list[PoseTargets] = []
+        self._last: tuple[np.ndarray, dict] | None = None  # chunk and the TCPs it started at
 
     def reset(self, seed: int | None = None) -> None:
         self.history.clear()
         self.plan = []
+        self._last = None
         if seed is not None:
             self.generator.manual_seed(seed)
 
@@ -118,33 +126,52 @@ class PolicyRunner:
         return {"obs_poses": np.stack([view[f"{n}_pose"] for n in names]),
                 "obs_features": feats}
 
-    def _batch(self) -> dict[str, torch.Tensor]:
+    def observe(self) -> None:
+        """Append the env's current observation to the history (the first one T_o times)."""
+        obs = self._observation()
+        if not self.history:
+            for _ in range(self.config.obs_horizon):
+                self.history.append(obs)
+        else:
+            self.history.append(obs)
+
+    @property
+    def needs_chunk(self) -> bool:
+        """Whether the planned actions ran out (the next :meth:`act` predicts)."""
+        return not self.plan
+
+    def window(self) -> dict[str, np.ndarray]:
+        """The observation window of the history, unnormalised: key -> (T_o, ...)."""
         steps = list(self.history)
-        batch = {}
-        for key in steps[0]:
-            x = torch.as_tensor(np.stack([s[key] for s in steps]), dtype=torch.float32)[None]
-            batch[key] = self.bundle.normalizer.normalize(key, x) if key == "obs" else x
-        return batch
+        return {key: np.stack([s[key] for s in steps]) for key in steps[0]}
+
+    def _batch(self) -> dict[str, torch.Tensor]:
+        return collate([self.window()], self.bundle)
 
     # ------------------------------------------------------------- outputs
-    @torch.no_grad()
-    def predict_chunk(self) -> np.ndarray:
-        """The next T_p actions for the current history: delta actions (T_p, A) clipped to
-        [-1, 1], or absolute targets (T_p, 2, 8) for pose policies."""
-        out = self.policy.sample(self._batch(), self.generator)
+    def take_chunk(self, raw: np.ndarray) -> np.ndarray:
+        """Plan the first T_a actions of a predicted chunk (the sampler's row for this
+        runner, unnormalised): delta actions (T_p, A) are clipped to [-1, 1]; pose chunks
+        (T_p, 2, 8) are absolute targets. Returns the chunk."""
+        chunk = np.asarray(raw, dtype=np.float64)
         if self.policy.form == "vector":
-            chunk = self.bundle.normalizer.unnormalize("action", out["action"][0]).numpy()
-            chunk = np.clip(chunk.astype(np.float64), -1.0, 1.0)
-            self.last_chunk = self._chain(chunk)
-            return chunk
-        chunk = out["action_poses"][0].numpy().astype(np.float64)
-        self.last_chunk = [PoseTargets.from_array(a) for a in chunk]
+            chunk = np.clip(chunk, -1.0, 1.0)
+            self._last = (chunk, self.env.tcp_poses())
+        else:
+            self._last = (chunk, {})
+        self.plan = list(chunk[:self.action_horizon])
         return chunk
 
-    def _chain(self, chunk: np.ndarray) -> list[PoseTargets]:
-        """Delta actions as PoseTargets, each applied to the previous target (perfect
-        tracking assumed)."""
-        tcp = self.env.tcp_poses()
+    @property
+    def last_chunk(self) -> list[PoseTargets]:
+        """The last predicted chunk as PoseTargets (e.g. for the viewer): pose chunks as
+        they are, delta actions chained from the TCPs at prediction time, each applied to
+        the previous target (perfect tracking assumed)."""
+        if self._last is None:
+            return []
+        chunk, tcp = self._last
+        if self.policy.form != "vector":
+            return [PoseTargets.from_array(a) for a in chunk]
         out = []
         for a in chunk:
             full = a if len(a) == 14 else np.insert(a, [6, 12], 1.0)
@@ -153,15 +180,42 @@ class PolicyRunner:
             tcp = {s: targets[s].T_world_tcp for s in ("left", "right")}
         return out
 
+    @torch.no_grad()
+    def predict_chunk(self) -> np.ndarray:
+        """The next T_p actions for the current history: delta actions (T_p, A) clipped to
+        [-1, 1], or absolute targets (T_p, 2, 8) for pose policies."""
+        return predict_chunks([self])[0]
+
     def act(self) -> np.ndarray:
         """The action for the current env state (call after reset/step)."""
-        obs = self._observation()
-        if not self.history:
-            for _ in range(self.config.obs_horizon):
-                self.history.append(obs)
-        else:
-            self.history.append(obs)
-        if not self.plan:
-            chunk = self.predict_chunk()
-            self.plan = list(chunk[:self.action_horizon])
+        self.observe()
+        if self.needs_chunk:
+            predict_chunks([self])
         return self.plan.pop(0)
+
+
+def collate(windows: list[dict[str, np.ndarray]], bundle: PolicyBundle
+            ) -> dict[str, torch.Tensor]:
+    """Observation windows of several episodes as one float32 batch (B, T_o, ...), the
+    vector observations normalised."""
+    batch = {}
+    for key in windows[0]:
+        x = torch.as_tensor(np.stack([w[key] for w in windows]), dtype=torch.float32)
+        batch[key] = bundle.normalizer.normalize(key, x) if key == "obs" else x
+    return batch
+
+
+@torch.no_grad()
+def predict_chunks(runners: list[PolicyRunner]) -> list[np.ndarray]:
+    """One sampler call for the current windows of ``runners`` (all of one bundle and
+    sampler), each row drawn from its runner's own generator; each runner plans its
+    chunk (:meth:`PolicyRunner.take_chunk`). Returns the chunks."""
+    first = runners[0]
+    batch = collate([r.window() for r in runners], first.bundle)
+    out = first.sampler.sample(batch, [r.generator for r in runners])
+    if first.policy.form == "vector":
+        raw = first.bundle.normalizer.unnormalize("action", out["action"].float().cpu())
+    else:
+        raw = out["action_poses"].float().cpu()
+    raw = raw.numpy()
+    return [r.take_chunk(raw[i]) for i, r in enumerate(runners)]

@@ -44,8 +44,9 @@ def sample_flow_times(shape: tuple[int, ...], generator: torch.Generator | None 
     """t ~ Uniform(𝒯_train) of the given shape: k / N with k uniform in {0, …, N}."""
     if steps < 1:
         raise ConfigError(f"flow training steps must be >= 1, got {steps}")
-    k = torch.randint(0, steps + 1, shape, generator=generator, device=device)
-    return (k.to(torch.float64) / steps).to(dtype)
+    # drawn on the CPU (the generator's device), then moved: the same draws on any device
+    k = torch.randint(0, steps + 1, shape, generator=generator)
+    return (k.to(torch.float64) / steps).to(dtype=dtype, device=device)
 
 
 def exponential_flow_indices(k_steps: int, train_steps: int = FLOW_TRAIN_STEPS,

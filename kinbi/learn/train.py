@@ -47,6 +47,7 @@ from kinbi.learn.checkpoint import (
     save_policy,
 )
 from kinbi.learn.data import WindowConfig, WindowDataset
+from kinbi.learn.devices import autocast, check_precision, resolve_device
 from kinbi.learn.policies.base import PolicyConfig
 
 
@@ -64,6 +65,9 @@ class TrainConfig:
         ema_decay: decay of the weight average (0: no EMA).
         eval_every, eval_episodes: rollouts every ``eval_every`` epochs (0: never); the
             best success rate's weights are kept in ``out/best``.
+        device: where to train (:func:`~kinbi.learn.devices.resolve_device`: ``auto``,
+            ``cpu``, ``cuda[:N]``, ``mps``); a run may resume on another device.
+        precision: ``fp32``, or ``bf16`` (bfloat16 autocast, float32 master weights).
     """
 
     dataset: Path
@@ -78,10 +82,13 @@ class TrainConfig:
     ema_decay: float = 0.999
     eval_every: int = 0
     eval_episodes: int = 10
+    device: str = "cpu"
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
             raise ConfigError("epochs and batch_size must be >= 1 and lr > 0")
+        check_precision(self.precision)
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
 
@@ -89,6 +96,52 @@ class TrainConfig:
         d = asdict(self)
         d["dataset"], d["out"] = str(self.dataset), str(self.out)
         return d
+
+
+def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    if device.type == "cpu":
+        return batch
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+RESIDENT_FRACTION = 0.25
+"""The whole training set moves to an accelerator when it takes at most this fraction of
+the device's free memory."""
+
+
+class ResidentWindows:
+    """Every window of a dataset, normalised, stacked as tensors on one device; batches are
+    index lookups there (no per-sample collation, no host-to-device copy per step)."""
+
+    def __init__(self, tensors: dict[str, torch.Tensor]):
+        self.tensors = tensors
+
+    def batches(self, sampler: RankBatches, order: torch.Generator):
+        """The batches of ``sampler``, drawing from ``order`` exactly what a DataLoader with
+        ``generator=order`` draws (its base seed first), so the data order is the same."""
+        torch.empty((), dtype=torch.int64).random_(generator=order)
+        device = next(iter(self.tensors.values())).device
+        for rows in sampler:
+            index = torch.as_tensor(rows, device=device)
+            yield {k: v.index_select(0, index) for k, v in self.tensors.items()}
+
+
+def resident_windows(data: WindowDataset, device: torch.device,
+                     force: bool = False) -> ResidentWindows | None:
+    """:class:`ResidentWindows` of ``data`` on ``device`` when they fit (see
+    :data:`RESIDENT_FRACTION`; ``force``: always), else None (batches then move to the device
+    one by one, from pinned memory on CUDA)."""
+    first = data[0]
+    nbytes = len(data) * sum(v.numel() * v.element_size() for v in first.values())
+    if not force:
+        if device.type != "cuda":
+            return None
+        free, _ = torch.cuda.mem_get_info(device)
+        if nbytes > RESIDENT_FRACTION * free:
+            return None
+    loader = torch.utils.data.DataLoader(data, batch_size=4096, shuffle=False)
+    parts = [_normalise(b, data) for b in loader]
+    return ResidentWindows({k: torch.cat([p[k] for p in parts]).to(device) for k in first})
 
 
 def _form(kind: str) -> str:
@@ -163,9 +216,10 @@ class RankBatches(torch.utils.data.Sampler):
             yield batch[lo:lo + self.per_rank]
 
 
-def _distributed() -> tuple[int, int, bool]:
-    """(rank, world size, whether this call started the process group): joins a gloo group
-    when torchrun's environment variables are set."""
+def _distributed(backend: str = "gloo") -> tuple[int, int, bool]:
+    """(rank, world size, whether this call started the process group): joins a
+    ``backend`` group (NCCL on CUDA, gloo on the CPU) when torchrun's environment variables
+    are set."""
     import torch.distributed as dist
 
     if dist.is_available() and dist.is_initialized():
@@ -175,7 +229,7 @@ def _distributed() -> tuple[int, int, bool]:
         return 0, 1, False
     if not dist.is_available():
         raise ConfigError("WORLD_SIZE > 1 but this torch build has no torch.distributed")
-    dist.init_process_group("gloo")
+    dist.init_process_group(backend)
     return dist.get_rank(), dist.get_world_size(), True
 
 
@@ -204,9 +258,12 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
 
     Under ``torchrun`` every rank runs this; see the module docstring.
     """
-    rank, world, owns_group = _distributed()
+    device = resolve_device(config.device)  # an unavailable device fails before any work
+    rank, world, owns_group = _distributed("nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda" and world > 1:  # one GPU per rank
+        device = torch.device(f"cuda:{int(os.environ['LOCAL_RANK'])}")
     try:
-        return _train(config, progress, rank, world)
+        return _train(config, progress, rank, world, device)
     finally:
         if owns_group:
             import torch.distributed as dist
@@ -214,7 +271,8 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             dist.destroy_process_group()
 
 
-def _train(config: TrainConfig, progress: bool, rank: int, world: int) -> dict:
+def _train(config: TrainConfig, progress: bool, rank: int, world: int,
+           device: torch.device) -> dict:
     from tqdm import tqdm
 
     pc = config.policy
@@ -235,11 +293,12 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int) -> dict:
                  "features": first["obs_features"].shape[2]}
         keys = tuple(data.pose_names)
     torch.manual_seed(config.seed)
-    policy = build_policy(pc, sizes)
+    policy = build_policy(pc, sizes)  # initialised on the CPU: the same weights anywhere
     if data.config.form == "pose":  # which observed poses are the two TCPs
         from kinbi.learn.policies.actionflow import tcp_index_from_names
 
         policy.tcp_index.copy_(torch.tensor(tcp_index_from_names(data.pose_names)))
+    policy.to(device)
     opt = torch.optim.AdamW(_param_groups(policy, config), lr=config.lr, betas=(0.9, 0.95))
     steps_per_epoch = len(data) // config.batch_size
     total = steps_per_epoch * config.epochs
@@ -260,8 +319,10 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int) -> dict:
     bundle = PolicyBundle(policy, data.normalizer, data.env_args, keys)
     lead = rank == 0  # the one rank that writes files and shows progress
     model = policy
-    if world > 1:
-        model = torch.nn.parallel.DistributedDataParallel(policy)  # all-reduces gradients
+    if world > 1:  # all-reduces gradients
+        model = torch.nn.parallel.DistributedDataParallel(
+            policy, device_ids=[device.index] if device.type == "cuda" else None)
+    resident = resident_windows(data, device) if device.type != "cpu" else None
     log_path = out / "log.csv"
     new_log = not log_path.exists() or start_epoch == 0
     log = open(log_path, "w" if new_log else "a", newline="") if lead else None
@@ -277,15 +338,20 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int) -> dict:
             order = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
             noise = torch.Generator().manual_seed(config.seed * 100_003 + epoch + 7919
                                                   + rank * 1_000_003)
-            loader = torch.utils.data.DataLoader(
-                data, batch_sampler=RankBatches(data, config.batch_size, rank, world, order),
-                generator=order)
+            batches = RankBatches(data, config.batch_size, rank, world, order)
+            if resident is not None:
+                loader = resident.batches(batches, order)
+            else:
+                loader = (_to(_normalise(b, data), device) for b in torch.utils.data.DataLoader(
+                    data, batch_sampler=batches, generator=order,
+                    pin_memory=device.type == "cuda"))
             policy.train()
             t0, epoch_losses = time.perf_counter(), []
             for batch in loader:
                 for group in opt.param_groups:
                     group["lr"] = config.lr * _lr_factor(step, warmup, total)
-                loss = model(_normalise(batch, data), noise)  # through DDP: synced gradients
+                with autocast(device, config.precision):
+                    loss = model(batch, noise)  # through DDP: synced gradients
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -309,7 +375,7 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int) -> dict:
             if not lead:
                 continue
             success = ""
-            _save(out, bundle, sizes, ema, opt, config, epoch + 1, best)
+            _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device)
             if config.eval_every and (epoch + 1) % config.eval_every == 0:
                 from kinbi.learn.evaluate import evaluate
 
@@ -318,7 +384,7 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int) -> dict:
                 if r["success_rate"] > best["success_rate"]:
                     best = {"success_rate": r["success_rate"], "epoch": epoch + 1}
                     _copy_best(out)
-                _save(out, bundle, sizes, ema, opt, config, epoch + 1, best)
+                _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device)
             writer.writerow([epoch + 1, step, f"{sum(epoch_losses) / len(epoch_losses):.6f}",
                              f"{opt.param_groups[0]['lr']:.3e}", f"{rate:.1f}", success])
             log.flush()
@@ -346,8 +412,8 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt) -> tuple[int, dict
     """Restore weights, EMA and optimiser from ``out``; (start epoch, best eval, EMA)."""
     try:
         meta = json.loads((out / "train_state.json").read_text())
-        held = meta["config"]
-        same = {k: held[k] for k in ("epochs", "out")}  # may differ on resume
+        held = {"device": config.device, "precision": "fp32", **meta["config"]}  # older runs
+        same = {k: held[k] for k in ("epochs", "out", "device")}  # may differ on resume
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"{out / 'train_state.json'}: corrupt ({exc!r}); delete the "
                               "directory or choose another --out") from None
@@ -358,7 +424,8 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt) -> tuple[int, dict
     try:
         policy.load_state_dict(load_file(str(out / "model.safetensors")))
         if ema is not None:
-            ema = load_file(str(out / "ema.safetensors"))
+            device = next(policy.parameters()).device
+            ema = {k: v.to(device) for k, v in load_file(str(out / "ema.safetensors")).items()}
         opt.load_state_dict(_unflat_optimizer(load_file(str(out / "train_state.safetensors")),
                                               meta["optimizer"]))
         return meta["epoch"], meta["best"], ema
@@ -369,8 +436,11 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt) -> tuple[int, dict
 
 
 def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainConfig,
-          epoch: int, best: dict) -> None:
-    save_policy(out, bundle, sizes, ema, extra={"epoch": epoch})
+          epoch: int, best: dict, device: torch.device) -> None:
+    # tensors are written from the CPU (safetensors keep no device): the checkpoint loads
+    # anywhere; trained_on only records where it was made
+    save_policy(out, bundle, sizes, ema, extra={"epoch": epoch, "trained_on": str(device),
+                                               "precision": config.precision})
     tensors, meta = _flat_optimizer(opt)
     _atomic_tensors(out / "train_state.safetensors", tensors)
     _atomic_json(out / "train_state.json", {"config": config.to_json(), "epoch": epoch,

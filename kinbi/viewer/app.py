@@ -88,6 +88,8 @@ class ViewerConfig:
         stats: a JSON file rewritten twice a second with live figures (update rate,
             real-time factor, memory, scene nodes, clients).
         shadows: the browser's lights cast shadows (off: cheaper software rendering).
+        device: where the checkpoint's policy runs (``auto``, ``cpu``, ``cuda[:N]``,
+            ``mps``).
     """
 
     task: str | None = None
@@ -107,6 +109,7 @@ class ViewerConfig:
     auto_advance: bool = True
     stats: Path | None = None
     shadows: bool = True
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -143,7 +146,8 @@ class Viewer:
         # ---- everything that can fail on bad input, before the server starts
         if not port_is_free(config.host, config.port):  # again at the bind (start_server)
             raise PortInUseError(config.host, config.port)
-        self.policy = PolicySource(config.checkpoint) if config.checkpoint else None
+        self.policy = PolicySource(config.checkpoint, device=config.device) \
+            if config.checkpoint else None
         self.dataset = DatasetSource(config.dataset, config.episode) if config.dataset \
             else None
         task = config.task

@@ -111,14 +111,17 @@ class PolicySource(Source):
 
     kind = "policy"
 
-    def __init__(self, checkpoint: Path, action_horizon: int | None = None):
+    def __init__(self, checkpoint: Path, action_horizon: int | None = None,
+                 device: str = "cpu"):
         from kinbi.learn.checkpoint import CheckpointError, load_policy
+        from kinbi.learn.inference import make_sampler
 
         checkpoint = Path(checkpoint)
         if not checkpoint.is_dir():
             raise CheckpointError(f"{checkpoint}: no such checkpoint directory")
         self.checkpoint = checkpoint
         self.bundle = load_policy(checkpoint)
+        self.sampler = make_sampler(self.bundle.policy, device)
         self.task = self.bundle.env_args["task"]
         self.action_mode = "delta" if self.bundle.policy.form == "vector" else "pose"
         self.action_horizon = action_horizon
@@ -129,7 +132,8 @@ class PolicySource(Source):
         from kinbi.learn.runner import PolicyRunner
 
         if env is not self._env:
-            self._runner = PolicyRunner(self.bundle, env, seed, self.action_horizon)
+            self._runner = PolicyRunner(self.bundle, env, seed, self.action_horizon,
+                                        self.sampler)
             self._env = env
         env.reset(seed=seed)
         env.last_targets = None

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from kinbi.errors import ConfigError, InvalidTargetError
+from kinbi.learn.inference import SamplerOptions, make_sampler, sampler_in_use
 from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
 from kinbi.learn.policies.actionflow import ActionFlowPolicy, tcp_index_from_names
 from kinbi.learn.policies.base import PolicyConfig
@@ -222,18 +223,23 @@ def test_traced_sampler_matches_eager_and_follows_new_weights(kind):
     del scene["action_poses"]
     policy = _policy(kind)
 
-    def chunk(p):
-        return p.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+    def chunk(sampler):
+        return sampler.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
 
-    eager = chunk(policy.train())
-    traced = chunk(policy.eval())
-    assert policy._traced  # the eval sampler ran the traced encoder
+    eager = policy.eval().sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+    sampler = make_sampler(policy, "cpu")  # float64: the C sampler does not apply
+    assert sampler_in_use(sampler) == "traced"
+    traced = chunk(sampler)
+    assert sampler.graphs == 1
     assert (traced - eager).abs().max() <= 1e-12
     other = _policy(kind, seed=1).eval()
     policy.load_state_dict(other.state_dict())  # in place: the cached trace sees it
-    assert (chunk(policy) - chunk(other)).abs().max() <= 1e-12
-    policy.float()  # new tensors: the cache is dropped
-    assert not policy._traced
+    assert (chunk(sampler) - other.sample(scene, torch.Generator().manual_seed(4))[
+        "action_poses"]).abs().max() <= 1e-12
+    assert sampler.graphs == 1
+    policy.float()  # new tensors: the cache is dropped and rebuilt
+    scene = {k: v.float() for k, v in scene.items()}
+    assert chunk(sampler).dtype == torch.float32 and sampler.graphs == 1
 
 
 # ------------------------------------------------------------------ learning
@@ -306,11 +312,12 @@ def test_compile_sampler_falls_back_to_the_trace(monkeypatch):
     del scene["action_poses"]
     policy = _policy("actionflow").eval()
     expected = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
-    policy.compile_sampler = True
+    sampler = make_sampler(policy, "cpu", SamplerOptions(compile=True))
+    assert sampler_in_use(sampler) == "compiled"
     with pytest.warns(RuntimeWarning, match="tracing with TorchScript instead"):
-        chunk = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+        chunk = sampler.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
     assert (chunk - expected).abs().max() <= 1e-12
-    assert all(isinstance(m, torch.jit.ScriptModule) for m in policy._traced.values())
+    assert sampler_in_use(sampler) == "traced"  # says what runs now
 
 
 @pytest.mark.skipif(os.environ.get("KINBI_TEST_COMPILE") != "1",
@@ -320,9 +327,10 @@ def test_compiled_sampler_matches_the_trace(kind):
     scene = _scene(2)
     del scene["action_poses"]
     policy = _policy(kind).eval()
-    traced = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
-    policy.compile_sampler = True
+    traced = make_sampler(policy).sample(scene, torch.Generator().manual_seed(4))[
+        "action_poses"]
+    sampler = make_sampler(policy, "cpu", SamplerOptions(compile=True))
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # no fallback
-        compiled = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+        compiled = sampler.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
     assert (compiled - traced).abs().max() <= 1e-9

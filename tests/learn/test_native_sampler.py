@@ -1,7 +1,7 @@
-"""The C sampler of ActionFlow and noIPA (kinbi.learn.native): the same chunks as the torch
-sampler to float32 rounding, identical on one or two threads, equivariant (ActionFlow),
-following new weights, falling back with a warning, rejecting bad input, and faster than the
-trace."""
+"""The C sampler of ActionFlow and noIPA (kinbi.learn.native, run through
+kinbi.learn.inference): the same chunks as the torch sampler to float32 rounding, identical
+on one or two threads, equivariant (ActionFlow), following new weights, falling back with a
+warning, rejecting bad input, and faster than the trace."""
 
 import shutil
 import time
@@ -20,11 +20,13 @@ from test_actionflow import (  # _one_thread: the autouse fixture, one torch thr
 )
 
 from kinbi.errors import ConfigError, InvalidTargetError
+from kinbi.learn.inference import SamplerOptions, make_sampler, sampler_in_use
+from kinbi.learn.inference import native as native_sampler
+from kinbi.learn.inference.native import NativeFallbackWarning
 from kinbi.learn.lie_torch import quat_to_matrix
 from kinbi.learn.native import build
 from kinbi.learn.native.actionflow import NativeSampler, pack_linear
-from kinbi.learn.policies import actionflow
-from kinbi.learn.policies.actionflow import ActionFlowPolicy, NativeFallbackWarning
+from kinbi.learn.policies.actionflow import ActionFlowPolicy
 from kinbi.learn.policies.base import PolicyConfig
 
 pytestmark = pytest.mark.skipif(not build.cpu_supported() or shutil.which("cc") is None,
@@ -52,8 +54,18 @@ def _obs(B: int, seed: int = 0) -> dict[str, torch.Tensor]:
     return scene
 
 
-def _chunk(policy, scene, seed: int = 4) -> torch.Tensor:
-    return policy.sample(scene, torch.Generator().manual_seed(seed))["action_poses"]
+def _chunk(sampler, scene, seed: int = 4) -> torch.Tensor:
+    return sampler.sample(scene, torch.Generator().manual_seed(seed))["action_poses"]
+
+
+def _native(policy, threads: int = 1):
+    sampler = make_sampler(policy, "cpu", SamplerOptions(native_threads=threads))
+    assert sampler_in_use(sampler) == "native", "the C sampler was not chosen"
+    return sampler
+
+
+def _torch(policy):
+    return make_sampler(policy, "cpu", SamplerOptions(native=False))
 
 
 def test_pack_linear_layout():
@@ -68,11 +80,10 @@ def test_pack_linear_layout():
                                      {"kind": "noipa"}])
 def test_native_chunks_match_the_torch_sampler(options):
     policy, scene = _policy(**options), _obs(3)
-    native = _chunk(policy, scene)
-    assert policy._native, "the C sampler did not run"
-    policy.native_sampler = False
-    torch_chunk = _chunk(policy, scene)
-    assert policy._traced
+    native = _chunk(_native(policy), scene)
+    traced = _torch(policy)
+    assert sampler_in_use(traced) == "traced"
+    torch_chunk = _chunk(traced, scene)
     err = (native - torch_chunk).abs().max()
     assert err <= 2e-5, f"C vs torch sampler: {float(err):.2e}"
     # ... and the flow moved the poses well away from the noise (a non-trivial check)
@@ -85,19 +96,18 @@ def test_native_chunks_match_the_torch_sampler(options):
 @pytest.mark.parametrize("kind", ["actionflow", "noipa"])
 def test_one_and_two_threads_give_identical_chunks(kind):
     policy, scene = _policy(kind=kind), _obs(2)
-    policy.native_threads = 1
-    one = _chunk(policy, scene)
-    policy.native_threads = 2
-    assert torch.equal(_chunk(policy, scene), one)
+    one = _chunk(_native(policy, 1), scene)
+    assert torch.equal(_chunk(_native(policy, 2), scene), one)
     assert torch.get_num_threads() == 1  # torch's thread count is restored
 
 
 def test_native_sampler_is_equivariant():
     B = 2
     policy, scene = _policy(), _obs(B)
+    sampler = _native(policy)
     Rd, pd = _global_transform(B, dtype=F32)
-    chunk = _chunk(policy, scene, 5)
-    moved = _chunk(policy, _transform_scene(scene, Rd, pd), 5)
+    chunk = _chunk(sampler, scene, 5)
+    moved = _chunk(sampler, _transform_scene(scene, Rd, pd), 5)
     expected = _transform_poses(chunk, Rd, pd)
     p_err = (moved[..., :3] - expected[..., :3]).abs().max()
     R_err = (quat_to_matrix(moved[..., 3:7]) - quat_to_matrix(expected[..., 3:7])).abs().max()
@@ -109,31 +119,35 @@ def test_native_sampler_is_equivariant():
 @pytest.mark.parametrize("kind", ["actionflow", "noipa"])
 def test_native_sampler_follows_new_weights(kind):
     policy, other, scene = _policy(0, kind), _policy(1, kind), _obs(2)
-    before = _chunk(policy, scene)
+    sampler = _native(policy)
+    before = _chunk(sampler, scene)
     policy.load_state_dict(other.state_dict())  # in place: the packed copy is stale
-    after = _chunk(policy, scene)
-    assert torch.equal(after, _chunk(other, scene))
+    after = _chunk(sampler, scene)
+    assert torch.equal(after, _chunk(_native(other), scene))
     assert (after - before).abs().max() > 1e-3
+    policy.double()  # replaced tensors of another dtype: refused, not silently wrong
+    with pytest.raises(ConfigError, match="float32 policy on the CPU"):
+        _chunk(sampler, scene)
 
 
 def test_falls_back_with_a_warning_when_unavailable(monkeypatch):
     def unavailable(*args, **kwargs):
         raise build.NativeUnavailableError("actionflow_sampler: no C compiler")
 
-    monkeypatch.setattr(actionflow, "NativeSampler", unavailable)
+    monkeypatch.setattr(native_sampler, "NativeSampler", unavailable)
     policy, scene = _policy(), _obs(2)
     with pytest.warns(NativeFallbackWarning, match="no C compiler"):
-        chunk = _chunk(policy, scene)
-    assert not policy._native and policy._traced
-    policy.native_sampler = False
-    assert torch.equal(chunk, _chunk(policy, scene))
+        sampler = make_sampler(policy)
+    assert sampler_in_use(sampler) == "traced"
+    assert torch.equal(_chunk(sampler, scene), _chunk(_torch(policy), scene))
 
 
 def test_unsupported_sizes_fall_back():
     policy, scene = _policy(d_emb=24), _obs(1)  # d_emb not a multiple of 16
     with pytest.warns(NativeFallbackWarning, match="not used for this model"):
-        chunk = _chunk(policy, scene)
-    assert chunk.shape == (1, T_P, 2, 8) and policy._traced and not policy._native
+        sampler = make_sampler(policy)
+    chunk = _chunk(sampler, scene)
+    assert chunk.shape == (1, T_P, 2, 8) and sampler_in_use(sampler) == "traced"
 
 
 def test_run_rejects_wrong_shapes():
@@ -175,18 +189,17 @@ def test_native_is_much_faster_than_the_trace(kind):
     policy = _policy(kind=kind, layers=4, inference_steps=25)
     scene = _obs(1)
 
-    def median_ms() -> float:
-        _chunk(policy, scene)  # packs / traces
+    def median_ms(sampler) -> float:
+        _chunk(sampler, scene)  # packs / traces
         times = []
         for _ in range(5):
             start = time.perf_counter()
-            _chunk(policy, scene)
+            _chunk(sampler, scene)
             times.append(time.perf_counter() - start)
         return 1e3 * sorted(times)[2]
 
-    native = median_ms()
-    policy.native_sampler = False
-    traced = median_ms()
+    native = median_ms(_native(policy))
+    traced = median_ms(_torch(policy))
     assert native < 0.5 * traced, f"C sampler {native:.1f} ms vs trace {traced:.1f} ms"
 
 

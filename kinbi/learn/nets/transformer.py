@@ -74,8 +74,59 @@ class ConditionalTransformer(nn.Module):
         nn.init.normal_(self.cond_pos, std=0.02)
 
     def forward(self, a_t: Tensor, obs: Tensor, t: Tensor) -> Tensor:
-        cond = torch.cat([self.time_in(t)[:, None, :], self.obs_in(obs)], dim=1) \
-            + self.cond_pos
+        return self.decode(a_t, self.obs_in(obs), self.time_in(t))
+
+    def decode(self, a_t: Tensor, obs_emb: Tensor, t_emb: Tensor) -> Tensor:
+        """The output for a_t (B, T_p, A) given the encoded observations obs_emb =
+        ``obs_in(obs)`` (B, T_o, D) and the time embedding t_emb = ``time_in(t)`` (B, D): the
+        part of :meth:`forward` that changes from one sampler step to the next."""
+        cond = torch.cat([t_emb[:, None, :], obs_emb], dim=1) + self.cond_pos
         x = self.action_in(a_t) + self.action_pos
         x = self.decoder(x, cond, tgt_mask=self.causal_mask.to(x.dtype))
         return self.head(self.norm(x))
+
+    def encode_per_scene(self, obs: Tensor) -> Tensor:
+        """``obs_in(obs)`` (B, T_o, D) computed scene by scene (:func:`per_scene_linear`)."""
+        first, act, last = self.obs_in
+        return per_scene_linear(act(per_scene_linear(obs, first)), last)
+
+    def decode_per_scene(self, a_t: Tensor, obs_emb: Tensor, t_emb: Tensor) -> Tensor:
+        """:meth:`decode` with every matrix product batched per scene (``torch.bmm`` over B
+        products of one scene's shape) instead of one product over all B·T rows: the same
+        function to float32 rounding (5e-7 here), and row b's result depends on scene b
+        alone, bit for bit, whatever B. (One large product is not batch-invariant: the BLAS
+        picks its kernel by the row count, e.g. MKL gives other last bits for 8 than for 56
+        rows of a 256 → 64 layer.) The sampler's step; training uses :meth:`decode`."""
+        cond = torch.cat([t_emb[:, None, :], obs_emb], dim=1) + self.cond_pos
+        x = per_scene_linear(a_t, self.action_in) + self.action_pos
+        mask = self.causal_mask.to(x.dtype)
+        for layer in self.decoder.layers:  # norm_first decoder layers, dropout off
+            h = layer.norm1(x)
+            x = x + _per_scene_attention(h, h, layer.self_attn, mask)
+            h = layer.norm2(x)
+            x = x + _per_scene_attention(h, cond, layer.multihead_attn, None)
+            h = layer.norm3(x)
+            x = x + per_scene_linear(nn.functional.gelu(per_scene_linear(h, layer.linear1)),
+                                     layer.linear2)
+        return per_scene_linear(self.norm(x), self.head)
+
+
+def per_scene_linear(x: Tensor, linear: nn.Linear) -> Tensor:
+    """``linear(x)`` for x (B, T, K) as B products (T, K) @ (K, N) in one ``torch.bmm``."""
+    weight = linear.weight.t().expand(x.shape[0], -1, -1)
+    out = torch.bmm(x, weight)
+    return out if linear.bias is None else out + linear.bias
+
+
+def _per_scene_attention(x: Tensor, kv: Tensor, attn: nn.MultiheadAttention,
+                         mask: Tensor | None) -> Tensor:
+    """``attn(x, kv, kv)`` (batch_first, no dropout) with per-scene products: queries
+    x (B, T, D), keys and values from kv (B, S, D), additive mask (T, S) or None."""
+    B, T, D = x.shape
+    H = attn.num_heads
+    W, b = attn.in_proj_weight, attn.in_proj_bias
+    q = torch.bmm(x, W[:D].t().expand(B, -1, -1)) + b[:D]
+    kv = torch.bmm(kv, W[D:].t().expand(B, -1, -1)) + b[D:]
+    heads = [t.reshape(B, -1, H, D // H).transpose(1, 2) for t in (q, kv[..., :D], kv[..., D:])]
+    out = nn.functional.scaled_dot_product_attention(*heads, attn_mask=mask)
+    return per_scene_linear(out.transpose(1, 2).reshape(B, T, D), attn.out_proj)

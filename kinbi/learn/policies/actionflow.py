@@ -62,18 +62,14 @@ steps are computed once; for ActionFlow also the first IPA's input projection, w
 linear in the tokens: its part of the fixed token embeddings once per chunk, its part of
 the K time embeddings in one product. Each step then runs only the encoder blocks, the head
 and the Euler update (every token attends to every other, so the blocks cannot be cached);
-the last block computes only the action tokens' outputs (the head reads nothing else). In
-eval mode the whole step (:class:`_Step`) runs as a TorchScript trace per input shape, or
-with ``compile_sampler`` compiled by ``torch.compile``; in float32 on CPU all K steps of a
-chunk run in one call of the C sampler instead (:attr:`native_sampler`,
-:mod:`kinbi.learn.native.actionflow`; ActionFlow: 17 ms per chunk on one core of the 2-core
-EPYC, 13 ms on two, against 79 ms traced and 35 ms compiled).
+the last block computes only the action tokens' outputs (the head reads nothing else).
+:meth:`ActionFlowPolicy.sample` runs the step (:class:`_Step`) eagerly; the samplers of
+:mod:`kinbi.learn.inference` trace or compile it, or run all K steps of a chunk in one
+call of the C sampler (float32 on CPU).
 """
 
 from __future__ import annotations
 
-import contextlib
-import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -82,11 +78,10 @@ from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
-from kinbi.learn.native.actionflow import NativeSampler
-from kinbi.learn.native.build import NativeUnavailableError
 from kinbi.learn.nets.ipa import IPABlock, MHABlock
 from kinbi.learn.nets.transformer import SinusoidalEmbedding
-from kinbi.learn.policies.base import Policy, PolicyConfig, compile_for_inference
+from kinbi.learn.noise import Generators, rows
+from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.pose_flow import euler_step, interpolate_with_target, pose_flow_loss
 from kinbi.learn.schedules import exponential_flow_times, sample_flow_times
 
@@ -111,25 +106,6 @@ def tcp_index_from_names(pose_names: Sequence[str]) -> tuple[int, int]:
     if missing:
         raise ConfigError(f"pose names {list(pose_names)} lack {missing}")
     return pose_names.index(TCP_NAMES[0]), pose_names.index(TCP_NAMES[1])
-
-
-class NativeFallbackWarning(UserWarning):
-    """The C sampler could not be built or loaded; the torch sampler runs instead."""
-
-
-class _NativePlan(NamedTuple):
-    """The C sampler of one token count and its chunk-independent inputs."""
-
-    sampler: NativeSampler
-    dt: Tensor
-    """Steps Δt_k of the exponential schedule (K,)."""
-    t_emb: Tensor
-    """Time embeddings of the K steps (K, D)."""
-    time_part: Tensor | None
-    """ActionFlow: the first IPA's to_in weight times each t_emb (K, F); noIPA: None."""
-    params: list[Tensor]
-    versions: tuple[tuple[int, int], ...]
-    """:func:`_weights_key` of the parameters when packed (a change means stale weights)."""
 
 
 class ObsTokens(NamedTuple):
@@ -228,34 +204,6 @@ class _Step(nn.Module):
         return p, R, out[..., 6]
 
 
-def _weights_key(params: list[Tensor]) -> tuple[tuple[int, int], ...]:
-    """(in-place version, storage address) of every parameter: weights changed in place
-    (load_state_dict, an optimiser step) bump the version, ``.data =`` moves the address."""
-    return tuple((t._version, t.data_ptr()) for t in params)
-
-
-@contextlib.contextmanager
-def _torch_threads(n: int):
-    """torch's intra-op threads set to ``n`` inside the block, restored after it."""
-    before = torch.get_num_threads()
-    if before != n:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        if before != n:
-            torch.set_num_threads(before)
-
-
-def _unchecked_guards() -> contextlib.AbstractContextManager:
-    """Calls of compiled functions skip re-evaluating their guards (``torch.compile`` stance
-    ``skip_guard_eval_unsafe``, torch >= 2.6; no change on older versions)."""
-    try:
-        return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
-    except (AttributeError, TypeError):
-        return contextlib.nullcontext()
-
-
 class _Mish(nn.Module):
     """Mish, x tanh(softplus(x)): the function of ``nn.Mish`` from three ATen kernels, about
     1.6x faster forward and backward than its fused CPU kernel."""
@@ -292,17 +240,6 @@ class ActionFlowPolicy(Policy):
     """
 
     form = "pose"
-    native_sampler: bool = True
-    """Eval-mode sampling in float32 on CPU: all flow steps of a chunk in one call of the C
-    sampler (:mod:`kinbi.learn.native.actionflow`), the same arithmetic to float32 rounding
-    and about twice as fast as ``compile_sampler``; where it cannot be built (no C
-    compiler, no AVX2/FMA) the TorchScript / compiled step runs, after one warning. Not
-    saved with the weights."""
-    native_threads: int = 1
-    """Threads of the C sampler: 1, or 2 for a second core that is otherwise idle (13.1
-    instead of 17.4 ms per ActionFlow chunk here; with that core busy, 25 ms median and up to
-    144 ms, against 17.5 ms on one thread, so one is the default)."""
-
     def __init__(self, config: PolicyConfig, poses: int, features: int,
                  tcp_index: tuple[int, int] | None = None):
         super().__init__()
@@ -330,93 +267,6 @@ class ActionFlowPolicy(Policy):
             blocks = [MHABlock(D, config.heads, dropout=config.dropout)
                       for _ in range(config.layers)]
         self.encoder = _Encoder(blocks, nn.Linear(D, 7), T_p * ARMS)
-        self._traced: dict[tuple, nn.Module] = {}
-        self._native: dict[int, _NativePlan] = {}  # per observation-token count
-        self.compile_sampler = False
-
-    # ------------------------------------------------------------------ tracing
-    def train(self, mode: bool = True) -> ActionFlowPolicy:
-        self._traced.clear()  # traced graphs are for inference only
-        self._native.clear()
-        return super().train(mode)
-
-    def _apply(self, fn, recurse: bool = True):
-        self._traced.clear()  # .to() / .double() may replace the tensors a trace holds
-        self._native.clear()
-        return super()._apply(fn, recurse)
-
-    def _native_plan(self, obs_poses: Tensor) -> _NativePlan | None:
-        """The C sampler, packed from the current weights, with the chunk-independent time
-        inputs; None where it does not apply (training, weights or observations not float32
-        on CPU, switched off, or not buildable here: warned)."""
-        if (self.training or not self.native_sampler
-                or obs_poses.dtype != torch.float32 or obs_poses.device.type != "cpu"
-                or self.action_pos.dtype != torch.float32):
-            return None
-        n_obs = self.config.obs_horizon * self.poses
-        plan = self._native.get(n_obs)
-        if plan is not None and plan.versions == _weights_key(plan.params):
-            return plan
-        self._native.clear()
-        try:
-            n_action = ARMS * self.config.pred_horizon
-            K = self.config.inference_steps
-            sampler = NativeSampler(self.encoder, n_action, n_action + n_obs, K, LENGTH_SCALE,
-                                    self.pose_in)
-        except NativeUnavailableError as exc:  # remembered by build.load: no rebuild per chunk
-            warnings.warn(f"C sampler unavailable, using the torch sampler: {exc}",
-                          NativeFallbackWarning, stacklevel=3)
-            return None
-        except ConfigError as exc:  # sizes the C sampler does not implement
-            warnings.warn(f"C sampler not used for this model, using the torch sampler: {exc}",
-                          NativeFallbackWarning, stacklevel=3)
-            self.native_sampler = False
-            return None
-        times = exponential_flow_times(K, self.config.train_steps)
-        t_emb = self.time_in(times[:-1])  # (K, D)
-        time_part = None if self.pose_in is not None else nn.functional.linear(
-            t_emb, self.encoder.blocks[0].attn.to_in.weight)  # ActionFlow only
-        params = list(self.parameters())
-        plan = _NativePlan(sampler, times[1:] - times[:-1], t_emb, time_part, params,
-                           _weights_key(params))
-        self._native[n_obs] = plan
-        return plan
-
-    def _sample_native(self, plan: _NativePlan, obs: ObsTokens, p: Tensor, R: Tensor
-                       ) -> Tensor:
-        """The flow of :meth:`sample` in C, one scene of the batch at a time: the chunk
-        (B, T_p, 2, 8)."""
-        B = p.shape[0]
-        s_fixed = torch.cat([self.action_pos.expand(B, -1, -1), obs.s], dim=1)
-        base = None  # ActionFlow: the first IPA's to_in without the time term
-        if self.pose_in is None:
-            base = self.encoder.blocks[0].attn.to_in(s_fixed)
-        chunks = [plan.sampler.run(s_fixed[b], obs.R[b], obs.p[b],
-                                   None if base is None else base[b], plan.time_part,
-                                   plan.t_emb, plan.dt, p[b].reshape(-1, 3),
-                                   R[b].reshape(-1, 3, 3), self.native_threads)[2]
-                  for b in range(B)]
-        return torch.stack(chunks).view(*p.shape[:-1], 8)
-
-    def _inference_step(self, args: tuple[Tensor, ...]) -> nn.Module:
-        """The sampler step (:class:`_Step`) for these inputs, per input shape: eager in
-        training mode; in eval mode traced with TorchScript (the same operations with far
-        less per-operation overhead at batch 1 on CPU) or, with ``compile_sampler``,
-        compiled by Inductor (about half the trace's time per chunk at batch 1 on CPU, after
-        a compile of tens of seconds per shape, cached on disk by Inductor; the trace if
-        compiling fails)."""
-        step = _Step(self)
-        if self.training:
-            return step
-        key = tuple((tuple(a.shape), a.dtype, a.device) for a in args) + (self.compile_sampler,)
-        if key not in self._traced:
-            compiled = compile_for_inference(step, args) if self.compile_sampler else None
-            if compiled is None:
-                with warnings.catch_warnings():  # the blocks' shape checks become constants
-                    warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                    compiled = torch.jit.trace(step, args, check_trace=False)
-            self._traced[key] = compiled
-        return self._traced[key]
 
     # ------------------------------------------------------------------ inputs
     def _check_obs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
@@ -507,20 +357,32 @@ class ActionFlowPolicy(Policy):
         out = out.view(out.shape[0], self.config.pred_horizon, ARMS, 7)
         return Velocity(out[..., :3], out[..., 3:6], out[..., 6])
 
-    def initial_poses(self, obs: ObsTokens, generator: torch.Generator | None
+    def initial_poses(self, obs: ObsTokens, generators: Generators
                       ) -> tuple[Tensor, Tensor]:
-        """Scene-attached noise (p0 (B, T_p, 2, 3), R0 (B, T_p, 2, 3, 3)), module doc."""
+        """Scene-attached noise (p0 (B, T_p, 2, 3), R0 (B, T_p, 2, 3, 3)), module doc;
+        ``generators``: one for the batch or one per row (:mod:`kinbi.learn.noise`)."""
         B, T_p = obs.tcp_p.shape[0], self.config.pred_horizon
         dtype, device = obs.tcp_p.dtype, obs.tcp_p.device
-        eps = torch.randn(B, T_p, ARMS, 3, generator=generator, dtype=dtype, device=device)
-        if ROTATION_NOISE is None:
-            U = random_rotation((B, T_p, ARMS), generator, dtype=dtype, device=device)
-        else:
-            U = so3_exp(ROTATION_NOISE * torch.randn(B, T_p, ARMS, 3, generator=generator,
-                                                     dtype=dtype, device=device))
+        per_row = rows(generators, B)
+        if per_row is None:
+            eps, U = self._draws(B, generators, dtype)
+        else:  # each row's ε then ω from its own generator
+            draws = [self._draws(1, g, dtype) for g in per_row]
+            eps, U = (torch.cat(x) for x in zip(*draws, strict=True))
+        eps, U = eps.to(device), U.to(device)
         R_tcp = obs.tcp_R[:, None]  # (B, 1, 2, 3, 3)
         p0 = obs.tcp_p[:, None] + POSITION_NOISE * (R_tcp @ eps[..., None]).squeeze(-1)
         return p0, R_tcp @ U
+
+    def _draws(self, B: int, generator: torch.Generator | None, dtype: torch.dtype
+               ) -> tuple[Tensor, Tensor]:
+        """ε (B, T_p, 2, 3) and U (B, T_p, 2, 3, 3) of :meth:`initial_poses`, on the CPU."""
+        T_p = self.config.pred_horizon
+        eps = torch.randn(B, T_p, ARMS, 3, generator=generator, dtype=dtype)
+        if ROTATION_NOISE is None:
+            return eps, random_rotation((B, T_p, ARMS), generator, dtype=dtype)
+        return eps, so3_exp(ROTATION_NOISE * torch.randn(B, T_p, ARMS, 3,
+                                                         generator=generator, dtype=dtype))
 
     # ------------------------------------------------------------------ policy
     def forward(self, batch: dict[str, Tensor],
@@ -539,39 +401,39 @@ class ActionFlowPolicy(Policy):
         v = self.velocity(p_t, R_t, obs, t)
         return pose_flow_loss(v.u_p, v.u_r, v.grip, u_p, u_r, action[..., 7]).total
 
-    @torch.no_grad()
-    def sample(self, batch: dict[str, Tensor],
-               generator: torch.Generator | None = None) -> dict[str, Tensor]:
-        """A chunk {"action_poses": (B, T_p, 2, 8)} (position, wxyz with w ≥ 0, gripper)."""
+    def step_module(self) -> nn.Module:
+        return _Step(self)
+
+    def prepare_flow(self, batch: dict[str, Tensor], generators: Generators = None
+                     ) -> tuple[ObsTokens, Tensor, Tensor]:
+        """What the flow of a chunk starts from: the observation tokens and the initial
+        poses (p0 (B, T_p, 2, 3), R0 (B, T_p, 2, 3, 3)) of the checked batch."""
         obs_poses, obs_features = self._check_obs(batch)
-        plan = self._native_plan(obs_poses)
-        if plan is not None:
-            # torch on one thread meanwhile: its idle OpenMP workers would otherwise spin on
-            # the core of the C sampler's second thread (measured: 19.5 instead of 12.9 ms)
-            with _torch_threads(1):
-                obs = self.encode_observations(obs_poses, obs_features)
-                p, R = self.initial_poses(obs, generator)
-                return {"action_poses": self._sample_native(plan, obs, p, R)}
-        B = obs_poses.shape[0]
         obs = self.encode_observations(obs_poses, obs_features)
-        p, R = self.initial_poses(obs, generator)
+        p, R = self.initial_poses(obs, generators)
+        return obs, p, R
+
+    def flow_times(self, dtype: torch.dtype = torch.float32,
+                   device: torch.device | None = None) -> Tensor:
+        """The K + 1 times of the exponential inference schedule (K + 1,)."""
         times = exponential_flow_times(self.config.inference_steps, self.config.train_steps,
-                                       dtype=obs_poses.dtype, device=obs_poses.device)
+                                       dtype=dtype)
+        return times if device is None else times.to(device)
+
+    def sample_with(self, step, batch: dict[str, Tensor],
+                    generators: Generators = None) -> dict[str, Tensor]:
+        """A chunk {"action_poses": (B, T_p, 2, 8)} (position, wxyz with w ≥ 0, gripper)
+        by algorithm 8.6, every Euler step computed by ``step`` (a :class:`_Step`)."""
+        obs, p, R = self.prepare_flow(batch, generators)
+        B = p.shape[0]
+        times = self.flow_times(p.dtype, p.device)
         t_emb = self.time_in(times[:-1])  # (K, D): every step's embedding in one call
         first = self._first_projection(obs, t_emb)  # (base, (K, F)) or None
         grip = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
-
-        def step_args(k: int, p: Tensor, R: Tensor) -> tuple[Tensor, ...]:
+        for k in range(times.numel() - 1):
             args = (p, R, obs.s, obs.R, obs.p, t_emb[k].expand(B, -1), times[k + 1] - times[k])
-            return args if first is None else args + (first[0], first[1][k].expand(B, -1))
-
-        step = self._inference_step(step_args(0, p, R))
-        # a compiled step was compiled (guards evaluated) for exactly these inputs: the
-        # loop skips re-checking its guards on every call (about 5 % of a chunk)
-        compiled = self.compile_sampler and not self.training \
-            and not isinstance(step, torch.jit.ScriptModule)
-        with _unchecked_guards() if compiled else contextlib.nullcontext():
-            for k in range(times.numel() - 1):
-                p, R, grip = step(*step_args(k, p, R))
+            if first is not None:
+                args += (first[0], first[1][k].expand(B, -1))
+            p, R, grip = step(*args)
         chunk = torch.cat([p, matrix_to_quat(R), grip.clamp(-1.0, 1.0)[..., None]], dim=-1)
         return {"action_poses": chunk}

@@ -3,19 +3,23 @@
 A policy sees the last T_o observations and predicts T_p actions, of which the first T_a
 are executed before it predicts again (receding horizon, :mod:`kinbi.learn.runner`).
 ``forward(batch) -> loss`` trains it on normalised windows (:mod:`kinbi.learn.data`);
-``sample(batch) -> chunk`` draws an action chunk in the same normalised space.
+``sample(batch, generators) -> chunk`` draws an action chunk in the same normalised space
+(eagerly; the fast samplers are in :mod:`kinbi.learn.inference`).
 Normalisation lives outside the networks (the dataset's :class:`Normalizer`).
 """
 
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, UnknownNameError
+from kinbi.learn.noise import Generators
 
 KINDS = ("dp", "fm", "actionflow", "noipa")
 """Diffusion Policy, Flow Matching, ActionFlow (IPA), ActionFlow with plain attention."""
@@ -65,61 +69,39 @@ class PolicyConfig:
 
 
 class Policy(nn.Module, abc.ABC):
-    """A generative action-chunk policy (see the module docstring)."""
+    """A generative action-chunk policy (see the module docstring).
+
+    A policy holds the model and its loss. Sampling is written once, in
+    :meth:`sample_with`, around one step of the sampler (:meth:`step_module`: a module
+    that shares the policy's parameters); how that step runs (eager, traced, compiled, or
+    the whole loop in C) is the business of :mod:`kinbi.learn.inference`, whose
+    :func:`~kinbi.learn.inference.make_sampler` picks it. :meth:`sample` is the eager
+    reference.
+    """
 
     config: PolicyConfig
     form: str
     """The window form it trains on: ``vector`` or ``pose``."""
-    compile_sampler: bool = False
-    """Eval-mode sampling: compile the flow step with ``torch.compile`` (Inductor, C++ on
-    CPU) instead of tracing it with TorchScript (ActionFlow and noIPA where their C sampler
-    does not run: :attr:`~kinbi.learn.policies.actionflow.ActionFlowPolicy.native_sampler`;
-    the vector policies keep the trace); see :func:`compile_for_inference`. Not saved with
-    the weights."""
 
     @abc.abstractmethod
-    def forward(self, batch: dict[str, Tensor],
-                generator: torch.Generator | None = None) -> Tensor:
+    def forward(self, batch: dict[str, Tensor], generator: Generators = None) -> Tensor:
         """Training loss of a batch of normalised windows (a scalar)."""
 
     @abc.abstractmethod
-    def sample(self, batch: dict[str, Tensor],
-               generator: torch.Generator | None = None) -> dict[str, Tensor]:
-        """An action chunk for each observation window of ``batch`` (normalised)."""
+    def step_module(self) -> nn.Module:
+        """One step of the sampler as a module of its own (it shares the policy's
+        parameters and is not one of its submodules), for samplers to trace or compile."""
 
+    @abc.abstractmethod
+    def sample_with(self, step: Callable[..., Any], batch: dict[str, Tensor],
+                    generators: Generators = None) -> dict[str, Tensor]:
+        """An action chunk for each observation window of ``batch`` (normalised), every
+        step computed by ``step`` (:meth:`step_module` or a traced / compiled version of
+        it). ``generators``: one for the batch, or one per row (:mod:`kinbi.learn.noise`:
+        a row's chunk then depends on its own generator and observations only)."""
 
-def sampler_in_use(policy: nn.Module) -> str:
-    """Which sampler the policy's last eval-mode chunk ran: ``native`` (the C sampler of
-    ActionFlow / noIPA), ``compiled`` (torch.compile), ``traced`` (TorchScript) or
-    ``eager``."""
-    if getattr(policy, "_native", None):
-        return "native"
-    traced = getattr(policy, "_traced", {})
-    if any(isinstance(m, torch.jit.ScriptModule) for m in traced.values()):
-        return "traced"
-    return "compiled" if traced else "eager"
-
-
-COMPILE_OPTIONS = {"cpp_wrapper": True}
-"""Inductor options of :func:`compile_for_inference` (the C++ wrapper: less per-call
-overhead at batch 1)."""
-
-
-def compile_for_inference(module: nn.Module, args: tuple[Tensor, ...]) -> nn.Module | None:
-    """``torch.compile`` of ``module`` for inputs shaped like ``args``, compiled now (by one
-    call, whose result is discarded: the module must be free of side effects), or None
-    with a warning if that fails (no C++ compiler, an unsupported platform, ...), for the
-    caller to fall back to a TorchScript trace. Compiling takes tens of seconds per input
-    shape the first time; Inductor caches the result on disk for later processes."""
-    import warnings
-
-    try:
-        compiled = torch.compile(module, fullgraph=True, dynamic=False,
-                                 options=COMPILE_OPTIONS)
-        with torch.no_grad():
-            compiled(*args)
-    except Exception as exc:  # noqa: BLE001 - whatever failed, the trace still works
-        warnings.warn(f"torch.compile failed, tracing with TorchScript instead: {exc!r:.300}",
-                      RuntimeWarning, stacklevel=3)
-        return None
-    return compiled
+    @torch.no_grad()
+    def sample(self, batch: dict[str, Tensor], generators: Generators = None
+               ) -> dict[str, Tensor]:
+        """:meth:`sample_with` the eager step (the reference every sampler matches)."""
+        return self.sample_with(self.step_module(), batch, generators)

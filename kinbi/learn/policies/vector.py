@@ -21,10 +21,11 @@ and Euler integration (eq. 8.7) over the exponential inference schedule.
 from __future__ import annotations
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from kinbi.errors import ConfigError
 from kinbi.learn.nets.transformer import ConditionalTransformer
+from kinbi.learn.noise import Generators, integers, normal
 from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.schedules import (
     cosine_alpha_bar,
@@ -34,6 +35,21 @@ from kinbi.learn.schedules import (
     exponential_flow_times,
     sample_flow_times,
 )
+
+
+class _DenoiseStep(nn.Module):
+    """One network call of the sampler: ``forward(a (B, T_p, A), obs_emb (B, T_o, D),
+    t_emb (B, D)) -> (B, T_p, A)`` (ε or velocity), with the observation and time
+    embeddings computed once per chunk by :meth:`VectorPolicy.sample_with`; per scene
+    (:meth:`ConditionalTransformer.decode_per_scene`), so a row's chunk does not depend on
+    the batch it is in."""
+
+    def __init__(self, net: ConditionalTransformer):
+        super().__init__()
+        self.net = net
+
+    def forward(self, a: Tensor, obs_emb: Tensor, t_emb: Tensor) -> Tensor:
+        return self.net.decode_per_scene(a, obs_emb, t_emb)
 
 
 class VectorPolicy(Policy):
@@ -54,58 +70,43 @@ class VectorPolicy(Policy):
         if config.kind == "dp":
             self.register_buffer("alpha_bar", cosine_alpha_bar(config.train_steps,
                                                                dtype=torch.float32))
-        self._traced: dict[tuple, torch.jit.ScriptModule] = {}
 
-    def train(self, mode: bool = True) -> VectorPolicy:
-        self._traced.clear()  # traced graphs are for inference only
-        return super().train(mode)
-
-    def _inference_net(self, a: Tensor, obs: Tensor, t: Tensor):
-        """The network traced with TorchScript for this input shape (2-3x less per-call
-        overhead at batch 1 on CPU); eager in training mode. (``torch.compile`` needs a
-        graph break in ``nn.MultiheadAttention`` with the causal mask here, and is then
-        slower than the trace: ``compile_sampler`` is ignored.)"""
-        if self.training:
-            return self.net
-        key = (tuple(a.shape), tuple(obs.shape), a.dtype)
-        if key not in self._traced:
-            self._traced[key] = torch.jit.trace(self.net, (a, obs, t), check_trace=False)
-        return self._traced[key]
-
-    def _noise(self, like: Tensor, generator: torch.Generator | None) -> Tensor:
-        return torch.randn(like.shape, generator=generator, dtype=like.dtype)
-
-    def forward(self, batch: dict[str, Tensor],
-                generator: torch.Generator | None = None) -> Tensor:
+    def forward(self, batch: dict[str, Tensor], generator: Generators = None) -> Tensor:
         obs, action = batch["obs"], batch["action"]
-        noise = self._noise(action, generator)
         B = action.shape[0]
+        noise = normal(B, tuple(action.shape[1:]), generator, action.dtype, action.device)
         if self.config.kind == "dp":
-            t = torch.randint(1, self.config.train_steps + 1, (B,), generator=generator)
+            t = integers(1, self.config.train_steps + 1, B, generator, action.device)
             a_t = diffuse(action, noise, self.alpha_bar[t][:, None, None])
             return torch.mean((self.net(a_t, obs, t.to(action.dtype)) - noise) ** 2)
-        t = sample_flow_times((B,), generator, self.config.train_steps, action.dtype)
+        t = sample_flow_times((B,), generator, self.config.train_steps, action.dtype,
+                              action.device)
         a_t = t[:, None, None] * action + (1.0 - t[:, None, None]) * noise
         return torch.mean((self.net(a_t, obs, t) - (action - noise)) ** 2)
 
-    @torch.no_grad()
-    def sample(self, batch: dict[str, Tensor],
-               generator: torch.Generator | None = None) -> dict[str, Tensor]:
+    def step_module(self) -> nn.Module:
+        return _DenoiseStep(self.net)
+
+    def sample_with(self, step, batch: dict[str, Tensor],
+                    generators: Generators = None) -> dict[str, Tensor]:
+        """DDIM (dp) or Euler (fm) from a⁰ ~ N(0, I); the observation embedding once per
+        chunk, the time embeddings of all steps in one call (K rows, whatever B)."""
         obs = batch["obs"]
-        B = obs.shape[0]
-        a = torch.randn((B, self.config.pred_horizon, self.action_dim), generator=generator,
-                        dtype=obs.dtype)
-        net = self._inference_net(a, obs, torch.zeros(B, dtype=obs.dtype))
+        B, dtype, device = obs.shape[0], obs.dtype, obs.device
+        a = normal(B, (self.config.pred_horizon, self.action_dim), generators, dtype, device)
+        obs_emb = self.net.encode_per_scene(obs)
         if self.config.kind == "dp":
             steps = ddim_timesteps(self.config.inference_steps, self.config.train_steps)
+            t_emb = self.net.time_in(torch.tensor([float(t) for t in steps], dtype=dtype,
+                                                  device=device))
             for i, t in enumerate(steps):
                 tau = steps[i + 1] if i + 1 < len(steps) else 0
-                eps = net(a, obs, torch.full((B,), float(t), dtype=obs.dtype))
+                eps = step(a, obs_emb, t_emb[i].expand(B, -1))
                 a = ddim_step(a, eps, self.alpha_bar[t], self.alpha_bar[tau], clip=1.0)
         else:
             times = exponential_flow_times(self.config.inference_steps,
-                                           self.config.train_steps, dtype=obs.dtype)
-            for t0, t1 in zip(times[:-1], times[1:], strict=True):
-                v = net(a, obs, torch.full((B,), float(t0), dtype=obs.dtype))
-                a = a + v * (t1 - t0)
+                                           self.config.train_steps, dtype=dtype).to(device)
+            t_emb = self.net.time_in(times[:-1])
+            for k in range(times.numel() - 1):
+                a = a + step(a, obs_emb, t_emb[k].expand(B, -1)) * (times[k + 1] - times[k])
         return {"action": a}

@@ -1,0 +1,49 @@
+"""The one place that chooses a sampler: :func:`make_sampler`."""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+
+from kinbi.errors import ConfigError
+from kinbi.learn.devices import resolve_device
+from kinbi.learn.inference.base import EagerSampler, Sampler, SamplerOptions
+from kinbi.learn.inference.compiled import CompiledSampler
+from kinbi.learn.inference.traced import TracedSampler
+from kinbi.learn.policies.base import Policy
+
+
+def make_sampler(policy: Policy, device: str | torch.device = "cpu",
+                 options: SamplerOptions = SamplerOptions()) -> Sampler:
+    """The sampler for ``policy`` on ``device`` (moved there; ``auto``: CUDA if usable):
+
+    1. ActionFlow / noIPA, float32 on the CPU, ``options.native``: the C sampler
+       (:class:`~kinbi.learn.inference.native.CFlowSampler`); where it cannot be built or
+       does not fit the model, one :class:`NativeFallbackWarning` and on to 2.
+    2. ``options.compile``: :class:`~kinbi.learn.inference.compiled.CompiledSampler`.
+    3. ``mps``: :class:`~kinbi.learn.inference.base.EagerSampler` (TorchScript is not
+       tested there); otherwise :class:`~kinbi.learn.inference.traced.TracedSampler`.
+    """
+    from kinbi.learn.inference.native import CFlowSampler, NativeFallbackWarning
+    from kinbi.learn.native.build import NativeUnavailableError
+    from kinbi.learn.policies.actionflow import ActionFlowPolicy
+
+    device = resolve_device(device)
+    policy.to(device)
+    dtype = next(policy.parameters()).dtype
+    if (options.native and isinstance(policy, ActionFlowPolicy) and device.type == "cpu"
+            and dtype == torch.float32):
+        try:
+            return CFlowSampler(policy, options.native_threads)
+        except NativeUnavailableError as exc:  # remembered by build.load: no rebuild
+            warnings.warn(f"C sampler unavailable, using the torch sampler: {exc}",
+                          NativeFallbackWarning, stacklevel=2)
+        except ConfigError as exc:  # sizes the C sampler does not implement
+            warnings.warn(f"C sampler not used for this model, using the torch sampler: "
+                          f"{exc}", NativeFallbackWarning, stacklevel=2)
+    if options.compile:
+        return CompiledSampler(policy, device)
+    if device.type == "mps":
+        return EagerSampler(policy, device)
+    return TracedSampler(policy, device)
