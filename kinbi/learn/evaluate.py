@@ -68,10 +68,14 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
               transform: tuple[float, ...] | None, action_horizon: int | None = None,
               video: str | None = None, video_size: tuple[int, int] | None = None,
               options: SamplerOptions = SamplerOptions(), device: str = "cpu",
-              batch: int | None = None) -> tuple[list[dict], dict]:
+              batch: int | None = None, horizon: int | None = None
+              ) -> tuple[list[dict], dict]:
     """Episodes of ``seeds``, ``batch`` at a time in lockstep (module doc); ``video``:
-    record the first of them to this mp4. Returns one row per episode and the time spent
-    in the policy and in simulation [s]."""
+    record the first of them to this mp4. Returns one row per episode (with the SHA-256
+    of the actions it executed, ``actions_sha256``) and the time spent in the policy and
+    in simulation [s]."""
+    import hashlib
+
     import torch
 
     from kinbi.learn.checkpoint import load_policy
@@ -93,7 +97,7 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
         env = make_task(task or args["task"], backend=backend or args["backend"],
                         arm=args["arm"],
                         action_mode="delta" if bundle.policy.form == "vector" else "pose",
-                        global_transform=_env_transform(transform))
+                        global_transform=_env_transform(transform), horizon=horizon)
         envs.append(env)
         runners.append(PolicyRunner(bundle, env, action_horizon=action_horizon,
                                     sampler=sampler))
@@ -105,6 +109,7 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
         recorder = EpisodeVideo(video, envs[0], 1.0 / CONTROL_DT, video_size or DEFAULT_SIZE)
     pending = list(reversed(seeds))
     live: dict[int, tuple[int, float]] = {}  # slot -> (seed, start time)
+    digests = [hashlib.sha256() for _ in range(n)]  # of each slot's episode's actions
     out: list[dict] = []
     timing = {"policy_s": 0.0, "sim_s": 0.0, "control_steps": 0, "policy_calls": 0}
 
@@ -112,6 +117,7 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
         seed = pending.pop()
         envs[slot].reset(seed=seed)
         runners[slot].reset(seed)
+        digests[slot] = hashlib.sha256()
         live[slot] = (seed, time.perf_counter())
 
     try:
@@ -131,7 +137,9 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
                 timing["policy_calls"] += 1
             t0 = time.perf_counter()
             for i in slots:
-                _, _, terminated, truncated, info = envs[i].step(runners[i].plan.pop(0))
+                action = runners[i].plan.pop(0)
+                digests[i].update(np.ascontiguousarray(action, dtype=np.float64).tobytes())
+                _, _, terminated, truncated, info = envs[i].step(action)
                 timing["control_steps"] += 1
                 if recorder is not None and i == 0:
                     recorder.frame(envs[0])
@@ -140,7 +148,8 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
                     out.append({"seed": seed, "success": bool(info["success"]),
                                 "length": envs[i].steps,
                                 "seconds": time.perf_counter() - began,
-                                "sampler": sampler.name})
+                                "sampler": sampler.name,
+                                "actions_sha256": digests[i].hexdigest()})
                     if recorder is not None and i == 0:
                         recorder.close()
                         recorder = None
@@ -159,7 +168,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              video: str | Path | None = None,
              video_size: tuple[int, int] | None = None,
              options: SamplerOptions = SamplerOptions(), device: str = "cpu",
-             batch: int | None = None) -> dict:
+             batch: int | None = None, horizon: int | None = None) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
@@ -168,8 +177,10 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     (:class:`~kinbi.learn.inference.SamplerOptions`: the C sampler, torch.compile);
     ``device``: where the policy runs (``auto``, ``cpu``, ``cuda[:N]``, ``mps``).
     ``batch``: episodes in lockstep per worker (default: all, up to
-    :data:`DEFAULT_BATCH`); the per-episode results do not depend on it. ``sampler`` in the
-    result: the samplers that ran, comma-separated.
+    :data:`DEFAULT_BATCH`); the per-episode results do not depend on it. ``horizon``:
+    episode length in control steps (default: the task's). ``sampler`` in the result: the
+    samplers that ran, comma-separated; ``actions_sha256``: per episode, the SHA-256 of the
+    actions it executed (float64 bytes), to compare runs episode by episode.
     """
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
@@ -182,7 +193,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     video = None if video is None else str(video)
     if workers == 1:
         results, timing = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon,
-                                    video, video_size, options, device, batch)
+                                    video, video_size, options, device, batch, horizon)
         timings = [timing]
     else:
         chunks = [seeds[i::workers] for i in range(workers)]  # the first seed: worker 0
@@ -193,7 +204,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
                                   [action_horizon] * workers,
                                   [video] + [None] * (workers - 1), [video_size] * workers,
                                   [options] * workers, [device] * workers,
-                                  [batch] * workers))
+                                  [batch] * workers, [horizon] * workers))
         results = sorted((r for p, _ in parts for r in p), key=lambda r: r["seed"])
         timings = [t for _, t in parts]
     wins = sum(r["success"] for r in results)
@@ -203,7 +214,8 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "action_horizon": action_horizon,
             "success_rate": wins / len(results), "ci95": [lo, hi],
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],
-            "lengths": [r["length"] for r in results], "video": video,
+            "lengths": [r["length"] for r in results],
+            "actions_sha256": [r["actions_sha256"] for r in results], "video": video,
             "sampler": ",".join(sorted({r["sampler"] for r in results})),
             "device": str(resolve_device(device)),
             "batch": max(1, min(batch or DEFAULT_BATCH, -(-len(seeds) // workers))),

@@ -204,6 +204,8 @@ class _IPATrain(torch.autograd.Function):
     against finite differences, without its zero-filled slice gradients and layout copies).
 
     ``apply(projT (F, B N), R, p, c (H,), W_out, b_out, mask, N_q, dims, a) -> (B, N_q, D)``.
+    Under autocast (``--precision bf16``) :class:`InvariantPointAttention` runs it in
+    float32 (inputs cast up, autocast off inside), on any device.
     """
 
     @staticmethod
@@ -387,6 +389,10 @@ class InvariantPointAttention(nn.Module):
             else:
                 projT = proj.reshape(B * N, -1).t()
             W_out, b_out = self.to_out.weight, self.to_out.bias
+            if grad and torch.is_autocast_enabled(s.device.type):  # bf16 training: in fp32
+                with torch.autocast(s.device.type, enabled=False):
+                    f32 = (projT, R, p, c, W_out, b_out)
+                    return _IPATrain.apply(*(t.float() for t in f32), mask, queries, dims, a)
             if grad:
                 return _IPATrain.apply(projT, R, p, c, W_out, b_out, mask, queries, dims, a)
             RT, pT = _frames_first(R, p)
