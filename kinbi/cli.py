@@ -522,6 +522,50 @@ class BenchPolicy:
 
 
 @dataclass(frozen=True)
+class BenchEval:
+    """Batched rollouts: episodes/min, policy and simulation ms per control step per batch."""
+
+    policy: tuple[str, ...] = ("fm",)
+    """dp, fm, actionflow, noipa (random weights, the real shapes, lift observations)"""
+    episodes: int = 100
+    batch: tuple[int, ...] = (1, 8, 32, 100)
+    """lockstep batch sizes to time (the first is the speed-up's reference)"""
+    device: str = "cpu"
+    """auto, cpu, cuda, cuda:N or mps"""
+    horizon: int = 40
+    """control steps per episode (random weights never succeed: every episode runs all)"""
+    workers: int = 1
+    json: Path | None = None
+
+    def run(self) -> int:
+        from kinbi.bench.rollouts import bench_eval
+        from kinbi.errors import ConfigError
+        from kinbi.learn.devices import resolve_device
+        from kinbi.learn.policies.base import KINDS
+
+        resolve_device(self.device)
+        for kind in self.policy:
+            if kind not in KINDS:
+                raise UnknownNameError("policy", kind, KINDS)
+        if self.episodes < 1 or self.horizon < 1 or not self.batch or min(self.batch) < 1:
+            raise ConfigError("episodes, horizon and every batch must be >= 1")
+        results = {}
+        for kind in self.policy:
+            def say(row, kind=kind):
+                print(f"{kind:11s} batch {row['batch']:4d}: {row['episodes_per_minute']:7.1f} "
+                      f"episodes/min, policy {row['policy_ms_per_step']:6.2f} ms + sim "
+                      f"{row['sim_ms_per_step']:5.2f} ms per control step "
+                      f"({row['sampler']}, {row['device']})", flush=True)
+            results[kind] = bench_eval(kind, self.episodes, self.batch, self.device,
+                                       self.horizon, self.workers, say)
+            runs = results[kind]["runs"]
+            print(f"{kind:11s} speed-up batch {runs[-1]['batch']} vs {runs[0]['batch']}: "
+                  f"{runs[-1]['speedup']:.2f}x")
+        _write_json(self.json, results)
+        return 0
+
+
+@dataclass(frozen=True)
 class View:
     """Browser viewer (viser): live scene, targets, waypoints, predicted chunks, teleop."""
 
@@ -617,6 +661,7 @@ COMMANDS: dict[tuple[str, ...], type] = {
     ("bench", "tasks"): BenchTasks,
     ("bench", "collect"): BenchCollect,
     ("bench", "policy"): BenchPolicy,
+    ("bench", "eval"): BenchEval,
 }
 
 

@@ -1,0 +1,67 @@
+"""The GPU check: policy speed and batched rollouts on a CUDA device, in one JSON.
+
+Run it on a machine with a GPU and kinbi installed against a CUDA build of torch::
+
+    python bench/gpu_check.py --json gpu_check.json [--device cuda:0] [--episodes 50]
+
+It runs ``kinbi bench policy --device cuda`` at train batches 128 and 1024 and chunk
+batches 1 and 256, then ``kinbi bench eval --device cuda`` for every policy at lockstep
+batches 1, 32 and 100, and writes everything with the device's name, torch and CUDA
+versions. About 5 minutes on an H100 with the defaults. Without CUDA it stops with one line.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import tyro
+
+from kinbi.bench.policy import bench_policies
+from kinbi.bench.rollouts import bench_eval
+from kinbi.learn.policies.base import KINDS
+
+
+@dataclass(frozen=True)
+class Args:
+    json: Path = Path("gpu_check.json")
+    device: str = "cuda"
+    episodes: int = 50
+    """episodes per batch size in the rollout benchmark"""
+    horizon: int = 40
+    batches: tuple[int, ...] = (1, 32, 100)
+    repeats: int = 10
+
+
+def main(args: Args) -> int:
+    if not torch.cuda.is_available():
+        print("gpu_check: no CUDA device here (torch.cuda.is_available() is False)",
+              file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    device = torch.device(args.device)
+    out = {"device": args.device, "card": torch.cuda.get_device_name(device),
+           "torch": torch.__version__, "cuda": torch.version.cuda,
+           "python": platform.python_version(), "policy": {}, "eval": {}}
+    for train_batch, chunk_batch in ((128, 1), (1024, 256)):
+        key = f"train{train_batch}_chunk{chunk_batch}"
+        out["policy"][key] = bench_policies(KINDS, args.repeats, 1, False, args.device,
+                                            train_batch, chunk_batch)
+        print(key, {k: (round(v["train_step_ms"], 2), round(v["chunk_latency_ms"], 2))
+                    for k, v in out["policy"][key].items()}, flush=True)
+    for kind in KINDS:
+        out["eval"][kind] = bench_eval(kind, args.episodes, args.batches, args.device,
+                                       args.horizon, say=lambda row: print(row, flush=True))
+    out["seconds"] = time.perf_counter() - start
+    args.json.write_text(json.dumps(out, indent=1))
+    print(f"{args.json}: {out['card']}, {out['seconds']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args)))

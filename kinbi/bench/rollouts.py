@@ -1,0 +1,79 @@
+"""Batched-rollout throughput: episodes per minute, policy and simulation milliseconds per
+control step, for several lockstep batch sizes (:func:`kinbi.learn.evaluate.evaluate`).
+
+The policy has the real shapes (thesis appendix B defaults, the ``lift`` task's
+observations) and random weights: it never succeeds, so every episode runs the full
+``horizon`` and all batch sizes do the same work. ``policy_ms_per_step`` and
+``sim_ms_per_step`` are per episode and control step (the policy's batched call divided
+among the episodes it served); ``speedup`` is episodes per minute against the first batch
+size given.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import torch
+
+from kinbi.learn.checkpoint import PolicyBundle, build_policy, save_policy
+from kinbi.learn.data import WindowConfig, WindowDataset
+from kinbi.learn.evaluate import evaluate
+from kinbi.learn.policies.base import PolicyConfig
+
+TASK = "lift"
+DEFAULT_HORIZON = 40
+"""Control steps per benchmark episode (2 s of the task at 20 Hz)."""
+
+
+def random_checkpoint(kind: str, out: Path, demos: Path) -> Path:
+    """A checkpoint of a ``kind`` policy with random weights for the observations of the
+    dataset ``demos`` (its normaliser, keys and env_args)."""
+    config = PolicyConfig(kind=kind)
+    form = "vector" if kind in ("dp", "fm") else "pose"
+    data = WindowDataset(demos, WindowConfig(config.obs_horizon, config.pred_horizon, form))
+    first = data[0]
+    if form == "vector":
+        sizes = {"obs_dim": first["obs"].shape[-1], "action_dim": first["action"].shape[-1]}
+        keys = data.obs_keys
+    else:
+        sizes = {"poses": first["obs_poses"].shape[1],
+                 "features": first["obs_features"].shape[2]}
+        keys = tuple(data.pose_names)
+    torch.manual_seed(0)
+    policy = build_policy(config, sizes)
+    if form == "pose":
+        from kinbi.learn.policies.actionflow import tcp_index_from_names
+
+        policy.tcp_index.copy_(torch.tensor(tcp_index_from_names(data.pose_names)))
+    save_policy(out, PolicyBundle(policy, data.normalizer, data.env_args, keys), sizes)
+    return out
+
+
+def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8, 32, 100),
+               device: str = "cpu", horizon: int = DEFAULT_HORIZON, workers: int = 1,
+               say=None) -> dict:
+    """Throughput of ``kind`` per batch size (module doc)."""
+    from kinbi.data.collect import CollectConfig, collect
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="kinbi-bench-eval-") as tmp:
+        demos = Path(tmp) / f"{TASK}.hdf5"
+        collect(CollectConfig(TASK, 2, demos), progress=False)
+        checkpoint = random_checkpoint(kind, Path(tmp) / kind, demos)
+        for batch in batches:
+            r = evaluate(checkpoint, episodes, seed=0, device=device, batch=batch,
+                         horizon=horizon, workers=workers)
+            row = {"batch": r["batch"], "episodes": r["episodes"],
+                   "episodes_per_minute": 60.0 * r["episodes"] / r["seconds"],
+                   "policy_ms_per_step": r["policy_ms_per_step"],
+                   "sim_ms_per_step": r["sim_ms_per_step"], "seconds": r["seconds"],
+                   "sampler": r["sampler"], "device": r["device"]}
+            rows.append(row)
+            if say:
+                say(row)
+    base = rows[0]["episodes_per_minute"]
+    for row in rows:
+        row["speedup"] = row["episodes_per_minute"] / base
+    return {"policy": kind, "task": TASK, "horizon": horizon, "workers": workers,
+            "threads": torch.get_num_threads(), "runs": rows}
