@@ -90,21 +90,45 @@ class ConditionalTransformer(nn.Module):
         first, act, last = self.obs_in
         return per_scene_linear(act(per_scene_linear(obs, first)), last)
 
-    def decode_per_scene(self, a_t: Tensor, obs_emb: Tensor, t_emb: Tensor) -> Tensor:
+    def cross_memory(self, obs_emb: Tensor, t_emb: Tensor) -> tuple[Tensor, Tensor]:
+        """The cross-attention keys and values of every decoder layer, computed once per
+        chunk: of the observation tokens (L, B, T_o, 2D), per scene, and of the time token
+        for each of the K sampler steps (K, L, 2D) from t_emb (K, D) (the same for every
+        scene of a step)."""
+        obs = obs_emb + self.cond_pos[:, 1:]
+        time = t_emb + self.cond_pos[0, :1]
+        obs_kv, time_kv = [], []
+        for layer in self.decoder.layers:
+            W, b = layer.multihead_attn.in_proj_weight, layer.multihead_attn.in_proj_bias
+            D = W.shape[1]
+            obs_kv.append(torch.baddbmm(b[D:], obs, W[D:].t().expand(obs.shape[0], -1, -1)))
+            time_kv.append(nn.functional.linear(time, W[D:], b[D:]))
+        return torch.stack(obs_kv), torch.stack(time_kv, dim=1)
+
+    def decode_per_scene(self, a_t: Tensor, obs_kv: Tensor, time_kv: Tensor) -> Tensor:
         """:meth:`decode` with every matrix product batched per scene (``torch.bmm`` over B
-        products of one scene's shape) instead of one product over all B·T rows: the same
-        function to float32 rounding (5e-7 here), and row b's result depends on scene b
-        alone, bit for bit, whatever B. (One large product is not batch-invariant: the BLAS
-        picks its kernel by the row count, e.g. MKL gives other last bits for 8 than for 56
-        rows of a 256 → 64 layer.) The sampler's step; training uses :meth:`decode`."""
-        cond = torch.cat([t_emb[:, None, :], obs_emb], dim=1) + self.cond_pos
+        products of one scene's shape) instead of one product over all B·T rows, and the
+        cross-attention keys and values given (:meth:`cross_memory`: obs_kv (L, B, T_o, 2D),
+        this step's time_kv (L, 2D)): the same function to float32 rounding (5e-7 here), and
+        row b's result depends on scene b alone, bit for bit, whatever B. (One large
+        product is not batch-invariant: the BLAS picks its kernel by the row count, e.g. MKL
+        gives other last bits for 8 than for 56 rows of a 256 → 64 layer.) The sampler's
+        step; training uses :meth:`decode`."""
+        B = a_t.shape[0]
         x = per_scene_linear(a_t, self.action_in) + self.action_pos
         mask = self.causal_mask.to(x.dtype)
-        for layer in self.decoder.layers:  # norm_first decoder layers, dropout off
+        for i, layer in enumerate(self.decoder.layers):  # norm_first, dropout off
             h = layer.norm1(x)
-            x = x + _per_scene_attention(h, h, layer.self_attn, mask)
+            attn = layer.self_attn
+            qkv = torch.baddbmm(attn.in_proj_bias, h, attn.in_proj_weight.t().expand(B, -1, -1))
+            D = h.shape[-1]
+            x = x + _per_scene_attention(qkv[..., :D], qkv[..., D:], attn, mask)
             h = layer.norm2(x)
-            x = x + _per_scene_attention(h, cond, layer.multihead_attn, None)
+            attn = layer.multihead_attn
+            q = torch.baddbmm(attn.in_proj_bias[:D], h,
+                              attn.in_proj_weight[:D].t().expand(B, -1, -1))
+            kv = torch.cat([time_kv[i].expand(B, 1, -1), obs_kv[i]], dim=1)
+            x = x + _per_scene_attention(q, kv, attn, None)
             h = layer.norm3(x)
             x = x + per_scene_linear(nn.functional.gelu(per_scene_linear(h, layer.linear1)),
                                      layer.linear2)
@@ -120,20 +144,26 @@ def per_scene_linear(x: Tensor, linear: nn.Linear) -> Tensor:
     return torch.baddbmm(linear.bias, x, weight)
 
 
-def _per_scene_attention(x: Tensor, kv: Tensor, attn: nn.MultiheadAttention,
+def _softmax(x: Tensor) -> Tensor:
+    """softmax over the last axis, exp(x − max) / Σ exp(x − max), from whole-tensor kernels:
+    6x faster than ``torch.softmax`` on CPU for rows of 5-8 entries (its per-row
+    overhead), the same to 1e-7."""
+    e = torch.exp(x - x.amax(dim=-1, keepdim=True))
+    return e / e.sum(dim=-1, keepdim=True)
+
+
+def _per_scene_attention(q: Tensor, kv: Tensor, attn: nn.MultiheadAttention,
                          mask: Tensor | None) -> Tensor:
-    """``attn(x, kv, kv)`` (batch_first, no dropout) with per-scene products: queries
-    x (B, T, D), keys and values from kv (B, S, D), additive mask (T, S) or None."""
-    B, T, D = x.shape
+    """Multi-head attention (``attn``'s heads and output projection, no dropout) of
+    projected queries q (B, T, D) over projected keys and values kv (B, S, 2D), additive
+    mask (T, S) or None, with per-scene products."""
+    B, T, D = q.shape
     H = attn.num_heads
-    W, b = attn.in_proj_weight, attn.in_proj_bias
-    q = torch.baddbmm(b[:D], x, W[:D].t().expand(B, -1, -1))
-    kv = torch.baddbmm(b[D:], kv, W[D:].t().expand(B, -1, -1))
     q, k, v = (t.reshape(B, -1, H, D // H).transpose(1, 2) for t in (q, kv[..., :D], kv[..., D:]))
     # softmax(q kᵀ / √d + mask) v as batched products: for these tiny (T ≤ 16) attentions
     # about 20 % faster on CPU than scaled_dot_product_attention's flash kernel
     logits = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(D // H))
     if mask is not None:
         logits = logits + mask
-    out = torch.matmul(torch.softmax(logits, dim=-1), v)
+    out = torch.matmul(_softmax(logits), v)
     return per_scene_linear(out.transpose(1, 2).reshape(B, T, D), attn.out_proj)

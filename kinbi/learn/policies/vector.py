@@ -38,9 +38,10 @@ from kinbi.learn.schedules import (
 
 
 class _DenoiseStep(nn.Module):
-    """One network call of the sampler: ``forward(a (B, T_p, A), obs_emb (B, T_o, D),
-    t_emb (B, D)) -> (B, T_p, A)`` (ε or velocity), with the observation and time
-    embeddings computed once per chunk by :meth:`VectorPolicy.sample_with`; per scene
+    """One network call of the sampler: ``forward(a (B, T_p, A), obs_kv (L, B, T_o, 2D),
+    time_kv (L, 2D)) -> (B, T_p, A)`` (ε or velocity), with the cross-attention memory of
+    the observations and of every step's time computed once per chunk by
+    :meth:`VectorPolicy.sample_with`; per scene
     (:meth:`ConditionalTransformer.decode_per_scene`), so a row's chunk does not depend on
     the batch it is in."""
 
@@ -48,8 +49,8 @@ class _DenoiseStep(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, a: Tensor, obs_emb: Tensor, t_emb: Tensor) -> Tensor:
-        return self.net.decode_per_scene(a, obs_emb, t_emb)
+    def forward(self, a: Tensor, obs_kv: Tensor, time_kv: Tensor) -> Tensor:
+        return self.net.decode_per_scene(a, obs_kv, time_kv)
 
 
 class VectorPolicy(Policy):
@@ -89,8 +90,9 @@ class VectorPolicy(Policy):
 
     def sample_with(self, step, batch: dict[str, Tensor],
                     generators: Generators = None) -> dict[str, Tensor]:
-        """DDIM (dp) or Euler (fm) from a⁰ ~ N(0, I); the observation embedding once per
-        chunk, the time embeddings of all steps in one call (K rows, whatever B)."""
+        """DDIM (dp) or Euler (fm) from a⁰ ~ N(0, I); the observations' cross-attention
+        memory once per chunk, the time tokens' of all steps in one call (K rows, whatever
+        B)."""
         obs = batch["obs"]
         B, dtype, device = obs.shape[0], obs.dtype, obs.device
         a = normal(B, (self.config.pred_horizon, self.action_dim), generators, dtype, device)
@@ -99,14 +101,15 @@ class VectorPolicy(Policy):
             steps = ddim_timesteps(self.config.inference_steps, self.config.train_steps)
             t_emb = self.net.time_in(torch.tensor([float(t) for t in steps], dtype=dtype,
                                                   device=device))
+            obs_kv, time_kv = self.net.cross_memory(obs_emb, t_emb)
             for i, t in enumerate(steps):
                 tau = steps[i + 1] if i + 1 < len(steps) else 0
-                eps = step(a, obs_emb, t_emb[i].expand(B, -1))
+                eps = step(a, obs_kv, time_kv[i])
                 a = ddim_step(a, eps, self.alpha_bar[t], self.alpha_bar[tau], clip=1.0)
         else:
             times = exponential_flow_times(self.config.inference_steps,
                                            self.config.train_steps, dtype=dtype).to(device)
-            t_emb = self.net.time_in(times[:-1])
+            obs_kv, time_kv = self.net.cross_memory(obs_emb, self.net.time_in(times[:-1]))
             for k in range(times.numel() - 1):
-                a = a + step(a, obs_emb, t_emb[k].expand(B, -1)) * (times[k + 1] - times[k])
+                a = a + step(a, obs_kv, time_kv[k]) * (times[k + 1] - times[k])
         return {"action": a}
