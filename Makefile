@@ -52,14 +52,14 @@ lint: setup
 	$(BIN)/ruff check kinbi tests demos
 
 bench: setup
-	$(BIN)/kinbi bench control --backend osc --json docs/bench/control_osc.json
-	$(BIN)/kinbi bench control --backend ik --solver daqp --json docs/bench/control_ik_daqp.json
-	$(BIN)/kinbi bench control --backend ik --solver osqp --json docs/bench/control_ik_osqp.json
-	$(BIN)/kinbi bench control --backend osc --arm z1 --json docs/bench/control_osc_z1.json
+	$(BIN)/kinbi bench control --backend osc --overwrite --json docs/bench/control_osc.json
+	$(BIN)/kinbi bench control --backend ik --solver daqp --overwrite --json docs/bench/control_ik_daqp.json
+	$(BIN)/kinbi bench control --backend ik --solver osqp --overwrite --json docs/bench/control_ik_osqp.json
+	$(BIN)/kinbi bench control --backend osc --arm z1 --overwrite --json docs/bench/control_osc_z1.json
 	$(BIN)/kinbi bench control --backend osc --dynamics-period 1 \
-		--json docs/bench/control_osc_textbook.json
-	$(BIN)/kinbi bench tasks --json docs/bench/tasks_osc.json
-	$(BIN)/kinbi bench tasks --backend ik --json docs/bench/tasks_ik.json
+		--overwrite --json docs/bench/control_osc_textbook.json
+	$(BIN)/kinbi bench tasks --overwrite --json docs/bench/tasks_osc.json
+	$(BIN)/kinbi bench tasks --backend ik --overwrite --json docs/bench/tasks_ik.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

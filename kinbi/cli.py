@@ -34,19 +34,94 @@ from pathlib import Path
 
 import tyro
 
-from kinbi.errors import KinbiError, UnknownNameError
+from kinbi.errors import ConfigError, KinbiError, UnknownNameError
+from kinbi.outputs import OutputError, check_output, write_json_atomic
 
 EXIT_FAILED = 1
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+"""128 + SIGINT, as a shell reports Ctrl-C."""
+EXIT_TERMINATED = 143
+"""128 + SIGTERM."""
 
 
 def _write_json(path: Path | None, payload: dict) -> None:
-    if path is None:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2) + "\n")
-    tmp.replace(path)  # atomic: an existing file is never left half-written
+    if path is not None:
+        write_json_atomic(path, payload)  # an existing file is never left half-written
+
+
+FILE_OUTPUT_FIELDS = ("json", "video", "stats", "screenshot")
+"""Fields that name a file a command writes; checked before the command does any work."""
+
+
+def check_outputs(command) -> None:
+    """Every output of ``command`` writable before it runs (:func:`kinbi.outputs.check_output`):
+    its file outputs (:data:`FILE_OUTPUT_FIELDS` and the class's ``FILE_OUTPUTS``) absent
+    unless ``--overwrite``; a resumable output (``RESUMABLE``: (field, is a directory), a
+    dataset or run that the same command continues) of the right kind, in a writable
+    directory."""
+    overwrite = bool(getattr(command, "overwrite", False))
+    for name in (*FILE_OUTPUT_FIELDS, *getattr(type(command), "FILE_OUTPUTS", ())):
+        check_output(getattr(command, name, None), overwrite, f"--{name.replace('_', '-')}")
+    for name, is_dir in getattr(type(command), "RESUMABLE", ()):
+        path = getattr(command, name, None)
+        if path is None:
+            continue
+        path = Path(path)
+        if path.exists() and path.is_dir() != is_dir:
+            kind = "a directory" if path.is_dir() else "a file"
+            raise OutputError(f"{path}: --{name} exists and is {kind}; choose another path")
+        check_output(path.parent / f".{path.name}.kinbi-probe", what=f"--{name}")
+
+
+MAX_COUNT = 10_000_000
+"""Upper bound of episode, epoch and repeat counts (far beyond any study; catches typos
+such as 1e20 before a run that would never end)."""
+WORKER_MEMORY_MB = 200
+"""Resident memory of one collection / evaluation worker (measured: about 170 MB)."""
+
+
+def max_workers() -> int:
+    """Worker processes this machine can hold: 4 per core, and no more than the available
+    memory allows at :data:`WORKER_MEMORY_MB` each."""
+    import os
+
+    cores = os.cpu_count() or 1
+    try:
+        with open("/proc/meminfo") as f:
+            avail = next(int(line.split()[1]) for line in f if line.startswith("MemAvailable"))
+        by_memory = max(1, avail // 1024 // WORKER_MEMORY_MB)
+    except (OSError, StopIteration, ValueError):
+        by_memory = 4 * cores
+    return int(min(4 * cores, by_memory))
+
+
+def check_arguments(command) -> None:
+    """Ranges of the arguments every command shares by name, before it does any work:
+    seeds in [0, 2**63), counts in [1, MAX_COUNT], workers in [1, :func:`max_workers`],
+    ports in [1, 65535], image sizes in [1, 4096] px."""
+    def value(name):
+        return getattr(command, name, None)
+
+    seed = value("seed")
+    if seed is not None and not 0 <= seed < 2**63:
+        raise ConfigError(f"--seed must be in [0, 2**63), got {seed}")
+    for name in ("episodes", "epochs", "repeats", "batch_size", "env_steps", "horizon"):
+        n = value(name)
+        if isinstance(n, int) and not 1 <= n <= MAX_COUNT:
+            raise ConfigError(f"--{name.replace('_', '-')} must be in [1, {MAX_COUNT}], "
+                              f"got {n}")
+    workers = value("workers")
+    for w in workers if isinstance(workers, tuple) else (workers,):
+        if isinstance(w, int) and not 1 <= w <= max_workers():
+            raise ConfigError(f"--workers must be in [1, {max_workers()}] on this machine "
+                              f"(cores and memory at ~{WORKER_MEMORY_MB} MB a worker), got {w}")
+    port = value("port")
+    if isinstance(port, int) and not 1 <= port <= 65535:
+        raise ConfigError(f"--port must be in [1, 65535], got {port}")
+    size = value("size")
+    if isinstance(size, int) and not 1 <= size <= 4096:
+        raise ConfigError(f"--size must be in [1, 4096] px, got {size}")
 
 
 @dataclass(frozen=True)
@@ -77,6 +152,8 @@ class RobotsCheck:
     configurations: int = 10
     seed: int = 0
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.robots.check import FK_TOL, GRAVITY_TOL, JACOBIAN_TOL, check_arm
@@ -120,6 +197,8 @@ class BenchControl:
     """osc: substeps between exact re-evaluations of the law (1: textbook OSC)"""
     steps: int = 400
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.bench.control import ControlBenchConfig, bench_control
@@ -161,6 +240,8 @@ class Expert:
     backend: str = "osc"
     arm: str = "panda"
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.tasks import list_tasks
@@ -192,6 +273,8 @@ class BenchTasks:
     env_steps: int = 300
     episodes: int = 5
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.bench.tasks import bench_task
@@ -226,6 +309,7 @@ class Collect:
     backend: str = "osc"
     arm: str = "panda"
     quiet: bool = False
+    RESUMABLE = (("out", False),)
 
     def run(self) -> int:
         from kinbi.data.collect import CollectConfig, collect
@@ -234,10 +318,10 @@ class Collect:
                                self.backend, self.arm)
         try:
             r = collect(config, progress=not self.quiet)
-        except KeyboardInterrupt:
-            print(f"interrupted: {self.out} keeps every finished episode; run the same "
+        except KeyboardInterrupt as exc:
+            print(f"kinbi: interrupted: {self.out} keeps every finished episode; run the same "
                   "command again to continue", file=sys.stderr)
-            return EXIT_FAILED
+            return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
         print(f"{self.out}: {r.kept} demonstrations ({r.failures} failed of {r.tried} "
               f"tried), {r.new_episodes} new in {r.seconds:.1f} s "
               f"({r.episodes_per_minute:.1f} episodes/min)")
@@ -250,6 +334,8 @@ class DatasetInfo:
 
     file: tyro.conf.Positional[Path]
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.data.replay import info
@@ -300,11 +386,15 @@ class DatasetExtract:
     camera: str = "overview"
     size: int = 84
     """image height and width [px]"""
+    overwrite: bool = False
+    """replace an existing --out (atomically, after the new file is complete)"""
+    FILE_OUTPUTS = ("out",)
 
     def run(self) -> int:
         from kinbi.data.extract import extract
 
-        n = extract(self.file, self.out, self.view, self.camera, self.size)
+        n = extract(self.file, self.out, self.view, self.camera, self.size,
+                    overwrite=self.overwrite)
         print(f"{self.out}: {n} demos with the {self.view} view")
         return 0
 
@@ -318,6 +408,8 @@ class BenchCollect:
     workers: tuple[int, ...] = (1, 2)
     backend: str = "osc"
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.bench.collect import bench_collect
@@ -366,6 +458,7 @@ class Train:
     precision: str = "fp32"
     """fp32, or bf16 (bfloat16 autocast, float32 master weights)"""
     quiet: bool = False
+    RESUMABLE = (("out", True),)
 
     def run(self) -> int:
         from kinbi.learn.policies.base import PolicyConfig
@@ -416,7 +509,11 @@ class Eval:
     them (default: all, up to 32); per-episode results do not depend on it"""
     device: str = "auto"
     """where the policy runs: auto (CUDA when available), cpu, cuda, cuda:N or mps"""
+    horizon: int | None = None
+    """episode length in control steps (default: the task's)"""
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.learn.evaluate import evaluate, parse_transform
@@ -426,7 +523,7 @@ class Eval:
                      parse_transform(self.transform), self.workers, self.action_horizon,
                      self.video, self.video_size,
                      SamplerOptions(native=self.native, compile=self.compile),
-                     self.device, self.batch)
+                     self.device, self.batch, self.horizon)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s "
@@ -473,10 +570,10 @@ class Experiment:
         try:
             r = run_study(self.name, self.preset, out, self.workers, self.transform, say,
                           self.tasks, self.policies, device=self.device)
-        except KeyboardInterrupt:
-            print(f"interrupted: {out} keeps every finished step; run the same command "
+        except KeyboardInterrupt as exc:
+            print(f"kinbi: interrupted: {out} keeps every finished step; run the same command "
                   "again to continue", file=sys.stderr)
-            return EXIT_FAILED
+            return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
         for row in r["results"]:
             ref = row["thesis"]
             lo, hi = row["wilson95"]
@@ -505,6 +602,8 @@ class BenchPolicy:
     chunk_batch: int = 1
     """observation windows per timed chunk"""
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.bench.policy import bench_policies
@@ -536,6 +635,8 @@ class BenchEval:
     """control steps per episode (random weights never succeed: every episode runs all)"""
     workers: int = 1
     json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.bench.rollouts import bench_eval
@@ -602,6 +703,8 @@ class View:
     screenshot: Path | None = None
     """save a headless-Chromium screenshot at step --screenshot-step as PNG and exit"""
     screenshot_step: int = 60
+    overwrite: bool = False
+    """replace an existing --stats / --screenshot file instead of refusing it"""
     device: str = "cpu"
     """where a --checkpoint's policy runs: auto (CUDA when available), cpu, cuda, cuda:N,
     mps"""
@@ -693,23 +796,71 @@ def run_script(main_fn, args_type: type) -> None:
         sys.exit(EXIT_USAGE)
 
 
+def _group_usage(word: str) -> str | None:
+    """Usage of a command group (``kinbi dataset``), or None if ``word`` is not one."""
+    group = [(w, c) for w, c in COMMANDS.items() if len(w) == 2 and w[0] == word]
+    if not group:
+        return None
+    lines = [f"usage: kinbi {word} COMMAND [OPTIONS]   (kinbi {word} COMMAND --help)", ""]
+    for words, cls in group:
+        lines.append(f"  kinbi {' '.join(words):16s} {(cls.__doc__ or '').strip().splitlines()[0]}")
+    return "\n".join(lines)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C so that every command stops the same
+    way (workers ended, files consistent) and exits with 143."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``kinbi`` console script; returns the exit status."""
+    import signal
+
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else EXIT_USAGE
+    group = _group_usage(argv[0])
+    if group is not None and (len(argv) == 1 or argv[1] in ("-h", "--help")):
+        print(group)
+        return 0 if len(argv) > 1 else EXIT_USAGE
     warnings.filterwarnings("ignore", module="qpsolvers")
     from kinbi.learn.video import default_offscreen_gl
 
     default_offscreen_gl()  # headless: render offscreen through OSMesa (videos, images)
+    if threading_main():
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         words, rest = _resolve(argv)
         command = tyro.cli(COMMANDS[words], args=rest, prog=f"kinbi {' '.join(words)}")
+        check_arguments(command)
+        check_outputs(command)
         return command.run()
     except KinbiError as exc:
         print(f"kinbi: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt as exc:
+        code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        print(f"kinbi: {'terminated' if code == EXIT_TERMINATED else 'interrupted'}: "
+              "files written so far are complete; run the same command again to continue",
+              file=sys.stderr)
+        return code
+    except BrokenPipeError:  # `kinbi ... | head`: the reader left; say nothing more
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_FAILED
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 if __name__ == "__main__":

@@ -72,15 +72,19 @@ class ImageView:
 
 
 def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview",
-            size: int = 84, demos: list[str] | None = None) -> int:
+            size: int = 84, demos: list[str] | None = None, overwrite: bool = False) -> int:
     """Write ``dst``: the demos of ``src`` with the observations of ``view``; returns the
     number of demos written. ``dst`` is written to a temporary name and renamed at the end,
-    so an interrupted extraction leaves no partial file."""
+    so an interrupted extraction leaves no partial file; an existing ``dst`` is refused
+    unless ``overwrite`` (and then replaced only once the new file is complete)."""
+    from kinbi.outputs import check_output
+
     src, dst = Path(src), Path(dst)
     if view not in VIEWS:
         raise UnknownNameError("observation view", view, VIEWS)
     if dst.resolve() == src.resolve():
         raise DatasetError(f"{dst}: the output must be a new file, not the source")
+    check_output(dst, overwrite, "extraction output")
     compute: Callable[[BimanualTask], dict[str, np.ndarray]]
     images = ImageView(camera, size, size) if view == "images" else None
     compute = images if images is not None else pose_view

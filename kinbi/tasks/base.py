@@ -229,6 +229,9 @@ class BimanualTask(gym.Env):
         self._steps = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None and (not isinstance(seed, int | np.integer) or isinstance(seed, bool)
+                                 or not 0 <= seed < 2**63):
+            raise ConfigError(f"seed must be an integer in [0, 2**63), got {seed!r}")
         super().reset(seed=seed)
         params = tuple(float(p) for p in self.task.sample_params(self.np_random))
         if params != self.task.params:

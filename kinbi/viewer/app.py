@@ -122,6 +122,8 @@ class ViewerConfig:
             raise ConfigError(f"--update-rate must be in [1, 240] Hz, got {self.update_rate}")
         if self.seed < 0 or self.episode < 0:
             raise ConfigError("--seed and --episode must be >= 0")
+        if not 1 <= self.port <= 65535:
+            raise ConfigError(f"--port must be in [1, 65535], got {self.port}")
         if self.source == "policy" and self.checkpoint is None:
             raise ConfigError("the policy source needs --checkpoint DIR")
         if self.source == "dataset" and self.dataset is None:

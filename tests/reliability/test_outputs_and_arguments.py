@@ -1,0 +1,168 @@
+"""The bad-input battery, part one: output paths and argument ranges, as a careless user
+breaks them. Every case asserts the exit status, a one-line message on stderr, and that
+every file present before is byte-identical after (nothing lost, nothing half-written)."""
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from kinbi.cli import main
+from kinbi.data.collect import CollectConfig, collect
+from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.train import TrainConfig, train
+
+NOWHERE = "/proc/self/kinbi-no-such-dir"  # not creatable, even for root
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """A tiny lift dataset, an fm checkpoint, a text file and an existing JSON."""
+    root = tmp_path_factory.mktemp("battery")
+    collect(CollectConfig("lift", 2, root / "lift.hdf5"), progress=False)
+    train(TrainConfig(root / "lift.hdf5", root / "fm", PolicyConfig(
+        kind="fm", d_emb=16, heads=2, layers=1, inference_steps=2), epochs=1, batch_size=32,
+        ema_decay=0.0), progress=False)
+    (root / "notes.txt").write_text("my notes, not a dataset\n")
+    (root / "result.json").write_text('{"precious": true}\n')
+    return root
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _fails(world: Path, capsys, argv: list[str], match: str, code: int = 2) -> str:
+    """Run ``kinbi argv`` (``{w}`` = the world directory): the status, one stderr line
+    containing ``match``, every file unchanged."""
+    argv = [a.replace("{w}", str(world)) for a in argv]
+    before = _snapshot(world)
+    capsys.readouterr()
+    assert main(argv) == code, argv
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0, f"{argv}: not one line:\n{err}"
+    assert match in err, f"{argv}: {err!r} lacks {match!r}"
+    assert _snapshot(world) == before, f"{argv} changed files"
+    return err
+
+
+CASES = {
+    # output paths: existing outputs are refused, impossible ones named
+    "extract over a text file": (["dataset", "extract", "{w}/lift.hdf5", "--out",
+                                  "{w}/notes.txt"], "exists; pass --overwrite"),
+    "extract over a dataset": (["dataset", "extract", "{w}/lift.hdf5", "--out",
+                                "{w}/lift.hdf5"], "exists"),
+    "extract into a file's 'directory'": (["dataset", "extract", "{w}/lift.hdf5", "--out",
+                                           "{w}/notes.txt/x.hdf5"], "notes.txt"),
+    "extract where nothing can be made": (["dataset", "extract", "{w}/lift.hdf5", "--out",
+                                           f"{NOWHERE}/x.hdf5"], "cannot create"),
+    "extract over a directory": (["dataset", "extract", "{w}/lift.hdf5", "--out", "{w}/fm",
+                                  "--overwrite"], "is a directory"),
+    "extract size 0": (["dataset", "extract", "{w}/lift.hdf5", "--out", "{w}/i.hdf5",
+                        "--view", "images", "--size", "0"], "--size must be in [1, 4096]"),
+    "extract size -3": (["dataset", "extract", "{w}/lift.hdf5", "--out", "{w}/i.hdf5",
+                         "--view", "images", "--size", "-3"], "--size"),
+    "eval json exists": (["eval", "--checkpoint", "{w}/fm", "--episodes", "1", "--json",
+                          "{w}/result.json"], "exists; pass --overwrite"),
+    "eval video nowhere": (["eval", "--checkpoint", "{w}/fm", "--episodes", "1", "--video",
+                            f"{NOWHERE}/ep.mp4"], "cannot create"),
+    "eval json under a file": (["eval", "--checkpoint", "{w}/fm", "--json",
+                                "{w}/notes.txt/r.json"], "notes.txt"),
+    "eval seed -1": (["eval", "--checkpoint", "{w}/fm", "--seed", "-1"], "--seed must be"),
+    "eval 0 episodes": (["eval", "--checkpoint", "{w}/fm", "--episodes", "0"], "--episodes"),
+    "eval 1e20 episodes": (["eval", "--checkpoint", "{w}/fm", "--episodes",
+                            str(10**20)], "--episodes must be in [1, 10000000]"),
+    "eval 100000 workers": (["eval", "--checkpoint", "{w}/fm", "--workers", "100000"],
+                            "--workers must be in [1,"),
+    "eval 0 workers": (["eval", "--checkpoint", "{w}/fm", "--workers", "0"], "--workers"),
+    "eval batch 0": (["eval", "--checkpoint", "{w}/fm", "--batch", "0"], "batch must be"),
+    "eval device tpu": (["eval", "--checkpoint", "{w}/fm", "--device", "tpu"],
+                        "unknown device 'tpu'"),
+    "eval horizon 0": (["eval", "--checkpoint", "{w}/fm", "--horizon", "0"], "--horizon"),
+    "expert json exists": (["expert", "--task", "lift", "--episodes", "1", "--json",
+                            "{w}/result.json"], "exists"),
+    "expert seed -1": (["expert", "--task", "lift", "--seed", "-1"], "--seed must be"),
+    "expert 1e20 episodes": (["expert", "--task", "lift", "--episodes", str(10**20)],
+                             "--episodes"),
+    "expert json nowhere": (["expert", "--task", "lift", "--json", f"{NOWHERE}/r.json"],
+                            "cannot create"),
+    "collect into a directory": (["collect", "--task", "lift", "--episodes", "1", "--out",
+                                  "{w}/fm"], "is a directory"),
+    "collect nowhere": (["collect", "--task", "lift", "--episodes", "1", "--out",
+                         f"{NOWHERE}/d.hdf5"], "cannot create"),
+    "collect under a file": (["collect", "--task", "lift", "--episodes", "1", "--out",
+                              "{w}/notes.txt/d.hdf5"], "notes.txt"),
+    "collect 0 workers": (["collect", "--task", "lift", "--episodes", "1", "--out",
+                           "{w}/new.hdf5", "--workers", "0"], "--workers"),
+    "collect 5000 workers": (["collect", "--task", "lift", "--episodes", "1", "--out",
+                              "{w}/new.hdf5", "--workers", "5000"], "--workers must be in"),
+    "collect seed -1": (["collect", "--task", "lift", "--episodes", "1", "--out",
+                         "{w}/new.hdf5", "--seed", "-1"], "--seed"),
+    "train into a file": (["train", "--dataset", "{w}/lift.hdf5", "--out", "{w}/notes.txt"],
+                          "is a file"),
+    "train nowhere": (["train", "--dataset", "{w}/lift.hdf5", "--out", f"{NOWHERE}/run"],
+                      "cannot create"),
+    "train 0 epochs": (["train", "--dataset", "{w}/lift.hdf5", "--out", "{w}/r2",
+                        "--epochs", "0"], "--epochs"),
+    "train batch 0": (["train", "--dataset", "{w}/lift.hdf5", "--out", "{w}/r2",
+                       "--batch-size", "0"], "--batch-size"),
+    "train precision fp8": (["train", "--dataset", "{w}/lift.hdf5", "--out", "{w}/r2",
+                             "--precision", "fp8"], "unknown precision"),
+    "view port 70000": (["view", "--task", "lift", "--port", "70000"], "--port must be in"),
+    "view port -5": (["view", "--task", "lift", "--port", "-5"], "--port must be in"),
+    "view stats exists": (["view", "--task", "lift", "--stats", "{w}/result.json"],
+                          "exists"),
+    "bench policy json exists": (["bench", "policy", "--json", "{w}/result.json"], "exists"),
+    "bench eval unknown policy": (["bench", "eval", "--policy", "gpt"], "unknown policy"),
+    "bench eval batch 0": (["bench", "eval", "--batch", "0"], "batch"),
+    "bench tasks json exists": (["bench", "tasks", "--json", "{w}/result.json"], "exists"),
+    "robots check json exists": (["robots", "check", "panda", "--json", "{w}/result.json"],
+                                 "exists"),
+    "info json exists": (["dataset", "info", "{w}/lift.hdf5", "--json", "{w}/result.json"],
+                         "exists"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_refused_in_one_line_and_nothing_changes(world, capsys, case):
+    argv, match = CASES[case]
+    _fails(world, capsys, argv, match)
+    assert not (world / "r2").exists() and not (world / "new.hdf5").exists()
+
+
+def test_overwrite_replaces_an_output_atomically(world, capsys, tmp_path):
+    out = tmp_path / "poses.hdf5"
+    out.write_text("old")
+    assert main(["dataset", "extract", str(world / "lift.hdf5"), "--out", str(out),
+                 "--overwrite"]) == 0
+    assert out.read_bytes()[:8] == b"\x89HDF\r\n\x1a\n"  # a complete HDF5 file now
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_help_at_every_level(capsys):
+    for argv in (["--help"], ["dataset", "--help"], ["bench", "--help"], ["robots", "-h"]):
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert "usage: kinbi" in out
+    assert main(["dataset"]) == 2  # a group alone: its usage, and a usage status
+    assert "kinbi dataset extract" in capsys.readouterr().out
+
+
+def test_a_closed_pipe_is_quiet():
+    cmd = f"{sys.executable} -m kinbi.cli robots list | head -c 1"
+    run = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in run.stderr and "BrokenPipe" not in run.stderr, run.stderr
+
+
+def test_env_reset_refuses_a_bad_seed():
+    from kinbi.errors import KinbiError
+    from kinbi.tasks import make_task
+
+    env = make_task("lift")
+    for seed in (-1, 2**64, 1.5, True):
+        with pytest.raises(KinbiError, match="seed must be an integer") as err:
+            env.reset(seed=seed)
+        assert isinstance(err.value, ValueError)
