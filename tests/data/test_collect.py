@@ -178,7 +178,7 @@ def test_another_tasks_file_and_bad_files_are_refused_untouched(lift3, tmp_path,
 def test_bad_collect_options_are_user_errors(tmp_path, capsys):
     for argv, message in ((["--task", "juggle"], "unknown task"),
                           (["--task", "lift", "--backend", "mpc"], "tracker backend"),
-                          (["--task", "lift", "--workers", "0"], ">= 1")):
+                          (["--task", "lift", "--workers", "0"], "--workers must be in [1, ")):
         status = main(["collect", *argv, "--episodes", "1", "--out", str(tmp_path / "x.h5")])
         assert status == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()

@@ -1,17 +1,27 @@
 """The Euler sampler of ActionFlow and noIPA in C (``actionflow_sampler.c``): the K flow
-steps of a chunk in one call, float32 on CPU, about twice as fast as the Inductor-compiled
-step at batch 1.
+steps of the chunks of a batch of scenes in one call, float32 on CPU, about twice as fast as
+the Inductor-compiled step at batch 1.
 
 :class:`NativeSampler` packs a policy's encoder (IPA or plain attention blocks, the head,
 and for noIPA the pose embedding) once: every linear layer's weight Wᵀ (K, N) as
 ceil(N / 16) column panels (K, 16), zero-padded, its bias padded likewise.
-:meth:`NativeSampler.run` then takes what
+:meth:`NativeSampler.run_batch` then takes what
 :meth:`~kinbi.learn.policies.actionflow.ActionFlowPolicy.sample` prepares per chunk — the
 token embeddings without the time term, for ActionFlow the first IPA's input projection
 split into its fixed part and its per-step time part, the time embeddings and steps Δt_k,
-the initial action poses — and returns the final poses and the chunk. The C code does the
-torch step's arithmetic in float32 (other summation orders, erf to 1.5e-7), so chunks agree
-with the torch sampler to float32 rounding.
+the initial action poses — for B scenes and returns the final poses and the chunks
+(:meth:`NativeSampler.run`: one scene). The C code does the torch step's arithmetic in
+float32 (other summation orders, erf to 1.5e-7), so chunks agree with the torch sampler to
+float32 rounding.
+
+Batch invariance: scene b of a batch gets bitwise the chunk it gets alone (every value is
+computed by the same float operations whatever the batch size, the scene's place in it or
+the thread count), so evaluation results do not depend on how episodes are batched. The
+linear layers run over all the token rows of a group of scenes at once (attention per
+scene), which keeps the weights hot: per scene, a batch takes less time than single calls.
+
+Kernels: AVX2 + FMA, and AVX-512F matrix and element-wise kernels where the CPU has them
+(:attr:`NativeSampler.isa`); both give identical results (the same per-lane operations).
 
 Threads: 1 or 2. Two split every step's tokens between the calling thread and one helper
 (spin barriers), for when the second core is free; with ``OMP_NUM_THREADS=1`` (evaluation
@@ -32,7 +42,11 @@ from kinbi.learn.native.build import load
 from kinbi.learn.nets.ipa import _NORM_EPS, InvariantPointAttention
 
 PANEL = 16
-"""Column-panel width of the packed weights (two AVX2 registers)."""
+"""Column-panel width of the packed weights (two AVX2 registers, one AVX-512 register)."""
+
+ISAS = ("avx2", "avx512")
+"""The kernels' instruction sets, as :attr:`NativeSampler.isa` names them (the C code's
+numbering)."""
 
 _DIMS = ("d_emb", "heads", "head_dim", "qk_points", "v_points", "d_ff", "layers", "n_action",
          "n_tokens", "steps", "attention")
@@ -78,10 +92,16 @@ class NativeSampler:
     def __init__(self, encoder: nn.Module, n_action: int, n_tokens: int, steps: int,
                  length_scale: float, pose_in: nn.Module | None = None):
         self.lib = load("actionflow_sampler")
+        self.lib.kinbi_af_avx512.restype = ctypes.c_int
+        self.lib.kinbi_af_avx512.argtypes = []
         self.lib.kinbi_af_workspace.restype = ctypes.c_long
-        self.lib.kinbi_af_workspace.argtypes = [ctypes.c_void_p]
+        self.lib.kinbi_af_workspace.argtypes = [ctypes.c_void_p, ctypes.c_int]
         self.lib.kinbi_af_sample.restype = ctypes.c_int
-        self.lib.kinbi_af_sample.argtypes = [ctypes.c_void_p] * 14 + [ctypes.c_int]
+        self.lib.kinbi_af_sample.argtypes = (
+            [ctypes.c_void_p] * 3 + [ctypes.c_int] + [ctypes.c_void_p] * 11
+            + [ctypes.c_long, ctypes.c_int, ctypes.c_int])
+        self._avx512 = bool(self.lib.kinbi_af_avx512())
+        self._isa = "avx512" if self._avx512 else "avx2"
         blocks = list(encoder.blocks)
         attn = blocks[0].attn
         self.ipa = isinstance(attn, InvariantPointAttention)
@@ -97,10 +117,10 @@ class NativeSampler:
                           layers=len(blocks), n_action=n_action, n_tokens=n_tokens,
                           steps=steps, attention=_IPA if self.ipa else _MHA)
         self.dims = (ctypes.c_int * len(_DIMS))(*(self.sizes[k] for k in _DIMS))
-        floats = self.lib.kinbi_af_workspace(self.dims)
+        floats = self.lib.kinbi_af_workspace(self.dims, 1)
         if floats < 0:
             raise ConfigError(f"the native sampler does not support these sizes: {self.sizes}")
-        self.workspace = torch.zeros(int(floats), dtype=torch.float32)
+        self.workspace = torch.zeros(int(floats), dtype=torch.float32)  # grows with B
         # scalar-logit weight: IPA's w_L / √C, plain attention's 1 / √C
         scale = (attn.w_logits if self.ipa else 1.0) / math.sqrt(d_emb // heads)
         consts = [scale, blocks[0].norm1.eps, _NORM_EPS, float(length_scale)]
@@ -138,6 +158,39 @@ class NativeSampler:
             *(t.data_ptr() for t in self.tensors))
         self._lock = threading.Lock()  # one chunk at a time: the workspace is shared
 
+    @property
+    def isa(self) -> str:
+        """The kernels in use: "avx512" where the CPU has AVX-512F, else "avx2" (settable,
+        e.g. to "avx2" to compare; both give identical results)."""
+        return self._isa
+
+    @isa.setter
+    def isa(self, value: str) -> None:
+        if value not in ISAS:
+            raise ConfigError(f"native sampler: isa must be one of {ISAS}, got {value!r}")
+        if value == "avx512" and not self._avx512:
+            raise ConfigError("native sampler: this CPU cannot run the AVX-512 kernels")
+        self._isa = value
+
+    def _shapes(self) -> dict[str, tuple[int, ...]]:
+        """Each input's shape for one scene (time0, t_emb and dt are shared by a batch)."""
+        z = self.sizes
+        n_act, n_tok, K, D = z["n_action"], z["n_tokens"], z["steps"], z["d_emb"]
+        F = self.tensors[0].shape[0] * PANEL
+        return {"s_fixed": (n_tok, D), "R_obs": (n_tok - n_act, 3, 3),
+                "p_obs": (n_tok - n_act, 3), "base0": (n_tok, F), "time0": (K, F),
+                "t_emb": (K, D), "dt": (K,), "p0": (n_act, 3), "R0": (n_act, 3, 3)}
+
+    def _check(self, given: dict[str, Tensor | None], batch: int | None) -> None:
+        for name, shape in self._shapes().items():
+            if batch is not None and name not in ("time0", "t_emb", "dt"):
+                shape = (batch, *shape)
+            if given[name] is None and name in ("base0", "time0") and not self.ipa:
+                continue
+            if given[name] is None or tuple(given[name].shape) != shape:
+                got = None if given[name] is None else tuple(given[name].shape)
+                raise InvalidTargetError(f"native sampler: {name} must be {shape}, got {got}")
+
     def run(self, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor, base0: Tensor | None,
             time0: Tensor | None, t_emb: Tensor, dt: Tensor, p0: Tensor, R0: Tensor,
             threads: int = 1) -> tuple[Tensor, Tensor, Tensor]:
@@ -151,33 +204,61 @@ class NativeSampler:
         p0 (n_action, 3) [m], R0 (n_action, 3, 3): the initial action poses.
         Returns p (n_action, 3), R (n_action, 3, 3) after K steps, and the chunk
         (n_action, 8): position, wxyz quaternion (w ≥ 0) and the last step's gripper
-        prediction clipped to [-1, 1].
+        prediction clipped to [-1, 1]. Bitwise the same as :meth:`run_batch` of a batch that
+        holds this scene.
         """
-        z = self.sizes
-        n_act, n_tok, K, D = z["n_action"], z["n_tokens"], z["steps"], z["d_emb"]
-        F = self.tensors[0].shape[0] * PANEL
-        expected = {"s_fixed": (n_tok, D), "R_obs": (n_tok - n_act, 3, 3),
-                    "p_obs": (n_tok - n_act, 3), "base0": (n_tok, F), "time0": (K, F),
-                    "t_emb": (K, D), "dt": (K,), "p0": (n_act, 3), "R0": (n_act, 3, 3)}
         given = dict(s_fixed=s_fixed, R_obs=R_obs, p_obs=p_obs, base0=base0, time0=time0,
                      t_emb=t_emb, dt=dt, p0=p0, R0=R0)
-        for name, shape in expected.items():
-            if given[name] is None and name in ("base0", "time0") and not self.ipa:
-                continue
-            if given[name] is None or tuple(given[name].shape) != shape:
-                got = None if given[name] is None else tuple(given[name].shape)
-                raise InvalidTargetError(f"native sampler: {name} must be {shape}, got {got}")
-        inputs = [None if given[n] is None else _f32(given[n])
-                  for n in ("s_fixed", "R_obs", "p_obs", "base0", "time0", "t_emb", "dt")]
+        self._check(given, None)
+        p, R, chunk = self._sample(1, *(None if t is None else t[None] for t in
+                                        (s_fixed, R_obs, p_obs, base0)),
+                                   time0, t_emb, dt, p0[None], R0[None], threads)
+        return p[0], R[0], chunk[0]
+
+    def run_batch(self, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor, base0: Tensor | None,
+                  time0: Tensor | None, t_emb: Tensor, dt: Tensor, p0: Tensor, R0: Tensor,
+                  threads: int = 1) -> tuple[Tensor, Tensor, Tensor]:
+        """The chunks of B scenes in one call: :meth:`run`'s arguments with a leading batch
+        dimension — s_fixed (B, N_t, D), R_obs (B, N_o, 3, 3), p_obs (B, N_o, 3), base0
+        (B, N_t, F) or None, p0 (B, n_action, 3), R0 (B, n_action, 3, 3) — except time0
+        (K, F), t_emb (K, D) and dt (K,), which all scenes share. Returns p (B, n_action, 3),
+        R (B, n_action, 3, 3) and the chunks (B, n_action, 8); row b is bitwise what
+        :meth:`run` returns for scene b alone, for any B and thread count.
+        """
+        if s_fixed is None or s_fixed.dim() != 3:
+            got = None if s_fixed is None else tuple(s_fixed.shape)
+            raise InvalidTargetError(f"native sampler: s_fixed must be (B, N_t, D) = (B, "
+                                     f"{', '.join(map(str, self._shapes()['s_fixed']))}), "
+                                     f"got {got}")
+        B = s_fixed.shape[0]
+        given = dict(s_fixed=s_fixed, R_obs=R_obs, p_obs=p_obs, base0=base0, time0=time0,
+                     t_emb=t_emb, dt=dt, p0=p0, R0=R0)
+        self._check(given, B)
+        return self._sample(B, s_fixed, R_obs, p_obs, base0, time0, t_emb, dt, p0, R0,
+                            threads)
+
+    def _sample(self, B: int, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor,
+                base0: Tensor | None, time0: Tensor | None, t_emb: Tensor, dt: Tensor,
+                p0: Tensor, R0: Tensor, threads: int) -> tuple[Tensor, Tensor, Tensor]:
+        n_act = self.sizes["n_action"]
         p = p0.detach().to(torch.float32, copy=True).contiguous()
         R = R0.detach().to(torch.float32, copy=True).contiguous()
-        chunk = torch.empty(n_act, 8, dtype=torch.float32)
+        chunk = torch.empty(B, n_act, 8, dtype=torch.float32)
+        if B == 0:
+            return p, R, chunk
+        inputs = [None if t is None else _f32(t)
+                  for t in (s_fixed, R_obs, p_obs, base0, time0, t_emb, dt)]
         with self._lock:  # ctypes releases the GIL: another thread could enter
-            rc = self.lib.kinbi_af_sample(self.dims, self.consts, self.weights,
+            floats = self.lib.kinbi_af_workspace(self.dims, B)
+            if floats > self.workspace.numel():
+                self.workspace = torch.zeros(int(floats), dtype=torch.float32)
+            rc = self.lib.kinbi_af_sample(self.dims, self.consts, self.weights, B,
                                           *(None if t is None else t.data_ptr()
                                             for t in inputs), p.data_ptr(),
                                           R.data_ptr(), chunk.data_ptr(),
-                                          self.workspace.data_ptr(), int(threads))
+                                          self.workspace.data_ptr(), self.workspace.numel(),
+                                          int(threads), ISAS.index(self._isa))
         if rc != 0:
-            raise ConfigError(f"the native sampler rejected its sizes {self.sizes}")
+            raise ConfigError(f"the native sampler rejected its call ({rc}): sizes "
+                              f"{self.sizes}, B {B}, isa {self._isa}")
         return p, R, chunk

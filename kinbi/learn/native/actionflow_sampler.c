@@ -1,5 +1,6 @@
-/* ActionFlow's flow sampler in one call: all K Euler steps of one chunk (batch 1, float32,
- * x86-64 with AVX2 and FMA), on one thread or split over two.
+/* ActionFlow's flow sampler in one call: all K Euler steps of the chunks of B scenes (float32,
+ * x86-64 with AVX2 and FMA; AVX-512F matrix kernels where the CPU has them), on one thread or
+ * split over two.
  *
  * It computes what kinbi.learn.policies.actionflow._Step computes K times, with the same
  * weights (packed by kinbi/learn/native/actionflow.py): tokens s = s_fixed + t_emb[k], the
@@ -10,14 +11,33 @@
  * float32 rounding only (other summation orders; erf as Abramowitz-Stegun 7.1.26, |error|
  * < 1.5e-7, as ATen's vectorised erf).
  *
- * Every matrix product is C (M x N) = A (M x K, row stride lda) . B + bias, with B packed as
- * ceil(N / 16) panels of K x 16 (column n of B is lane n % 16 of panel n / 16, zero-padded):
- * register tiles of 3 rows x 32 columns (two panels; 6 x 16 for an odd last panel), the
- * panels staying in L1 across the row tiles.
- * Attention is two such products per head: logits = [q_aug] . [k_aug]^T with the keys
- * packed as panels, and o = softmax(logits) . [v_aug] with the values packed likewise.
+ * Batches. The scenes go through in groups of up to GROUP_ROWS token rows (whole scenes; a
+ * group's working set stays in L2). A group's rows are scene-major, row r = b n_tok + i for
+ * token i (action tokens first) of the group's scene b; its action rows also have a compact
+ * numbering c = b n_act + i (the last layer, the head and the Euler update only need them).
+ * Every linear layer is one matrix product over all the group's rows (or action rows);
+ * attention is per scene and head.
  *
- * Two threads split the tokens: each computes the input projection, world points and
+ * Batch invariance. Every output element of every kernel is computed by the same sequence
+ * of float operations whatever its row's position in a register tile, a group or a thread's
+ * share, and whatever the batch size: a product element is bias + sum_k A[r][k] B[k][n] as
+ * one FMA chain in k order (each tile only decides how many such chains run side by side),
+ * element-wise functions act per lane, and each row's reductions (softmax, LayerNorm) have a
+ * fixed order. So scene b of a batch gives bitwise the chunk it gives alone, on one thread
+ * or two. The AVX-512 kernels do the same per-lane operations as the AVX2 ones (FMA and
+ * division are correctly rounded; the exp polynomial and the reductions are shared), so
+ * both give identical results.
+ *
+ * Every matrix product is C (M x N) = A (M x K, row stride lda) . B + bias, with B packed as
+ * ceil(N / 16) panels of K x 16 (column n of B is lane n % 16 of panel n / 16, zero-padded).
+ * AVX2: register tiles of 3 rows x 32 columns (two panels; 6 x 16 for an odd last panel).
+ * AVX-512: tiles of 6 rows x 64 columns (four panels), 8 x 48, 12 x 32 or 12 x 16 for the
+ * last panels, and 8 / 4 / 2 / 1-row tiles for the last rows. The panels of a column block
+ * stay in L1 while the row tiles pass.
+ * Attention is two such products per scene and head: logits = [q_aug] . [k_aug]^T with the
+ * keys packed as panels, and o = softmax(logits) . [v_aug] with the values packed likewise.
+ *
+ * Two threads split a group's rows: each computes the input projection, world points and
  * augmented queries / keys / values of its half, waits at a barrier, then attends with its
  * half of the queries and runs the rest of the block on those rows. Per step that is one
  * barrier per block and one after the Euler update; keys, values and queries alternate
@@ -29,23 +49,34 @@
 #include <stdatomic.h>
 #include <stddef.h>
 #include <string.h>
+#include <stdlib.h>
+int af_group_rows = GROUP_ROWS;
 
 #define NR 16 /* panel width */
-#define MR2 3 /* rows per two-panel register tile */
-#define MR1 6 /* rows per one-panel register tile */
+#define MR2 3 /* rows per two-panel AVX2 register tile */
+#define MR1 6 /* rows per one-panel AVX2 register tile */
 #define MAX_LAYERS 16
 #define MAX_HEADS 16
 #define MAX_THREADS 2
+#define MAX_K 1024
 #define W_PER_LAYER 12
 #define POSE_IN 12 /* noIPA's pose embedding input: scaled position (3), R row-major (9) */
+#define GROUP_ROWS 256 /* token rows per group of scenes (at least one scene) */
 
 enum { D_EMB, HEADS, HEAD_DIM, QK_POINTS, V_POINTS, D_FF, LAYERS, N_ACT, N_TOK, STEPS, ATTENTION,
        N_DIMS };
-enum { IPA, MHA }; /* ActionFlow's Invariant Point Attention; noIPA's plain attention */
+enum { IPA, MHA };         /* ActionFlow's Invariant Point Attention; noIPA's plain attention */
+enum { AVX2, AVX512 };     /* the kernels' instruction set */
+
+#define AVX512_FN __attribute__((target("avx512f")))
 
 static int round_up(int n, int m) { return (n + m - 1) / m * m; }
+static int min_int(int a, int b) { return a < b ? a : b; }
+static int max_int(int a, int b) { return a > b ? a : b; }
 
-/* ------------------------------------------------------------------ products */
+static const float ZEROS[4 * NR] = {0}; /* the bias of a product without one */
+
+/* ------------------------------------------------------------------ AVX2 products */
 /* Register tiles. Accumulators are named variables, not arrays: GCC keeps an indexed
  * accumulator array on the stack. */
 #define LOAD_BIAS(r, v) __m256 c##r##v = _mm256_loadu_ps(bias + 8 * v)
@@ -96,9 +127,8 @@ static void tile6x16(int K, const float *A, int lda, const float *B, const float
 #undef BCAST
 #undef STORE
 
-#define MAX_K 1024
-
-/* A tile of mr < rows rows: through zero-padded copies of A and C (rare: the last rows). */
+/* A tile of mr < rows rows: through zero-padded copies of A and C (the last rows; the
+ * padding rows do not touch the real rows' FMA chains). */
 static void tile_partial(int rows, int cols, int mr, int K, const float *A, int lda,
                          const float *B0, const float *B1, const float *bias, float *C, int ldc) {
   float a[MR1 * MAX_K], c[MR1 * 2 * NR];
@@ -109,13 +139,11 @@ static void tile_partial(int rows, int cols, int mr, int K, const float *A, int 
   for (int r = 0; r < mr; r++) memcpy(C + (size_t)r * ldc, c + r * cols, sizeof(float) * cols);
 }
 
-static const float ZEROS[2 * NR] = {0};
-
 /* C (M x N) = A (M x K) . Bp + bias (bias padded to a multiple of 16, or NULL: zero); N is
  * rounded up to a multiple of 16 (ldc must allow for it). Panels go in pairs, each pair
  * staying in L1 while the row tiles pass; an odd last panel takes the one-panel tile. */
-static void gemm(int M, int N, int K, const float *A, int lda, const float *Bp,
-                 const float *bias, float *C, int ldc) {
+static void gemm_avx2(int M, int N, int K, const float *A, int lda, const float *Bp,
+                      const float *bias, float *C, int ldc) {
   const int panels = (N + NR - 1) / NR;
   int p = 0;
   for (; p + 1 < panels; p += 2) {
@@ -139,7 +167,100 @@ static void gemm(int M, int N, int K, const float *A, int lda, const float *Bp,
   }
 }
 
+/* ------------------------------------------------------------------ AVX-512 products */
+/* Tile MR x NV: C (MR x 16 NV) = bias + A (MR x K) . [NV adjacent panels, ps floats apart],
+ * one zmm accumulator c<r>_<v> per row r and panel v; per k, NV panel loads and MR
+ * broadcasts. The macros expand a row list ROWS<MR>(X) into X(0) ... X(MR - 1). */
+#define ROWS1(X) X(0)
+#define ROWS2(X) X(0) X(1)
+#define ROWS4(X) ROWS2(X) X(2) X(3)
+#define ROWS6(X) ROWS4(X) X(4) X(5)
+#define ROWS8(X) ROWS6(X) X(6) X(7)
+#define ROWS12(X) ROWS8(X) X(8) X(9) X(10) X(11)
+#define ACC1(r) __m512 c##r##_0 = _mm512_loadu_ps(bias);
+#define ACC2(r) ACC1(r) __m512 c##r##_1 = _mm512_loadu_ps(bias + NR);
+#define ACC3(r) ACC2(r) __m512 c##r##_2 = _mm512_loadu_ps(bias + 2 * NR);
+#define ACC4(r) ACC3(r) __m512 c##r##_3 = _mm512_loadu_ps(bias + 3 * NR);
+#define PANELS1 const __m512 w0 = _mm512_loadu_ps(B + NR * k);
+#define PANELS2 PANELS1 const __m512 w1 = _mm512_loadu_ps(B + ps + NR * k);
+#define PANELS3 PANELS2 const __m512 w2 = _mm512_loadu_ps(B + 2 * ps + NR * k);
+#define PANELS4 PANELS3 const __m512 w3 = _mm512_loadu_ps(B + 3 * ps + NR * k);
+#define FMA1(r) const __m512 x##r = _mm512_set1_ps(A[(size_t)(r) * lda + k]); \
+  c##r##_0 = _mm512_fmadd_ps(x##r, w0, c##r##_0);
+#define FMA2(r) FMA1(r) c##r##_1 = _mm512_fmadd_ps(x##r, w1, c##r##_1);
+#define FMA3(r) FMA2(r) c##r##_2 = _mm512_fmadd_ps(x##r, w2, c##r##_2);
+#define FMA4(r) FMA3(r) c##r##_3 = _mm512_fmadd_ps(x##r, w3, c##r##_3);
+#define OUT1(r) _mm512_storeu_ps(C + (size_t)(r) * ldc, c##r##_0);
+#define OUT2(r) OUT1(r) _mm512_storeu_ps(C + (size_t)(r) * ldc + NR, c##r##_1);
+#define OUT3(r) OUT2(r) _mm512_storeu_ps(C + (size_t)(r) * ldc + 2 * NR, c##r##_2);
+#define OUT4(r) OUT3(r) _mm512_storeu_ps(C + (size_t)(r) * ldc + 3 * NR, c##r##_3);
+#define TILE512(MR, NV)                                                                      \
+  static AVX512_FN void tile##MR##x##NV(int K, const float *A, int lda, const float *B,      \
+                                        size_t ps, const float *bias, float *C, int ldc) {   \
+    (void)ps;                                                                                \
+    ROWS##MR(ACC##NV)                                                                        \
+    for (int k = 0; k < K; k++) { PANELS##NV ROWS##MR(FMA##NV) }                             \
+    ROWS##MR(OUT##NV)                                                                        \
+  }
+TILE512(6, 4) TILE512(4, 4) TILE512(2, 4) TILE512(1, 4)
+TILE512(8, 3) TILE512(4, 3) TILE512(2, 3) TILE512(1, 3)
+TILE512(12, 2) TILE512(8, 2) TILE512(4, 2) TILE512(2, 2) TILE512(1, 2)
+TILE512(12, 1) TILE512(8, 1) TILE512(4, 1) TILE512(2, 1) TILE512(1, 1)
+#undef TILE512
+
+/* All M rows against one block of NV panels: full tiles of the block's main height, then
+ * the last rows in tiles of 8, 4, 2 and 1. */
+#define AT(i) K, A + (size_t)(i) * lda, lda, B, ps, bias, C + (size_t)(i) * ldc, ldc
+#define ROW_TILES(MAIN, NV)                                                                 \
+  do {                                                                                       \
+    int i = 0;                                                                               \
+    for (; i + MAIN <= M; i += MAIN) tile##MAIN##x##NV(AT(i));                               \
+    ROW_TAIL_8_##MAIN(NV)                                                                    \
+    if (M - i >= 4) tile4x##NV(AT(i)), i += 4;                                               \
+    if (M - i >= 2) tile2x##NV(AT(i)), i += 2;                                               \
+    if (M - i >= 1) tile1x##NV(AT(i));                                                       \
+  } while (0)
+#define ROW_TAIL_8_6(NV)
+#define ROW_TAIL_8_8(NV)
+#define ROW_TAIL_8_12(NV) if (M - i >= 8) tile8x##NV(AT(i)), i += 8;
+static AVX512_FN void rows_x4(int M, int K, const float *A, int lda, const float *B, size_t ps,
+                              const float *bias, float *C, int ldc) { ROW_TILES(6, 4); }
+static AVX512_FN void rows_x3(int M, int K, const float *A, int lda, const float *B, size_t ps,
+                              const float *bias, float *C, int ldc) { ROW_TILES(8, 3); }
+static AVX512_FN void rows_x2(int M, int K, const float *A, int lda, const float *B, size_t ps,
+                              const float *bias, float *C, int ldc) { ROW_TILES(12, 2); }
+static AVX512_FN void rows_x1(int M, int K, const float *A, int lda, const float *B, size_t ps,
+                              const float *bias, float *C, int ldc) { ROW_TILES(12, 1); }
+#undef AT
+#undef ROW_TILES
+
+/* As gemm_avx2: column blocks of four panels (the last one of 3, 2 or 1). */
+static AVX512_FN void gemm_avx512(int M, int N, int K, const float *A, int lda, const float *Bp,
+                                  const float *bias, float *C, int ldc) {
+  const int panels = (N + NR - 1) / NR;
+  const size_t ps = (size_t)K * NR;
+  for (int p = 0; p < panels;) {
+    const int nv = min_int(4, panels - p);
+    const float *B = Bp + p * ps, *bb = bias ? bias + p * NR : ZEROS;
+    float *Cp = C + p * NR;
+    if (nv == 4) rows_x4(M, K, A, lda, B, ps, bb, Cp, ldc);
+    else if (nv == 3) rows_x3(M, K, A, lda, B, ps, bb, Cp, ldc);
+    else if (nv == 2) rows_x2(M, K, A, lda, B, ps, bb, Cp, ldc);
+    else rows_x1(M, K, A, lda, B, ps, bb, Cp, ldc);
+    p += nv;
+  }
+}
+
+static void gemm(int isa, int M, int N, int K, const float *A, int lda, const float *Bp,
+                 const float *bias, float *C, int ldc) {
+  if (M <= 0) return;
+  if (isa == AVX512) gemm_avx512(M, N, K, A, lda, Bp, bias, C, ldc);
+  else gemm_avx2(M, N, K, A, lda, Bp, bias, C, ldc);
+}
+
 /* ------------------------------------------------------------------ elementwise */
+/* Each function has an AVX2 and an AVX-512 body doing the same operations per lane. */
+
 /* e^x for x in [-87.3, 88.3] (clamped): Cephes' expf, relative error ~1e-7. */
 static inline __m256 exp256(__m256 x) {
   x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.3f)), _mm256_set1_ps(88.3f));
@@ -159,8 +280,26 @@ static inline __m256 exp256(__m256 x) {
   return _mm256_mul_ps(y, _mm256_castsi256_ps(e));
 }
 
-/* GELU(x) = x/2 (1 + erf(x / sqrt 2)), erf by Abramowitz-Stegun 7.1.26, in place; n % 8 == 0 */
-static void gelu(float *x, int n) {
+static inline AVX512_FN __m512 exp512(__m512 x) {
+  x = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-87.3f)), _mm512_set1_ps(88.3f));
+  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  x = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
+  x = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), x);
+  __m512 y = _mm512_set1_ps(1.9875691500e-4f);
+  y = _mm512_fmadd_ps(y, x, _mm512_set1_ps(1.3981999507e-3f));
+  y = _mm512_fmadd_ps(y, x, _mm512_set1_ps(8.3334519073e-3f));
+  y = _mm512_fmadd_ps(y, x, _mm512_set1_ps(4.1665795894e-2f));
+  y = _mm512_fmadd_ps(y, x, _mm512_set1_ps(1.6666665459e-1f));
+  y = _mm512_fmadd_ps(y, x, _mm512_set1_ps(5.0000001201e-1f));
+  y = _mm512_fmadd_ps(y, _mm512_mul_ps(x, x), _mm512_add_ps(x, _mm512_set1_ps(1.0f)));
+  const __m512i e = _mm512_slli_epi32(
+      _mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127)), 23);
+  return _mm512_mul_ps(y, _mm512_castsi512_ps(e));
+}
+
+/* GELU(x) = x/2 (1 + erf(x / sqrt 2)), erf by Abramowitz-Stegun 7.1.26, in place; n % 16 == 0 */
+static void gelu_avx2(float *x, int n) {
   const __m256 half = _mm256_set1_ps(0.5f), one = _mm256_set1_ps(1.0f);
   const __m256 sign = _mm256_set1_ps(-0.0f), rs2 = _mm256_set1_ps(0.70710678118654752f);
   for (int i = 0; i < n; i += 8) {
@@ -182,9 +321,38 @@ static void gelu(float *x, int n) {
   }
 }
 
-/* Mish(x) = x tanh(softplus(x)) in place, n % 8 == 0: with u = e^x, tanh(log(1 + u)) =
+static AVX512_FN void gelu_avx512(float *x, int n) {
+  const __m512 half = _mm512_set1_ps(0.5f), one = _mm512_set1_ps(1.0f);
+  const __m512i sign = _mm512_set1_epi32((int)0x80000000);
+  const __m512 rs2 = _mm512_set1_ps(0.70710678118654752f);
+  for (int i = 0; i < n; i += 16) {
+    const __m512 v = _mm512_loadu_ps(x + i);
+    const __m512 z = _mm512_mul_ps(v, rs2);
+    const __m512 az = _mm512_castsi512_ps(_mm512_andnot_si512(sign, _mm512_castps_si512(z)));
+    const __m512 den = _mm512_fmadd_ps(_mm512_set1_ps(0.3275911f), az, one);
+    const __m512 t = _mm512_div_ps(one, den);
+    __m512 q = _mm512_set1_ps(1.061405429f);
+    q = _mm512_fmadd_ps(q, t, _mm512_set1_ps(-1.453152027f));
+    q = _mm512_fmadd_ps(q, t, _mm512_set1_ps(1.421413741f));
+    q = _mm512_fmadd_ps(q, t, _mm512_set1_ps(-0.284496736f));
+    q = _mm512_fmadd_ps(q, t, _mm512_set1_ps(0.254829592f));
+    q = _mm512_mul_ps(q, t);
+    const __m512 e = exp512(_mm512_sub_ps(_mm512_setzero_ps(), _mm512_mul_ps(az, az)));
+    __m512i erf = _mm512_castps_si512(_mm512_fnmadd_ps(q, e, one));         /* erf(|z|) */
+    erf = _mm512_or_si512(erf, _mm512_and_si512(_mm512_castps_si512(z), sign)); /* sign */
+    _mm512_storeu_ps(x + i, _mm512_mul_ps(_mm512_mul_ps(half, v),
+                                          _mm512_add_ps(one, _mm512_castsi512_ps(erf))));
+  }
+}
+
+static void gelu(int isa, float *x, int n) {
+  if (isa == AVX512) gelu_avx512(x, n);
+  else gelu_avx2(x, n);
+}
+
+/* Mish(x) = x tanh(softplus(x)) in place, n % 16 == 0: with u = e^x, tanh(log(1 + u)) =
  * u (u + 2) / (u (u + 2) + 2); x is clamped at 20 inside the ratio (where it is 1 - 4e-18). */
-static void mish(float *x, int n) {
+static void mish_avx2(float *x, int n) {
   const __m256 two = _mm256_set1_ps(2.0f), cap = _mm256_set1_ps(20.0f);
   for (int i = 0; i < n; i += 8) {
     const __m256 v = _mm256_loadu_ps(x + i);
@@ -194,34 +362,114 @@ static void mish(float *x, int n) {
   }
 }
 
-/* Row softmax over the first n of n_pad (a multiple of 8) entries; the rest become 0. */
-static void softmax_row(float *x, int n, int n_pad) {
-  float m = x[0];
-  for (int j = 1; j < n; j++) m = x[j] > m ? x[j] : m;
-  for (int j = n; j < n_pad; j++) x[j] = -INFINITY;
-  const __m256 mv = _mm256_set1_ps(m);
-  __m256 acc = _mm256_setzero_ps();
-  for (int j = 0; j < n_pad; j += 8) {
-    __m256 e = exp256(_mm256_sub_ps(_mm256_loadu_ps(x + j), mv));
-    _mm256_storeu_ps(x + j, e);
+static AVX512_FN void mish_avx512(float *x, int n) {
+  const __m512 two = _mm512_set1_ps(2.0f), cap = _mm512_set1_ps(20.0f);
+  for (int i = 0; i < n; i += 16) {
+    const __m512 v = _mm512_loadu_ps(x + i);
+    const __m512 u = exp512(_mm512_min_ps(v, cap));
+    const __m512 m = _mm512_mul_ps(u, _mm512_add_ps(u, two));
+    _mm512_storeu_ps(x + i, _mm512_mul_ps(v, _mm512_div_ps(m, _mm512_add_ps(m, two))));
   }
-  for (int j = n; j < n_pad; j++) x[j] = 0.0f;
-  for (int j = 0; j < n_pad; j += 8) acc = _mm256_add_ps(acc, _mm256_loadu_ps(x + j));
-  float s[8];
-  _mm256_storeu_ps(s, acc);
-  const __m256 inv = _mm256_set1_ps(1.0f / (s[0] + s[1] + s[2] + s[3] + s[4] + s[5] + s[6] + s[7]));
-  for (int j = 0; j < n_pad; j += 8) _mm256_storeu_ps(x + j, _mm256_mul_ps(_mm256_loadu_ps(x + j), inv));
 }
 
-/* x <- LayerNorm(x + y) with weight w, bias b (biased variance, eps), one row of n. */
+static void mish(int isa, float *x, int n) {
+  if (isa == AVX512) mish_avx512(x, n);
+  else mish_avx2(x, n);
+}
+
+/* KEEP(v): an empty asm that "changes" v, so the compiler cannot reassociate a sum across
+ * it (-fassociative-math lets it reorder vector adds, and it could do so differently in the
+ * AVX2 and the AVX-512 copy of a reduction). */
+#define KEEP(v) __asm__("" : "+x"(v))
+
+/* The sum of 8 lanes, in the fixed order ((0 + 4) + (2 + 6)) + ((1 + 5) + (3 + 7)). */
+static inline float hsum256(__m256 v) {
+  __m128 a = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+  KEEP(a);
+  __m128 b = _mm_add_ps(a, _mm_movehl_ps(a, a));
+  KEEP(b);
+  return _mm_cvtss_f32(_mm_add_ss(b, _mm_shuffle_ps(b, b, 1)));
+}
+
+/* Row softmax of `rows` rows of n_pad floats (a multiple of 16), over the first n entries;
+ * the rest become 0. The maximum is exact in any order; the sum adds the 8-entry blocks
+ * in order into 8 lane sums, then hsum256 (both ISAs). */
+static void softmax_rows_avx2(float *x, int rows, int n, int n_pad) {
+  const __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  for (int i = 0; i < rows; i++, x += n_pad) {
+    __m256 mv = _mm256_set1_ps(-INFINITY);
+    for (int j = 0; j < n; j += 8) {
+      const __m256 keep = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(n - j), lanes));
+      mv = _mm256_max_ps(mv, _mm256_blendv_ps(_mm256_set1_ps(-INFINITY), _mm256_loadu_ps(x + j), keep));
+    }
+    float lane_max[8];
+    _mm256_storeu_ps(lane_max, mv);
+    float m = lane_max[0];
+    for (int l = 1; l < 8; l++) m = lane_max[l] > m ? lane_max[l] : m;
+    mv = _mm256_set1_ps(m);
+    __m256 acc = _mm256_setzero_ps();
+    for (int j = 0; j < n_pad; j += 8) {
+      const __m256 keep = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(n - j), lanes));
+      const __m256 e = _mm256_and_ps(exp256(_mm256_sub_ps(_mm256_loadu_ps(x + j), mv)), keep);
+      _mm256_storeu_ps(x + j, e);
+      acc = _mm256_add_ps(acc, e);
+      KEEP(acc);
+    }
+    const __m256 inv = _mm256_set1_ps(1.0f / hsum256(acc));
+    for (int j = 0; j < n_pad; j += 8) _mm256_storeu_ps(x + j, _mm256_mul_ps(_mm256_loadu_ps(x + j), inv));
+  }
+}
+
+static AVX512_FN void softmax_rows_avx512(float *x, int rows, int n, int n_pad) {
+  for (int i = 0; i < rows; i++, x += n_pad) {
+    __m512 mv = _mm512_set1_ps(-INFINITY);
+    for (int j = 0; j < n; j += 16) {
+      const __mmask16 keep = (__mmask16)(n - j >= 16 ? 0xffff : (1u << (n - j)) - 1);
+      mv = _mm512_max_ps(mv, _mm512_mask_loadu_ps(_mm512_set1_ps(-INFINITY), keep, x + j));
+    }
+    mv = _mm512_set1_ps(_mm512_reduce_max_ps(mv));
+    __m256 acc = _mm256_setzero_ps();
+    for (int j = 0; j < n_pad; j += 16) {
+      const __mmask16 keep = (__mmask16)(n - j >= 16 ? 0xffff : n > j ? (1u << (n - j)) - 1 : 0);
+      const __m512 e = _mm512_maskz_mov_ps(keep, exp512(_mm512_sub_ps(_mm512_loadu_ps(x + j), mv)));
+      _mm512_storeu_ps(x + j, e);
+      acc = _mm256_add_ps(acc, _mm512_castps512_ps256(e));
+      KEEP(acc);
+      acc = _mm256_add_ps(acc, _mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(e), 1)));
+      KEEP(acc);
+    }
+    const __m512 inv = _mm512_set1_ps(1.0f / hsum256(acc));
+    for (int j = 0; j < n_pad; j += 16) _mm512_storeu_ps(x + j, _mm512_mul_ps(_mm512_loadu_ps(x + j), inv));
+  }
+}
+
+static void softmax_rows(int isa, float *x, int rows, int n, int n_pad) {
+  if (isa == AVX512) softmax_rows_avx512(x, rows, n, n_pad);
+  else softmax_rows_avx2(x, rows, n, n_pad);
+}
+
+/* x <- LayerNorm(x + y) with weight w, bias b (biased variance, eps), one row of n (n % 8
+ * == 0); the sums over 8 lanes in a fixed order. */
 static void add_layer_norm(float *x, const float *y, const float *w, const float *b, int n,
                            float eps) {
-  float mean = 0.0f, var = 0.0f;
-  for (int j = 0; j < n; j++) x[j] += y[j], mean += x[j];
-  mean /= (float)n;
-  for (int j = 0; j < n; j++) { const float d = x[j] - mean; var += d * d; }
-  const float r = 1.0f / sqrtf(var / (float)n + eps);
-  for (int j = 0; j < n; j++) x[j] = (x[j] - mean) * r * w[j] + b[j];
+  __m256 acc = _mm256_setzero_ps();
+  for (int j = 0; j < n; j += 8) {
+    const __m256 v = _mm256_add_ps(_mm256_loadu_ps(x + j), _mm256_loadu_ps(y + j));
+    _mm256_storeu_ps(x + j, v);
+    acc = _mm256_add_ps(acc, v);
+  }
+  const float mean = hsum256(acc) / (float)n;
+  const __m256 mv = _mm256_set1_ps(mean);
+  acc = _mm256_setzero_ps();
+  for (int j = 0; j < n; j += 8) {
+    const __m256 d = _mm256_sub_ps(_mm256_loadu_ps(x + j), mv);
+    acc = _mm256_fmadd_ps(d, d, acc);
+  }
+  const __m256 r = _mm256_set1_ps(1.0f / sqrtf(hsum256(acc) / (float)n + eps));
+  for (int j = 0; j < n; j += 8) {
+    const __m256 d = _mm256_mul_ps(_mm256_sub_ps(_mm256_loadu_ps(x + j), mv), r);
+    _mm256_storeu_ps(x + j, _mm256_fmadd_ps(d, _mm256_loadu_ps(w + j), _mm256_loadu_ps(b + j)));
+  }
 }
 
 /* Exp of a rotation vector (Rodrigues, as kinbi.learn.lie_torch.so3_exp), row-major 3x3. */
@@ -295,16 +543,19 @@ typedef struct {
   /* sizes */
   int D, H, C, P, V, FF, L, n_act, n_tok, K, attention;
   int F_in, F_out, E, Ev, Ev_pad, n_pad, M;
+  int B, G; /* scenes in this call; scenes per group (the workspace holds one group) */
+  int isa;
   float a, ln_eps, norm_eps, length_scale;
   float c[MAX_LAYERS][MAX_HEADS];
   Layer layer[MAX_LAYERS];
   const float *w_head, *b_head;
   const float *pose_w1, *pose_b1, *pose_w2, *pose_b2; /* MHA only */
-  /* chunk inputs */
+  /* inputs (B scenes) */
   const float *s_fixed, *R_obs, *p_obs, *base0, *time0, *t_emb, *dt;
   float *p_act, *R_act, *chunk;
-  /* workspace */
-  float *s, *frame_R, *frame_p, *proj, *world, *qa[2], *kp[2], *vp[2], *logits, *o, *x, *ao, *h, *y, *out, *pose;
+  /* workspace (one group): token rows r = b n_tok + i, compact action rows c = b n_act + i */
+  float *s, *s_act, *frame_R, *frame_p, *proj, *world, *qa[2], *kp[2], *vp[2];
+  float *logits[MAX_THREADS], *o, *x, *ao, *h, *y, *out, *pose;
   Barrier barrier;
   int threads;
 } Sampler;
@@ -314,69 +565,133 @@ typedef struct {
   int id;
 } Job;
 
-/* Rows [r0, r1) of the tokens: projection to world points and augmented q / k / v of layer l
- * (its proj rows already computed) into buffer `buf`. */
-static void prepare_attention(Sampler *S, int l, int buf, int r0, int r1) {
-  const int H = S->H, C = S->C, P = S->P, V = S->V, M = S->M, E = S->E, HC = H * C;
-  const int HP = H * P;
-  float *qa = S->qa[buf], *kp = S->kp[buf], *vp = S->vp[buf];
-  for (int i = r0; i < r1; i++) {
-    const float *pr = S->proj + (size_t)i * S->F_in, *pts = pr + 3 * HC;
-    const float *R = S->frame_R + 9 * i, *p = S->frame_p + 3 * i;
-    float *w = S->world + (size_t)i * 3 * M; /* (3, M): R x + p */
-    for (int x = 0; x < 3; x++)
-      for (int m = 0; m < M; m++)
-        w[x * M + m] = R[3 * x] * pts[m] + R[3 * x + 1] * pts[M + m] + R[3 * x + 2] * pts[2 * M + m] + p[x];
-    const int lane = i % NR, panel = i / NR;
-    for (int h = 0; h < H; h++) {
-      const float ch = S->c[l][h];
-      float *q = qa + ((size_t)h * S->n_tok + i) * E;
-      float krow[MAX_K], vrow[MAX_K]; /* this token's k_aug and v_aug (v zero-padded) */
-      float k2 = 0.0f;
-      for (int c = 0; c < C; c++) {
-        q[c] = pr[h * C + c] * S->a;
-        krow[c] = pr[HC + h * C + c];
-        vrow[c] = pr[2 * HC + h * C + c];
-      }
-      for (int x = 0; x < 3; x++)
-        for (int j = 0; j < P; j++) {
-          const float qw = w[x * M + h * P + j], kw = w[x * M + HP + h * P + j];
-          q[C + x * P + j] = 2.0f * ch * qw;
-          krow[C + x * P + j] = kw;
-          k2 += kw * kw;
-        }
-      q[C + 3 * P] = -ch;
-      krow[C + 3 * P] = k2;
-      for (int x = 0; x < 3; x++)
-        for (int j = 0; j < V; j++) vrow[C + x * V + j] = w[x * M + 2 * HP + h * V + j];
-      for (int ev = S->Ev; ev < S->Ev_pad; ev++) vrow[ev] = 0.0f;
-      /* keys: lane i of panel i / 16, one value per row e; values: 16-wide runs per panel */
-      float *kk = kp + ((size_t)h * (S->n_pad / NR) + panel) * E * NR + lane;
-      for (int e = 0; e < E; e++) kk[e * NR] = krow[e];
-      float *vv = vp + (size_t)h * (S->Ev_pad / NR) * S->n_tok * NR + (size_t)i * NR;
-      for (int b = 0; b < S->Ev_pad / NR; b++)
-        memcpy(vv + (size_t)b * S->n_tok * NR, vrow + b * NR, NR * sizeof(float));
+/* The token row of compact action row c, and the number of action rows before token row r. */
+static int action_row(const Sampler *S, int c) { return c / S->n_act * S->n_tok + c % S->n_act; }
+static int actions_before(const Sampler *S, int r) {
+  return r / S->n_tok * S->n_act + min_int(r % S->n_tok, S->n_act);
+}
+
+/* Buffers of scene b (of the group) and head h: augmented queries (n_tok x E, row-major);
+ * keys as n_pad / 16 panels of E x 16 (token i is lane i % 16 of panel i / 16); values as
+ * Ev_pad / 16 panels of n_tok x 16. */
+static float *queries(const Sampler *S, int buf, int b, int h) {
+  return S->qa[buf] + ((size_t)b * S->H + h) * S->n_tok * S->E;
+}
+static float *keys(const Sampler *S, int buf, int b, int h) {
+  return S->kp[buf] + ((size_t)b * S->H + h) * S->n_pad * S->E;
+}
+static float *values(const Sampler *S, int buf, int b, int h) {
+  return S->vp[buf] + ((size_t)b * S->H + h) * S->Ev_pad * S->n_tok;
+}
+
+/* Entries e0 .. e0 + n - 1 of a row that is split into 16-float panels vpanel floats apart
+ * <- src[0 .. n) (n <= 64 where src is ZEROS): 16- and 8-float vector copies where the
+ * runs are aligned to the panels, else float by float. */
+static inline void put_run(float *restrict row, size_t vpanel, int e0, const float *restrict src,
+                           int n) {
+  while (n > 0) {
+    const int lane = e0 % NR;
+    float *d = row + (size_t)(e0 / NR) * vpanel + lane;
+    if (lane == 0 && n >= NR) {
+      _mm256_storeu_ps(d, _mm256_loadu_ps(src));
+      _mm256_storeu_ps(d + 8, _mm256_loadu_ps(src + 8));
+      e0 += NR, src += NR, n -= NR;
+    } else if (lane % 8 == 0 && n >= 8) {
+      _mm256_storeu_ps(d, _mm256_loadu_ps(src));
+      e0 += 8, src += 8, n -= 8;
+    } else {
+      *d = *src;
+      e0++, src++, n--;
     }
   }
 }
 
-/* Rows [r0, r1): plain multi-head q (scaled by a = 1/sqrt(C)), k, v of layer l into `buf`. */
-static void prepare_mha(Sampler *S, int buf, int r0, int r1) {
-  const int H = S->H, C = S->C, E = S->E, HC = H * C;
-  for (int i = r0; i < r1; i++) {
-    const float *pr = S->proj + (size_t)i * S->F_in;
-    const int lane = i % NR, panel = i / NR;
+/* Token rows [r0, r1): projection to world points and augmented q / k / v of layer l (its
+ * proj rows already computed) into buffer `buf`, written in place (no staging rows: reading
+ * back a row just written as scalars stalls store forwarding). Inlined twice: for the
+ * default sizes as constants (every loop unrolled) and for any sizes. */
+/* Small copies for the preparation loops (restrict: no aliasing, so they vectorise). */
+static inline void copy_scaled(float *restrict d, const float *restrict s, float a, int n) {
+  for (int j = 0; j < n; j++) d[j] = s[j] * a;
+}
+static inline void copy_strided(float *restrict d, int stride, const float *restrict s, int n) {
+  for (int j = 0; j < n; j++) d[j * stride] = s[j];
+}
+
+/* World points w (3 x M, coordinate-major) = R x + p of the local points pts (3 x M). */
+static inline void to_world(float *restrict w, const float *restrict pts, const float *restrict R,
+                            const float *restrict p, int M) {
+  for (int x = 0; x < 3; x++)
+    for (int m = 0; m < M; m++)
+      w[x * M + m] = R[3 * x] * pts[m] + R[3 * x + 1] * pts[M + m] + R[3 * x + 2] * pts[2 * M + m] + p[x];
+}
+
+static inline __attribute__((always_inline)) void prepare_ipa_rows(
+    Sampler *S, int l, int buf, int r0, int r1, const int H, const int C, const int P,
+    const int V) {
+  const int M = H * (2 * P + V), E = C + 3 * P + 1, HC = H * C, HP = H * P, T = S->n_tok;
+  const int Ev = C + 3 * V, Ev_pad = round_up(Ev, NR);
+  const size_t vpanel = (size_t)T * NR; /* floats from one value panel to the next */
+  for (int r = r0; r < r1; r++) {
+    const int b = r / T, i = r % T, lane = i % NR, panel = i / NR;
+    const float *pr = S->proj + (size_t)r * S->F_in;
+    float *w = S->world + (size_t)r * 3 * M;
+    to_world(w, pr + 3 * HC, S->frame_R + 9 * r, S->frame_p + 3 * r, M);
     for (int h = 0; h < H; h++) {
-      float *q = S->qa[buf] + ((size_t)h * S->n_tok + i) * E;
-      float *kk = S->kp[buf] + ((size_t)h * (S->n_pad / NR) + panel) * E * NR + lane;
-      float *vv = S->vp[buf] + (size_t)h * (S->Ev_pad / NR) * S->n_tok * NR + (size_t)i * NR;
-      for (int c = 0; c < C; c++) {
-        q[c] = pr[h * C + c] * S->a;
-        kk[c * NR] = pr[HC + h * C + c];
-        vv[(size_t)(c / NR) * S->n_tok * NR + c % NR] = pr[2 * HC + h * C + c];
+      const float ch = S->c[l][h], ch2 = 2.0f * ch;
+      /* q_aug = [a q, 2 c_h q_pts, -c_h] */
+      float *q = queries(S, buf, b, h) + (size_t)i * E;
+      copy_scaled(q, pr + h * C, S->a, C);
+      for (int x = 0; x < 3; x++) copy_scaled(q + C + x * P, w + x * M + h * P, ch2, P);
+      q[C + 3 * P] = -ch;
+      /* k_aug = [k, k_pts, |k_pts|^2]: lane i of panel i / 16, one value per row e */
+      float *kk = keys(S, buf, b, h) + (size_t)panel * E * NR + lane, k2 = 0.0f;
+      copy_strided(kk, NR, pr + HC + h * C, C);
+      for (int x = 0; x < 3; x++) {
+        const float *kw = w + x * M + HP + h * P;
+        copy_strided(kk + (C + x * P) * NR, NR, kw, P);
+        for (int j = 0; j < P; j++) k2 += kw[j] * kw[j];
       }
+      kk[(C + 3 * P) * NR] = k2;
+      /* v_aug = [v, v_pts, 0...]: entry e in lane e % 16 of row i of value panel e / 16 */
+      float *vv = values(S, buf, b, h) + (size_t)i * NR;
+      put_run(vv, vpanel, 0, pr + 2 * HC + h * C, C);
+      for (int x = 0; x < 3; x++) put_run(vv, vpanel, C + x * V, w + x * M + 2 * HP + h * V, V);
+      put_run(vv, vpanel, Ev, ZEROS, Ev_pad - Ev);
     }
   }
+}
+
+static void prepare_attention(Sampler *S, int l, int buf, int r0, int r1) {
+  if (S->H == 4 && S->C == 16 && S->P == 4 && S->V == 8)
+    prepare_ipa_rows(S, l, buf, r0, r1, 4, 16, 4, 8);
+  else
+    prepare_ipa_rows(S, l, buf, r0, r1, S->H, S->C, S->P, S->V);
+}
+
+/* Token rows [r0, r1): plain multi-head q (scaled by a = 1/sqrt(C)), k, v into `buf`
+ * (inlined as prepare_ipa_rows). */
+static inline __attribute__((always_inline)) void prepare_mha_rows(
+    Sampler *S, int buf, int r0, int r1, const int H, const int C) {
+  const int HC = H * C, T = S->n_tok;
+  const size_t vpanel = (size_t)T * NR;
+  const float a = S->a;
+  for (int r = r0; r < r1; r++) {
+    const int b = r / T, i = r % T, lane = i % NR, panel = i / NR;
+    const float *pr = S->proj + (size_t)r * S->F_in;
+    for (int h = 0; h < H; h++) {
+      copy_scaled(queries(S, buf, b, h) + (size_t)i * C, pr + h * C, a, C);
+      copy_strided(keys(S, buf, b, h) + (size_t)panel * C * NR + lane, NR, pr + HC + h * C, C);
+      float *vv = values(S, buf, b, h) + (size_t)i * NR;
+      put_run(vv, vpanel, 0, pr + 2 * HC + h * C, C);
+      put_run(vv, vpanel, C, ZEROS, round_up(C, NR) - C);
+    }
+  }
+}
+
+static void prepare_mha(Sampler *S, int buf, int r0, int r1) {
+  if (S->H == 4 && S->C == 16) prepare_mha_rows(S, buf, r0, r1, 4, 16);
+  else prepare_mha_rows(S, buf, r0, r1, S->H, S->C);
 }
 
 /* One head's output points o (3 x V, coordinate-major, world frame) into the token's frame
@@ -393,26 +708,35 @@ static void to_local(const float *restrict o, int V, const float *restrict R,
   }
 }
 
-/* Rows [r0, r1) as queries: attention, output points back in each token's frame, to_out,
- * residual + LayerNorm, MLP, residual + LayerNorm (s rows updated in place). */
-static void attend_and_update(Sampler *S, int l, int buf, int r0, int r1) {
-  const int H = S->H, C = S->C, V = S->V, HC = H * C, HV = H * V, n = r1 - r0;
-  const int Ev_pad = S->Ev_pad, n_pad = S->n_pad;
+/* Rows [r0, r1) as queries: token rows, or with `act` compact action rows (the last layer,
+ * whose other rows nobody reads; their residual stream is gathered into s_act). Attention
+ * per scene and head, output points back in each token's frame, to_out, residual +
+ * LayerNorm, MLP, residual + LayerNorm (the residual rows updated in place). */
+static void attend_and_update(Sampler *S, int l, int buf, int id, int act, int r0, int r1) {
+  const int H = S->H, C = S->C, V = S->V, HC = H * C, HV = H * V, n = r1 - r0, D = S->D;
+  const int Ev_pad = S->Ev_pad, n_pad = S->n_pad, T = S->n_tok, per_scene = act ? S->n_act : T;
   const Layer *Ly = &S->layer[l];
   if (n <= 0) return;
-  for (int h = 0; h < H; h++) {
-    float *lg = S->logits + (size_t)r0 * n_pad;
-    gemm(n, n_pad, S->E, S->qa[buf] + ((size_t)h * S->n_tok + r0) * S->E, S->E,
-         S->kp[buf] + (size_t)h * (n_pad / NR) * S->E * NR, NULL, lg, n_pad);
-    for (int i = 0; i < n; i++) softmax_row(lg + (size_t)i * n_pad, S->n_tok, n_pad);
-    gemm(n, Ev_pad, S->n_tok, lg, n_pad, S->vp[buf] + (size_t)h * (Ev_pad / NR) * S->n_tok * NR,
-         NULL, S->o + ((size_t)r0 * H + h) * Ev_pad, H * Ev_pad);
+  float *s = act ? S->s_act : S->s, *lg = S->logits[id];
+  if (act)
+    for (int c = r0; c < r1; c++)
+      memcpy(s + (size_t)c * D, S->s + (size_t)action_row(S, c) * D, sizeof(float) * D);
+  for (int b = r0 / per_scene; b * per_scene < r1; b++) { /* the scenes' query runs */
+    const int i0 = max_int(r0 - b * per_scene, 0), i1 = min_int(r1 - b * per_scene, per_scene);
+    for (int h = 0; h < H; h++) {
+      gemm(S->isa, i1 - i0, n_pad, S->E, queries(S, buf, b, h) + (size_t)i0 * S->E, S->E,
+           keys(S, buf, b, h), NULL, lg, n_pad);
+      softmax_rows(S->isa, lg, i1 - i0, T, n_pad);
+      gemm(S->isa, i1 - i0, Ev_pad, T, lg, n_pad, values(S, buf, b, h), NULL,
+           S->o + ((size_t)(b * per_scene + i0) * H + h) * Ev_pad, H * Ev_pad);
+    }
   }
-  for (int i = r0; i < r1; i++) {
-    const float *o = S->o + (size_t)i * H * Ev_pad, *R = S->frame_R + 9 * i, *p = S->frame_p + 3 * i;
-    float *X = S->x + (size_t)i * S->F_out;
+  for (int c = r0; c < r1; c++) {
+    const int r = act ? action_row(S, c) : c;
+    const float *o = S->o + (size_t)c * H * Ev_pad, *R = S->frame_R + 9 * r, *p = S->frame_p + 3 * r;
+    float *X = S->x + (size_t)c * S->F_out;
     for (int h = 0; h < H; h++)
-      for (int c = 0; c < C; c++) X[h * C + c] = o[h * Ev_pad + c];
+      for (int j = 0; j < C; j++) X[h * C + j] = o[h * Ev_pad + j];
     if (S->attention == MHA) continue;
     float *loc = X + HC, *norm = X + HC + 3 * HV;
     for (int h = 0; h < H; h++) {
@@ -420,18 +744,18 @@ static void attend_and_update(Sampler *S, int l, int buf, int r0, int r1) {
       to_local(o + h * Ev_pad + C, V, R, p, S->norm_eps, l0, l0 + HV, l0 + 2 * HV, norm + h * V);
     }
   }
-  const int D = S->D, FF = S->FF;
-  float *s = S->s + (size_t)r0 * D;
-  gemm(n, D, S->F_out, S->x + (size_t)r0 * S->F_out, S->F_out, Ly->w_out, Ly->b_out,
+  const int FF = S->FF;
+  float *sr = s + (size_t)r0 * D;
+  gemm(S->isa, n, D, S->F_out, S->x + (size_t)r0 * S->F_out, S->F_out, Ly->w_out, Ly->b_out,
        S->ao + (size_t)r0 * D, D);
   for (int i = 0; i < n; i++)
-    add_layer_norm(s + (size_t)i * D, S->ao + (size_t)(r0 + i) * D, Ly->ln1_w, Ly->ln1_b, D, S->ln_eps);
+    add_layer_norm(sr + (size_t)i * D, S->ao + (size_t)(r0 + i) * D, Ly->ln1_w, Ly->ln1_b, D, S->ln_eps);
   float *hb = S->h + (size_t)r0 * FF;
-  gemm(n, FF, D, s, D, Ly->w1, Ly->b1, hb, FF);
-  gelu(hb, n * FF);
-  gemm(n, D, FF, hb, FF, Ly->w2, Ly->b2, S->y + (size_t)r0 * D, D);
+  gemm(S->isa, n, FF, D, sr, D, Ly->w1, Ly->b1, hb, FF);
+  gelu(S->isa, hb, n * FF);
+  gemm(S->isa, n, D, FF, hb, FF, Ly->w2, Ly->b2, S->y + (size_t)r0 * D, D);
   for (int i = 0; i < n; i++)
-    add_layer_norm(s + (size_t)i * D, S->y + (size_t)(r0 + i) * D, Ly->ln2_w, Ly->ln2_b, D, S->ln_eps);
+    add_layer_norm(sr + (size_t)i * D, S->y + (size_t)(r0 + i) * D, Ly->ln2_w, Ly->ln2_b, D, S->ln_eps);
 }
 
 static void split(int n, int parts, int id, int *r0, int *r1) {
@@ -439,111 +763,146 @@ static void split(int n, int parts, int id, int *r0, int *r1) {
   *r1 = n * (id + 1) / parts;
 }
 
+/* One thread's share of the K steps of every group. Subnormal results and inputs count as
+ * zero meanwhile (MXCSR's FTZ and DAZ, restored at the end): far below float32 rounding
+ * here (tiny softmax weights, erf's tail), but each costs a microcode assist (measured: up
+ * to twice the time of a chunk, depending on the scene). */
 static void *run(void *arg) {
   const Job *job = arg;
   Sampler *S = job->S;
-  const int id = job->id, D = S->D, F_in = S->F_in;
-  int sense = 0, t0, t1, a0, a1;
-  split(S->n_tok, S->threads, id, &t0, &t1);
-  split(S->n_act, S->threads, id, &a0, &a1);
-  for (int k = 0; k < S->K; k++) {
-    for (int i = t0; i < t1; i++) {
-      for (int j = 0; j < D; j++) S->s[(size_t)i * D + j] = S->s_fixed[(size_t)i * D + j] + S->t_emb[(size_t)k * D + j];
-      if (S->attention == IPA) /* the first projection: its fixed part plus its time part */
-        for (int j = 0; j < F_in; j++)
-          S->proj[(size_t)i * F_in + j] = S->base0[(size_t)i * F_in + j] + S->time0[(size_t)k * F_in + j];
-    }
-    const int p1 = t1 < S->n_act ? t1 : S->n_act; /* this thread's action tokens [t0, p1) */
-    if (S->attention == MHA && p1 > t0) { /* s += MLP(10 p, R) for the action tokens */
-      float *in = S->pose + (size_t)t0 * POSE_IN, *hid = S->h + (size_t)t0 * D;
-      for (int i = t0; i < p1; i++) {
-        float *row = S->pose + (size_t)i * POSE_IN;
-        memcpy(row, S->frame_p + 3 * i, 3 * sizeof(float));
-        memcpy(row + 3, S->frame_R + 9 * i, 9 * sizeof(float));
+  const int id = job->id, D = S->D, F_in = S->F_in, T = S->n_tok, A = S->n_act, n_obs = T - A;
+  const unsigned int mxcsr = _mm_getcsr();
+  _mm_setcsr(mxcsr | 0x8040); /* flush to zero (bit 15), denormals are zero (bit 6) */
+  int sense = 0;
+  for (int g0 = 0; g0 < S->B; g0 += S->G) { /* the group of scenes [g0, g0 + nb) */
+    const int nb = min_int(S->G, S->B - g0);
+    int t0, t1, a0, a1; /* this thread's token rows and compact action rows */
+    split(nb * T, S->threads, id, &t0, &t1);
+    split(nb * A, S->threads, id, &a0, &a1);
+    const float *s_fixed = S->s_fixed + (size_t)g0 * T * D;
+    const float *base0 = S->attention == IPA ? S->base0 + (size_t)g0 * T * F_in : NULL;
+    float *p_act = S->p_act + (size_t)g0 * A * 3, *R_act = S->R_act + (size_t)g0 * A * 9;
+    float *chunk = S->chunk + (size_t)g0 * A * 8;
+    for (int r = t0; r < t1; r++) { /* frames: the action poses, the observation frames */
+      const int b = r / T, i = r % T;
+      if (i < A) {
+        memcpy(S->frame_R + 9 * r, R_act + 9 * (b * A + i), 9 * sizeof(float));
+        for (int x = 0; x < 3; x++) S->frame_p[3 * r + x] = S->length_scale * p_act[3 * (b * A + i) + x];
+      } else {
+        const size_t o = (size_t)(g0 + b) * n_obs + i - A;
+        memcpy(S->frame_R + 9 * r, S->R_obs + 9 * o, 9 * sizeof(float));
+        memcpy(S->frame_p + 3 * r, S->p_obs + 3 * o, 3 * sizeof(float));
       }
-      gemm(p1 - t0, D, POSE_IN, in, POSE_IN, S->pose_w1, S->pose_b1, hid, D);
-      mish(hid, (p1 - t0) * D);
-      gemm(p1 - t0, D, D, hid, D, S->pose_w2, S->pose_b2, S->y + (size_t)t0 * D, D);
-      for (int i = t0; i < p1; i++)
-        for (int j = 0; j < D; j++) S->s[(size_t)i * D + j] += S->y[(size_t)i * D + j];
     }
-    for (int l = 0; l < S->L; l++) {
-      const int buf = (k * S->L + l) & 1, last = l == S->L - 1;
-      if (l > 0 || S->attention == MHA)
-        gemm(t1 - t0, F_in, D, S->s + (size_t)t0 * D, D, S->layer[l].w_in, S->layer[l].b_in,
-             S->proj + (size_t)t0 * F_in, F_in);
-      if (S->attention == IPA) prepare_attention(S, l, buf, t0, t1);
-      else prepare_mha(S, buf, t0, t1);
+    for (int k = 0; k < S->K; k++) {
+      for (int r = t0; r < t1; r++) {
+        for (int j = 0; j < D; j++) S->s[(size_t)r * D + j] = s_fixed[(size_t)r * D + j] + S->t_emb[(size_t)k * D + j];
+        if (S->attention == IPA) /* the first projection: its fixed part plus its time part */
+          for (int j = 0; j < F_in; j++)
+            S->proj[(size_t)r * F_in + j] = base0[(size_t)r * F_in + j] + S->time0[(size_t)k * F_in + j];
+      }
+      /* noIPA: s += MLP(10 p, R) for the action tokens among this thread's rows, which are
+       * the compact action rows [c0, c1) */
+      const int c0 = actions_before(S, t0), c1 = actions_before(S, t1);
+      if (S->attention == MHA && c1 > c0) {
+        for (int c = c0; c < c1; c++) {
+          float *row = S->pose + (size_t)c * POSE_IN;
+          const int r = action_row(S, c);
+          memcpy(row, S->frame_p + 3 * r, 3 * sizeof(float));
+          memcpy(row + 3, S->frame_R + 9 * r, 9 * sizeof(float));
+        }
+        float *hid = S->h + (size_t)c0 * D;
+        gemm(S->isa, c1 - c0, D, POSE_IN, S->pose + (size_t)c0 * POSE_IN, POSE_IN, S->pose_w1,
+             S->pose_b1, hid, D);
+        mish(S->isa, hid, (c1 - c0) * D);
+        gemm(S->isa, c1 - c0, D, D, hid, D, S->pose_w2, S->pose_b2, S->y + (size_t)c0 * D, D);
+        for (int c = c0; c < c1; c++) {
+          float *sr = S->s + (size_t)action_row(S, c) * D;
+          for (int j = 0; j < D; j++) sr[j] += S->y[(size_t)c * D + j];
+        }
+      }
+      for (int l = 0; l < S->L; l++) {
+        const int buf = (k * S->L + l) & 1, last = l == S->L - 1;
+        if (l > 0 || S->attention == MHA)
+          gemm(S->isa, t1 - t0, F_in, D, S->s + (size_t)t0 * D, D, S->layer[l].w_in,
+               S->layer[l].b_in, S->proj + (size_t)t0 * F_in, F_in);
+        if (S->attention == IPA) prepare_attention(S, l, buf, t0, t1);
+        else prepare_mha(S, buf, t0, t1);
+        barrier_wait(&S->barrier, &sense);
+        if (last) attend_and_update(S, l, buf, id, 1, a0, a1);
+        else attend_and_update(S, l, buf, id, 0, t0, t1);
+      }
+      /* head and Euler update of this thread's action rows */
+      gemm(S->isa, a1 - a0, NR, D, S->s_act + (size_t)a0 * D, D, S->w_head, S->b_head,
+           S->out + (size_t)a0 * NR, NR);
+      const float dt = S->dt[k];
+      for (int c = a0; c < a1; c++) {
+        const float *u = S->out + (size_t)c * NR;
+        const int r = action_row(S, c);
+        float *R = R_act + 9 * c, *p = p_act + 3 * c, E[9], Rn[9];
+        const float w[3] = {u[3] * dt, u[4] * dt, u[5] * dt};
+        for (int x = 0; x < 3; x++) p[x] += (R[3 * x] * u[0] + R[3 * x + 1] * u[1] + R[3 * x + 2] * u[2]) * dt;
+        so3_exp(w, E);
+        for (int x = 0; x < 3; x++)
+          for (int y = 0; y < 3; y++)
+            Rn[3 * x + y] = R[3 * x] * E[y] + R[3 * x + 1] * E[3 + y] + R[3 * x + 2] * E[6 + y];
+        memcpy(R, Rn, sizeof Rn);
+        memcpy(S->frame_R + 9 * r, Rn, sizeof Rn);
+        for (int x = 0; x < 3; x++) S->frame_p[3 * r + x] = S->length_scale * p[x];
+        if (k == S->K - 1) { /* the chunk row: p, wxyz (w >= 0), gripper clipped to [-1, 1] */
+          float *row = chunk + 8 * c;
+          memcpy(row, p, 3 * sizeof(float));
+          matrix_to_quat(Rn, row + 3);
+          row[7] = u[6] < -1.0f ? -1.0f : u[6] > 1.0f ? 1.0f : u[6];
+        }
+      }
       barrier_wait(&S->barrier, &sense);
-      if (last) attend_and_update(S, l, buf, a0, a1);
-      else attend_and_update(S, l, buf, t0, t1);
     }
-    /* head and Euler update of this thread's action tokens */
-    if (a1 > a0)
-      gemm(a1 - a0, NR, D, S->s + (size_t)a0 * D, D, S->w_head, S->b_head, S->out + (size_t)a0 * NR, NR);
-    const float dt = S->dt[k];
-    for (int i = a0; i < a1; i++) {
-      const float *u = S->out + (size_t)i * NR;
-      float *R = S->R_act + 9 * i, *p = S->p_act + 3 * i, E[9], Rn[9];
-      const float w[3] = {u[3] * dt, u[4] * dt, u[5] * dt};
-      for (int x = 0; x < 3; x++) p[x] += (R[3 * x] * u[0] + R[3 * x + 1] * u[1] + R[3 * x + 2] * u[2]) * dt;
-      so3_exp(w, E);
-      for (int x = 0; x < 3; x++)
-        for (int y = 0; y < 3; y++)
-          Rn[3 * x + y] = R[3 * x] * E[y] + R[3 * x + 1] * E[3 + y] + R[3 * x + 2] * E[6 + y];
-      memcpy(R, Rn, sizeof Rn);
-      memcpy(S->frame_R + 9 * i, Rn, sizeof Rn);
-      for (int x = 0; x < 3; x++) S->frame_p[3 * i + x] = S->length_scale * p[x];
-      if (k == S->K - 1) { /* the chunk row: p, wxyz (w >= 0), gripper clipped to [-1, 1] */
-        float *row = S->chunk + 8 * i;
-        memcpy(row, p, 3 * sizeof(float));
-        matrix_to_quat(Rn, row + 3);
-        row[7] = u[6] < -1.0f ? -1.0f : u[6] > 1.0f ? 1.0f : u[6];
-      }
-    }
-    barrier_wait(&S->barrier, &sense);
   }
+  _mm_setcsr(mxcsr);
   return NULL;
 }
 
 /* ------------------------------------------------------------------ API */
 static size_t layout(Sampler *S, float *ws) {
-  /* sizes derived from dims; returns the floats needed, assigning pointers when ws != NULL */
+  /* sizes derived from dims and S->G; returns the floats needed, assigning pointers when
+   * ws != NULL */
   size_t off = 0;
 #define TAKE(ptr, count)                                \
   do {                                                  \
     if (ws) (ptr) = ws + off;                           \
     off += (size_t)round_up((int)(count), 16);          \
   } while (0)
-  const int T = S->n_tok;
+  const int T = S->G * S->n_tok, A = S->G * S->n_act;
   TAKE(S->s, T * S->D);
+  TAKE(S->s_act, A * S->D);
   TAKE(S->frame_R, T * 9);
   TAKE(S->frame_p, T * 3);
   TAKE(S->proj, T * S->F_in);
   TAKE(S->world, T * 3 * S->M);
   for (int b = 0; b < 2; b++) {
     TAKE(S->qa[b], S->H * T * S->E);
-    TAKE(S->kp[b], S->H * S->n_pad * S->E);
+    TAKE(S->kp[b], S->H * S->G * S->n_pad * S->E);
     TAKE(S->vp[b], S->H * S->Ev_pad * T);
   }
-  TAKE(S->logits, T * S->n_pad);
+  for (int t = 0; t < MAX_THREADS; t++) TAKE(S->logits[t], S->n_tok * S->n_pad);
   TAKE(S->o, T * S->H * S->Ev_pad);
   TAKE(S->x, T * S->F_out);
   TAKE(S->ao, T * S->D);
   TAKE(S->h, T * S->FF);
   TAKE(S->y, T * S->D);
-  TAKE(S->out, T * NR);
-  TAKE(S->pose, T * POSE_IN);
+  TAKE(S->out, A * NR);
+  TAKE(S->pose, A * POSE_IN);
 #undef TAKE
   return off;
 }
 
-static int setup(Sampler *S, const int *dims) {
+static int setup(Sampler *S, const int *dims, int scenes) {
   S->D = dims[D_EMB], S->H = dims[HEADS], S->C = dims[HEAD_DIM], S->P = dims[QK_POINTS];
   S->V = dims[V_POINTS], S->FF = dims[D_FF], S->L = dims[LAYERS], S->n_act = dims[N_ACT];
   S->n_tok = dims[N_TOK], S->K = dims[STEPS], S->attention = dims[ATTENTION];
   if (S->L < 1 || S->L > MAX_LAYERS || S->H < 1 || S->H > MAX_HEADS || S->D % NR || S->FF % NR ||
-      S->D != S->H * S->C || S->n_act < 1 || S->n_act > S->n_tok || S->K < 1)
+      S->D != S->H * S->C || S->n_act < 1 || S->n_act > S->n_tok || S->K < 1 || scenes < 1)
     return -1;
   if (S->attention != IPA && S->attention != MHA) return -1;
   if (S->attention == MHA) S->P = S->V = 0; /* no points: q, k, v and the output are C wide */
@@ -555,33 +914,51 @@ static int setup(Sampler *S, const int *dims) {
   S->Ev_pad = round_up(S->Ev, NR);
   S->n_pad = round_up(S->n_tok, NR);
   if (S->F_in % NR || S->D > MAX_K || S->FF > MAX_K || S->F_out > MAX_K || S->E > MAX_K ||
-      S->Ev_pad > MAX_K ||
-      S->n_tok > MAX_K)
+      S->Ev_pad > MAX_K || S->n_tok > MAX_K)
     return -1;
+  S->B = scenes;
+  S->G = min_int(scenes, max_int(1, af_group_rows / S->n_tok));
   return 0;
 }
 
-/* Floats of workspace for these dims (zero-filled by the caller once; -1: unsupported). */
-long kinbi_af_workspace(const int *dims) {
+/* 1 where the AVX-512 kernels can run here (the CPU and the OS support AVX-512F), else 0. */
+int kinbi_af_avx512(void) {
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx512f") ? 1 : 0;
+}
+
+/* Floats of workspace for these dims and a call with `scenes` scenes (at most one group's
+ * worth); -1: unsupported. */
+long kinbi_af_workspace(const int *dims, int scenes) {
   Sampler S;
-  if (setup(&S, dims)) return -1;
+  if (setup(&S, dims, scenes)) return -1;
   return (long)layout(&S, NULL);
 }
 
-/* One chunk. dims: N_DIMS ints; consts: a, ln_eps, norm_eps, length_scale, then c (L x H);
- * weights: W_PER_LAYER pointers per layer, the head's two, and for MHA the pose
- * embedding's four (W1 packed, b1, W2 packed, b2); base0 / time0: IPA only (NULL for MHA);
- * p_act (n_act x 3), R_act
- * (n_act x 9): the initial action poses, replaced by the final ones; chunk (n_act x 8): the
- * final poses as position, wxyz quaternion and the last gripper prediction clipped to
- * [-1, 1]. Returns 0, or -1 for unsupported dims. */
+/* The chunks of `scenes` scenes. dims: N_DIMS ints; consts: a, ln_eps, norm_eps,
+ * length_scale, then c (L x H); weights: W_PER_LAYER pointers per layer, the head's two, and
+ * for MHA the pose embedding's four (W1 packed, b1, W2 packed, b2). Per scene (scene-major,
+ * contiguous): s_fixed (n_tok x D), R_obs (n_obs x 9), p_obs (n_obs x 3), base0
+ * (n_tok x F_in, IPA only, else NULL); shared by all scenes: time0 (K x F_in, IPA only),
+ * t_emb (K x D), dt (K); per scene p_act (n_act x 3), R_act (n_act x 9): the initial action
+ * poses, replaced by the final ones; chunk (n_act x 8): the final poses as position, wxyz
+ * quaternion and the last gripper prediction clipped to [-1, 1]. workspace: `floats` floats
+ * (kinbi_af_workspace); isa: AVX2 (0) or AVX512 (1). Returns 0; -1 for unsupported dims, -2
+ * for a too small workspace, -3 for AVX-512 requested where it cannot run. */
 int kinbi_af_sample(const int *dims, const float *consts, const float *const *weights,
-                    const float *s_fixed, const float *R_obs, const float *p_obs,
+                    int scenes, const float *s_fixed, const float *R_obs, const float *p_obs,
                     const float *base0, const float *time0, const float *t_emb, const float *dt,
-                    float *p_act, float *R_act, float *chunk, float *workspace, int threads) {
+                    float *p_act, float *R_act, float *chunk, float *workspace, long floats,
+                    int threads, int isa) {
   Sampler S;
-  if (setup(&S, dims)) return -1;
+  if (setup(&S, dims, scenes)) return -1;
+  if ((long)layout(&S, NULL) > floats) return -2;
+  if (isa != AVX2 && (isa != AVX512 || !kinbi_af_avx512())) return -3;
+  S.isa = isa;
   layout(&S, workspace);
+  /* the keys' padding lanes (tokens n_tok .. n_pad - 1) are never written: zero them, as the
+   * workspace may hold another layout's values (their logits are discarded anyway) */
+  for (int b = 0; b < 2; b++) memset(S.kp[b], 0, sizeof(float) * S.H * S.G * S.n_pad * S.E);
   S.a = consts[0], S.ln_eps = consts[1], S.norm_eps = consts[2], S.length_scale = consts[3];
   for (int l = 0; l < S.L; l++) {
     for (int h = 0; h < S.H; h++) S.c[l][h] = consts[4 + l * S.H + h];
@@ -593,13 +970,6 @@ int kinbi_af_sample(const int *dims, const float *consts, const float *const *we
   if (S.attention == MHA) S.pose_w1 = w[2], S.pose_b1 = w[3], S.pose_w2 = w[4], S.pose_b2 = w[5];
   S.s_fixed = s_fixed, S.R_obs = R_obs, S.p_obs = p_obs, S.base0 = base0, S.time0 = time0;
   S.t_emb = t_emb, S.dt = dt, S.p_act = p_act, S.R_act = R_act, S.chunk = chunk;
-  const int n_obs = S.n_tok - S.n_act;
-  for (int i = 0; i < S.n_act; i++) {
-    memcpy(S.frame_R + 9 * i, R_act + 9 * i, 9 * sizeof(float));
-    for (int x = 0; x < 3; x++) S.frame_p[3 * i + x] = S.length_scale * p_act[3 * i + x];
-  }
-  memcpy(S.frame_R + 9 * S.n_act, R_obs, (size_t)n_obs * 9 * sizeof(float));
-  memcpy(S.frame_p + 3 * S.n_act, p_obs, (size_t)n_obs * 3 * sizeof(float));
   S.threads = threads < 1 ? 1 : threads > MAX_THREADS ? MAX_THREADS : threads;
   atomic_init(&S.barrier.count, 0);
   atomic_init(&S.barrier.sense, 0);
