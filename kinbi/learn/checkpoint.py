@@ -12,6 +12,7 @@ A checkpoint directory holds
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -66,13 +67,30 @@ def _atomic_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
     os.replace(tmp, path)
 
 
+def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 of a state dict's content: every name, dtype, shape and the raw bytes, in
+    name order (what a flipped byte anywhere in the weights changes)."""
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().contiguous().cpu()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 def save_policy(directory: Path, bundle: PolicyBundle, sizes: dict[str, int],
                 ema: dict[str, torch.Tensor] | None = None, extra: dict | None = None) -> None:
+    """Write a checkpoint (module doc); ``policy.json`` carries the SHA-256 of each weights
+    file's tensors (``sha256``), checked by :func:`load_policy`. The weights are written
+    before the JSON that vouches for them."""
     directory.mkdir(parents=True, exist_ok=True)
-    _atomic_tensors(directory / "model.safetensors", bundle.policy.state_dict())
+    state = bundle.policy.state_dict()
+    sums = {"model.safetensors": tensors_sha256(state)}
+    _atomic_tensors(directory / "model.safetensors", state)
     if ema is not None:
         _atomic_tensors(directory / "ema.safetensors", ema)
-    _atomic_json(directory / "policy.json", {
+        sums["ema.safetensors"] = tensors_sha256(ema)
+    _atomic_json(directory / "policy.json", {"sha256": sums,
         "format": FORMAT, "kind": bundle.policy.config.kind,
         "config": bundle.policy.config.to_dict(), "sizes": sizes,
         "obs_keys": list(bundle.obs_keys), "obs_layout": OBS_LAYOUT,
@@ -140,6 +158,10 @@ def load_policy(directory: str | Path, use_ema: bool = True,
         state = load_file(str(weights))
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(f"{weights}: corrupt or unreadable ({exc})") from None
+    expected = (meta.get("sha256") or {}).get(name)  # absent in checkpoints made before it
+    if expected is not None and tensors_sha256(state) != expected:
+        raise CheckpointError(f"{weights}: its content does not match the SHA-256 in "
+                              "policy.json (damaged, or replaced by other weights)")
     try:
         missing, unexpected = policy.load_state_dict(state, strict=False)
     except RuntimeError as exc:  # a tensor of another shape

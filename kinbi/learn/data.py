@@ -169,6 +169,13 @@ class WindowDataset(torch.utils.data.Dataset):
             env = env_for(self.env_args, self.path) if config.form == "pose" else None
             for name in names:
                 self.episodes.append(self._load(f["data"][name], name, env))
+        for name, episode in zip(self.demo_names, self.episodes, strict=True):
+            for key, array in episode.items():
+                if not np.isfinite(array).all():
+                    bad = np.argwhere(~np.isfinite(array))[0]
+                    raise DatasetError(f"{self.path}: {name} holds a non-finite {key} value "
+                                       f"(NaN or inf at index {tuple(int(i) for i in bad)}); "
+                                       "nothing to train on there")
         lengths = [len(e["action"]) for e in self.episodes]
         self.index = np.array([(i, t) for i, n in enumerate(lengths) for t in range(n)],
                               dtype=np.int64)  # (samples, 2): demo, step

@@ -98,6 +98,11 @@ class TrainConfig:
         return d
 
 
+class TrainingDivergedError(CheckpointError):
+    """The loss became NaN or infinite; the last checkpoint (of the last finished epoch)
+    is kept as it was."""
+
+
 def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     if device.type == "cpu":
         return batch
@@ -352,6 +357,11 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                     group["lr"] = config.lr * _lr_factor(step, warmup, total)
                 with autocast(device, config.precision):
                     loss = model(batch, noise)  # through DDP: synced gradients
+                if not bool(torch.isfinite(loss.detach())):
+                    kept = f"the checkpoint of epoch {epoch}" if epoch else "no checkpoint"
+                    raise TrainingDivergedError(
+                        f"non-finite loss ({float(loss):g}) at step {step + 1} (epoch "
+                        f"{epoch + 1}); {out} keeps {kept}; lower --lr or check the data")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

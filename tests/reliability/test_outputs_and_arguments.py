@@ -166,3 +166,65 @@ def test_env_reset_refuses_a_bad_seed():
         with pytest.raises(KinbiError, match="seed must be an integer") as err:
             env.reset(seed=seed)
         assert isinstance(err.value, ValueError)
+
+
+def test_flipped_weights_are_refused_on_load(world, tmp_path):
+    import shutil
+
+    from kinbi.learn.checkpoint import CheckpointError, load_policy
+
+    ck = tmp_path / "fm"
+    shutil.copytree(world / "fm", ck)
+    path = ck / "model.safetensors"
+    data = bytearray(path.read_bytes())
+    data[-5] ^= 0x10  # one bit of the last weight
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="does not match the SHA-256"):
+        load_policy(ck, use_ema=False)
+
+
+def test_nan_actions_are_refused_before_training(world, tmp_path, capsys):
+    import shutil
+
+    import h5py
+
+    data = tmp_path / "nan.hdf5"
+    shutil.copy(world / "lift.hdf5", data)
+    with h5py.File(data, "r+") as f:
+        name = sorted(f["data"])[0]
+        f["data"][name]["actions"][3, 2] = float("nan")
+    before = _snapshot(tmp_path)
+    assert main(["train", "--dataset", str(data), "--out", str(tmp_path / "run"),
+                 "--epochs", "1", "--batch-size", "32"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "non-finite action value" in err and err.count("\n") == 0, err
+    assert _snapshot(tmp_path) == before and not (tmp_path / "run").exists()
+
+
+def test_a_diverging_loss_stops_with_the_last_good_checkpoint(world, tmp_path, monkeypatch):
+    """The loss turns NaN in epoch 2: training stops with an error naming the step, and the
+    checkpoint of epoch 1 is left exactly as it was written."""
+    from kinbi.learn.checkpoint import load_policy
+    from kinbi.learn.policies.vector import VectorPolicy
+    from kinbi.learn.train import TrainingDivergedError
+
+    out = tmp_path / "run"
+    config = TrainConfig(world / "lift.hdf5", out, PolicyConfig(
+        kind="fm", d_emb=16, heads=2, layers=1, inference_steps=2), epochs=3, batch_size=32)
+    steps_per_epoch = len(__import__("kinbi.learn.data", fromlist=["x"]).WindowDataset(
+        world / "lift.hdf5")) // 32
+    calls = {"n": 0}
+    forward = VectorPolicy.forward
+
+    def poisoned(self, batch, generator=None):
+        calls["n"] += 1
+        loss = forward(self, batch, generator)
+        return loss * float("nan") if calls["n"] > steps_per_epoch + 1 else loss
+
+    monkeypatch.setattr(VectorPolicy, "forward", poisoned)
+    with pytest.raises(TrainingDivergedError,
+                       match=rf"non-finite loss \(nan\) at step {steps_per_epoch + 2} "
+                             r"\(epoch 2\); .* keeps the checkpoint of epoch 1"):
+        train(config, progress=False)
+    assert load_policy(out).policy is not None  # epoch 1's checkpoint, complete
+    assert __import__("json").loads((out / "train_state.json").read_text())["epoch"] == 1
