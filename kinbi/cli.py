@@ -322,6 +322,9 @@ class Collect:
             print(f"kinbi: interrupted: {self.out} keeps every finished episode; run the same "
                   "command again to continue", file=sys.stderr)
             return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        for part in r.damaged:
+            print(f"{self.out}: damaged part {part} skipped; its seed ran again",
+                  file=sys.stderr)
         print(f"{self.out}: {r.kept} demonstrations ({r.failures} failed of {r.tried} "
               f"tried), {r.new_episodes} new in {r.seconds:.1f} s "
               f"({r.episodes_per_minute:.1f} episodes/min)")

@@ -79,6 +79,8 @@ class CollectReport:
     failures: int
     seconds: float
     new_episodes: int
+    damaged: tuple[str, ...] = ()
+    """Part files found damaged or missing on resume; their seeds ran again."""
 
     @property
     def episodes_per_minute(self) -> float:
@@ -178,4 +180,5 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
         writer.finalize(keep=target)
         return CollectReport(kept=len(writer.kept), tried=len(writer.tried),
                              failures=len(writer.failed),
-                             seconds=time.perf_counter() - start, new_episodes=new)
+                             seconds=time.perf_counter() - start, new_episodes=new,
+                             damaged=tuple(writer.damaged))

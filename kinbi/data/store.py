@@ -101,7 +101,17 @@ def open_dataset(path: str | Path) -> h5py.File:
 
 
 def env_args(f: h5py.File) -> dict:
-    return json.loads(f["data"].attrs["env_args"])
+    """The ``env_args`` the dataset was made with; DatasetError if it is not a JSON object
+    naming a task, backend and arm."""
+    try:
+        args = json.loads(f["data"].attrs["env_args"])
+    except (ValueError, TypeError, OSError, KeyError) as exc:
+        raise DatasetError(f"{f.filename}: env_args is damaged (not JSON: {exc})") from None
+    if not isinstance(args, dict) or not all(isinstance(args.get(k), str)
+                                             for k in ("task", "backend", "arm")):
+        raise DatasetError(f"{f.filename}: env_args must be a JSON object with task, backend "
+                           f"and arm, got {str(args)[:80]!r}")
+    return args
 
 
 def demo_names(f: h5py.File) -> list[str]:
@@ -127,6 +137,8 @@ class DatasetWriter:
         self.failed: dict[int, str] = {}
         self.consolidated = False
         """The file holds its episodes itself (no parts): a finished collection."""
+        self.damaged: list[str] = []
+        """Part files found damaged or missing on resume (their seeds run again)."""
 
     # -------------------------------------------------------------- lifecycle
     def __enter__(self) -> DatasetWriter:
@@ -161,7 +173,7 @@ class DatasetWriter:
         self.path.with_name(self.path.name + ".tmp").unlink(missing_ok=True)
         if not self.path.exists():
             return
-        with open_dataset(self.path) as f:
+        with reading(self.path) as f:
             args = env_args(f)
             if args != self.args:
                 raise DatasetError(
@@ -173,9 +185,18 @@ class DatasetWriter:
             consolidated = not any(isinstance(data.get(k, getlink=True), h5py.ExternalLink)
                                    for k in data)
             for name in demo_names(f):
-                seed = int(data[name].attrs["seed"])
-                self.steps[seed] = int(data[name].attrs["num_samples"])
                 link = data.get(name, getlink=True)
+                try:
+                    seed = int(data[name].attrs["seed"])
+                    steps = int(data[name].attrs["num_samples"])
+                except (OSError, KeyError, ValueError, RuntimeError) as exc:
+                    if not isinstance(link, h5py.ExternalLink):
+                        raise
+                    # a damaged or missing part file: left out of the index, its seed
+                    # runs again (its part is rewritten then)
+                    self.damaged.append(f"{link.filename} ({type(exc).__name__})")
+                    continue
+                self.steps[seed] = steps
                 if isinstance(link, h5py.ExternalLink):
                     self.kept[seed] = (link.filename, link.path)
                 else:
@@ -277,8 +298,18 @@ def _describe(args: dict) -> str:
 
 @contextmanager
 def reading(path: str | Path) -> Iterator[h5py.File]:
+    """The dataset open read-only (:func:`open_dataset`) for the block; what the HDF5
+    library raises inside it on a damaged file (unreadable metadata or data, a missing
+    object, attributes that do not decode) becomes a :class:`DatasetError` naming the file;
+    kinbi's own errors pass unchanged."""
     f = open_dataset(path)
     try:
         yield f
+    except KinbiError:
+        raise
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
+        raise DatasetError(f"{path}: damaged or incomplete ({type(exc).__name__}: "
+                           f"{str(exc).splitlines()[0] if str(exc) else exc!r}); "
+                           "`kinbi dataset verify` says what else is wrong") from None
     finally:
         f.close()

@@ -1,0 +1,111 @@
+"""The bad-input battery, part two: damaged datasets and checkpoints. Every reader answers
+with one line and a non-zero status, and leaves the files as they were."""
+
+import json
+import shutil
+
+import h5py
+import pytest
+from test_outputs_and_arguments import _snapshot, world  # noqa: F401 (the module fixture)
+
+from kinbi.cli import main
+
+READERS = {
+    "info": ["dataset", "info", "{d}"],
+    "verify": ["dataset", "verify", "{d}"],
+    "extract": ["dataset", "extract", "{d}", "--out", "{t}/poses.hdf5"],
+    "train": ["train", "--dataset", "{d}", "--out", "{t}/run", "--epochs", "1",
+              "--batch-size", "32", "--quiet"],
+    "collect": ["collect", "--task", "lift", "--episodes", "3", "--out", "{d}", "--quiet"],
+}
+
+
+def _bad_env_args(path):
+    with h5py.File(path, "r+") as f:
+        f["data"].attrs["env_args"] = "{not json"
+
+
+def _other_env_args(path):
+    with h5py.File(path, "r+") as f:
+        f["data"].attrs["env_args"] = json.dumps([1, 2, 3])
+
+
+def _flipped_group_header(path):
+    """Bytes flipped inside the first demo's object header (HDF5 metadata)."""
+    with h5py.File(path, "r") as f:
+        name = sorted(f["data"])[0]
+        addr = h5py.h5o.get_info(f["data"][name].id).addr
+    data = bytearray(path.read_bytes())
+    for i in range(addr, addr + 64):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def _truncated(path):
+    data = path.read_bytes()
+    path.write_bytes(data[:len(data) // 2])
+
+
+DAMAGE = {"env_args not JSON": _bad_env_args, "env_args not an object": _other_env_args,
+          "flipped metadata": _flipped_group_header, "truncated": _truncated}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGE))
+@pytest.mark.parametrize("reader", sorted(READERS))
+def test_damaged_datasets_are_one_line_errors(world, tmp_path, capsys, damage, reader):  # noqa: F811
+    dataset = tmp_path / "lift.hdf5"
+    shutil.copy(world / "lift.hdf5", dataset)
+    DAMAGE[damage](dataset)
+    before = _snapshot(tmp_path)
+    argv = [a.replace("{d}", str(dataset)).replace("{t}", str(tmp_path))
+            for a in READERS[reader]]
+    capsys.readouterr()
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code in (1, 2), f"{reader} on {damage}: exit {code}"
+    assert err and err.count("\n") == 0 and "Traceback" not in err, f"{reader}: {err}"
+    assert str(dataset.name) in err, err
+    assert _snapshot(tmp_path) == before, f"{reader} changed files on {damage}"
+
+
+@pytest.mark.parametrize("damage", ["truncated", "missing"])
+def test_collect_resume_skips_a_damaged_part_and_reruns_its_seed(tmp_path, capsys,
+                                                                 monkeypatch, damage):
+    """A collection interrupted with its episodes in part files, one part then truncated
+    or deleted: the rerun reports it, runs that seed again, and ends with the same
+    demonstrations as an undamaged run (bit for bit)."""
+    import numpy as np
+
+    from kinbi.data import collect as collect_module
+    from kinbi.data.collect import CollectConfig, collect
+    from kinbi.data.store import parts_dir
+
+    reference = tmp_path / "ref.hdf5"
+    collect(CollectConfig("lift", 3, reference), progress=False)
+    out = tmp_path / "lift.hdf5"
+    run_episode, calls = collect_module._run_episode, {"n": 0}
+
+    def interrupted(seed):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return run_episode(seed)
+
+    monkeypatch.setattr(collect_module, "_run_episode", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        collect(CollectConfig("lift", 3, out), progress=False)
+    monkeypatch.setattr(collect_module, "_run_episode", run_episode)
+    parts = parts_dir(out)
+    victim = sorted(parts.glob("seed_*.hdf5"))[-1]
+    if damage == "missing":
+        victim.unlink()
+    else:
+        victim.write_bytes(victim.read_bytes()[:100])
+    assert main(["collect", "--task", "lift", "--episodes", "3", "--out", str(out),
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert f"damaged part {parts.name}/{victim.name}" in err, err
+    with h5py.File(out) as a, h5py.File(reference) as b:
+        assert sorted(a["data"]) == sorted(b["data"])
+        for name in sorted(b["data"]):
+            assert np.array_equal(a["data"][name]["states"][()], b["data"][name]["states"][()])
