@@ -150,6 +150,11 @@ class TaskDef(abc.ABC):
         return [self.plan(env)]
 
 
+STATE_BOUND = 1e6
+"""Largest magnitude :meth:`BimanualTask.set_state` accepts in any state entry (MuJoCo
+itself declares instability at 1e10 and resets the model; a real episode stays below 1e4)."""
+
+
 class BimanualTask(gym.Env):
     """A task definition run as a gymnasium environment (see the module docstring)."""
 
@@ -353,6 +358,15 @@ class BimanualTask(gym.Env):
             raise InvalidTargetError(
                 f"state must be a finite vector of length {expected} for this task, got "
                 f"shape {state.shape}")
+        worst = float(np.abs(state).max(initial=0.0))
+        if worst > STATE_BOUND:
+            raise InvalidTargetError(
+                f"state holds a value of magnitude {worst:.3g}, beyond {STATE_BOUND:g} (no "
+                "position [m], velocity [m/s, rad/s] or force of a real episode is); refused "
+                "before MuJoCo sees it")
+        if state[-1] < 0 or state[-1] != int(state[-1]):
+            raise InvalidTargetError(f"state's step counter must be a whole number >= 0, got "
+                                     f"{state[-1]}")
         params = tuple(float(p) for p in state[:n_params])
         if params != self.task.params:
             self._compile(params)

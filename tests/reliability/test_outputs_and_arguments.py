@@ -228,3 +228,25 @@ def test_a_diverging_loss_stops_with_the_last_good_checkpoint(world, tmp_path, m
         train(config, progress=False)
     assert load_policy(out).policy is not None  # epoch 1's checkpoint, complete
     assert __import__("json").loads((out / "train_state.json").read_text())["epoch"] == 1
+
+
+@pytest.mark.parametrize("where, value", [("position", 1e200), ("velocity", 1e30),
+                                          ("steps", -3.0), ("steps", 2.5)])
+def test_set_state_refuses_absurd_states(where, value):
+    import numpy as np
+
+    from kinbi.errors import InvalidTargetError
+    from kinbi.tasks import make_task
+
+    env = make_task("lift")
+    env.reset(seed=0)
+    state = env.get_state()
+    good = state.copy()
+    bad = state.copy()
+    index = {"position": env._n_params + 1 + 0, "velocity": env._n_params + 1 + env.model.nq,
+             "steps": -1}[where]
+    bad[index] = value
+    with pytest.raises(InvalidTargetError, match="state"):
+        env.set_state(bad)
+    env.set_state(good)  # the env is unharmed
+    assert np.array_equal(env.get_state(), good)
