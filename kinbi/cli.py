@@ -692,7 +692,11 @@ class View:
     """osc or ik (default: the checkpoint's or dataset's, else osc)"""
     arm: str = "panda"
     host: str = "127.0.0.1"
-    """interface to listen on; other machines can connect only with an explicit --host"""
+    """interface to listen on; other machines can connect only with an explicit --host and
+    --expose"""
+    expose: bool = False
+    """allow a --host beyond loopback (anyone who reaches it can drive the episode and
+    write videos and teleoperated demos on this machine)"""
     port: int = 8080
     speed: float = 1.0
     """simulated seconds per wall second (inf: as fast as possible)"""
@@ -715,8 +719,21 @@ class View:
     def run(self) -> int:
         import signal
 
+        import ipaddress
+
         from kinbi.viewer.video import ensure_offscreen_gl
 
+        try:
+            loopback = self.host == "localhost" or ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            loopback = False
+        if not loopback and not self.expose:
+            raise KinbiError(f"--host {self.host} serves the viewer beyond this machine, with "
+                             "its recording and teleoperation controls; add --expose to "
+                             "mean it")
+        if not loopback:
+            print(f"kinbi view: warning: listening on {self.host}: whoever reaches it can "
+                  "drive episodes and write files here", file=sys.stderr)
         ensure_offscreen_gl()  # before mujoco is imported: MP4 recording renders offscreen
         from kinbi.viewer.app import Viewer, ViewerConfig
 
