@@ -6,22 +6,27 @@ the Inductor-compiled step at batch 1.
 and for noIPA the pose embedding) once: every linear layer's weight Wᵀ (K, N) as
 ceil(N / 16) column panels (K, 16), zero-padded, its bias padded likewise.
 :meth:`NativeSampler.run_batch` then takes what
-:meth:`~kinbi.learn.policies.actionflow.ActionFlowPolicy.sample` prepares per chunk — the
-token embeddings without the time term, for ActionFlow the first IPA's input projection
-split into its fixed part and its per-step time part, the time embeddings and steps Δt_k,
-the initial action poses — for B scenes and returns the final poses and the chunks
+:class:`~kinbi.learn.inference.native.CFlowSampler` prepares per chunk — the token
+embeddings without the time term, for ActionFlow the first IPA's input projection split
+into its fixed part and its per-step time part, the time embeddings and steps Δt_k, the
+initial action poses — for B scenes and returns the final poses and the chunks
 (:meth:`NativeSampler.run`: one scene). The C code does the torch step's arithmetic in
-float32 (other summation orders, erf to 1.5e-7), so chunks agree with the torch sampler to
-float32 rounding.
+float32 (other summation orders, erf to 1.5e-7, subnormals flushed to zero), so chunks
+agree with the torch sampler to float32 rounding.
 
 Batch invariance: scene b of a batch gets bitwise the chunk it gets alone (every value is
-computed by the same float operations whatever the batch size, the scene's place in it or
-the thread count), so evaluation results do not depend on how episodes are batched. The
-linear layers run over all the token rows of a group of scenes at once (attention per
-scene), which keeps the weights hot: per scene, a batch takes less time than single calls.
+computed by the same float operations whatever the batch size, the scene's place in it,
+the group size or the thread count), so evaluation results do not depend on how episodes
+are batched. The linear layers run over all the token rows of a group of scenes at once
+(attention per scene); by default a group is as many scenes as keep its working set in L2
+(:attr:`NativeSampler.group`). Per scene, a batch costs about what single calls cost
+(measured on a 2-core Xeon: 0.95x at B = 32): the kernels are compute-bound at one scene's
+40 rows already, with the weights in L2 either way.
 
 Kernels: AVX2 + FMA, and AVX-512F matrix and element-wise kernels where the CPU has them
-(:attr:`NativeSampler.isa`); both give identical results (the same per-lane operations).
+(:attr:`NativeSampler.isa`, chosen at run time); both give identical results (the same
+per-lane operations and summation orders). On that Xeon, ActionFlow of the real sizes
+takes 5.1 ms per chunk on one thread with the AVX-512 kernels, 8.0 ms with the AVX2 ones.
 
 Threads: 1 or 2. Two split every step's tokens between the calling thread and one helper
 (spin barriers), for when the second core is free; with ``OMP_NUM_THREADS=1`` (evaluation
@@ -95,10 +100,10 @@ class NativeSampler:
         self.lib.kinbi_af_avx512.restype = ctypes.c_int
         self.lib.kinbi_af_avx512.argtypes = []
         self.lib.kinbi_af_workspace.restype = ctypes.c_long
-        self.lib.kinbi_af_workspace.argtypes = [ctypes.c_void_p, ctypes.c_int]
+        self.lib.kinbi_af_workspace.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
         self.lib.kinbi_af_sample.restype = ctypes.c_int
         self.lib.kinbi_af_sample.argtypes = (
-            [ctypes.c_void_p] * 3 + [ctypes.c_int] + [ctypes.c_void_p] * 11
+            [ctypes.c_void_p] * 3 + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 11
             + [ctypes.c_long, ctypes.c_int, ctypes.c_int])
         self._avx512 = bool(self.lib.kinbi_af_avx512())
         self._isa = "avx512" if self._avx512 else "avx2"
@@ -117,7 +122,11 @@ class NativeSampler:
                           layers=len(blocks), n_action=n_action, n_tokens=n_tokens,
                           steps=steps, attention=_IPA if self.ipa else _MHA)
         self.dims = (ctypes.c_int * len(_DIMS))(*(self.sizes[k] for k in _DIMS))
-        floats = self.lib.kinbi_af_workspace(self.dims, 1)
+        self.group: int | None = None
+        """Scenes per group of :meth:`run_batch` (its linear layers run over a group's token
+        rows at once): None picks as many as keep a group's workspace in L2 (one scene at
+        the real model's size, where larger groups measured slower); changes no result."""
+        floats = self.lib.kinbi_af_workspace(self.dims, 1, 0)
         if floats < 0:
             raise ConfigError(f"the native sampler does not support these sizes: {self.sizes}")
         self.workspace = torch.zeros(int(floats), dtype=torch.float32)  # grows with B
@@ -249,10 +258,11 @@ class NativeSampler:
         inputs = [None if t is None else _f32(t)
                   for t in (s_fixed, R_obs, p_obs, base0, time0, t_emb, dt)]
         with self._lock:  # ctypes releases the GIL: another thread could enter
-            floats = self.lib.kinbi_af_workspace(self.dims, B)
-            if floats > self.workspace.numel():
+            group = 0 if self.group is None else max(1, int(self.group))
+            floats = self.lib.kinbi_af_workspace(self.dims, B, group)
+            if floats > self.workspace.numel():  # grows for larger groups, never shrinks
                 self.workspace = torch.zeros(int(floats), dtype=torch.float32)
-            rc = self.lib.kinbi_af_sample(self.dims, self.consts, self.weights, B,
+            rc = self.lib.kinbi_af_sample(self.dims, self.consts, self.weights, B, group,
                                           *(None if t is None else t.data_ptr()
                                             for t in inputs), p.data_ptr(),
                                           R.data_ptr(), chunk.data_ptr(),

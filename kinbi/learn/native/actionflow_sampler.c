@@ -1,6 +1,6 @@
 /* ActionFlow's flow sampler in one call: all K Euler steps of the chunks of B scenes (float32,
- * x86-64 with AVX2 and FMA; AVX-512F matrix kernels where the CPU has them), on one thread or
- * split over two.
+ * x86-64 with AVX2 and FMA; AVX-512F kernels, chosen at run time, where the CPU has them), on
+ * one thread or split over two.
  *
  * It computes what kinbi.learn.policies.actionflow._Step computes K times, with the same
  * weights (packed by kinbi/learn/native/actionflow.py): tokens s = s_fixed + t_emb[k], the
@@ -9,14 +9,16 @@
  * use plain multi-head attention and the action tokens add the pose embedding
  * MLP(10 p, R) = W2 Mish(W1 [10 p, vec R] + b1) + b2 every step. Differences from the torch path are
  * float32 rounding only (other summation orders; erf as Abramowitz-Stegun 7.1.26, |error|
- * < 1.5e-7, as ATen's vectorised erf).
+ * < 1.5e-7, as ATen's vectorised erf; subnormal values flushed to zero, see run()).
  *
- * Batches. The scenes go through in groups of up to GROUP_ROWS token rows (whole scenes; a
- * group's working set stays in L2). A group's rows are scene-major, row r = b n_tok + i for
+ * Batches. The scenes go through in groups of G scenes (the caller's choice; by default as
+ * many as fit GROUP_FLOATS floats of workspace, so that a group's working set stays in L2
+ * next to the weights: one scene of the real model's size, where larger groups measured
+ * slower, a few of small ones). A group's rows are scene-major, row r = b n_tok + i for
  * token i (action tokens first) of the group's scene b; its action rows also have a compact
  * numbering c = b n_act + i (the last layer, the head and the Euler update only need them).
  * Every linear layer is one matrix product over all the group's rows (or action rows);
- * attention is per scene and head.
+ * attention is per scene and head. The group size changes no result.
  *
  * Batch invariance. Every output element of every kernel is computed by the same sequence
  * of float operations whatever its row's position in a register tile, a group or a thread's
@@ -24,9 +26,11 @@
  * one FMA chain in k order (each tile only decides how many such chains run side by side),
  * element-wise functions act per lane, and each row's reductions (softmax, LayerNorm) have a
  * fixed order. So scene b of a batch gives bitwise the chunk it gives alone, on one thread
- * or two. The AVX-512 kernels do the same per-lane operations as the AVX2 ones (FMA and
- * division are correctly rounded; the exp polynomial and the reductions are shared), so
- * both give identical results.
+ * or two. No code path depends on data or addresses: every loop's trip count is fixed by
+ * the sizes (the compiler's alias-check versions of plain copies and single adds give the
+ * same values either way). The AVX-512 kernels do the same per-lane operations as the AVX2
+ * ones (FMA and division are correctly rounded; the sums' orders are pinned by KEEP), so
+ * both give identical results (tests/learn/test_native_batch.py checks all three).
  *
  * Every matrix product is C (M x N) = A (M x K, row stride lda) . B + bias, with B packed as
  * ceil(N / 16) panels of K x 16 (column n of B is lane n % 16 of panel n / 16, zero-padded).
@@ -49,8 +53,6 @@
 #include <stdatomic.h>
 #include <stddef.h>
 #include <string.h>
-#include <stdlib.h>
-int af_group_rows = GROUP_ROWS;
 
 #define NR 16 /* panel width */
 #define MR2 3 /* rows per two-panel AVX2 register tile */
@@ -61,7 +63,7 @@ int af_group_rows = GROUP_ROWS;
 #define MAX_K 1024
 #define W_PER_LAYER 12
 #define POSE_IN 12 /* noIPA's pose embedding input: scaled position (3), R row-major (9) */
-#define GROUP_ROWS 256 /* token rows per group of scenes (at least one scene) */
+#define GROUP_FLOATS (96 * 1024) /* default group size: the scenes whose workspace fits */
 
 enum { D_EMB, HEADS, HEAD_DIM, QK_POINTS, V_POINTS, D_FF, LAYERS, N_ACT, N_TOK, STEPS, ATTENTION,
        N_DIMS };
@@ -420,12 +422,41 @@ static void softmax_rows_avx2(float *x, int rows, int n, int n_pad) {
   }
 }
 
+/* One row of n_pad = 16 NV floats in NV registers (straight-line code: two rows overlap). */
+static inline AVX512_FN void softmax_row_regs(float *x, int n, const int NV) {
+  __m512 v[4], mv = _mm512_set1_ps(-INFINITY);
+  __mmask16 keep[4];
+  for (int j = 0; j < NV; j++) {
+    const int left = n - 16 * j;
+    keep[j] = (__mmask16)(left >= 16 ? 0xffff : left > 0 ? (1u << left) - 1 : 0);
+    v[j] = _mm512_loadu_ps(x + 16 * j);
+    mv = _mm512_mask_max_ps(mv, keep[j], mv, v[j]);
+  }
+  mv = _mm512_set1_ps(_mm512_reduce_max_ps(mv));
+  __m256 acc = _mm256_setzero_ps();
+  for (int j = 0; j < NV; j++) {
+    v[j] = _mm512_maskz_mov_ps(keep[j], exp512(_mm512_sub_ps(v[j], mv)));
+    acc = _mm256_add_ps(acc, _mm512_castps512_ps256(v[j]));
+    KEEP(acc);
+    acc = _mm256_add_ps(acc, _mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(v[j]), 1)));
+    KEEP(acc);
+  }
+  const __m512 inv = _mm512_set1_ps(1.0f / hsum256(acc));
+  for (int j = 0; j < NV; j++) _mm512_storeu_ps(x + 16 * j, _mm512_mul_ps(v[j], inv));
+}
+
 static AVX512_FN void softmax_rows_avx512(float *x, int rows, int n, int n_pad) {
+  switch (n_pad) { /* rows of up to 64 entries in registers */
+    case 16: for (int i = 0; i < rows; i++) softmax_row_regs(x + (size_t)i * n_pad, n, 1); return;
+    case 32: for (int i = 0; i < rows; i++) softmax_row_regs(x + (size_t)i * n_pad, n, 2); return;
+    case 48: for (int i = 0; i < rows; i++) softmax_row_regs(x + (size_t)i * n_pad, n, 3); return;
+    case 64: for (int i = 0; i < rows; i++) softmax_row_regs(x + (size_t)i * n_pad, n, 4); return;
+  }
   for (int i = 0; i < rows; i++, x += n_pad) {
     __m512 mv = _mm512_set1_ps(-INFINITY);
     for (int j = 0; j < n; j += 16) {
       const __mmask16 keep = (__mmask16)(n - j >= 16 ? 0xffff : (1u << (n - j)) - 1);
-      mv = _mm512_max_ps(mv, _mm512_mask_loadu_ps(_mm512_set1_ps(-INFINITY), keep, x + j));
+      mv = _mm512_mask_max_ps(mv, keep, mv, _mm512_loadu_ps(x + j));
     }
     mv = _mm512_set1_ps(_mm512_reduce_max_ps(mv));
     __m256 acc = _mm256_setzero_ps();
@@ -606,10 +637,6 @@ static inline void put_run(float *restrict row, size_t vpanel, int e0, const flo
   }
 }
 
-/* Token rows [r0, r1): projection to world points and augmented q / k / v of layer l (its
- * proj rows already computed) into buffer `buf`, written in place (no staging rows: reading
- * back a row just written as scalars stalls store forwarding). Inlined twice: for the
- * default sizes as constants (every loop unrolled) and for any sizes. */
 /* Small copies for the preparation loops (restrict: no aliasing, so they vectorise). */
 static inline void copy_scaled(float *restrict d, const float *restrict s, float a, int n) {
   for (int j = 0; j < n; j++) d[j] = s[j] * a;
@@ -626,6 +653,10 @@ static inline void to_world(float *restrict w, const float *restrict pts, const 
       w[x * M + m] = R[3 * x] * pts[m] + R[3 * x + 1] * pts[M + m] + R[3 * x + 2] * pts[2 * M + m] + p[x];
 }
 
+/* Token rows [r0, r1): projection to world points and augmented q / k / v of layer l (its
+ * proj rows already computed) into buffer `buf`, written in place (no staging rows: reading
+ * back a row just written as scalars stalls store forwarding). Inlined twice: for the
+ * default sizes as constants (every loop unrolled) and for any sizes. */
 static inline __attribute__((always_inline)) void prepare_ipa_rows(
     Sampler *S, int l, int buf, int r0, int r1, const int H, const int C, const int P,
     const int V) {
@@ -897,7 +928,7 @@ static size_t layout(Sampler *S, float *ws) {
   return off;
 }
 
-static int setup(Sampler *S, const int *dims, int scenes) {
+static int setup(Sampler *S, const int *dims, int scenes, int group) {
   S->D = dims[D_EMB], S->H = dims[HEADS], S->C = dims[HEAD_DIM], S->P = dims[QK_POINTS];
   S->V = dims[V_POINTS], S->FF = dims[D_FF], S->L = dims[LAYERS], S->n_act = dims[N_ACT];
   S->n_tok = dims[N_TOK], S->K = dims[STEPS], S->attention = dims[ATTENTION];
@@ -917,7 +948,11 @@ static int setup(Sampler *S, const int *dims, int scenes) {
       S->Ev_pad > MAX_K || S->n_tok > MAX_K)
     return -1;
   S->B = scenes;
-  S->G = min_int(scenes, max_int(1, af_group_rows / S->n_tok));
+  if (group < 1) { /* automatic: the scenes whose workspace fits GROUP_FLOATS */
+    S->G = 1;
+    group = (int)(GROUP_FLOATS / layout(S, NULL));
+  }
+  S->G = max_int(1, min_int(group, scenes));
   return 0;
 }
 
@@ -927,15 +962,15 @@ int kinbi_af_avx512(void) {
   return __builtin_cpu_supports("avx512f") ? 1 : 0;
 }
 
-/* Floats of workspace for these dims and a call with `scenes` scenes (at most one group's
- * worth); -1: unsupported. */
-long kinbi_af_workspace(const int *dims, int scenes) {
+/* Floats of workspace for these dims and a call with `scenes` scenes in groups of `group`
+ * (< 1: automatic): one group's worth; -1: unsupported. */
+long kinbi_af_workspace(const int *dims, int scenes, int group) {
   Sampler S;
-  if (setup(&S, dims, scenes)) return -1;
+  if (setup(&S, dims, scenes, group)) return -1;
   return (long)layout(&S, NULL);
 }
 
-/* The chunks of `scenes` scenes. dims: N_DIMS ints; consts: a, ln_eps, norm_eps,
+/* The chunks of `scenes` scenes, in groups of `group` scenes (< 1: automatic). dims: N_DIMS ints; consts: a, ln_eps, norm_eps,
  * length_scale, then c (L x H); weights: W_PER_LAYER pointers per layer, the head's two, and
  * for MHA the pose embedding's four (W1 packed, b1, W2 packed, b2). Per scene (scene-major,
  * contiguous): s_fixed (n_tok x D), R_obs (n_obs x 9), p_obs (n_obs x 3), base0
@@ -946,12 +981,12 @@ long kinbi_af_workspace(const int *dims, int scenes) {
  * (kinbi_af_workspace); isa: AVX2 (0) or AVX512 (1). Returns 0; -1 for unsupported dims, -2
  * for a too small workspace, -3 for AVX-512 requested where it cannot run. */
 int kinbi_af_sample(const int *dims, const float *consts, const float *const *weights,
-                    int scenes, const float *s_fixed, const float *R_obs, const float *p_obs,
+                    int scenes, int group, const float *s_fixed, const float *R_obs, const float *p_obs,
                     const float *base0, const float *time0, const float *t_emb, const float *dt,
                     float *p_act, float *R_act, float *chunk, float *workspace, long floats,
                     int threads, int isa) {
   Sampler S;
-  if (setup(&S, dims, scenes)) return -1;
+  if (setup(&S, dims, scenes, group)) return -1;
   if ((long)layout(&S, NULL) > floats) return -2;
   if (isa != AVX2 && (isa != AVX512 || !kinbi_af_avx512())) return -3;
   S.isa = isa;

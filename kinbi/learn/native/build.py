@@ -3,7 +3,9 @@
 A kernel is compiled once per source text and compiler command into a shared library under
 ``$KINBI_NATIVE_CACHE`` (default ``~/.cache/kinbi/native``), named by their hash; later
 processes load it directly. The compiler is ``$CC`` or ``cc``; compiling takes about
-1.5 s. Kernels use AVX2 and FMA, so they load only on x86-64 CPUs that have both.
+1.5 s. Kernels use AVX2 and FMA, so they load only on x86-64 CPUs that have both; a kernel
+may add AVX-512 functions (``__attribute__((target("avx512f")))``, GCC or clang) that it
+calls only where the CPU has AVX-512F (``__builtin_cpu_supports``).
 """
 
 from __future__ import annotations
