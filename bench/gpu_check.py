@@ -7,7 +7,7 @@ Run it on a machine with a GPU and kinbi installed against a CUDA build of torch
 It runs ``kinbi bench policy --device cuda`` at train batches 128 and 1024 and chunk
 batches 1 and 256, then ``kinbi bench eval --device cuda`` for every policy at lockstep
 batches 1, 32 and 100, and writes everything with the device's name, torch and CUDA
-versions. About 5 minutes on an H100 with the defaults. Without CUDA it stops with one line.
+versions. A few minutes on an H100 with the defaults. Without CUDA it stops with one line.
 """
 
 from __future__ import annotations

@@ -634,7 +634,7 @@ class BenchEval:
     """lockstep batch sizes to time (the first is the speed-up's reference)"""
     device: str = "cpu"
     """auto, cpu, cuda, cuda:N or mps"""
-    horizon: int = 40
+    horizon: int = 100
     """control steps per episode (random weights never succeed: every episode runs all)"""
     workers: int = 1
     json: Path | None = None

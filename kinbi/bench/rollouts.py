@@ -22,8 +22,8 @@ from kinbi.learn.evaluate import evaluate
 from kinbi.learn.policies.base import PolicyConfig
 
 TASK = "lift"
-DEFAULT_HORIZON = 40
-"""Control steps per benchmark episode (2 s of the task at 20 Hz)."""
+DEFAULT_HORIZON = 100
+"""Control steps per benchmark episode (5 s of the task at 20 Hz)."""
 
 
 def random_checkpoint(kind: str, out: Path, demos: Path) -> Path:
