@@ -26,7 +26,6 @@ with status 2; a failed check exits with status 1.
 
 from __future__ import annotations
 
-import json
 import sys
 import warnings
 from dataclasses import dataclass
@@ -717,9 +716,8 @@ class View:
     mps"""
 
     def run(self) -> int:
-        import signal
-
         import ipaddress
+        import signal
 
         from kinbi.viewer.video import ensure_offscreen_gl
 

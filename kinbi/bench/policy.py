@@ -49,7 +49,10 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _time(fn, repeats: int, device: torch.device = torch.device("cpu")) -> float:
+CPU = torch.device("cpu")
+
+
+def _time(fn, repeats: int, device: torch.device = CPU) -> float:
     fn()  # warm-up (and tracing)
     _sync(device)
     start = time.perf_counter()

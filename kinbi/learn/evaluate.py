@@ -28,7 +28,7 @@ import pinocchio as pin
 
 from kinbi.errors import ConfigError
 from kinbi.learn.devices import resolve_device
-from kinbi.learn.inference.base import SamplerOptions
+from kinbi.learn.inference.base import DEFAULT_OPTIONS, SamplerOptions
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -67,7 +67,7 @@ def _env_transform(transform: tuple[float, ...] | None) -> pin.SE3:
 def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
               transform: tuple[float, ...] | None, action_horizon: int | None = None,
               video: str | None = None, video_size: tuple[int, int] | None = None,
-              options: SamplerOptions = SamplerOptions(), device: str = "cpu",
+              options: SamplerOptions = DEFAULT_OPTIONS, device: str = "cpu",
               batch: int | None = None, horizon: int | None = None
               ) -> tuple[list[dict], dict]:
     """Episodes of ``seeds``, ``batch`` at a time in lockstep (module doc); ``video``:
@@ -167,7 +167,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              workers: int = 1, action_horizon: int | None = None,
              video: str | Path | None = None,
              video_size: tuple[int, int] | None = None,
-             options: SamplerOptions = SamplerOptions(), device: str = "cpu",
+             options: SamplerOptions = DEFAULT_OPTIONS, device: str = "cpu",
              batch: int | None = None, horizon: int | None = None) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 

@@ -66,6 +66,10 @@ class SamplerOptions:
             raise ConfigError(f"native_threads must be 1 or 2, got {self.native_threads}")
 
 
+DEFAULT_OPTIONS = SamplerOptions()
+"""The defaults: the C sampler where it applies, no torch.compile, one C thread."""
+
+
 def sampler_in_use(sampler: Sampler) -> str:
     """Which implementation ``sampler`` runs (its ``name``)."""
     return sampler.name

@@ -8,14 +8,19 @@ import torch
 
 from kinbi.errors import ConfigError
 from kinbi.learn.devices import resolve_device
-from kinbi.learn.inference.base import EagerSampler, Sampler, SamplerOptions
+from kinbi.learn.inference.base import (
+    DEFAULT_OPTIONS,
+    EagerSampler,
+    Sampler,
+    SamplerOptions,
+)
 from kinbi.learn.inference.compiled import CompiledSampler
 from kinbi.learn.inference.traced import TracedSampler
 from kinbi.learn.policies.base import Policy
 
 
 def make_sampler(policy: Policy, device: str | torch.device = "cpu",
-                 options: SamplerOptions = SamplerOptions()) -> Sampler:
+                 options: SamplerOptions = DEFAULT_OPTIONS) -> Sampler:
     """The sampler for ``policy`` on ``device`` (moved there; ``auto``: CUDA if usable):
 
     1. ActionFlow / noIPA, float32 on the CPU, ``options.native``: the C sampler

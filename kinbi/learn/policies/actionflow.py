@@ -361,7 +361,7 @@ class ActionFlowPolicy(Policy):
                       ) -> tuple[Tensor, Tensor]:
         """Scene-attached noise (p0 (B, T_p, 2, 3), R0 (B, T_p, 2, 3, 3)), module doc;
         ``generators``: one for the batch or one per row (:mod:`kinbi.learn.noise`)."""
-        B, T_p = obs.tcp_p.shape[0], self.config.pred_horizon
+        B = obs.tcp_p.shape[0]
         dtype, device = obs.tcp_p.dtype, obs.tcp_p.device
         per_row = rows(generators, B)
         if per_row is None:
