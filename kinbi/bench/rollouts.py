@@ -16,10 +16,11 @@ from pathlib import Path
 
 import torch
 
-from kinbi.learn.checkpoint import PolicyBundle, build_policy, save_policy
+from kinbi.learn.checkpoint import PolicyBundle, save_policy
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.evaluate import evaluate
 from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.train import policy_for_dataset
 
 TASK = "lift"
 DEFAULT_HORIZON = 100
@@ -32,20 +33,7 @@ def random_checkpoint(kind: str, out: Path, demos: Path) -> Path:
     config = PolicyConfig(kind=kind)
     form = "vector" if kind in ("dp", "fm") else "pose"
     data = WindowDataset(demos, WindowConfig(config.obs_horizon, config.pred_horizon, form))
-    first = data[0]
-    if form == "vector":
-        sizes = {"obs_dim": first["obs"].shape[-1], "action_dim": first["action"].shape[-1]}
-        keys = data.obs_keys
-    else:
-        sizes = {"poses": first["obs_poses"].shape[1],
-                 "features": first["obs_features"].shape[2]}
-        keys = tuple(data.pose_names)
-    torch.manual_seed(0)
-    policy = build_policy(config, sizes)
-    if form == "pose":
-        from kinbi.learn.policies.actionflow import tcp_index_from_names
-
-        policy.tcp_index.copy_(torch.tensor(tcp_index_from_names(data.pose_names)))
+    policy, sizes, keys = policy_for_dataset(config, data, seed=0)
     save_policy(out, PolicyBundle(policy, data.normalizer, data.env_args, keys), sizes)
     return out
 

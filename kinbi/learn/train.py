@@ -48,7 +48,7 @@ from kinbi.learn.checkpoint import (
 )
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.devices import autocast, check_precision, resolve_device
-from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.policies.base import Policy, PolicyConfig
 
 
 @dataclass(frozen=True)
@@ -276,6 +276,28 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             dist.destroy_process_group()
 
 
+def policy_for_dataset(config: PolicyConfig, data: WindowDataset, seed: int
+                       ) -> tuple[Policy, dict[str, int], tuple[str, ...]]:
+    """A fresh policy of ``config`` for the windows of ``data`` (weights from
+    ``torch.manual_seed(seed)``, on the CPU), its sizes and its observation keys (vector
+    form) or pose names (pose form, whose two TCPs it is told)."""
+    first = data[0]
+    if data.config.form == "vector":
+        sizes = {"obs_dim": first["obs"].shape[-1], "action_dim": first["action"].shape[-1]}
+        keys = tuple(data.obs_keys)
+    else:
+        sizes = {"poses": first["obs_poses"].shape[1],
+                 "features": first["obs_features"].shape[2]}
+        keys = tuple(data.pose_names)
+    torch.manual_seed(seed)
+    policy = build_policy(config, sizes)
+    if data.config.form == "pose":  # which observed poses are the two TCPs
+        from kinbi.learn.policies.actionflow import tcp_index_from_names
+
+        policy.tcp_index.copy_(torch.tensor(tcp_index_from_names(data.pose_names)))
+    return policy, sizes, keys
+
+
 def _train(config: TrainConfig, progress: bool, rank: int, world: int,
            device: torch.device) -> dict:
     from tqdm import tqdm
@@ -289,20 +311,8 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
     if len(data) < config.batch_size:
         raise ConfigError(f"{config.dataset}: {len(data)} windows ({len(data.episodes)} "
                           f"demos), fewer than one batch of {config.batch_size}")
-    first = data[0]
-    if data.config.form == "vector":
-        sizes = {"obs_dim": first["obs"].shape[-1], "action_dim": first["action"].shape[-1]}
-        keys = data.obs_keys
-    else:
-        sizes = {"poses": first["obs_poses"].shape[1],
-                 "features": first["obs_features"].shape[2]}
-        keys = tuple(data.pose_names)
-    torch.manual_seed(config.seed)
-    policy = build_policy(pc, sizes)  # initialised on the CPU: the same weights anywhere
-    if data.config.form == "pose":  # which observed poses are the two TCPs
-        from kinbi.learn.policies.actionflow import tcp_index_from_names
-
-        policy.tcp_index.copy_(torch.tensor(tcp_index_from_names(data.pose_names)))
+    # initialised on the CPU: the same weights on any device
+    policy, sizes, keys = policy_for_dataset(pc, data, config.seed)
     policy.to(device)
     opt = torch.optim.AdamW(_param_groups(policy, config), lr=config.lr, betas=(0.9, 0.95))
     steps_per_epoch = len(data) // config.batch_size
