@@ -459,6 +459,8 @@ class Train:
     """auto (CUDA when available, else CPU), cpu, cuda, cuda:N or mps"""
     precision: str = "fp32"
     """fp32, or bf16 (bfloat16 autocast, float32 master weights)"""
+    allow_other_dataset: bool = False
+    """resume a run although the dataset's content changed since it began"""
     quiet: bool = False
     RESUMABLE = (("out", True),)
 
@@ -472,7 +474,8 @@ class Train:
         r = train(TrainConfig(self.dataset, out, pc, self.epochs, self.batch_size, self.lr,
                               demos=self.demos, seed=self.seed, eval_every=self.eval_every,
                               eval_episodes=self.eval_episodes, device=self.device,
-                              precision=self.precision), progress=not self.quiet)
+                              precision=self.precision), progress=not self.quiet,
+                  allow_other_dataset=self.allow_other_dataset)
         if r["rank"] != 0:  # under torchrun: rank 0 reports
             return 0
         print(f"{out}: {r['steps']} steps, final loss {r['final_loss']:.4f}"

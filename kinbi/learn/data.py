@@ -144,6 +144,21 @@ class Normalizer:
                    {k: np.asarray(v) for k, v in payload["hi"].items()}, payload["eps"])
 
 
+def _check_env_args(path: Path, args: dict) -> None:
+    """DatasetError unless the dataset's task, backend and arm are registered here (a
+    policy trained on them records them, and evaluation rebuilds that env)."""
+    from kinbi.ik.tracker import BACKENDS
+    from kinbi.robots.spec import list_arms
+    from kinbi.tasks import list_tasks
+
+    for what, value, valid in (("task", args["task"], list_tasks()),
+                               ("backend", args["backend"], BACKENDS),
+                               ("arm", args["arm"], list_arms())):
+        if value not in valid:
+            raise DatasetError(f"{path}: env_args name an unknown {what} {value!r}; valid: "
+                               f"{', '.join(sorted(valid))}")
+
+
 def _padded_index(t: int, offsets: np.ndarray, length: int) -> np.ndarray:
     return np.clip(t + offsets, 0, length - 1)
 
@@ -157,6 +172,7 @@ class WindowDataset(torch.utils.data.Dataset):
         self.episodes: list[dict[str, np.ndarray]] = []
         with reading(self.path) as f:
             self.env_args = env_args(f)
+            _check_env_args(self.path, self.env_args)
             names = demo_names(f)
             if not names:
                 raise DatasetError(f"{self.path}: holds no demonstrations")
@@ -176,6 +192,9 @@ class WindowDataset(torch.utils.data.Dataset):
                     raise DatasetError(f"{self.path}: {name} holds a non-finite {key} value "
                                        f"(NaN or inf at index {tuple(int(i) for i in bad)}); "
                                        "nothing to train on there")
+        self.content_sha256 = self._content_hash()
+        """SHA-256 of everything these windows are made of (every demo's arrays, in order):
+        keys the normalisation cache and is checked when a training run resumes."""
         lengths = [len(e["action"]) for e in self.episodes]
         self.index = np.array([(i, t) for i, n in enumerate(lengths) for t in range(n)],
                               dtype=np.int64)  # (samples, 2): demo, step
@@ -222,6 +241,18 @@ class WindowDataset(torch.utils.data.Dataset):
             raise DatasetError(f"{self.path}: {name} is damaged or incomplete ({exc})") from None
         return out
 
+    def _content_hash(self) -> str:
+        import hashlib
+
+        h = hashlib.sha256(json.dumps(self.env_args, sort_keys=True).encode())
+        for name, episode in zip(self.demo_names, self.episodes, strict=True):
+            h.update(name.encode())
+            for key in sorted(episode):
+                array = np.ascontiguousarray(episode[key])
+                h.update(f"{key}{array.dtype}{array.shape}".encode())
+                h.update(array.tobytes())
+        return h.hexdigest()
+
     def _poses(self, group, env) -> dict[str, np.ndarray]:
         """Observed poses and features per step, from the stored states."""
         frames = []
@@ -243,7 +274,7 @@ class WindowDataset(torch.utils.data.Dataset):
         sidecar = self.path.with_name(f"{self.path.name}.norm-{len(self.episodes)}"
                                       f"-{self.config.form}.json")
         stamp = {"demos": self.demo_names, "total": int(self.index.shape[0]),
-                 "obs_layout": OBS_LAYOUT}
+                 "obs_layout": OBS_LAYOUT, "sha256": self.content_sha256}
         if sidecar.is_file():
             payload = json.loads(sidecar.read_text())
             if payload.get("stamp") == stamp:

@@ -258,17 +258,21 @@ def _weights_digest(policy) -> str:
     return h.hexdigest()
 
 
-def train(config: TrainConfig, progress: bool = True) -> dict:
+def train(config: TrainConfig, progress: bool = True,
+          allow_other_dataset: bool = False) -> dict:
     """Train (or resume) and return a summary: epochs, final loss, samples/s, best eval.
 
-    Under ``torchrun`` every rank runs this; see the module docstring.
+    Resuming refuses a dataset whose content differs from the one the run began on
+    (:attr:`~kinbi.learn.data.WindowDataset.content_sha256`) unless
+    ``allow_other_dataset``. Under ``torchrun`` every rank runs this; see the module
+    docstring.
     """
     device = resolve_device(config.device)  # an unavailable device fails before any work
     rank, world, owns_group = _distributed("nccl" if device.type == "cuda" else "gloo")
     if device.type == "cuda" and world > 1:  # one GPU per rank
         device = torch.device(f"cuda:{int(os.environ['LOCAL_RANK'])}")
     try:
-        return _train(config, progress, rank, world, device)
+        return _train(config, progress, rank, world, device, allow_other_dataset)
     finally:
         if owns_group:
             import torch.distributed as dist
@@ -299,7 +303,7 @@ def policy_for_dataset(config: PolicyConfig, data: WindowDataset, seed: int
 
 
 def _train(config: TrainConfig, progress: bool, rank: int, world: int,
-           device: torch.device) -> dict:
+           device: torch.device, allow_other_dataset: bool = False) -> dict:
     from tqdm import tqdm
 
     pc = config.policy
@@ -325,7 +329,8 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
     start_epoch, best = 0, {"success_rate": -1.0, "epoch": None}
     state_json = out / "train_state.json"
     if state_json.is_file():  # resume
-        start_epoch, best, ema = _resume(out, config, policy, ema, opt)
+        start_epoch, best, ema = _resume(out, config, policy, ema, opt,
+                                         None if allow_other_dataset else data.content_sha256)
     elif (out / "policy.json").is_file():
         held = _held_kind(out)
         if held is not None and held != pc.kind:
@@ -395,7 +400,8 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
             if not lead:
                 continue
             success = ""
-            _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device)
+            _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device,
+                  data.content_sha256)
             if config.eval_every and (epoch + 1) % config.eval_every == 0:
                 from kinbi.learn.evaluate import evaluate
 
@@ -404,7 +410,8 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                 if r["success_rate"] > best["success_rate"]:
                     best = {"success_rate": r["success_rate"], "epoch": epoch + 1}
                     _copy_best(out)
-                _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device)
+                _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device,
+                      data.content_sha256)
             writer.writerow([epoch + 1, step, f"{sum(epoch_losses) / len(epoch_losses):.6f}",
                              f"{opt.param_groups[0]['lr']:.3e}", f"{rate:.1f}", success])
             log.flush()
@@ -428,8 +435,11 @@ def _held_kind(out: Path) -> str | None:
         return None
 
 
-def _resume(out: Path, config: TrainConfig, policy, ema, opt) -> tuple[int, dict, dict | None]:
-    """Restore weights, EMA and optimiser from ``out``; (start epoch, best eval, EMA)."""
+def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: str | None
+            ) -> tuple[int, dict, dict | None]:
+    """Restore weights, EMA and optimiser from ``out``; (start epoch, best eval, EMA).
+    ``dataset_sha256``: the content hash the run must have begun on (None: not checked;
+    runs written before the hash was recorded are not checked either)."""
     try:
         meta = json.loads((out / "train_state.json").read_text())
         held = {"device": config.device, "precision": "fp32", **meta["config"]}  # older runs
@@ -441,6 +451,11 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt) -> tuple[int, dict
         diff = _config_diff(held, config.to_json() | same)
         raise CheckpointError(f"{out}: holds a run with another configuration ("
                               f"{'; '.join(diff)}); choose another --out")
+    began_on = meta.get("dataset_sha256")
+    if dataset_sha256 is not None and began_on is not None and began_on != dataset_sha256:
+        raise CheckpointError(f"{out}: this run began on other data than {config.dataset} "
+                              "holds now (its content hash differs); pass "
+                              "--allow-other-dataset to continue on it, or choose another --out")
     try:
         policy.load_state_dict(load_file(str(out / "model.safetensors")))
         if ema is not None:
@@ -456,7 +471,7 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt) -> tuple[int, dict
 
 
 def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainConfig,
-          epoch: int, best: dict, device: torch.device) -> None:
+          epoch: int, best: dict, device: torch.device, dataset_sha256: str) -> None:
     # tensors are written from the CPU (safetensors keep no device): the checkpoint loads
     # anywhere; trained_on only records where it was made
     save_policy(out, bundle, sizes, ema, extra={"epoch": epoch, "trained_on": str(device),
@@ -464,7 +479,8 @@ def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainC
     tensors, meta = _flat_optimizer(opt)
     _atomic_tensors(out / "train_state.safetensors", tensors)
     _atomic_json(out / "train_state.json", {"config": config.to_json(), "epoch": epoch,
-                                            "best": best, "optimizer": meta})
+                                            "best": best, "optimizer": meta,
+                                            "dataset_sha256": dataset_sha256})
 
 
 def _copy_best(out: Path) -> None:

@@ -254,3 +254,60 @@ def test_set_state_refuses_absurd_states(where, value):
         env.set_state(bad)
     env.set_state(good)  # the env is unharmed
     assert np.array_equal(env.get_state(), good)
+
+
+def _replace_a_value(path, demo_index=0, row=5, col=1, delta=1e-3):
+    import h5py
+
+    with h5py.File(path, "r+") as f:
+        name = sorted(f["data"])[demo_index]
+        f["data"][name]["actions"][row, col] += delta
+
+
+def test_resume_refuses_a_changed_dataset_unless_told(world, tmp_path, capsys):
+    import shutil
+
+    data = tmp_path / "lift.hdf5"
+    shutil.copy(world / "lift.hdf5", data)
+    out = tmp_path / "run"
+    argv = ["train", "--dataset", str(data), "--out", str(out), "--batch-size", "32",
+            "--quiet", "--policy", "fm"]
+    assert main([*argv, "--epochs", "1"]) == 0
+    _replace_a_value(data)  # the same path, other content
+    before = _snapshot(out)
+    assert main([*argv, "--epochs", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "began on other data" in err and "--allow-other-dataset" in err, err
+    assert _snapshot(out) == before
+    assert main([*argv, "--epochs", "2", "--allow-other-dataset"]) == 0
+
+
+def test_the_normalisation_cache_follows_the_content(world, tmp_path):
+    import shutil
+
+    from kinbi.learn.data import WindowDataset
+
+    data = tmp_path / "lift.hdf5"
+    shutil.copy(world / "lift.hdf5", data)
+    first = WindowDataset(data).normalizer
+    _replace_a_value(data, delta=50.0)  # a new extreme of one action dimension
+    second = WindowDataset(data).normalizer
+    assert second.hi["action"][1] > first.hi["action"][1] + 40 or \
+        second.lo["action"][1] != first.lo["action"][1]
+
+
+def test_training_refuses_a_dataset_of_an_unknown_task(world, tmp_path, capsys):
+    import json as jsonlib
+    import shutil
+
+    import h5py
+
+    data = tmp_path / "lift.hdf5"
+    shutil.copy(world / "lift.hdf5", data)
+    with h5py.File(data, "r+") as f:
+        args = jsonlib.loads(f["data"].attrs["env_args"])
+        f["data"].attrs["env_args"] = jsonlib.dumps(args | {"task": "juggle"})
+    assert main(["train", "--dataset", str(data), "--out", str(tmp_path / "r"),
+                 "--epochs", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown task 'juggle'" in err and err.count("\n") == 0, err
