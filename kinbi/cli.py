@@ -368,12 +368,18 @@ class DatasetVerify:
         checks = verify(self.file)
         bad = [c for c in checks if not c.ok()]
         for c in bad:
-            print(f"{self.file}: {c.name}: observation error {c.obs_error:.3g}, state error "
-                  f"{c.state_error:.3g} (tolerance {TOLERANCE:g})")
-        steps = sum(c.steps for c in checks)
-        worst = max((max(c.obs_error, c.state_error) for c in checks), default=0.0)
-        print(f"{self.file}: {len(checks) - len(bad)} of {len(checks)} demos replay exactly "
-              f"({steps} steps, largest difference {worst:.3g})")
+            if max(c.obs_error, c.state_error) > TOLERANCE:
+                print(f"{self.file}: {c.name}: observation error {c.obs_error:.3g}, state "
+                      f"error {c.state_error:.3g} (tolerance {TOLERANCE:g})")
+            for problem in c.problems:
+                print(f"{self.file}: {c.name}: {problem}")
+        demos = [c for c in checks if c.name != "file"]
+        steps = sum(c.steps for c in demos)
+        worst = max((max(c.obs_error, c.state_error) for c in demos), default=0.0)
+        print(f"{self.file}: {sum(c.ok() for c in demos)} of {len(demos)} demos replay "
+              f"exactly ({steps} steps, largest difference {worst:.3g})"
+              + ("; the file's index disagrees with its demos" if any(
+                  c.name == "file" for c in bad) else ""))
         return EXIT_FAILED if bad else 0
 
 

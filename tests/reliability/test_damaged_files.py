@@ -109,3 +109,61 @@ def test_collect_resume_skips_a_damaged_part_and_reruns_its_seed(tmp_path, capsy
         assert sorted(a["data"]) == sorted(b["data"])
         for name in sorted(b["data"]):
             assert np.array_equal(a["data"][name]["states"][()], b["data"][name]["states"][()])
+
+
+def _edit_action_pose(f):
+    f["data"]["demo_1"]["action_poses"][4, 0, 2] += 1e-6
+
+
+def _edit_seed(f):
+    f["data"]["demo_0"].attrs["seed"] = int(f["data"]["demo_0"].attrs["seed"]) + 7
+
+
+def _delete_demo(f):
+    del f["data"]["demo_0"]
+
+
+def _wrong_total(f):
+    f["data"].attrs["total"] = int(f["data"].attrs["total"]) + 3
+
+
+def _mask_names_ghost(f):
+    del f["mask"]["train"]
+    f["mask"].create_dataset("train", data=[b"demo_0", b"demo_99"])
+
+
+def _edit_reward(f):
+    f["data"]["demo_0"]["rewards"][0] = 1.0
+
+
+def _wrong_num_samples(f):
+    f["data"]["demo_1"].attrs["num_samples"] = 3
+
+
+EDITS = {"an action pose": (_edit_action_pose, "demo_1: action_poses differ"),
+         "a seed attribute": (_edit_seed, "does not give the first state"),
+         "a deleted demo group": (_delete_demo, "missing demo_0"),
+         "a wrong total": (_wrong_total, "total says"),
+         "a mask naming a missing demo": (_mask_names_ghost, "names missing demos demo_99"),
+         "a reward": (_edit_reward, "rewards differ"),
+         "num_samples": (_wrong_num_samples, "num_samples 3")}
+
+
+@pytest.mark.parametrize("edit", sorted(EDITS))
+def test_verify_catches_edits_to_anything_a_consumer_reads(world, tmp_path, capsys, edit):  # noqa: F811
+    dataset = tmp_path / "lift.hdf5"
+    shutil.copy(world / "lift.hdf5", dataset)
+    change, message = EDITS[edit]
+    with h5py.File(dataset, "r+") as f:
+        change(f)
+    before = _snapshot(tmp_path)
+    capsys.readouterr()
+    assert main(["dataset", "verify", str(dataset)]) == 1
+    out = capsys.readouterr().out
+    assert message in out, out
+    assert _snapshot(tmp_path) == before
+
+
+def test_verify_passes_an_untouched_dataset(world, capsys):  # noqa: F811
+    assert main(["dataset", "verify", str(world / "lift.hdf5")]) == 0
+    assert "2 of 2 demos replay exactly" in capsys.readouterr().out
