@@ -92,9 +92,14 @@ _ENV = None
 _EXPERT = None
 
 
-def _init_worker(task: str, backend: str, arm: str) -> None:
+def _init_worker(task: str, backend: str, arm: str, pooled: bool = False) -> None:
     global _ENV, _EXPERT
     import warnings
+
+    if pooled:
+        from kinbi.workers import die_with_parent
+
+        die_with_parent(ignore_sigint=True)
 
     from kinbi.tasks import make_task
     from kinbi.tasks.expert import WaypointExpert
@@ -106,6 +111,17 @@ def _init_worker(task: str, backend: str, arm: str) -> None:
 
 def _run_episode(seed: int) -> EpisodeRecord | FailedEpisode:
     return record_expert_episode(_ENV, _EXPERT, seed)
+
+
+def _stop_on_error(pool, kind) -> bool:
+    """(An ExitStack exit function, run before the pool's own exit.) When the collection is
+    leaving by an exception ``kind`` (Ctrl-C, SIGTERM, an error), end the workers at once
+    instead of waiting for their running episodes. Never swallows the exception."""
+    if kind is not None:
+        from kinbi.workers import stop_pool
+
+        stop_pool(pool)
+    return False
 
 
 def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
@@ -120,7 +136,9 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
             # hold no handle of it; they never fork again (the pool keeps its processes)
             pool = stack.enter_context(ProcessPoolExecutor(
                 config.workers, mp_context=multiprocessing.get_context("fork"),
-                initializer=_init_worker, initargs=(config.task, config.backend, config.arm)))
+                initializer=_init_worker,
+                initargs=(config.task, config.backend, config.arm, True)))
+            stack.push(lambda kind, exc, tb, pool=pool: _stop_on_error(pool, kind))
             for ready in [pool.submit(time.sleep, 0.05) for _ in range(config.workers)]:
                 ready.result()
         writer = stack.enter_context(DatasetWriter(config.out, config.env_args()))

@@ -197,8 +197,11 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
         timings = [timing]
     else:
         chunks = [seeds[i::workers] for i in range(workers)]  # the first seed: worker 0
+        from kinbi.workers import die_with_parent
+
         context = multiprocessing.get_context("forkserver")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(workers, mp_context=context,
+                                 initializer=die_with_parent) as pool:
             parts = list(pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
                                   chunks, [backend] * workers, [T] * workers,
                                   [action_horizon] * workers,
