@@ -224,16 +224,24 @@ class DatasetWriter:
         """Store one finished episode (or count a failure); durable when this returns."""
         if result.seed in self.tried:
             raise DatasetError(f"{self.path}: seed {result.seed} is already in the dataset")
-        self._unpack()
-        if isinstance(result, FailedEpisode):
-            self.failed[result.seed] = result.reason
-        else:
-            self.parts.mkdir(exist_ok=True)
-            name = f"seed_{result.seed:08d}.hdf5"
-            _write_episode(self.parts / name, result)
-            self.kept[result.seed] = (f"{self.parts.name}/{name}", "/demo")
-            self.steps[result.seed] = result.num_samples
-        self._write_index()
+        kept, steps, failed = dict(self.kept), dict(self.steps), dict(self.failed)
+        try:
+            self._unpack()
+            if isinstance(result, FailedEpisode):
+                self.failed[result.seed] = result.reason
+            else:
+                self.parts.mkdir(exist_ok=True)
+                name = f"seed_{result.seed:08d}.hdf5"
+                _write_episode(self.parts / name, result)
+                self.kept[result.seed] = (f"{self.parts.name}/{name}", "/demo")
+                self.steps[result.seed] = result.num_samples
+            self._write_index()
+        except OSError as exc:  # a full disk, a vanished directory: the index is as before
+            self.kept, self.steps, self.failed = kept, steps, failed
+            raise DatasetError(f"{self.path}: cannot write episode {result.seed} "
+                               f"({exc.strerror or exc}); the file keeps the {len(kept)} "
+                               "episodes before it; free space and run the same command "
+                               "again") from None
 
     def _write_attrs(self, f: h5py.File, seeds: list[int]) -> None:
         data = f.require_group("data")

@@ -473,14 +473,23 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
 def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainConfig,
           epoch: int, best: dict, device: torch.device, dataset_sha256: str) -> None:
     # tensors are written from the CPU (safetensors keep no device): the checkpoint loads
-    # anywhere; trained_on only records where it was made
-    save_policy(out, bundle, sizes, ema, extra={"epoch": epoch, "trained_on": str(device),
-                                               "precision": config.precision})
-    tensors, meta = _flat_optimizer(opt)
-    _atomic_tensors(out / "train_state.safetensors", tensors)
-    _atomic_json(out / "train_state.json", {"config": config.to_json(), "epoch": epoch,
-                                            "best": best, "optimizer": meta,
-                                            "dataset_sha256": dataset_sha256})
+    # anywhere; trained_on only records where it was made. Every file is written beside
+    # and renamed, train_state.json last: a failed write leaves the previous epoch whole.
+    try:
+        save_policy(out, bundle, sizes, ema, extra={"epoch": epoch, "trained_on": str(device),
+                                                   "precision": config.precision})
+        tensors, meta = _flat_optimizer(opt)
+        _atomic_tensors(out / "train_state.safetensors", tensors)
+        _atomic_json(out / "train_state.json", {"config": config.to_json(), "epoch": epoch,
+                                                "best": best, "optimizer": meta,
+                                                "dataset_sha256": dataset_sha256})
+    except (OSError, SafetensorError) as exc:
+        for tmp in out.glob("*.tmp"):
+            tmp.unlink(missing_ok=True)
+        raise CheckpointError(f"{out}: cannot write the checkpoint of epoch {epoch} "
+                              f"({getattr(exc, 'strerror', None) or exc}); the files there "
+                              f"hold epoch {epoch - 1}; free space and run the same command "
+                              "again to resume") from None
 
 
 def _copy_best(out: Path) -> None:

@@ -97,3 +97,56 @@ def test_killed_collection_leaves_no_worker_and_resumes_to_the_same_data(tmp_pat
         assert sorted(a["data"]) == sorted(b["data"])
         for name in b["data"]:
             assert np.array_equal(a["data"][name]["states"][()], b["data"][name]["states"][()])
+
+
+def _enospc(*args, **kwargs):
+    import errno
+
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_full_disk_during_collection_is_one_line_and_keeps_the_episodes(tmp_path, capsys,
+                                                                          monkeypatch):
+    from kinbi.cli import main
+    from kinbi.data import store
+
+    out = tmp_path / "lift.hdf5"
+    write, calls = store._write_episode, {"n": 0}
+
+    def filling(path, record):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            _enospc()
+        return write(path, record)
+
+    monkeypatch.setattr(store, "_write_episode", filling)
+    assert main(["collect", "--task", "lift", "--episodes", "4", "--out", str(out),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "No space left on device" in err, err
+    assert "keeps the 2 episodes" in err
+    with h5py.File(out) as f:
+        assert len(f["data"]) == 2
+
+
+def test_a_full_disk_during_training_keeps_the_last_epoch(tmp_path, capsys, monkeypatch):
+    import json
+
+    from kinbi.cli import main
+    from kinbi.data.collect import CollectConfig, collect
+    from kinbi.learn import checkpoint
+
+    collect(CollectConfig("lift", 2, tmp_path / "lift.hdf5"), progress=False)
+    out = tmp_path / "run"
+    argv = ["train", "--dataset", str(tmp_path / "lift.hdf5"), "--out", str(out),
+            "--batch-size", "32", "--quiet", "--policy", "fm"]
+    assert main([*argv, "--epochs", "1"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    monkeypatch.setattr(checkpoint, "save_file", _enospc)
+    assert main([*argv, "--epochs", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "cannot write the checkpoint of epoch 2" in err, err
+    after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert {k: v for k, v in after.items() if k != "log.csv"} == \
+        {k: v for k, v in before.items() if k != "log.csv"}
+    assert json.loads((out / "train_state.json").read_text())["epoch"] == 1
