@@ -150,3 +150,46 @@ def test_a_full_disk_during_training_keeps_the_last_epoch(tmp_path, capsys, monk
     assert {k: v for k, v in after.items() if k != "log.csv"} == \
         {k: v for k, v in before.items() if k != "log.csv"}
     assert json.loads((out / "train_state.json").read_text())["epoch"] == 1
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_training_ends_in_one_line_with_its_checkpoint(tmp_path, sig, code):
+    from kinbi.data.collect import CollectConfig, collect
+    from kinbi.learn.checkpoint import load_policy
+
+    collect(CollectConfig("lift", 2, tmp_path / "lift.hdf5"), progress=False)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinbi.cli", "train", "--dataset", str(tmp_path / "lift.hdf5"),
+         "--out", str(out), "--epochs", "500", "--batch-size", "32", "--policy", "fm",
+         "--device", "cpu", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    end = time.monotonic() + 120
+    while not (out / "train_state.json").is_file():
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "run the same command again" in lines[0], err
+    assert load_policy(out).policy is not None  # the last epoch's checkpoint is whole
+
+
+def test_the_viewer_refuses_a_damaged_dataset_before_serving(tmp_path, capsys):
+    import shutil
+
+    from kinbi.cli import main
+    from kinbi.data.collect import CollectConfig, collect
+
+    data = tmp_path / "lift.hdf5"
+    collect(CollectConfig("lift", 1, data), progress=False)
+    with h5py.File(data, "r+") as f:
+        f["data"].attrs["env_args"] = "{nope"
+    copy = tmp_path / "copy.hdf5"
+    shutil.copy(data, copy)
+    assert main(["view", "--dataset", str(data), "--port", "18766"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "env_args is damaged" in err, err
+    assert data.read_bytes() == copy.read_bytes()
