@@ -1,18 +1,24 @@
-"""Worker processes that end with the process that started them.
+"""Processes and signals: workers that end with their parent, writes that signals do not
+cut in half.
 
 :func:`die_with_parent` (run first in every pool worker) asks Linux to send the worker
 SIGTERM when its parent dies, even by SIGKILL, so that no worker is left running after its
 command; :func:`stop_pool` ends a pool at once (cancelled work, terminated workers) for a
-command that is interrupted.
+command that is interrupted; :func:`signals_deferred` holds SIGINT and SIGTERM back during
+a write (an HDF5 index, a checkpoint) and delivers them right after it, so an interrupt
+never lands inside the HDF5 library or between a file and the index that names it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import os
 import signal
 import sys
+import threading
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 
 PR_SET_PDEATHSIG = 1
@@ -47,3 +53,23 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
             process.terminate()
     for process in processes:
         process.join(timeout=5)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM received inside the block are delivered when it ends (to the
+    handlers in force before it); outside the main thread, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in before:
+        signal.signal(s, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+        if held:
+            signal.raise_signal(held[0])

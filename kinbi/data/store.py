@@ -221,10 +221,18 @@ class DatasetWriter:
 
     # ----------------------------------------------------------------- write
     def add(self, result: EpisodeRecord | FailedEpisode) -> None:
-        """Store one finished episode (or count a failure); durable when this returns."""
+        """Store one finished episode (or count a failure); durable when this returns.
+        SIGINT / SIGTERM arriving meanwhile take effect right after it."""
         if result.seed in self.tried:
             raise DatasetError(f"{self.path}: seed {result.seed} is already in the dataset")
+        from kinbi.workers import signals_deferred
+
         kept, steps, failed = dict(self.kept), dict(self.steps), dict(self.failed)
+        with signals_deferred():
+            self._add(result, kept, steps, failed)
+
+    def _add(self, result, kept: dict, steps: dict, failed: dict) -> None:
+        """:meth:`add` itself (its signals held back by the caller)."""
         try:
             self._unpack()
             if isinstance(result, FailedEpisode):
@@ -295,8 +303,11 @@ class DatasetWriter:
                 filename, group = self.kept[seed]
                 with h5py.File(self.path.parent / filename, "r") as part:
                     part.copy(part[group], f["data"], name=f"demo_{i}")
-        _replace_atomically(self.path, write)
-        shutil.rmtree(self.parts, ignore_errors=True)
+        from kinbi.workers import signals_deferred
+
+        with signals_deferred():  # an interrupt lands after the copy, never inside HDF5
+            _replace_atomically(self.path, write)
+            shutil.rmtree(self.parts, ignore_errors=True)
 
 
 def _describe(args: dict) -> str:

@@ -474,7 +474,18 @@ def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainC
           epoch: int, best: dict, device: torch.device, dataset_sha256: str) -> None:
     # tensors are written from the CPU (safetensors keep no device): the checkpoint loads
     # anywhere; trained_on only records where it was made. Every file is written beside
-    # and renamed, train_state.json last: a failed write leaves the previous epoch whole.
+    # and renamed, train_state.json last: a failed write leaves the previous epoch whole,
+    # and SIGINT / SIGTERM take effect only once all of them are written.
+    from kinbi.workers import signals_deferred
+
+    with signals_deferred():
+        _write_checkpoint(out, bundle, sizes, ema, opt, config, epoch, best, device,
+                          dataset_sha256)
+
+
+def _write_checkpoint(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt,
+                      config: TrainConfig, epoch: int, best: dict, device: torch.device,
+                      dataset_sha256: str) -> None:
     try:
         save_policy(out, bundle, sizes, ema, extra={"epoch": epoch, "trained_on": str(device),
                                                    "precision": config.precision})

@@ -40,6 +40,25 @@ def _alive(pids: set[int]) -> set[int]:
     return alive
 
 
+@pytest.fixture(autouse=True)
+def _no_leftovers(monkeypatch):
+    """Every process a test starts is killed at its end, whatever happened."""
+    started = []
+    popen = subprocess.Popen
+
+    def tracked(*args, **kwargs):
+        proc = popen(*args, **kwargs)
+        started.append(proc)
+        return proc
+
+    monkeypatch.setattr(subprocess, "Popen", tracked)
+    yield
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
 def _start_collect(out, episodes=30):
     return subprocess.Popen(
         [sys.executable, "-m", "kinbi.cli", "collect", "--task", "lift", "--episodes",
