@@ -34,7 +34,7 @@ from pathlib import Path
 import tyro
 
 from kinbi.errors import ConfigError, KinbiError, UnknownNameError
-from kinbi.outputs import OutputError, check_output, write_json_atomic
+from kinbi.outputs import OutputError, check_output, check_writable_dir, write_json_atomic
 
 EXIT_FAILED = 1
 EXIT_USAGE = 2
@@ -70,7 +70,7 @@ def check_outputs(command) -> None:
         if path.exists() and path.is_dir() != is_dir:
             kind = "a directory" if path.is_dir() else "a file"
             raise OutputError(f"{path}: --{name} exists and is {kind}; choose another path")
-        check_output(path.parent / f".{path.name}.kinbi-probe", what=f"--{name}")
+        check_writable_dir(path.parent)
 
 
 MAX_COUNT = 10_000_000

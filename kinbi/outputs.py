@@ -22,8 +22,10 @@ class OutputError(KinbiError, ValueError):
     a directory where a file is wanted (or the reverse), or its directory is not writable."""
 
 
-def _writable_dir(directory: Path) -> None:
-    """Create ``directory`` if needed and check a file can be created in it."""
+def check_writable_dir(directory: str | Path) -> None:
+    """Create ``directory`` if needed and check a file can be created in it (else
+    OutputError naming it)."""
+    directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
@@ -55,7 +57,7 @@ def check_output(path: str | Path | None, overwrite: bool = False, what: str = "
         if not overwrite:
             raise OutputError(f"{path}: the {what} exists; pass --overwrite to replace it "
                               "or choose another path")
-    _writable_dir(path if directory and path.exists() else path.parent)
+    check_writable_dir(path if directory and path.exists() else path.parent)
     return path
 
 

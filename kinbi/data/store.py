@@ -223,27 +223,23 @@ class DatasetWriter:
     def add(self, result: EpisodeRecord | FailedEpisode) -> None:
         """Store one finished episode (or count a failure); durable when this returns.
         SIGINT / SIGTERM arriving meanwhile take effect right after it."""
-        if result.seed in self.tried:
-            raise DatasetError(f"{self.path}: seed {result.seed} is already in the dataset")
         from kinbi.workers import signals_deferred
 
+        if result.seed in self.tried:
+            raise DatasetError(f"{self.path}: seed {result.seed} is already in the dataset")
         kept, steps, failed = dict(self.kept), dict(self.steps), dict(self.failed)
-        with signals_deferred():
-            self._add(result, kept, steps, failed)
-
-    def _add(self, result, kept: dict, steps: dict, failed: dict) -> None:
-        """:meth:`add` itself (its signals held back by the caller)."""
         try:
-            self._unpack()
-            if isinstance(result, FailedEpisode):
-                self.failed[result.seed] = result.reason
-            else:
-                self.parts.mkdir(exist_ok=True)
-                name = f"seed_{result.seed:08d}.hdf5"
-                _write_episode(self.parts / name, result)
-                self.kept[result.seed] = (f"{self.parts.name}/{name}", "/demo")
-                self.steps[result.seed] = result.num_samples
-            self._write_index()
+            with signals_deferred():
+                self._unpack()
+                if isinstance(result, FailedEpisode):
+                    self.failed[result.seed] = result.reason
+                else:
+                    self.parts.mkdir(exist_ok=True)
+                    name = f"seed_{result.seed:08d}.hdf5"
+                    _write_episode(self.parts / name, result)
+                    self.kept[result.seed] = (f"{self.parts.name}/{name}", "/demo")
+                    self.steps[result.seed] = result.num_samples
+                self._write_index()
         except OSError as exc:  # a full disk, a vanished directory: the index is as before
             self.kept, self.steps, self.failed = kept, steps, failed
             raise DatasetError(f"{self.path}: cannot write episode {result.seed} "

@@ -186,7 +186,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
         raise ConfigError("episodes and workers must be >= 1")
     if batch is not None and batch < 1:
         raise ConfigError(f"batch must be >= 1, got {batch}")
-    resolve_device(device)  # an unavailable device fails here, before any rollout
+    device = str(resolve_device(device))  # an unavailable device fails before any rollout
     seeds = list(range(seed, seed + episodes))
     T = None if transform is None else (*transform.rotation.ravel(), *transform.translation)
     start = time.perf_counter()
@@ -220,7 +220,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "lengths": [r["length"] for r in results],
             "actions_sha256": [r["actions_sha256"] for r in results], "video": video,
             "sampler": ",".join(sorted({r["sampler"] for r in results})),
-            "device": str(resolve_device(device)),
+            "device": device,
             "batch": max(1, min(batch or DEFAULT_BATCH, -(-len(seeds) // workers))),
             "control_steps": steps,
             "policy_ms_per_step": 1e3 * sum(t["policy_s"] for t in timings) / max(1, steps),

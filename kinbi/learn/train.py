@@ -372,10 +372,11 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                     group["lr"] = config.lr * _lr_factor(step, warmup, total)
                 with autocast(device, config.precision):
                     loss = model(batch, noise)  # through DDP: synced gradients
-                if not bool(torch.isfinite(loss.detach())):
+                value = loss.item()  # the step's one host sync: checked, then logged
+                if not math.isfinite(value):
                     kept = f"the checkpoint of epoch {epoch}" if epoch else "no checkpoint"
                     raise TrainingDivergedError(
-                        f"non-finite loss ({float(loss):g}) at step {step + 1} (epoch "
+                        f"non-finite loss ({value:g}) at step {step + 1} (epoch "
                         f"{epoch + 1}); {out} keeps {kept}; lower --lr or check the data")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -384,6 +385,7 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                     loss = loss.detach().clone()
                     torch.distributed.all_reduce(loss)
                     loss /= world
+                    value = loss.item()
                 if ema is not None:
                     with torch.no_grad():
                         for k, v in policy.state_dict().items():
@@ -392,7 +394,7 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                             else:
                                 ema[k].copy_(v)
                 step += 1
-                epoch_losses.append(loss.item())
+                epoch_losses.append(value)
                 bar.update(1)
                 bar.set_postfix(loss=f"{epoch_losses[-1]:.4f}")
             rate = len(epoch_losses) * config.batch_size / (time.perf_counter() - t0)
@@ -472,28 +474,21 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
 
 def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainConfig,
           epoch: int, best: dict, device: torch.device, dataset_sha256: str) -> None:
-    # tensors are written from the CPU (safetensors keep no device): the checkpoint loads
-    # anywhere; trained_on only records where it was made. Every file is written beside
-    # and renamed, train_state.json last: a failed write leaves the previous epoch whole,
-    # and SIGINT / SIGTERM take effect only once all of them are written.
+    """Write the checkpoint of ``epoch``. Tensors are written from the CPU (safetensors keep
+    no device): it loads anywhere; ``trained_on`` only records where it was made. Every file
+    is written beside and renamed, train_state.json last, so a failed write leaves the
+    previous epoch whole; SIGINT / SIGTERM take effect only once all are written."""
     from kinbi.workers import signals_deferred
 
-    with signals_deferred():
-        _write_checkpoint(out, bundle, sizes, ema, opt, config, epoch, best, device,
-                          dataset_sha256)
-
-
-def _write_checkpoint(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt,
-                      config: TrainConfig, epoch: int, best: dict, device: torch.device,
-                      dataset_sha256: str) -> None:
     try:
-        save_policy(out, bundle, sizes, ema, extra={"epoch": epoch, "trained_on": str(device),
-                                                   "precision": config.precision})
-        tensors, meta = _flat_optimizer(opt)
-        _atomic_tensors(out / "train_state.safetensors", tensors)
-        _atomic_json(out / "train_state.json", {"config": config.to_json(), "epoch": epoch,
-                                                "best": best, "optimizer": meta,
-                                                "dataset_sha256": dataset_sha256})
+        with signals_deferred():
+            save_policy(out, bundle, sizes, ema, extra={
+                "epoch": epoch, "trained_on": str(device), "precision": config.precision})
+            tensors, meta = _flat_optimizer(opt)
+            _atomic_tensors(out / "train_state.safetensors", tensors)
+            _atomic_json(out / "train_state.json", {"config": config.to_json(), "epoch": epoch,
+                                                    "best": best, "optimizer": meta,
+                                                    "dataset_sha256": dataset_sha256})
     except (OSError, SafetensorError) as exc:
         for tmp in out.glob("*.tmp"):
             tmp.unlink(missing_ok=True)

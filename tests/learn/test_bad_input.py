@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from kinbi.cli import main
-from kinbi.data.collect import CollectConfig, collect
 from kinbi.data.store import DatasetError
 from kinbi.errors import ConfigError
 from kinbi.learn.checkpoint import CheckpointError, PolicyBundle, load_policy
@@ -23,13 +22,6 @@ from kinbi.tasks import make_task
 from kinbi.tasks.base import BimanualTask
 
 TINY = dict(d_emb=32, heads=2, layers=1, inference_steps=4)
-
-
-@pytest.fixture(scope="module")
-def lift2(tmp_path_factory):
-    path = tmp_path_factory.mktemp("bad") / "lift.hdf5"
-    collect(CollectConfig("lift", 2, path), progress=False)
-    return path
 
 
 def _config(dataset, out, kind="fm", **kw):

@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from kinbi.cli import main
-from kinbi.data.collect import CollectConfig, collect
 from kinbi.errors import ConfigError
 from kinbi.learn.checkpoint import load_policy
 from kinbi.learn.data import WindowConfig, WindowDataset
@@ -19,13 +18,6 @@ from kinbi.learn.train import RankBatches, TrainConfig, _normalise, resident_win
 
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 TINY = dict(d_emb=16, heads=2, layers=1, inference_steps=2)
-
-
-@pytest.fixture(scope="module")
-def lift2(tmp_path_factory):
-    path = tmp_path_factory.mktemp("devices") / "lift.hdf5"
-    collect(CollectConfig("lift", 2, path), progress=False)
-    return path
 
 
 def test_device_names():

@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from kinbi.cli import main
-from kinbi.data.collect import CollectConfig, collect
 from kinbi.errors import ConfigError
 from kinbi.learn.checkpoint import load_policy
 from kinbi.learn.train import RankBatches, _weights_digest
@@ -18,13 +17,6 @@ from kinbi.learn.train import RankBatches, _weights_digest
 pytestmark = pytest.mark.skipif(
     not (torch.distributed.is_available() and torch.distributed.is_gloo_available()),
     reason="this torch build has no torch.distributed gloo backend")
-
-
-@pytest.fixture(scope="module")
-def lift2(tmp_path_factory):
-    path = tmp_path_factory.mktemp("ddp") / "lift.hdf5"
-    collect(CollectConfig("lift", 2, path), progress=False)
-    return path
 
 
 def test_rank_batches_split_the_single_process_batches():

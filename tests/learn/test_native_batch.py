@@ -11,40 +11,20 @@ from test_actionflow import (  # _one_thread: the autouse fixture, one torch thr
     T_P,
     N,
     _one_thread,  # noqa: F401
-    _scene,
-)
+    )
+from test_native_sampler import _obs, _policy
 
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.inference import SamplerOptions, make_sampler
 from kinbi.learn.native import build
 from kinbi.learn.native.actionflow import NativeSampler
 from kinbi.learn.policies.actionflow import ARMS, LENGTH_SCALE, ActionFlowPolicy
-from kinbi.learn.policies.base import PolicyConfig
 
 pytestmark = pytest.mark.skipif(not build.cpu_supported() or shutil.which("cc") is None,
                                 reason="the C sampler needs x86-64 with AVX2/FMA and a cc")
 F32 = torch.float32
 STEPS = 10
 SIZES = (1, 2, 3, 7, 32)
-
-
-def _policy(kind: str, seed: int = 0, d_emb: int = 64, heads: int = 4) -> ActionFlowPolicy:
-    """A small float32 policy whose weights are moved away from their initial values."""
-    torch.manual_seed(seed)
-    config = PolicyConfig(kind=kind, obs_horizon=T_O, pred_horizon=T_P, d_emb=d_emb,
-                          heads=heads, layers=2, inference_steps=STEPS)
-    policy = ActionFlowPolicy(config, N, 1)
-    g = torch.Generator().manual_seed(seed + 1)
-    with torch.no_grad():
-        for t in policy.parameters():
-            t.add_(0.05 * torch.randn(t.shape, generator=g))
-    return policy.eval()
-
-
-def _obs(B: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    scene = _scene(B, seed, dtype=F32)
-    del scene["action_poses"]
-    return scene
 
 
 @torch.no_grad()
@@ -88,7 +68,7 @@ def case(request):
     """A policy's sampler (4 heads of 16: the kernel's unrolled preparation; 2 heads: the
     general one), inputs for 32 scenes, and each scene's chunk run alone (one thread)."""
     kind, d_emb, heads = request.param
-    policy = _policy(kind, d_emb=d_emb, heads=heads)
+    policy = _policy(kind=kind, d_emb=d_emb, heads=heads)
     sampler, inputs = _sampler_and_inputs(policy, _obs(max(SIZES), seed=1))
     alone = [sampler.run(**_scene_inputs(inputs, b)) for b in range(max(SIZES))]
     return f"{kind}, {heads} heads", sampler, inputs, alone
@@ -132,14 +112,14 @@ def test_avx2_and_avx512_kernels_agree_bitwise(case):
 
 
 def test_isa_must_be_known():
-    sampler, _ = _sampler_and_inputs(_policy("actionflow"), _obs(1))
+    sampler, _ = _sampler_and_inputs(_policy(kind="actionflow"), _obs(1))
     with pytest.raises(ConfigError, match="isa must be one of"):
         sampler.isa = "sse2"
 
 
 @pytest.mark.parametrize("kind", ["actionflow", "noipa"])
 def test_run_batch_matches_the_torch_sampler(kind):
-    policy, obs = _policy(kind), _obs(3, seed=2)
+    policy, obs = _policy(kind=kind), _obs(3, seed=2)
     sampler, inputs = _sampler_and_inputs(policy, obs, seed=4)
     chunk = sampler.run_batch(**inputs)[2].view(3, T_P, ARMS, 8)
     reference = make_sampler(policy, "cpu", SamplerOptions(native=False))
@@ -150,14 +130,14 @@ def test_run_batch_matches_the_torch_sampler(kind):
 
 
 def test_empty_batch():
-    sampler, inputs = _sampler_and_inputs(_policy("actionflow"), _obs(2))
+    sampler, inputs = _sampler_and_inputs(_policy(kind="actionflow"), _obs(2))
     p, R, chunk = sampler.run_batch(**_first(inputs, 0))
     assert p.shape == (0, 2 * T_P, 3) and R.shape == (0, 2 * T_P, 3, 3)
     assert chunk.shape == (0, 2 * T_P, 8)
 
 
 def test_run_batch_rejects_wrong_shapes():
-    sampler, inputs = _sampler_and_inputs(_policy("actionflow"), _obs(2))
+    sampler, inputs = _sampler_and_inputs(_policy(kind="actionflow"), _obs(2))
     n_tok = 2 * T_P + T_O * N
     with pytest.raises(InvalidTargetError, match=rf"s_fixed must be \(B, N_t, D\) = "
                                                  rf"\(B, {n_tok}, 64\), got \({n_tok}, 64\)"):

@@ -5,7 +5,6 @@ import pytest
 import torch
 
 from kinbi.cli import main
-from kinbi.data.collect import CollectConfig, collect
 from kinbi.errors import ConfigError
 from kinbi.learn.checkpoint import CheckpointError, load_policy
 from kinbi.learn.evaluate import evaluate, parse_transform, wilson_interval
@@ -14,13 +13,6 @@ from kinbi.learn.policies.vector import VectorPolicy
 from kinbi.learn.train import TrainConfig, train
 
 TINY = dict(d_emb=32, heads=2, layers=1, inference_steps=4)
-
-
-@pytest.fixture(scope="module")
-def lift2(tmp_path_factory):
-    path = tmp_path_factory.mktemp("policies") / "lift.hdf5"
-    collect(CollectConfig("lift", 2, path), progress=False)
-    return path
 
 
 @pytest.mark.parametrize("kind", ["dp", "fm"])

@@ -86,8 +86,8 @@ def params_key(policy: Policy) -> tuple:
 def weights_version(policy: Policy) -> tuple:
     """:func:`params_key` plus every tensor's in-place version counter: changes whenever
     any weight changes (load_state_dict, an optimiser step), for samplers that copy them."""
-    return tuple((t._version, t.data_ptr(), t.dtype, t.device)
-                 for t in (*policy.parameters(), *policy.buffers()))
+    return params_key(policy) + tuple(t._version
+                                      for t in (*policy.parameters(), *policy.buffers()))
 
 
 class TorchSampler:

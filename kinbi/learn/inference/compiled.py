@@ -28,7 +28,7 @@ def compile_for_inference(module: nn.Module, args: tuple[Tensor, ...]) -> nn.Mod
     try:
         compiled = torch.compile(module, fullgraph=True, dynamic=False,
                                  options=COMPILE_OPTIONS)
-        with torch.no_grad(), _checked_guards():
+        with torch.no_grad(), _guards(checked=True):
             compiled(*args)
     except Exception as exc:  # noqa: BLE001 - whatever failed, the trace still works
         warnings.warn(f"torch.compile failed, tracing with TorchScript instead: {exc!r:.300}",
@@ -37,20 +37,13 @@ def compile_for_inference(module: nn.Module, args: tuple[Tensor, ...]) -> nn.Mod
     return compiled
 
 
-def _unchecked_guards() -> contextlib.AbstractContextManager:
-    """Calls of compiled functions skip re-evaluating their guards (stance
-    ``skip_guard_eval_unsafe``, torch >= 2.6): about 5 % of a chunk; safe because every
-    graph is compiled for exactly the shapes it is called with."""
+def _guards(checked: bool) -> contextlib.AbstractContextManager:
+    """Whether calls of compiled functions re-evaluate their guards (torch >= 2.6 stance
+    ``skip_guard_eval_unsafe``; no change on older versions). Skipping saves about 5 % of
+    a chunk and is safe once every graph is compiled for exactly the shapes it is called
+    with; the first call, which compiles, checks them."""
     try:
-        return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
-    except (AttributeError, TypeError):
-        return contextlib.nullcontext()
-
-
-def _checked_guards() -> contextlib.AbstractContextManager:
-    """The default stance (guards evaluated), e.g. for the first call, which compiles."""
-    try:
-        return torch.compiler.set_stance("default", skip_guard_eval_unsafe=False)
+        return torch.compiler.set_stance("default", skip_guard_eval_unsafe=not checked)
     except (AttributeError, TypeError):
         return contextlib.nullcontext()
 
@@ -77,5 +70,5 @@ class CompiledSampler(TracedSampler):
     def sample(self, batch, generators=None):
         if self._fell_back:
             return super().sample(batch, generators)
-        with _unchecked_guards():
+        with _guards(checked=False):
             return super().sample(batch, generators)

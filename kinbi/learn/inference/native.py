@@ -1,11 +1,12 @@
 """The C sampler of ActionFlow and noIPA as a :class:`~kinbi.learn.inference.base.Sampler`.
 
-All K Euler steps of a chunk run in one call of :mod:`kinbi.learn.native.actionflow`
-(float32 on the CPU; ActionFlow about 15 ms per chunk on one core here, against about
-100 ms for the TorchScript trace). Per chunk, torch computes what does not change over the
-flow (observation tokens, the initial noise from the rows' generators, the time
-embeddings and, for ActionFlow, the first IPA's input projection); the C code runs the
-encoder blocks, the head and the SE(3) Euler update. The packed weights are repacked when
+All K Euler steps of the chunks of a batch run in one call of
+:mod:`kinbi.learn.native.actionflow` (float32 on the CPU; ActionFlow about 5 ms per chunk
+and scene on one core of an AVX-512 Xeon, against about 100 ms for the TorchScript
+trace). Per chunk, torch computes what does not change over the flow (observation tokens,
+the initial noise from the rows' generators, the time embeddings and, for ActionFlow, the
+first IPA's input projection); the C code runs the encoder blocks, the head and the SE(3)
+Euler update. The packed weights are repacked when
 any parameter changes (in place or replaced).
 """
 
@@ -122,11 +123,5 @@ class CFlowSampler:
     def _run(self, plan: _Plan, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor,
              base: Tensor | None, p0: Tensor, R0: Tensor) -> Tensor:
         """The chunks (B, n_action, 8) of B scenes."""
-        kernel = plan.kernel
-        if hasattr(kernel, "run_batch"):  # all scenes in one call, products over all rows
-            return kernel.run_batch(s_fixed, R_obs, p_obs, base, plan.time_part, plan.t_emb,
-                                    plan.dt, p0, R0, self.threads)[2]
-        return torch.stack([kernel.run(s_fixed[b], R_obs[b], p_obs[b],
-                                       None if base is None else base[b], plan.time_part,
-                                       plan.t_emb, plan.dt, p0[b], R0[b], self.threads)[2]
-                            for b in range(s_fixed.shape[0])])
+        return plan.kernel.run_batch(s_fixed, R_obs, p_obs, base, plan.time_part, plan.t_emb,
+                                     plan.dt, p0, R0, self.threads)[2]
