@@ -134,6 +134,8 @@ class Plan:
             by their best periodic evaluation, as the thesis's "3 best of 5" (``None``: all).
         train: optimisation settings.
         backend: PoseTracker backend of collection and evaluation.
+        pose_limits: how far the pose policies' targets may reach per control step in
+            evaluation (:data:`~kinbi.ik.targets.POSE_LIMITS`; the thesis's, by default).
     """
 
     study: str
@@ -147,6 +149,7 @@ class Plan:
     keep_seeds: int | None = None
     train: TrainSettings = field(default_factory=TrainSettings)
     backend: str = "osc"
+    pose_limits: str = "thesis"
 
     def __post_init__(self) -> None:
         for cell in self.cells:

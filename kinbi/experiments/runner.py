@@ -31,6 +31,11 @@ from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.results import Measured, summarize
 from kinbi.experiments.steps import collect_step, eval_step, train_step
 from kinbi.experiments.studies import get_study
+from kinbi.learn.policies.base import POSE_KINDS
+
+EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
+"""What ``<study>.json`` keeps of every evaluation, episode by episode (``failures``: the
+task's reason per failed episode; None for evaluations recorded before reasons were)."""
 
 
 def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
@@ -132,14 +137,19 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                 for task, n in plan.collect.items()}
     models = train_all(cache, plan, datasets, workers, say, device)
     chosen = select_seeds(plan, models)
-    measured, evals = [], []
+    measured, evals, episodes = [], [], []
     for cell in chosen:
         for setup in plan.evals:
             r = eval_step(cache, models[cell], cell.task, setup,
                           setup.episodes or plan.eval_episodes,
                           plan.eval_seed, plan.backend, workers, device=device,
-                          label=f"{cell.policy} {cell.task} K={cell.demos} seed {cell.seed}")
+                          label=f"{cell.policy} {cell.task} K={cell.demos} seed {cell.seed}",
+                          pose_limits=plan.pose_limits if cell.policy in POSE_KINDS
+                          else "none")
             evals.append(r)
+            episodes.append({"task": cell.task, "policy": cell.policy, "demos": cell.demos,
+                             "seed": cell.seed, "setup": setup.label, "key": r.key,
+                             **{k: r.record.get(k) for k in EPISODE_FIELDS}})
             measured.append(Measured(cell.task, cell.policy, cell.demos, cell.seed,
                                      setup.label, int(sum(r.record["success"])),
                                      int(r.record["episodes"])))
@@ -160,6 +170,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                     "weights": models[c].record["weights"],
                     "best_periodic": models[c].record["best"], "evaluated": c in chosen}
                    for c in plan.cells],
+        "episodes": episodes,
         "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"]}
                      for t, d in datasets.items()},
         "compute": {"seconds": compute, "total_seconds": sum(compute.values()),

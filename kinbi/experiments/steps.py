@@ -90,6 +90,7 @@ def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
     config_key = {k: v for k, v in probe.to_json().items()
                   if k not in ("dataset", "out", "device")
                   and not (k == "precision" and v == "fp32")}  # keys as before these fields
+    config_key["policy"] = probe.policy.model_fields()
     inputs = {"dataset": dataset.key, "config": config_key} | device_key(device)
 
     def work(where: Path) -> dict:
@@ -114,10 +115,13 @@ def checkpoint_dir(model: StepResult) -> Path:
 
 def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalSetup,
               episodes: int, seed: int, backend: str = "osc", workers: int = 1,
-              label: str = "", device: str = "cpu") -> StepResult:
+              label: str = "", device: str = "cpu", pose_limits: str = "none") -> StepResult:
     """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``),
     batched (:func:`~kinbi.learn.evaluate.evaluate`: the result, like the key, does not
-    depend on the batch size)."""
+    depend on the batch size). ``pose_limits``: of a pose policy's targets (``none``, the
+    only behaviour before the option existed, keeps the keys of that time; vector policies
+    pass ``none``: their delta actions are limited either way). The record holds every
+    episode's seed, success, length and failure reason."""
     from kinbi.learn.evaluate import evaluate, parse_transform
 
     task = setup.task or train_task
@@ -125,10 +129,13 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
     inputs = {"model": model.key, "weights": model.record["weights"], "task": task,
               "transform": transform, "episodes": episodes, "seed": seed,
               "backend": backend} | device_key(device)
+    if pose_limits != "none":
+        inputs["pose_limits"] = pose_limits
 
     def work(where: Path) -> dict:
         r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,
-                     parse_transform(transform), workers, device=device)
+                     parse_transform(transform), workers, device=device,
+                     pose_limits=pose_limits)
         r.pop("checkpoint", None)
         return r | {"setup": setup.label, "transform": transform, "task": task}
 

@@ -121,3 +121,41 @@ def targets_to_delta(targets: PoseTargets, tcp: dict[str, pin.SE3]) -> np.ndarra
             [target.gripper],
         ])
     return out
+
+
+POSE_LIMITS = ("none", "thesis")
+"""What a pose action may ask of one control step: anything, or the thesis's delta-action
+range (±5 cm per axis, ±0.5 rad per rotation-vector component; section 8.4.1 maps poses
+to delta actions, eq. 4.1/4.2)."""
+
+
+def limit_targets(targets: PoseTargets, tcp: dict[str, pin.SE3]) -> tuple[PoseTargets, int]:
+    """``targets`` brought into the thesis's delta-action range around the TCP poses.
+
+    Per arm, the step Δp = p_target − p and Δr = Log(R_target Rᵀ) is, where some entry
+    exceeds its bound (|Δp_i| > 0.05 m, |Δr_i| > 0.5 rad), scaled down until its largest
+    entry lies on the bound: the target moves along the straight line (position) and the
+    geodesic (rotation) from the current pose onto the boundary of the range. Arms within
+    the range keep their target unchanged, bit for bit. Returns the targets and the
+    number of entries (of the 12 position and rotation values) that were out of range, as
+    the delta action's clip count.
+    """
+    delta = targets_to_delta(targets, tcp)
+    clipped = 0
+    arms = []
+    for i, side in enumerate(SIDES):
+        a = delta[i * ARM_ACTION_DIM:(i + 1) * ARM_ACTION_DIM].copy()
+        out = np.abs(a[:6]) > 1.0
+        if not out.any():
+            arms.append(targets[side])
+            continue
+        clipped += int(np.count_nonzero(out))
+        for part in (slice(0, 3), slice(3, 6)):
+            largest = np.abs(a[part]).max()
+            if largest > 1.0:
+                a[part] /= largest
+        T = tcp[side]
+        arms.append(ArmTarget(pin.SE3(so3_exp(DELTA_ROT_SCALE * a[3:6]) @ T.rotation,
+                                      T.translation + DELTA_POS_SCALE * a[:3]),
+                              targets[side].gripper))
+    return PoseTargets(*arms), clipped

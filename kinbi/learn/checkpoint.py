@@ -133,7 +133,7 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     if kind is not None and meta["kind"] != kind:
         raise CheckpointError(f"{directory}: holds a {meta['kind']!r} policy, not {kind!r}")
     try:
-        config = PolicyConfig(**meta["config"])
+        config = PolicyConfig.from_dict(meta["config"])
         policy = build_policy(config, meta["sizes"])
         normalizer = Normalizer.from_json(meta["normalizer"])
         obs_keys = tuple(str(k) for k in meta["obs_keys"])

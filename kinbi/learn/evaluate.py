@@ -21,12 +21,14 @@ import math
 import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from kinbi.errors import ConfigError
+from kinbi.errors import ConfigError, UnknownNameError
+from kinbi.ik.targets import POSE_LIMITS
 from kinbi.learn.devices import resolve_device
 from kinbi.learn.inference.base import DEFAULT_OPTIONS, SamplerOptions
 
@@ -64,16 +66,31 @@ def _env_transform(transform: tuple[float, ...] | None) -> pin.SE3:
         np.asarray(transform[:9]).reshape(3, 3), np.asarray(transform[9:]))
 
 
-def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str | None,
-              transform: tuple[float, ...] | None, action_horizon: int | None = None,
-              video: str | None = None, video_size: tuple[int, int] | None = None,
-              options: SamplerOptions = DEFAULT_OPTIONS, device: str = "cpu",
-              batch: int | None = None, horizon: int | None = None
-              ) -> tuple[list[dict], dict]:
-    """Episodes of ``seeds``, ``batch`` at a time in lockstep (module doc); ``video``:
-    record the first of them to this mp4. Returns one row per episode (with the SHA-256
-    of the actions it executed, ``actions_sha256``) and the time spent in the policy and
-    in simulation [s]."""
+@dataclass(frozen=True)
+class RolloutJob:
+    """What one process rolls out (:func:`_rollouts`; see :func:`evaluate` for the fields)."""
+
+    checkpoint: str
+    task: str | None
+    seeds: tuple[int, ...]
+    backend: str | None = None
+    transform: tuple[float, ...] | None = None
+    action_horizon: int | None = None
+    video: str | None = None
+    video_size: tuple[int, int] | None = None
+    options: SamplerOptions = DEFAULT_OPTIONS
+    device: str = "cpu"
+    batch: int | None = None
+    horizon: int | None = None
+    pose_limits: str = "thesis"
+
+
+def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
+    """Episodes of ``job.seeds``, ``job.batch`` at a time in lockstep (module doc); with
+    ``job.video``, the first of them recorded to this mp4. Returns one row per episode (with
+    the SHA-256 of the actions it executed, ``actions_sha256``, and the task's
+    ``failure`` reason where it failed) and the time spent in the policy and in
+    simulation [s]."""
     import hashlib
 
     import torch
@@ -86,27 +103,30 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
     # on the CPU one torch thread per process: a batch-1 chunk is as fast on one thread as
     # on two here (fm 46 vs 50 ms), and a second thread waiting for a busy core makes
     # chunks seconds long; several processes (--workers) use the cores instead
-    if resolve_device(device).type == "cpu":
+    if resolve_device(job.device).type == "cpu":
         torch.set_num_threads(1)
-    bundle = load_policy(checkpoint)
-    sampler = make_sampler(bundle.policy, device, options)
+    bundle = load_policy(job.checkpoint)
+    sampler = make_sampler(bundle.policy, job.device, job.options)
     args = bundle.env_args
-    n = max(1, min(batch or DEFAULT_BATCH, len(seeds)))
+    seeds = list(job.seeds)
+    n = max(1, min(job.batch or DEFAULT_BATCH, len(seeds)))
+    pose = bundle.policy.form == "pose"
     envs, runners = [], []
     for _ in range(n):
-        env = make_task(task or args["task"], backend=backend or args["backend"],
-                        arm=args["arm"],
-                        action_mode="delta" if bundle.policy.form == "vector" else "pose",
-                        global_transform=_env_transform(transform), horizon=horizon)
+        env = make_task(job.task or args["task"], backend=job.backend or args["backend"],
+                        arm=args["arm"], action_mode="pose" if pose else "delta",
+                        pose_limits=job.pose_limits if pose else "none",
+                        global_transform=_env_transform(job.transform), horizon=job.horizon)
         envs.append(env)
-        runners.append(PolicyRunner(bundle, env, action_horizon=action_horizon,
+        runners.append(PolicyRunner(bundle, env, action_horizon=job.action_horizon,
                                     sampler=sampler))
     recorder = None
-    if video is not None and seeds:
+    if job.video is not None and seeds:
         from kinbi.learn.video import DEFAULT_SIZE, EpisodeVideo
         from kinbi.tasks.base import CONTROL_DT
 
-        recorder = EpisodeVideo(video, envs[0], 1.0 / CONTROL_DT, video_size or DEFAULT_SIZE)
+        recorder = EpisodeVideo(job.video, envs[0], 1.0 / CONTROL_DT,
+                                job.video_size or DEFAULT_SIZE)
     pending = list(reversed(seeds))
     live: dict[int, tuple[int, float]] = {}  # slot -> (seed, start time)
     digests = [hashlib.sha256() for _ in range(n)]  # of each slot's episode's actions
@@ -145,8 +165,10 @@ def _rollouts(checkpoint: str, task: str | None, seeds: list[int], backend: str 
                     recorder.frame(envs[0])
                 if terminated or truncated:
                     seed, began = live.pop(i)
-                    out.append({"seed": seed, "success": bool(info["success"]),
+                    success = bool(info["success"])
+                    out.append({"seed": seed, "success": success,
                                 "length": envs[i].steps,
+                                "failure": None if success else envs[i].failure(),
                                 "seconds": time.perf_counter() - began,
                                 "sampler": sampler.name,
                                 "actions_sha256": digests[i].hexdigest()})
@@ -168,7 +190,8 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              video: str | Path | None = None,
              video_size: tuple[int, int] | None = None,
              options: SamplerOptions = DEFAULT_OPTIONS, device: str = "cpu",
-             batch: int | None = None, horizon: int | None = None) -> dict:
+             batch: int | None = None, horizon: int | None = None,
+             pose_limits: str = "thesis") -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
@@ -181,33 +204,37 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     episode length in control steps (default: the task's). ``sampler`` in the result: the
     samplers that ran, comma-separated; ``actions_sha256``: per episode, the SHA-256 of the
     actions it executed (float64 bytes), to compare runs episode by episode.
+    ``pose_limits``: pose policies' targets per control step (``thesis``: within the delta
+    action's ±5 cm / ±0.5 rad, :func:`~kinbi.ik.targets.limit_targets`; ``none``: as
+    predicted); vector policies' delta actions are clipped to [-1, 1] either way.
+    ``failures``: per episode, why it failed as the task reports it (None: success).
     """
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
     if batch is not None and batch < 1:
         raise ConfigError(f"batch must be >= 1, got {batch}")
     device = str(resolve_device(device))  # an unavailable device fails before any rollout
+    if pose_limits not in POSE_LIMITS:
+        raise UnknownNameError("pose limits", pose_limits, POSE_LIMITS)
     seeds = list(range(seed, seed + episodes))
     T = None if transform is None else (*transform.rotation.ravel(), *transform.translation)
     start = time.perf_counter()
     video = None if video is None else str(video)
+    job = RolloutJob(str(checkpoint), task, tuple(seeds), backend, T, action_horizon, video,
+                     video_size, options, device, batch, horizon, pose_limits)
     if workers == 1:
-        results, timing = _rollouts(str(checkpoint), task, seeds, backend, T, action_horizon,
-                                    video, video_size, options, device, batch, horizon)
+        results, timing = _rollouts(job)
         timings = [timing]
     else:
-        chunks = [seeds[i::workers] for i in range(workers)]  # the first seed: worker 0
         from kinbi.workers import die_with_parent
 
+        # the first seed (and the video) go to worker 0
+        jobs = [replace(job, seeds=tuple(seeds[i::workers]), video=video if i == 0 else None)
+                for i in range(workers)]
         context = multiprocessing.get_context("forkserver")
         with ProcessPoolExecutor(workers, mp_context=context,
                                  initializer=die_with_parent) as pool:
-            parts = list(pool.map(_rollouts, [str(checkpoint)] * workers, [task] * workers,
-                                  chunks, [backend] * workers, [T] * workers,
-                                  [action_horizon] * workers,
-                                  [video] + [None] * (workers - 1), [video_size] * workers,
-                                  [options] * workers, [device] * workers,
-                                  [batch] * workers, [horizon] * workers))
+            parts = list(pool.map(_rollouts, jobs))
         results = sorted((r for p, _ in parts for r in p), key=lambda r: r["seed"])
         timings = [t for _, t in parts]
     wins = sum(r["success"] for r in results)
@@ -218,6 +245,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "success_rate": wins / len(results), "ci95": [lo, hi],
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],
             "lengths": [r["length"] for r in results],
+            "failures": [r["failure"] for r in results], "pose_limits": pose_limits,
             "actions_sha256": [r["actions_sha256"] for r in results], "video": video,
             "sampler": ",".join(sorted({r["sampler"] for r in results})),
             "device": device,

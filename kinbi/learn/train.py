@@ -445,6 +445,7 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
     try:
         meta = json.loads((out / "train_state.json").read_text())
         held = {"device": config.device, "precision": "fp32", **meta["config"]}  # older runs
+        held["policy"] = PolicyConfig.from_dict(held["policy"]).to_dict()  # older fields
         same = {k: held[k] for k in ("epochs", "out", "device")}  # may differ on resume
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"{out / 'train_state.json'}: corrupt ({exc!r}); delete the "

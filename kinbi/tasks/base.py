@@ -11,7 +11,8 @@ Actions (``action_mode``):
     ``delta``: the thesis's delta action, (14,) in [-1, 1] (left then right: Δp̃, Δr̃, g̃);
         values outside are clipped and counted in ``info["action_clipped"]``.
     ``pose``: PoseTargets as a (2, 8) array (per arm position, wxyz quaternion, gripper) or a
-        :class:`~kinbi.ik.targets.PoseTargets`.
+        :class:`~kinbi.ik.targets.PoseTargets`; with ``pose_limits="thesis"`` a target
+        beyond the delta action's range is moved onto it and counted likewise.
 
 Observations: a dict of float64 arrays in the world frame: per arm ``{side}_pos`` (3),
 ``{side}_quat`` (4, wxyz), ``{side}_gripper`` (1, -1 open … +1 closed), plus the task's
@@ -32,7 +33,14 @@ import pinocchio as pin
 
 from kinbi.errors import ConfigError, InvalidTargetError, UnknownNameError
 from kinbi.ik.lie import matrix_to_quat
-from kinbi.ik.targets import ACTION_DIM, PoseTargets, check_delta_action, delta_to_targets
+from kinbi.ik.targets import (
+    ACTION_DIM,
+    POSE_LIMITS,
+    PoseTargets,
+    check_delta_action,
+    delta_to_targets,
+    limit_targets,
+)
 from kinbi.ik.tracker import BACKENDS, PoseTracker
 from kinbi.robots.rig import SIDES, BimanualRig
 from kinbi.tasks.scene import FrictionModel, TableSpec, build_scene
@@ -62,6 +70,10 @@ class TaskConfig:
         horizon: episode length in control steps (``None``: the task's default).
         joint_noise: std of the Gaussian noise on the initial arm joints [rad].
         global_transform: moves the rig and every task object (the world frame stays).
+        pose_limits: ``pose`` actions: ``none`` (a target anywhere) or ``thesis`` (moved
+            into the delta action's ±5 cm / ±0.5 rad range around the TCP along the
+            geodesic, :func:`~kinbi.ik.targets.limit_targets`; counted in
+            ``info["action_clipped"]``).
     """
 
     arm: str = "panda"
@@ -70,8 +82,11 @@ class TaskConfig:
     horizon: int | None = None
     joint_noise: float = 0.02
     global_transform: pin.SE3 = field(default_factory=pin.SE3.Identity)
+    pose_limits: str = "none"
 
     def __post_init__(self) -> None:
+        if self.pose_limits not in POSE_LIMITS:
+            raise UnknownNameError("pose limits", self.pose_limits, POSE_LIMITS)
         if self.backend not in BACKENDS:
             raise UnknownNameError("tracker backend", self.backend, BACKENDS)
         if self.action_mode not in ACTION_MODES:
@@ -139,6 +154,12 @@ class TaskDef(abc.ABC):
     @abc.abstractmethod
     def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         """Whether the task is solved in the current state."""
+
+    def failure(self, model: mujoco.MjModel, data: mujoco.MjData) -> str:
+        """Why the current state is not a success, in a few words (the evaluation's
+        per-episode record); tasks name the first condition of :meth:`success` that
+        fails, with its measured value."""
+        return "not solved"
 
     @abc.abstractmethod
     def plan(self, env: BimanualTask) -> list:
@@ -260,11 +281,19 @@ class BimanualTask(gym.Env):
             info["ik_reached"] = result.ik.reached.copy()
         return self._observe(), float(success), success, truncated, info
 
+    def failure(self) -> str | None:
+        """None where the task is solved, else its :meth:`TaskDef.failure` reason."""
+        if self.task.success(self.model, self.data):
+            return None
+        return self.task.failure(self.model, self.data)
+
     def _targets(self, action) -> tuple[PoseTargets, int]:
         if self.config.action_mode == "pose":
-            if isinstance(action, PoseTargets):
-                return action, 0
-            return PoseTargets.from_array(np.asarray(action, dtype=float)), 0
+            if not isinstance(action, PoseTargets):
+                action = PoseTargets.from_array(np.asarray(action, dtype=float))
+            if self.config.pose_limits == "thesis":
+                return limit_targets(action, self.tcp_poses())
+            return action, 0
         a = np.asarray(action, dtype=float)
         if not self.task.grippers:
             if a.shape != (self.action_dim,):

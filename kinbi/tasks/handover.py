@@ -73,12 +73,21 @@ def hammer_observation(model, data) -> dict[str, np.ndarray]:
 
 def handed_over(model, data) -> bool:
     """The left gripper holds the hammer ≥ 10 cm up and the right arm does not touch it."""
+    return handover_failure(model, data) is None
+
+
+def handover_failure(model, data) -> str | None:
+    """The first condition of :func:`handed_over` that fails (None: handed over)."""
     geoms = set(hammer_geoms(model))
-    left = touching(model, data, geoms, "left/")
-    right = touching(model, data, geoms, "right/")
     fingers = {model.body(model.jnt_bodyid[j]).name for j in gripper_joints(model, "left")}
-    high = body_pose(model, data, "hammer").translation[2] >= HOLD_HEIGHT
-    return bool(high and fingers <= left and not right)
+    if not fingers <= touching(model, data, geoms, "left/"):
+        return "left fingers not both on the hammer"
+    if touching(model, data, geoms, "right/"):
+        return "right arm still touches the hammer"
+    z = body_pose(model, data, "hammer").translation[2]
+    if z < HOLD_HEIGHT:
+        return f"hammer at {100 * z:.1f} cm, below {100 * HOLD_HEIGHT:.0f}"
+    return None
 
 
 class HandoverSimpleTask(TaskDef):
@@ -121,6 +130,9 @@ class HandoverSimpleTask(TaskDef):
 
     def success(self, model, data) -> bool:
         return handed_over(model, data)
+
+    def failure(self, model, data) -> str:
+        return handover_failure(model, data) or "not solved"
 
     def plan(self, env: BimanualTask) -> list[Waypoint]:
         return handover_waypoints(env, self.hammer, lambda e: self.T_tcp_hammer(),

@@ -312,6 +312,13 @@ class HingedBinTask(TaskDef):
         return bool(self.hammer_inside(model, data) and self.lid_closed(model, data)
                     and not self.touched(model, data))
 
+    def failure(self, model, data) -> str:
+        if not self.hammer_inside(model, data):
+            return "hammer not in the bin"
+        if not self.lid_closed(model, data):
+            return "lid not closed"
+        return "bin closed but still touched"
+
     # ------------------------------------------------------------------ expert
     def handle_grasp(self, B: pin.SE3, angle: float, tilt: float = 0.0) -> pin.SE3:
         """Left TCP gripping the handle at lid ``angle``: fingers closing along the hinge

@@ -96,6 +96,10 @@ class LiftTask(TaskDef):
     def success(self, model, data) -> bool:
         return bool(data.xpos[model.body("cup").id][2] - self._start_z >= LIFT_HEIGHT)
 
+    def failure(self, model, data) -> str:
+        dz = data.xpos[model.body("cup").id][2] - self._start_z
+        return f"cup raised {100 * dz:.1f} cm of {100 * LIFT_HEIGHT:.0f}"
+
     def plan(self, env: BimanualTask) -> list[Waypoint]:
         model, data = env.model, env.data
         cup = self._cup(model, data)

@@ -102,6 +102,15 @@ class PegInHoleTask(TaskDef):
         inside = max(abs(mid[0]), abs(mid[1])) < self.dims.hole_half
         return bool(inside and mid[2] < 0.0 and axis[2] < -np.cos(np.deg2rad(30)))
 
+    def failure(self, model, data) -> str:
+        hole, peg = site_pose(model, data, "hole"), site_pose(model, data, "peg")
+        mid = hole.actInv(peg.translation)
+        if max(abs(mid[0]), abs(mid[1])) >= self.dims.hole_half:
+            return f"peg {1000 * max(abs(mid[0]), abs(mid[1])):.1f} mm off the hole axis"
+        if mid[2] >= 0.0:
+            return f"peg midpoint {1000 * mid[2]:.1f} mm short of the hole"
+        return "peg axis more than 30 deg off the hole's"
+
     def plan(self, env: BimanualTask) -> list[Waypoint]:
         d = self.dims
         T = env.rig.T_world_rig

@@ -102,6 +102,12 @@ class PickPlaceTask(TaskDef):
         return not (touching(model, data, geoms, "left/") or touching(model, data, geoms,
                                                                           "right/"))
 
+    def failure(self, model, data) -> str:
+        H, B = body_pose(model, data, "hammer"), mocap_pose(model, data, "box")
+        if not inside(B, self.box, hammer_points(H, self.hammer)):
+            return "hammer not in the box"
+        return "hammer in the box but still touched"
+
     def plan(self, env: BimanualTask) -> list[Waypoint]:
         return self.plans(env)[0]
 

@@ -289,6 +289,10 @@ class PlaceBallTask(TaskDef):
         ball = {model.geom("ball").id}
         return not any(touching(model, data, ball, f"{side}/") for side in SIDES)
 
+    def failure(self, model, data) -> str:
+        return "ball in the box but still touched" if self.in_box(model, data) \
+            else "ball not in the box"
+
     # ------------------------------------------------------------------ expert
     @property
     def up(self) -> np.ndarray:

@@ -190,6 +190,16 @@ class QuadInsertTask(TaskDef):
         tilt = np.linalg.norm(pin.log3(rel.rotation))
         return bool(seated and aligned and tilt < np.deg2rad(3.0))
 
+    def failure(self, model, data) -> str:
+        rel = self.relative(model, data)
+        offset = np.abs(rel.translation[:2]).max()
+        if offset >= self.dims.clearance / 2 + 0.0005:
+            return f"pins {1000 * offset:.1f} mm off their holes"
+        tilt = np.rad2deg(np.linalg.norm(pin.log3(rel.rotation)))
+        if tilt >= 3.0:
+            return f"bracket tilted {tilt:.1f} deg"
+        return f"bracket {1000 * (rel.translation[2] - self.dims.seated_z):.1f} mm from seated"
+
     # ------------------------------------------------------------------ expert
     def goal(self, model, data, height: float) -> pin.SE3:
         """Bracket pose ``height`` above its seated pose on the stand."""

@@ -172,6 +172,16 @@ class TransportTask(TaskDef):
         held = set(hammer_geoms(model)) | {model.geom("cube").id}
         return not any(touching(model, data, held, f"{side}/") for side in SIDES)
 
+    def failure(self, model, data) -> str:
+        s = self.spec
+        if not inside(mocap_pose(model, data, "front_box"), s.front_box,
+                      body_pose(model, data, "cube").translation):
+            return "cube not in the front box"
+        if not inside(mocap_pose(model, data, "rear_box"), s.rear_box,
+                      hammer_points(body_pose(model, data, "hammer"), s.hammer)):
+            return "hammer not in the rear box"
+        return "both placed but still touched"
+
     # --------------------------------------------------------------- expert
     def plan(self, env: BimanualTask) -> list[Waypoint]:
         return self.plans(env)[0]

@@ -238,11 +238,12 @@ class Viewer:
         if source.kind == "dataset":
             task, backend, arm = (source.task, source.env_args["backend"],
                                   source.env_args["arm"])
-        key = (task, backend, arm, source.action_mode)
+        key = (task, backend, arm, source.action_mode, source.pose_limits)
         if key not in self._envs:
             self._envs.clear()  # one env at a time: models are large
             self._envs[key] = make_task(task, backend=backend, arm=arm,
-                                        action_mode=source.action_mode)
+                                        action_mode=source.action_mode,
+                                        pose_limits=source.pose_limits)
         return self._envs[key]
 
     def _gizmo_targets(self):

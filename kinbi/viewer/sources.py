@@ -45,6 +45,8 @@ class Source(abc.ABC):
     kind: ClassVar[str]
     action_mode: str = "delta"
     """The env's action mode this source needs (``delta`` or ``pose``)."""
+    pose_limits: str = "none"
+    """The env's limits on pose targets (a pose policy's: the thesis's, as in evaluation)."""
     task: str | None = None
     """The task this source is bound to (a checkpoint's or dataset's), or None for any."""
 
@@ -124,6 +126,7 @@ class PolicySource(Source):
         self.sampler = make_sampler(self.bundle.policy, device)
         self.task = self.bundle.env_args["task"]
         self.action_mode = "delta" if self.bundle.policy.form == "vector" else "pose"
+        self.pose_limits = "thesis" if self.action_mode == "pose" else "none"
         self.action_horizon = action_horizon
         self._runner = None
         self._env: BimanualTask | None = None

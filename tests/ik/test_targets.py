@@ -11,6 +11,7 @@ from kinbi.ik.targets import (
     ArmTarget,
     PoseTargets,
     delta_to_targets,
+    limit_targets,
     targets_to_delta,
 )
 
@@ -81,3 +82,32 @@ def test_bad_targets_fail_before_the_simulator():
         ArmTarget(pin.SE3.Identity(), float("nan"))
     with pytest.raises(InvalidTargetError, match="shape"):
         PoseTargets.from_array(np.zeros((2, 7)))
+
+
+def test_limit_targets_keeps_near_targets_and_moves_far_ones_onto_the_range(tcp, rng):
+    near = delta_to_targets(rng.uniform(-0.9, 0.9, ACTION_DIM), tcp)
+    kept, clipped = limit_targets(near, tcp)
+    assert clipped == 0 and kept is not near
+    for side in ("left", "right"):  # untouched, bit for bit
+        assert np.array_equal(kept[side].T_world_tcp.homogeneous,
+                              near[side].T_world_tcp.homogeneous)
+    far_delta = np.zeros(ACTION_DIM)
+    far_delta[:6] = [4.0, -1.0, 0.5, 0.0, 0.3, -0.1]  # left: 20 cm in x; rotation in range
+    far_delta[7:13] = [0.2, 0.0, 0.0, 1.5, 0.0, -3.0]  # right: 1.5 rad about z (rotvec)
+    far_delta[[6, 13]] = [0.5, -1.0]
+    far = PoseTargets(
+        ArmTarget(pin.SE3(pin.exp3(DELTA_ROT_SCALE * far_delta[3:6]) @ tcp["left"].rotation,
+                          tcp["left"].translation + DELTA_POS_SCALE * far_delta[:3]), 0.5),
+        ArmTarget(pin.SE3(pin.exp3(DELTA_ROT_SCALE * far_delta[10:13]) @ tcp["right"].rotation,
+                          tcp["right"].translation + DELTA_POS_SCALE * far_delta[7:10]), -1.0))
+    limited, clipped = limit_targets(far, tcp)
+    assert clipped == 3  # left x, right ry, right rz
+    got = targets_to_delta(limited, tcp)
+    # left position scaled along its direction until the largest entry is 1
+    assert np.allclose(got[:3], far_delta[:3] / 4.0, atol=1e-12)
+    assert np.allclose(got[3:6], far_delta[3:6], atol=1e-9)
+    # right rotation along the geodesic: same axis, largest component on the bound
+    assert np.allclose(got[10:13], far_delta[10:13] / 3.0, atol=1e-9)
+    assert np.allclose(got[7:10], far_delta[7:10], atol=1e-12)
+    assert (limited["left"].gripper, limited["right"].gripper) == (0.5, -1.0)
+    assert np.abs(got[:6]).max() <= 1.0 + 1e-12 and np.abs(got[7:13]).max() <= 1.0 + 1e-9

@@ -172,13 +172,14 @@ def test_noise_is_drawn_around_the_tcps():
 
 
 # ------------------------------------------------------------------ invariance
-def test_actionflow_velocity_is_invariant_and_noipa_is_not():
+@pytest.mark.parametrize("ipa", ["thesis", "points"])
+def test_actionflow_velocity_is_invariant_and_noipa_is_not(ipa):
     B = 3
     scene = _noisy_scene(B)
     Rd, pd = _global_transform(B)
     moved = _transform_scene(scene, Rd, pd)
     t = torch.tensor([0.0, 0.37, 0.9], dtype=F64)
-    af = _policy("actionflow").eval()
+    af = _policy("actionflow", ipa=ipa).eval()
     ref = _velocity(af, scene, t)
     err = (_velocity(af, moved, t) - ref).abs().max()
     assert ref.abs().max() > 1e-2  # not a trivially constant output
@@ -188,13 +189,16 @@ def test_actionflow_velocity_is_invariant_and_noipa_is_not():
     assert change > 1e-3, f"noIPA unexpectedly invariant: {float(change):.2e}"
 
 
-def test_actionflow_sampler_is_equivariant():
+@pytest.mark.parametrize("ipa", ["thesis", "points"])
+def test_actionflow_sampler_is_equivariant(ipa):
+    """With the prior attached to the TCPs (noise="tcp", the default) the whole sampler
+    commutes with a global transform, for either attention."""
     B = 2
     scene = _scene(B)
     del scene["action_poses"]
     Rd, pd = _global_transform(B)
     moved = _transform_scene(scene, Rd, pd)
-    policy = _policy("actionflow").eval()
+    policy = _policy("actionflow", ipa=ipa).eval()
     chunk = policy.sample(scene, torch.Generator().manual_seed(5))["action_poses"]
     chunk_moved = policy.sample(moved, torch.Generator().manual_seed(5))["action_poses"]
     expected = _transform_poses(chunk, Rd, pd)
@@ -202,6 +206,25 @@ def test_actionflow_sampler_is_equivariant():
     R_err = (quat_to_matrix(chunk_moved[..., 3:7]) - quat_to_matrix(expected[..., 3:7])).abs().max()
     g_err = (chunk_moved[..., 7] - chunk[..., 7]).abs().max()
     assert p_err <= 1e-9 and R_err <= 1e-9 and g_err <= 1e-9, (p_err, R_err, g_err)
+
+
+def test_thesis_noise_is_randn_in_the_world_and_breaks_equivariance():
+    policy = _policy("actionflow", noise="thesis")
+    scene = _scene(1)
+    obs = policy.encode_observations(scene["obs_poses"], scene["obs_features"])
+    big = obs._replace(tcp_p=obs.tcp_p.expand(4000, 2, 3), tcp_R=obs.tcp_R.expand(4000, 2, 3, 3))
+    p0, R0 = policy.initial_poses(big, torch.Generator().manual_seed(0))
+    assert p0.mean((0, 1)).abs().max() < 0.05  # N(0, I) in metres about the world origin
+    assert abs(float(p0.std()) - 1.0) < 0.02
+    assert R0.mean(0).abs().max() < 0.05  # uniform on SO(3): E[R] = 0
+    scene = _scene(2)
+    del scene["action_poses"]
+    Rd, pd = _global_transform(2)
+    policy.eval()
+    chunk = policy.sample(scene, torch.Generator().manual_seed(5))["action_poses"]
+    moved = policy.sample(_transform_scene(scene, Rd, pd),
+                          torch.Generator().manual_seed(5))["action_poses"]
+    assert (moved[..., :3] - _transform_poses(chunk, Rd, pd)[..., :3]).abs().max() > 1e-3
 
 
 def test_noipa_sampler_is_not_equivariant():

@@ -31,7 +31,7 @@ def checkpoints(tmp_path_factory):
 
 def _episodes(result: dict) -> list[tuple]:
     return list(zip(result["seeds"], result["success"], result["lengths"],
-                    result["actions_sha256"], strict=True))
+                    result["actions_sha256"], result["failures"], strict=True))
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -62,6 +62,19 @@ def test_workers_batch_their_share_with_the_same_episodes(checkpoints):
     split = evaluate(checkpoints["dp"], 5, seed=0, batch=2, workers=2, horizon=HORIZON)
     assert _episodes(split) == _episodes(alone)
     assert split["control_steps"] == alone["control_steps"] == sum(alone["lengths"])
+
+
+def test_failures_are_the_tasks_reasons_and_pose_limits_change_pose_episodes(checkpoints):
+    r = evaluate(checkpoints["actionflow"], 3, batch=3, horizon=HORIZON)
+    assert r["pose_limits"] == "thesis"
+    for success, reason in zip(r["success"], r["failures"], strict=True):
+        assert (reason is None) == success
+        assert success or reason.startswith("cup raised")
+    free = evaluate(checkpoints["actionflow"], 3, batch=3, horizon=HORIZON, pose_limits="none")
+    assert free["actions_sha256"] != r["actions_sha256"]  # a random policy asks for big steps
+    vector = [evaluate(checkpoints["fm"], 2, horizon=HORIZON, pose_limits=limits)
+              for limits in ("thesis", "none")]
+    assert vector[0]["actions_sha256"] == vector[1]["actions_sha256"]  # delta actions
 
 
 def test_the_result_says_where_the_time_went(checkpoints):

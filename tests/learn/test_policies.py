@@ -1,5 +1,7 @@
 """Diffusion Policy and Flow Matching: learning, checkpoints, resume, evaluation, bad input."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -113,3 +115,27 @@ def test_wilson_interval_and_transform_parsing():
     assert np.allclose(T.translation, [0.1, -0.2, 0]) and np.allclose(T.rotation[:, 0], [0, 1, 0])
     with pytest.raises(ConfigError):
         parse_transform("1 2")
+
+
+def test_config_fields_of_older_checkpoints_and_model_identity(lift2, tmp_path):
+    """A checkpoint written before ``ipa`` existed holds the point IPA; the model identity
+    (the studies' cache keys) names ``ipa`` / ``noise`` only where they change the model."""
+    legacy = {k: v for k, v in PolicyConfig(kind="actionflow").to_dict().items()
+              if k not in ("ipa", "noise")}
+    assert PolicyConfig.from_dict(legacy).ipa == "points"
+    assert PolicyConfig.from_dict(PolicyConfig(kind="actionflow").to_dict()).ipa == "thesis"
+    for kind in ("dp", "fm", "noipa"):
+        assert set(PolicyConfig(kind=kind).model_fields()) == set(legacy)
+    assert set(PolicyConfig(kind="actionflow", ipa="points").model_fields()) == set(legacy)
+    assert PolicyConfig(kind="actionflow").model_fields()["ipa"] == "thesis"
+    assert PolicyConfig(kind="noipa", noise="thesis").model_fields()["noise"] == "thesis"
+    assert "noise" not in PolicyConfig(kind="fm", noise="thesis").model_fields()
+    out = tmp_path / "points"
+    train(TrainConfig(lift2, out, PolicyConfig(kind="actionflow", ipa="points", **TINY),
+                      epochs=1, batch_size=32), progress=False)
+    meta = json.loads((out / "policy.json").read_text())
+    del meta["config"]["ipa"], meta["config"]["noise"]  # as written before the fields
+    (out / "policy.json").write_text(json.dumps(meta))
+    bundle = load_policy(out)
+    assert bundle.policy.config.ipa == "points"
+    assert type(bundle.policy.encoder.blocks[0].attn).__name__ == "InvariantPointAttention"

@@ -133,6 +133,37 @@ def test_out_of_range_delta_actions_are_clipped_and_counted():
     assert info["action_clipped"] == 2
 
 
+def test_thesis_pose_limits_clip_and_count_far_targets():
+    with pytest.raises(UnknownNameError, match="pose limits"):
+        make_task("lift", action_mode="pose", pose_limits="loose")
+    free = make_task("lift", action_mode="pose")
+    limited = make_task("lift", action_mode="pose", pose_limits="thesis")
+    for env in (free, limited):
+        env.reset(seed=0)
+    obs = free.observe()
+    targets = np.stack([np.r_[obs[f"{s}_pos"] + [0.0, 0.0, 0.3], obs[f"{s}_quat"], -1.0]
+                        for s in ("left", "right")])
+    *_, info_free = free.step(targets)
+    *_, info = limited.step(targets)
+    assert info_free["action_clipped"] == 0 and info["action_clipped"] == 2  # z of each arm
+    # the limited target is 5 cm up, where the free one is 30 cm: the TCP rose less
+    rise = limited.observe()["left_pos"][2] - obs["left_pos"][2]
+    assert 0.0 < rise < free.observe()["left_pos"][2] - obs["left_pos"][2]
+    assert np.allclose(limited.last_targets.left.T_world_tcp.translation,
+                       obs["left_pos"] + [0.0, 0.0, 0.05], atol=1e-12)
+    near = targets.copy()
+    near[:, 2] -= 0.28  # 2 cm above: within the range, unchanged
+    limited.reset(seed=0)
+    *_, info = limited.step(near)
+    assert info["action_clipped"] == 0
+
+
+def test_failure_reasons_name_what_is_missing(env):
+    env.reset(seed=0)
+    reason = env.failure()
+    assert isinstance(reason, str) and reason and reason != "not solved", env.task.name
+
+
 def test_horizon_truncates():
     env = make_task("lift", horizon=3)
     env.reset(seed=0)

@@ -1,7 +1,12 @@
-"""Invariant Point Attention and the two encoder blocks of ActionFlow / noIPA (thesis 8.4.4).
+"""Point IPA and the two encoder blocks of ActionFlow / noIPA (thesis 8.4.4).
 
-Every token i carries a frame T_i = (R_i, p_i) (world frame) and a feature s_i (D_emb).
-IPA follows AlphaFold2's IPA (Jumper et al. 2021, Alg. 22) without the pair representation.
+The blocks: :class:`IPABlock` runs either the thesis's IPA (``ipa="thesis"``, the
+default of the ``actionflow`` policy: :mod:`kinbi.learn.nets.frame_attention`) or the point
+IPA below (``ipa="points"``, kinbi's ActionFlow before the thesis's variant existed).
+
+Point IPA. Every token i carries a frame T_i = (R_i, p_i) (world frame) and a feature s_i
+(D_emb). It follows AlphaFold2's IPA (Jumper et al. 2021, Alg. 22) without the pair
+representation.
 Per head h, from s_i:
 
 - scalar query/key/value q_i, k_i, v_i ∈ R^C, C = D_emb / H;
@@ -34,7 +39,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from kinbi.errors import ConfigError, InvalidTargetError
+from kinbi.errors import ConfigError, InvalidTargetError, UnknownNameError
+from kinbi.learn.nets.checks import check_heads as _check_heads
+from kinbi.learn.nets.checks import check_inputs as _check_inputs
+from kinbi.learn.nets.frame_attention import FrameAttention
 
 _NORM_EPS = 1e-8
 """Added under the square root of the output-point norms (finite gradient at 0)."""
@@ -43,27 +51,6 @@ _FEATURES_FIRST_TOKENS = 1024
 """From this many tokens (B N) on, or whenever gradients are needed, IPA runs in the
 feature-major layout (:func:`_ipa_features_first`); below, token-major (:func:`_ipa_core`,
 fewer operations: batch-1 sampling)."""
-
-
-def _check_inputs(s: Tensor, R: Tensor, p: Tensor, mask: Tensor | None, d_emb: int) -> None:
-    if s.ndim != 3 or s.shape[-1] != d_emb:
-        raise InvalidTargetError(f"s must be (B, N, {d_emb}), got {tuple(s.shape)}")
-    B, N = s.shape[:2]
-    if R.shape != (B, N, 3, 3) or p.shape != (B, N, 3):
-        raise InvalidTargetError(
-            f"frames must be R (B, N, 3, 3) and p (B, N, 3) for s {tuple(s.shape)}, "
-            f"got {tuple(R.shape)} and {tuple(p.shape)}")
-    if mask is not None:
-        if mask.shape != (B, N) or mask.dtype != torch.bool:
-            raise InvalidTargetError(
-                f"mask must be bool (B, N) = {(B, N)}, got {mask.dtype} {tuple(mask.shape)}")
-        if bool(mask.all(-1).any()):
-            raise InvalidTargetError("mask pads every token of a sequence; nothing to attend")
-
-
-def _check_heads(d_emb: int, heads: int) -> None:
-    if d_emb < 1 or heads < 1 or d_emb % heads:
-        raise ConfigError(f"d_emb ({d_emb}) must be a positive multiple of heads ({heads})")
 
 
 def _rotate(R: Tensor, x: Tensor) -> Tensor:
@@ -432,19 +419,30 @@ def _check_dropout(dropout: float) -> None:
         raise ConfigError(f"dropout must be in [0, 1), got {dropout}")
 
 
+IPA_VARIANTS = ("thesis", "points")
+"""The attention of an ActionFlow block: the thesis's relative-frame attention
+(:class:`~kinbi.learn.nets.frame_attention.FrameAttention`, section 8.4.4) or AlphaFold2's
+point attention (:class:`InvariantPointAttention`)."""
+
+
 class IPABlock(nn.Module):
     """Encoder block with IPA (post-norm): x = LN(s + IPA(s, T)); out = LN(x + MLP(x)).
 
     ``forward(s (B, N, D), R (B, N, 3, 3), p (B, N, 3), mask (B, N) bool | None, queries,
     proj) -> (B, N_q, D)`` (``queries``, ``proj``: see :class:`InvariantPointAttention`),
     invariant to a global SE(3) transform of all frames; the frames pass through unchanged.
+    ``ipa``: which attention (:data:`IPA_VARIANTS`; ``qk_points``, ``v_points`` are the
+    point attention's).
     """
 
     def __init__(self, d_emb: int = 64, heads: int = 4, qk_points: int = 4, v_points: int = 8,
-                 d_ff: int | None = None, dropout: float = 0.0):
+                 d_ff: int | None = None, dropout: float = 0.0, ipa: str = "points"):
         super().__init__()
         _check_dropout(dropout)
-        self.attn = InvariantPointAttention(d_emb, heads, qk_points, v_points)
+        if ipa not in IPA_VARIANTS:
+            raise UnknownNameError("IPA variant", ipa, IPA_VARIANTS)
+        self.attn = FrameAttention(d_emb, heads) if ipa == "thesis" else \
+            InvariantPointAttention(d_emb, heads, qk_points, v_points)
         self.norm1 = nn.LayerNorm(d_emb)
         self.mlp = _Transition(d_emb, _ff_dim(d_emb, d_ff), dropout)
         self.norm2 = nn.LayerNorm(d_emb)

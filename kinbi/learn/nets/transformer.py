@@ -159,10 +159,14 @@ def _per_scene_attention(q: Tensor, kv: Tensor, attn: nn.MultiheadAttention,
     mask (T, S) or None, with per-scene products."""
     B, T, D = q.shape
     H = attn.num_heads
-    q, k, v = (t.reshape(B, -1, H, D // H).transpose(1, 2) for t in (q, kv[..., :D], kv[..., D:]))
+    # contiguous heads: MKL's batched product of strided operands gives other last bits for
+    # other batch counts (measured on an AMD EPYC: 18 vs 2 products of (8, 16) @ (16, 8)),
+    # of contiguous ones the same bits
+    q, k, v = (t.reshape(B, -1, H, D // H).transpose(1, 2).contiguous()
+               for t in (q, kv[..., :D], kv[..., D:]))
     # softmax(q kᵀ / √d + mask) v as batched products: for these tiny (T ≤ 16) attentions
     # about 20 % faster on CPU than scaled_dot_product_attention's flash kernel
-    logits = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(D // H))
+    logits = torch.matmul(q, k.transpose(-1, -2).contiguous()) * (1.0 / math.sqrt(D // H))
     if mask is not None:
         logits = logits + mask
     out = torch.matmul(_softmax(logits), v)

@@ -18,7 +18,8 @@ carrying a frame (p, R) and a feature vector of width D_emb:
 - a learnable position parameter x ∈ R^{N_t × D} (arm × step, or observation step × pose)
   and the flow-time embedding (sinusoidal of t·N_train, then an MLP) are added to every
   token;
-- ``layers`` encoder blocks: :class:`~kinbi.learn.nets.ipa.IPABlock` (ActionFlow), or
+- ``layers`` encoder blocks: :class:`~kinbi.learn.nets.ipa.IPABlock` (ActionFlow, with the
+  thesis's IPA ``ipa="thesis"`` by default or the point IPA ``ipa="points"``), or
   :class:`~kinbi.learn.nets.ipa.MHABlock` for noIPA, whose tokens get an MLP embedding of
   their absolute pose added to their features before the first block (figure 8.10), so
   noIPA is not invariant. The pose enters as (p, the 9 entries of R) (12 → D → D) rather
@@ -43,7 +44,13 @@ Log(R0ᵀ R1) jumps near π, and it trains markedly slower.)
 A global transform T_δ of the scene maps (p0, R0) to T_δ (p0, R0) for the same ε, ω; with
 the invariant network and local-frame velocities every Euler step commutes with T_δ, so the
 whole sampler is equivariant: sample(T_δ · scene) = T_δ · sample(scene) for a fixed
-generator (ActionFlow only).
+generator (ActionFlow only). This is ``noise="tcp"``, the default.
+
+``noise="thesis"`` draws the prior as algorithms 8.5/8.6 write it, RANDN(R³, SO(3)):
+p0 ~ N(0, I₃) [m] in the world frame (:data:`THESIS_POSITION_NOISE`) and R0 uniform on
+SO(3), for training and sampling. That prior does not move with the scene, so the sampler
+is no longer equivariant (the network still is invariant); only the distribution of its
+chunks is, for a prior invariant under T_δ, which N(0, I₃) is not under translations.
 
 Which observed poses are the TCPs: ``tcp_index = (left, right)``, indices into the N
 observed poses (the dataset's ``pose_names``; see :func:`tcp_index_from_names`). It is kept
@@ -93,6 +100,10 @@ POSITION_NOISE = 0.1
 
 ROTATION_NOISE: float | None = 0.5
 """σ_r [rad] of the initial rotations R0 = R_tcp Exp(σ_r ω), ω ~ N(0, I₃); None: uniform."""
+
+THESIS_POSITION_NOISE = 1.0
+"""σ [m] of the initial positions of ``noise="thesis"``: p0 ~ N(0, σ² I₃) in the world frame
+(the thesis's RANDN(R³), standard normal in metres), with R0 uniform on SO(3)."""
 
 LENGTH_SCALE = 10.0
 """Positions enter the network in units of 1 / LENGTH_SCALE m (decimetres)."""
@@ -261,7 +272,7 @@ class ActionFlowPolicy(Policy):
         self.time_in = nn.Sequential(SinusoidalEmbedding(D, float(config.train_steps)),
                                      nn.Linear(D, 4 * D), _Mish(), nn.Linear(4 * D, D))
         if config.kind == "actionflow":
-            blocks = [IPABlock(D, config.heads, dropout=config.dropout)
+            blocks = [IPABlock(D, config.heads, dropout=config.dropout, ipa=config.ipa)
                       for _ in range(config.layers)]
         else:
             blocks = [MHABlock(D, config.heads, dropout=config.dropout)
@@ -370,6 +381,8 @@ class ActionFlowPolicy(Policy):
             draws = [self._draws(1, g, dtype) for g in per_row]
             eps, U = (torch.cat(x) for x in zip(*draws, strict=True))
         eps, U = eps.to(device), U.to(device)
+        if self.config.noise == "thesis":  # RANDN(R³, SO(3)) in the world frame
+            return THESIS_POSITION_NOISE * eps, U
         R_tcp = obs.tcp_R[:, None]  # (B, 1, 2, 3, 3)
         p0 = obs.tcp_p[:, None] + POSITION_NOISE * (R_tcp @ eps[..., None]).squeeze(-1)
         return p0, R_tcp @ U
@@ -379,7 +392,7 @@ class ActionFlowPolicy(Policy):
         """ε (B, T_p, 2, 3) and U (B, T_p, 2, 3, 3) of :meth:`initial_poses`, on the CPU."""
         T_p = self.config.pred_horizon
         eps = torch.randn(B, T_p, ARMS, 3, generator=generator, dtype=dtype)
-        if ROTATION_NOISE is None:
+        if ROTATION_NOISE is None or self.config.noise == "thesis":
             return eps, random_rotation((B, T_p, ARMS), generator, dtype=dtype)
         return eps, so3_exp(ROTATION_NOISE * torch.randn(B, T_p, ARMS, 3,
                                                          generator=generator, dtype=dtype))

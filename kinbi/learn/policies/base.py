@@ -19,10 +19,18 @@ import torch
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, UnknownNameError
+from kinbi.learn.nets.ipa import IPA_VARIANTS
 from kinbi.learn.noise import Generators
 
 KINDS = ("dp", "fm", "actionflow", "noipa")
 """Diffusion Policy, Flow Matching, ActionFlow (IPA), ActionFlow with plain attention."""
+
+POSE_KINDS = ("actionflow", "noipa")
+"""The kinds that predict absolute TCP poses (the others predict delta actions)."""
+
+NOISE_PRIORS = ("tcp", "thesis")
+"""Where the pose policies' flow starts: around each arm's TCP, or the thesis's
+RANDN(R³, SO(3)) (see :mod:`kinbi.learn.policies.actionflow`)."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +45,9 @@ class PolicyConfig:
         train_steps: diffusion steps / flow training grid (100).
         inference_steps: DDIM steps (Diffusion Policy) or Euler steps of the exponential
             flow schedule (flow policies).
+        ipa: ActionFlow's attention, :data:`IPA_VARIANTS` (``actionflow`` only; a
+            checkpoint without the field holds ``points``, see :meth:`from_dict`).
+        noise: the pose policies' initial-pose prior, :data:`NOISE_PRIORS`.
     """
 
     kind: str = "fm"
@@ -49,10 +60,16 @@ class PolicyConfig:
     dropout: float = 0.0
     train_steps: int = 100
     inference_steps: int = 25
+    ipa: str = "thesis"
+    noise: str = "tcp"
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise UnknownNameError("policy", self.kind, KINDS)
+        if self.ipa not in IPA_VARIANTS:
+            raise UnknownNameError("IPA variant", self.ipa, IPA_VARIANTS)
+        if self.noise not in NOISE_PRIORS:
+            raise UnknownNameError("noise prior", self.noise, NOISE_PRIORS)
         if min(self.obs_horizon, self.pred_horizon, self.action_horizon) < 1:
             raise ConfigError("obs_horizon, pred_horizon and action_horizon must be >= 1")
         if self.action_horizon > self.pred_horizon:
@@ -66,6 +83,24 @@ class PolicyConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PolicyConfig:
+        """A config as :meth:`to_dict` wrote it; one written before ``ipa`` existed is of
+        the point IPA (the only ActionFlow attention then)."""
+        return cls(**({"ipa": "points"} | dict(d)))
+
+    def model_fields(self) -> dict:
+        """:meth:`to_dict` without the fields that do not change this kind's model or
+        sampler (``ipa`` outside ActionFlow, ``noise`` outside the pose kinds), nor
+        the values every model had before the field existed (point IPA, TCP noise): the
+        identity of a trained model (the studies' cache keys)."""
+        d = self.to_dict()
+        if self.kind != "actionflow" or self.ipa == "points":
+            d.pop("ipa")
+        if self.kind not in POSE_KINDS or self.noise == "tcp":
+            d.pop("noise")
+        return d
 
 
 class Policy(nn.Module, abc.ABC):
