@@ -78,6 +78,8 @@ class ViewerConfig:
         backend: PoseTracker backend (default: the dataset's / checkpoint's, else ``osc``).
         arm: arm type of both arms (a dataset's own arm always wins).
         host, port: where the viser server listens (loopback by default).
+        token: websockets must carry ``?token=`` this (None: no check; ``kinbi view``
+            sets one beyond loopback, see :mod:`kinbi.viewer.server`).
         speed: simulated seconds per wall second (``math.inf``: as fast as possible).
         update_rate: scene pushes to the browser per wall second [Hz].
         teleop_out: the dataset teleoperated demos are appended to
@@ -102,6 +104,7 @@ class ViewerConfig:
     arm: str = "panda"
     host: str = DEFAULT_HOST
     port: int = DEFAULT_PORT
+    token: str | None = None
     speed: float = 1.0
     update_rate: float = 40.0
     teleop_out: Path | None = None
@@ -196,7 +199,7 @@ class Viewer:
         from kinbi.viewer.overlays import Overlays
         from kinbi.viewer.teleop import Gizmos, TeleopRecorder
 
-        self.server = start_server(config.host, config.port)
+        self.server = start_server(config.host, config.port, token=config.token)
         try:
             self.server.scene.set_up_direction("+z")
             self.server.scene.configure_default_lights(cast_shadow=config.shadows)

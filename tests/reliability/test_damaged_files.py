@@ -9,6 +9,7 @@ import pytest
 from test_outputs_and_arguments import _snapshot, world  # noqa: F401 (the module fixture)
 
 from kinbi.cli import main
+from kinbi.viewer.server import free_port
 
 READERS = {
     "info": ["dataset", "info", "{d}"],
@@ -17,6 +18,7 @@ READERS = {
     "train": ["train", "--dataset", "{d}", "--out", "{t}/run", "--epochs", "1",
               "--batch-size", "32", "--quiet"],
     "collect": ["collect", "--task", "lift", "--episodes", "3", "--out", "{d}", "--quiet"],
+    "view": ["view", "--dataset", "{d}", "--port", "{p}"],  # refused before it serves
 }
 
 
@@ -58,7 +60,7 @@ def test_damaged_datasets_are_one_line_errors(world, tmp_path, capsys, damage, r
     DAMAGE[damage](dataset)
     before = _snapshot(tmp_path)
     argv = [a.replace("{d}", str(dataset)).replace("{t}", str(tmp_path))
-            for a in READERS[reader]]
+            .replace("{p}", str(free_port())) for a in READERS[reader]]
     capsys.readouterr()
     code = main(argv)
     err = capsys.readouterr().err.strip()
