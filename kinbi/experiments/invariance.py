@@ -10,8 +10,9 @@ Presets:
 
 * ``ci``: ``actionflow``, 2 demonstrations, one epoch of the tiny test network, 2 episodes
   on ``lift``, ``lift_rotated`` and one extra transform.
-* ``cpu``: 100 ``lift`` demonstrations, ``dp``, ``fm``, ``actionflow``, ``noipa``, one seed
-  each, trained within the 30 CPU minutes of one model each (lr 5e-4, the best setting
+* ``cpu``: 100 ``lift`` demonstrations, ``dp``, ``fm``, ``actionflow``, ``noipa`` and two
+  ActionFlow variants (:data:`CPU_VARIANTS`: the thesis's noise prior; the point IPA without
+  pose limits), one seed each, trained within the 30 CPU minutes of one model each (lr 5e-4, the best setting
   measured on this CPU): 300 epochs (13 500 steps) of ``dp`` and ``fm``, 70 (3 150) of
   ``actionflow``, 100 (4 500) of ``noipa``; 100 episodes on ``lift`` and ``lift_rotated``,
   50 on each extra transform; T_a = 1. With ``--workers 2`` on the idle 2-core machine
@@ -47,6 +48,15 @@ CPU_EPOCHS = {"dp": 300, "fm": 300, "actionflow": 70, "noipa": 100}
 """About 22-26 min of one core each (train steps of 97, 105, 354 and 268 ms, docs/policies.md)."""
 CPU_EPISODES = 100
 CPU_EXTRA_EPISODES = 50
+CPU_VARIANTS = (
+    Cell(TASK, "actionflow", CPU_DEMOS, 0, epochs=CPU_EPOCHS["actionflow"],
+         variant=(("noise", "thesis"),)),
+    Cell(TASK, "actionflow", CPU_DEMOS, 0, epochs=CPU_EPOCHS["actionflow"],
+         variant=(("ipa", "points"),), pose_limits="none"),
+)
+"""Beside the defaults (ActionFlow with the thesis's IPA, TCP noise, thesis pose limits):
+the thesis's noise prior, and kinbi's ActionFlow before the thesis's IPA and limits (point
+IPA, unlimited pose targets; the model of the earlier results)."""
 
 LIFT = EvalSetup("lift")
 LIFT_ROTATED = EvalSetup("lift_rotated", task="lift_rotated")
@@ -67,9 +77,11 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
         return Plan(NAME, preset, "actionflow, 2 lift demos, 1 epoch, 2 episodes per setup",
                     {TASK: CI_DEMOS}, cells, evals, CI_EPISODES, train=CI_TRAIN)
     if preset == "cpu":
-        cells = tuple(Cell(TASK, p, CPU_DEMOS, 0, epochs=CPU_EPOCHS[p]) for p in POLICIES)
+        cells = tuple(Cell(TASK, p, CPU_DEMOS, 0, epochs=CPU_EPOCHS[p])
+                      for p in POLICIES) + CPU_VARIANTS
         epochs = ", ".join(f"{p} {e}" for p, e in CPU_EPOCHS.items())
-        return Plan(NAME, preset, f"4 policies, {CPU_DEMOS} lift demos, 1 seed, epochs "
+        return Plan(NAME, preset, f"4 policies (and 2 ActionFlow variants), {CPU_DEMOS} lift "
+                    f"demos, 1 seed, epochs "
                     f"{epochs} (<= 30 CPU min each) at lr 5e-4, {CPU_EPISODES} episodes on "
                     f"lift and lift_rotated, {CPU_EXTRA_EPISODES} per extra transform (about "
                     "2 h on 2 cores with --workers 2)", {TASK: CPU_DEMOS}, cells, evals,

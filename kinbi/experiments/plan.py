@@ -101,6 +101,10 @@ class Cell:
         epochs: training epochs; or ``None`` and ``step_budget`` set: as many epochs as
             make about ``step_budget`` optimiser steps on this K (at least one).
         step_budget: see ``epochs``.
+        variant: :class:`~kinbi.learn.policies.base.PolicyConfig` fields that differ from
+            the plan's (e.g. ``(("noise", "thesis"),)``), for comparisons of one policy's
+            variants.
+        pose_limits: this cell's evaluation limits on pose targets (None: the plan's).
     """
 
     task: str
@@ -109,12 +113,23 @@ class Cell:
     seed: int
     epochs: int | None = None
     step_budget: int | None = None
+    variant: tuple[tuple[str, str], ...] = ()
+    pose_limits: str | None = None
 
     def __post_init__(self) -> None:
         if (self.epochs is None) == (self.step_budget is None):
             raise ConfigError(f"{self}: give exactly one of epochs and step_budget")
         if self.demos < 1 or (self.epochs or self.step_budget or 0) < 1:
             raise ConfigError(f"{self}: demos, epochs and step_budget must be >= 1")
+
+    @property
+    def name(self) -> str:
+        """The policy as results name it: ``actionflow``, or with its variant and limits,
+        ``actionflow[ipa=points,pose_limits=none]``."""
+        extra = [f"{k}={v}" for k, v in self.variant]
+        if self.pose_limits is not None:
+            extra.append(f"pose_limits={self.pose_limits}")
+        return f"{self.policy}[{','.join(extra)}]" if extra else self.policy
 
 
 @dataclass(frozen=True)
@@ -159,9 +174,21 @@ class Plan:
         if self.eval_episodes < 1 or not self.evals or \
                 any(e.episodes is not None and e.episodes < 1 for e in self.evals):
             raise ConfigError("a plan needs at least one evaluation setup and episode")
+        names = [(c.task, c.name, c.demos, c.seed) for c in self.cells]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"{self.study}/{self.preset}: two cells of one name")
         if self.keep_seeds is not None and self.train.periodic_eval_episodes <= 0:
             raise ConfigError("keep_seeds selects seeds by their periodic evaluation; set "
                               "periodic_eval_episodes > 0")
+
+    def limits(self, cell: Cell) -> str:
+        """The pose limits ``cell`` is evaluated with (vector policies: ``none``, their delta
+        actions are limited either way)."""
+        from kinbi.learn.policies.base import POSE_KINDS
+
+        if cell.policy not in POSE_KINDS:
+            return "none"
+        return cell.pose_limits or self.pose_limits
 
     def subset(self, tasks: tuple[str, ...] = (), policies: tuple[str, ...] = ()) -> Plan:
         """This plan restricted to ``tasks`` and ``policies`` (empty: all of them); the

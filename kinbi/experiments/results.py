@@ -39,7 +39,7 @@ def summarize(study: str, measured: Iterable[Measured]) -> list[dict]:
         rates = [m.successes / m.rollouts for m in ms]
         wins, n = sum(m.successes for m in ms), sum(m.rollouts for m in ms)
         lo, hi = wilson_interval(wins, n)
-        ref = thesis_rate(study, task, policy, demos, setup)
+        ref = thesis_rate(study, task, policy.split("[")[0], demos, setup)  # variants too
         rows.append({
             "task": task, "policy": policy, "demos": demos, "setup": setup,
             "seeds": [m.seed for m in ms], "rates": rates,

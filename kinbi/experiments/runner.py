@@ -31,7 +31,6 @@ from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.results import Measured, summarize
 from kinbi.experiments.steps import collect_step, eval_step, train_step
 from kinbi.experiments.studies import get_study
-from kinbi.learn.policies.base import POSE_KINDS
 
 EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
 """What ``<study>.json`` keeps of every evaluation, episode by episode (``failures``: the
@@ -45,7 +44,7 @@ def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
         return list(plan.cells)
     groups: dict[tuple, list[Cell]] = {}
     for cell in plan.cells:
-        groups.setdefault((cell.task, cell.policy, cell.demos), []).append(cell)
+        groups.setdefault((cell.task, cell.name, cell.demos), []).append(cell)
     keep = set()
     for cells in groups.values():
         ranked = sorted(cells, key=lambda c: (-models[c].record["best"]["success_rate"],
@@ -143,14 +142,13 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
             r = eval_step(cache, models[cell], cell.task, setup,
                           setup.episodes or plan.eval_episodes,
                           plan.eval_seed, plan.backend, workers, device=device,
-                          label=f"{cell.policy} {cell.task} K={cell.demos} seed {cell.seed}",
-                          pose_limits=plan.pose_limits if cell.policy in POSE_KINDS
-                          else "none")
+                          label=f"{cell.name} {cell.task} K={cell.demos} seed {cell.seed}",
+                          pose_limits=plan.limits(cell))
             evals.append(r)
-            episodes.append({"task": cell.task, "policy": cell.policy, "demos": cell.demos,
+            episodes.append({"task": cell.task, "policy": cell.name, "demos": cell.demos,
                              "seed": cell.seed, "setup": setup.label, "key": r.key,
                              **{k: r.record.get(k) for k in EPISODE_FIELDS}})
-            measured.append(Measured(cell.task, cell.policy, cell.demos, cell.seed,
+            measured.append(Measured(cell.task, cell.name, cell.demos, cell.seed,
                                      setup.label, int(sum(r.record["success"])),
                                      int(r.record["episodes"])))
     rows = summarize(plan.study, measured)
@@ -162,7 +160,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
         "study": name, "section": study.section, "preset": preset,
         "description": plan.description, "kinbi_version": kinbi.__version__,
         "results": rows,
-        "models": [{"task": c.task, "policy": c.policy, "demos": c.demos, "seed": c.seed,
+        "models": [{"task": c.task, "policy": c.name, "demos": c.demos, "seed": c.seed,
                     "key": models[c].key, "epochs": models[c].record["epochs"],
                     "steps": models[c].record["steps"],
                     "batch_size": models[c].record["batch_size"],

@@ -71,7 +71,8 @@ def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path,
     epochs = cell.epochs
     if epochs is None:
         epochs = max(1, math.ceil(cell.step_budget / max(1, windows // batch)))
-    return TrainConfig(dataset, out, PolicyConfig(kind=cell.policy, **dict(settings.policy)),
+    policy = PolicyConfig(kind=cell.policy, **(dict(settings.policy) | dict(cell.variant)))
+    return TrainConfig(dataset, out, policy,
                        epochs=epochs, batch_size=batch, lr=settings.lr,
                        warmup_epochs=settings.warmup(epochs),
                        demos=cell.demos, seed=cell.seed,
@@ -102,7 +103,7 @@ def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
                 "best": best, "batch_size": config.batch_size,
                 "weights": "best" if best.get("epoch") else "final"}
 
-    return cache.run("train", inputs, work, f"{cell.policy} on {cell.task} K={cell.demos} "
+    return cache.run("train", inputs, work, f"{cell.name} on {cell.task} K={cell.demos} "
                      f"seed {cell.seed} ({probe.epochs} epochs)")
 
 

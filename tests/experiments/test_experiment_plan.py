@@ -42,8 +42,12 @@ def test_thesis_presets_follow_the_thesis():
 
 def test_cpu_invariance_is_the_known_good_setting():
     plan = get_study("invariance").plan("cpu", ())
-    epochs = {c.policy: c.epochs for c in plan.cells}
-    assert epochs == {"dp": 300, "fm": 300, "actionflow": 70, "noipa": 100}
+    epochs = {c.name: c.epochs for c in plan.cells}
+    assert epochs == {"dp": 300, "fm": 300, "actionflow": 70, "noipa": 100,
+                      "actionflow[noise=thesis]": 70,
+                      "actionflow[ipa=points,pose_limits=none]": 70}
+    assert [plan.limits(c) for c in plan.cells] == ["none", "none", "thesis", "thesis",
+                                                    "thesis", "none"]
     assert {(c.demos, c.seed) for c in plan.cells} == {(100, 0)}
     assert plan.train.lr == 5e-4 and plan.eval_episodes == 100
     # lift and lift_rotated at 100 rollouts, the two further transforms at 50
@@ -112,3 +116,21 @@ def test_a_subset_keeps_the_cells_of_the_full_plan():
     assert set(part.cells) <= set(full.cells)  # same settings, so the same cache keys
     assert part.collect == {"place_ball": 100} and "only tasks place_ball" in part.description
     assert full.subset() is full
+
+
+def test_variant_cells_train_their_variant_and_are_named_by_it(tmp_path):
+    from kinbi.data.collect import CollectConfig, collect
+    from kinbi.experiments.plan import Cell, Plan
+    from kinbi.experiments.steps import train_config
+
+    collect(CollectConfig("lift", 1, tmp_path / "d.hdf5"), progress=False)
+    plain = Cell("lift", "actionflow", 1, 0, epochs=1)
+    points = Cell("lift", "actionflow", 1, 0, epochs=1, variant=(("ipa", "points"),),
+                  pose_limits="none")
+    assert (plain.name, points.name) == ("actionflow", "actionflow[ipa=points,pose_limits=none]")
+    configs = [train_config(c, get_study("sanity").plan("ci").train, tmp_path / "d.hdf5",
+                            tmp_path / "o").policy for c in (plain, points)]
+    assert [c.ipa for c in configs] == ["thesis", "points"]
+    assert "ipa" in configs[0].model_fields() and "ipa" not in configs[1].model_fields()
+    with pytest.raises(ConfigError, match="two cells of one name"):
+        Plan("x", "ci", "", {"lift": 1}, (plain, plain), (EvalSetup("lift"),), 1)
