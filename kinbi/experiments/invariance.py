@@ -13,12 +13,12 @@ Presets:
 * ``cpu``: 100 ``lift`` demonstrations, ``dp``, ``fm``, ``actionflow``, ``noipa`` and two
   ActionFlow variants (:data:`CPU_VARIANTS`: the thesis's noise prior; the point IPA
   without pose limits), one seed each, trained within the 30 CPU minutes of one model each
-  (lr 5e-4, the best setting measured on this CPU): 300 epochs (13 500 steps) of ``dp`` and ``fm``, 70 (3 150) of
-  ``actionflow``, 100 (4 500) of ``noipa``; 100 episodes on ``lift`` and ``lift_rotated``,
-  50 on each extra transform; T_a = 1. With ``--workers 2`` on the idle 2-core machine
-  (two models trained at a time, one torch thread each): ~3 min collection, ~50 min
-  training, ~1 h of rollouts (most of them the 150-step timeouts of the models that fail):
-  about 2 h.
+  (lr 5e-4, the best setting measured on this CPU): 300 epochs (13 500 steps) of ``dp``
+  and ``fm``, 70 (3 150) of ``actionflow``, 100 (4 500) of ``noipa``; 100 episodes on
+  ``lift`` and ``lift_rotated``, 50 on each extra transform; T_a = 1. With ``--workers 2``
+  on the idle 2-core machine (two models trained at a time, one torch thread each): ~3 min
+  collection, ~50 min training (the four policies), ~1 h of rollouts (most of them the
+  150-step timeouts of the models that fail): about 2 h.
 * ``thesis``: 1 000 demonstrations, seeds 0-4, the best 3 by periodic evaluation, 400 epochs
   (table B.1: the thesis reuses its sanity-check ``lift`` models, and so does the cache with
   the same ``--out``), 100 rollouts per setup.
