@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 import tyro
 
-from kinbi.bench.policy import bench_policies
+from kinbi.bench.policy import POLICIES, bench_policies
 from kinbi.bench.rollouts import bench_eval
 from kinbi.learn.policies.base import KINDS
 
@@ -50,7 +50,7 @@ def main(args: Args) -> int:
            "python": platform.python_version(), "policy": {}, "eval": {}}
     for train_batch, chunk_batch in ((128, 1), (1024, 256)):
         key = f"train{train_batch}_chunk{chunk_batch}"
-        out["policy"][key] = bench_policies(KINDS, args.repeats, 1, False, args.device,
+        out["policy"][key] = bench_policies(POLICIES, args.repeats, 1, False, args.device,
                                             train_batch, chunk_batch)
         print(key, {k: (round(v["train_step_ms"], 2), round(v["chunk_latency_ms"], 2))
                     for k, v in out["policy"][key].items()}, flush=True)

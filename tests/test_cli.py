@@ -63,10 +63,12 @@ def test_bench_policy_json(tmp_path):
     encoder's; ActionFlow's chunk runs in the C sampler and beats the bare encoder's 25
     passes, whose per-call overhead it does not pay."""
     path = tmp_path / "policy.json"
-    assert main(["bench", "policy", "--policies", "actionflow", "fm", "--repeats", "1",
-                 "--json", str(path)]) == 0
+    assert main(["bench", "policy", "--policies", "actionflow", "actionflow[ipa=points]", "fm",
+                 "--repeats", "1", "--json", str(path)]) == 0
     result = json.loads(path.read_text())
-    assert set(result) == {"actionflow", "fm"}
+    assert set(result) == {"actionflow", "actionflow[ipa=points]", "fm"}
+    assert result["actionflow"]["config"]["ipa"] == "thesis"
+    assert "ipa" not in result["actionflow[ipa=points]"]["config"]
     for r in result.values():
         for key in ("train_step_ms", "chunk_latency_ms", "bare_train_step_ms",
                     "bare_chunk_latency_ms"):

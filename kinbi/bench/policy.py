@@ -24,7 +24,10 @@ from kinbi.learn.checkpoint import build_policy
 from kinbi.learn.devices import resolve_device
 from kinbi.learn.inference import SamplerOptions, make_sampler, sampler_in_use
 from kinbi.learn.lie_torch import matrix_to_quat, random_rotation
-from kinbi.learn.policies.base import KINDS, PolicyConfig
+from kinbi.learn.policies.base import PolicyConfig, config_from_name
+
+POLICIES = ("dp", "fm", "actionflow", "actionflow[ipa=points]", "noipa")
+"""What ``kinbi bench policy`` times by default: every kind, and ActionFlow with both IPAs."""
 
 OBS_DIM, ACTION_DIM, POSES, FEATURES = 35, 14, 5, 1
 
@@ -70,10 +73,11 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
                  compile_sampler: bool = False, device: str = "cpu",
                  train_batch: int = 128, chunk_batch: int = 1) -> dict:
     """Train step (``train_batch``) and chunk latency (``chunk_batch`` windows) of ``kind``
-    and its bare twin, on ``device``."""
+    (a kind, or a variant: ``actionflow[ipa=points]``) and its bare twin, on ``device``."""
     torch.set_num_threads(threads)
     dev = resolve_device(device)
-    config = PolicyConfig(kind=kind)
+    config = config_from_name(kind)
+    kind = config.kind
     sizes = {"obs_dim": OBS_DIM, "action_dim": ACTION_DIM, "poses": POSES,
              "features": FEATURES}
     g = torch.Generator().manual_seed(0)
@@ -122,7 +126,8 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
         for _ in range(config.inference_steps):
             bare(x1)
     bare_chunk_ms = _time(bare_chunk, repeats, dev)
-    return {"policy": kind, "train_step_ms": train_ms, "chunk_latency_ms": chunk_ms,
+    return {"policy": kind, "config": config.model_fields(), "train_step_ms": train_ms,
+            "chunk_latency_ms": chunk_ms,
             "first_chunk_s": first_chunk_s, "compile_sampler": compile_sampler,
             "sampler": sampler_in_use(sampler), "device": str(dev),
             "train_batch": train_batch, "chunk_batch": chunk_batch,
@@ -131,7 +136,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
             "parameters": sum(p.numel() for p in policy.parameters())}
 
 
-def bench_policies(kinds: tuple[str, ...] = KINDS, repeats: int = 5, threads: int = 1,
+def bench_policies(kinds: tuple[str, ...] = POLICIES, repeats: int = 5, threads: int = 1,
                    compile_sampler: bool = False, device: str = "cpu", train_batch: int = 128,
                    chunk_batch: int = 1) -> dict[str, dict]:
     return {k: bench_policy(k, repeats, threads, compile_sampler, device, train_batch,

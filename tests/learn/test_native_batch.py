@@ -1,6 +1,7 @@
 """Batched C sampling (NativeSampler.run_batch): scene b of a batch gets bitwise the chunk it
 gets alone, for any batch size, group size, thread count and instruction set, for ActionFlow
-and noIPA; the chunks agree with the torch sampler; wrong shapes are rejected."""
+(the thesis's frame attention and the point IPA) and noIPA; the chunks agree with the torch
+sampler; wrong shapes are rejected."""
 
 import shutil
 
@@ -23,7 +24,6 @@ from kinbi.learn.policies.actionflow import ARMS, LENGTH_SCALE, ActionFlowPolicy
 pytestmark = pytest.mark.skipif(not build.cpu_supported() or shutil.which("cc") is None,
                                 reason="the C sampler needs x86-64 with AVX2/FMA and a cc")
 F32 = torch.float32
-STEPS = 10
 SIZES = (1, 2, 3, 7, 32)
 
 
@@ -32,9 +32,10 @@ def _sampler_and_inputs(policy: ActionFlowPolicy, obs: dict, seed: int = 4
                         ) -> tuple[NativeSampler, dict[str, torch.Tensor | None]]:
     """The C sampler of `policy` and run_batch's inputs for the scenes of `obs`, prepared as
     the policy's samplers prepare them (the initial poses drawn from `seed`)."""
-    n_action = ARMS * T_P
-    sampler = NativeSampler(policy.encoder, n_action, n_action + T_O * N, STEPS, LENGTH_SCALE,
-                            policy.pose_in)
+    config = policy.config
+    n_action = ARMS * config.pred_horizon
+    sampler = NativeSampler(policy.encoder, n_action, n_action + config.obs_horizon * N,
+                            config.inference_steps, LENGTH_SCALE, policy.pose_in)
     tokens, p, R = policy.prepare_flow(obs, torch.Generator().manual_seed(seed))
     B = p.shape[0]
     s_fixed = torch.cat([policy.action_pos.expand(B, -1, -1), tokens.s], dim=1)
@@ -61,14 +62,17 @@ def _first(inputs: dict, B: int) -> dict:
             for k, v in inputs.items()}
 
 
-@pytest.fixture(scope="module", params=[("actionflow", 64, 4), ("noipa", 64, 4),
-                                        ("actionflow", 32, 2), ("noipa", 32, 2)],
-                ids=["actionflow", "noipa", "actionflow-2heads", "noipa-2heads"])
+@pytest.fixture(scope="module", params=[("actionflow", "thesis", 64, 4),
+                                        ("actionflow", "points", 64, 4), ("noipa", None, 64, 4),
+                                        ("actionflow", "thesis", 32, 2),
+                                        ("actionflow", "points", 32, 2), ("noipa", None, 32, 2)],
+                ids=["thesis", "points", "noipa", "thesis-2heads", "points-2heads",
+                     "noipa-2heads"])
 def case(request):
     """A policy's sampler (4 heads of 16: the kernel's unrolled preparation; 2 heads: the
     general one), inputs for 32 scenes, and each scene's chunk run alone (one thread)."""
-    kind, d_emb, heads = request.param
-    policy = _policy(kind=kind, d_emb=d_emb, heads=heads)
+    kind, ipa, d_emb, heads = request.param
+    policy = _policy(kind=kind, d_emb=d_emb, heads=heads, **({"ipa": ipa} if ipa else {}))
     sampler, inputs = _sampler_and_inputs(policy, _obs(max(SIZES), seed=1))
     alone = [sampler.run(**_scene_inputs(inputs, b)) for b in range(max(SIZES))]
     return f"{kind}, {heads} heads", sampler, inputs, alone
@@ -117,9 +121,11 @@ def test_isa_must_be_known():
         sampler.isa = "sse2"
 
 
-@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
-def test_run_batch_matches_the_torch_sampler(kind):
-    policy, obs = _policy(kind=kind), _obs(3, seed=2)
+@pytest.mark.parametrize("options", [{"kind": "actionflow"},
+                                     {"kind": "actionflow", "ipa": "points"},
+                                     {"kind": "noipa"}], ids=["thesis", "points", "noipa"])
+def test_run_batch_matches_the_torch_sampler(options):
+    policy, obs = _policy(**options), _obs(3, seed=2)
     sampler, inputs = _sampler_and_inputs(policy, obs, seed=4)
     chunk = sampler.run_batch(**inputs)[2].view(3, T_P, ARMS, 8)
     reference = make_sampler(policy, "cpu", SamplerOptions(native=False))

@@ -1,7 +1,9 @@
 """The C sampler of ActionFlow and noIPA (kinbi.learn.native, run through
 kinbi.learn.inference): the same chunks as the torch sampler to float32 rounding, identical
 on one or two threads, equivariant (ActionFlow), following new weights, falling back with a
-warning, rejecting bad input, and faster than the trace."""
+warning, rejecting bad input, and faster than the trace. ActionFlow runs in both its
+attention variants where that is cheap: the thesis's frame attention (``PolicyConfig``'s
+default ``ipa="thesis"``) and the point IPA (``ipa="points"``)."""
 
 import shutil
 import time
@@ -76,8 +78,17 @@ def test_pack_linear_layout():
     assert not packed[1, :, 4:].any()
 
 
-@pytest.mark.parametrize("options", [{}, {"d_emb": 32, "layers": 3, "inference_steps": 25},
-                                     {"kind": "noipa"}])
+# the pose kinds and ActionFlow's two attentions
+VARIANTS = [{"kind": "actionflow"}, {"kind": "actionflow", "ipa": "points"}, {"kind": "noipa"}]
+VARIANT_IDS = ["thesis", "points", "noipa"]
+
+
+@pytest.mark.parametrize("options", [{}, {"ipa": "points"},
+                                     {"d_emb": 32, "layers": 3, "inference_steps": 25},
+                                     {"d_emb": 32, "layers": 3, "inference_steps": 25,
+                                      "ipa": "points"},
+                                     {"kind": "noipa"}],
+                         ids=["thesis", "points", "thesis-small", "points-small", "noipa"])
 def test_native_chunks_match_the_torch_sampler(options):
     policy, scene = _policy(**options), _obs(3)
     native = _chunk(_native(policy), scene)
@@ -93,17 +104,18 @@ def test_native_chunks_match_the_torch_sampler(options):
     assert (native[..., :3] - noise_p).abs().max() > 1e-2
 
 
-@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
-def test_one_and_two_threads_give_identical_chunks(kind):
-    policy, scene = _policy(kind=kind), _obs(2)
+@pytest.mark.parametrize("options", VARIANTS, ids=VARIANT_IDS)
+def test_one_and_two_threads_give_identical_chunks(options):
+    policy, scene = _policy(**options), _obs(2)
     one = _chunk(_native(policy, 1), scene)
     assert torch.equal(_chunk(_native(policy, 2), scene), one)
     assert torch.get_num_threads() == 1  # torch's thread count is restored
 
 
-def test_native_sampler_is_equivariant():
+@pytest.mark.parametrize("ipa", ["thesis", "points"])
+def test_native_sampler_is_equivariant(ipa):
     B = 2
-    policy, scene = _policy(), _obs(B)
+    policy, scene = _policy(ipa=ipa), _obs(B)
     sampler = _native(policy)
     Rd, pd = _global_transform(B, dtype=F32)
     chunk = _chunk(sampler, scene, 5)
@@ -116,9 +128,9 @@ def test_native_sampler_is_equivariant():
     assert p_err <= 5e-5 and R_err <= 5e-5 and g_err <= 5e-5, (p_err, R_err, g_err)
 
 
-@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
-def test_native_sampler_follows_new_weights(kind):
-    policy, other, scene = _policy(0, kind), _policy(1, kind), _obs(2)
+@pytest.mark.parametrize("options", VARIANTS, ids=VARIANT_IDS)
+def test_native_sampler_follows_new_weights(options):
+    policy, other, scene = _policy(0, **options), _policy(1, **options), _obs(2)
     sampler = _native(policy)
     before = _chunk(sampler, scene)
     policy.load_state_dict(other.state_dict())  # in place: the packed copy is stale
@@ -142,8 +154,10 @@ def test_falls_back_with_a_warning_when_unavailable(monkeypatch):
     assert torch.equal(_chunk(sampler, scene), _chunk(_torch(policy), scene))
 
 
-def test_unsupported_sizes_fall_back():
-    policy, scene = _policy(d_emb=24), _obs(1)  # d_emb not a multiple of 16
+@pytest.mark.parametrize("options", [{"ipa": "points"}, {"heads": 2}],
+                         ids=["points", "thesis"])  # (the thesis's needs 4 | D / H)
+def test_unsupported_sizes_fall_back(options):
+    policy, scene = _policy(d_emb=24, **options), _obs(1)  # d_emb not a multiple of 16
     with pytest.warns(NativeFallbackWarning, match="not used for this model"):
         sampler = make_sampler(policy)
     chunk = _chunk(sampler, scene)
@@ -151,7 +165,7 @@ def test_unsupported_sizes_fall_back():
 
 
 def test_run_rejects_wrong_shapes():
-    policy = _policy()
+    policy = _policy(ipa="points")  # F = 384: the point IPA's projection
     sampler = NativeSampler(policy.encoder, 2 * T_P, 2 * T_P + T_O * N, 10, 10.0)
     z = sampler.sizes
     with pytest.raises(InvalidTargetError, match=r"s_fixed must be \(14, 64\)"):
@@ -184,9 +198,9 @@ def test_a_failed_build_is_a_typed_error(monkeypatch, tmp_path):
     assert not list(tmp_path.iterdir())  # no partial library left behind
 
 
-@pytest.mark.parametrize("kind", ["actionflow", "noipa"])
-def test_native_is_much_faster_than_the_trace(kind):
-    policy = _policy(kind=kind, layers=4, inference_steps=25)
+@pytest.mark.parametrize("options", VARIANTS, ids=VARIANT_IDS)
+def test_native_is_much_faster_than_the_trace(options):
+    policy = _policy(**options, layers=4, inference_steps=25)
     scene = _obs(1)
 
     def median_ms(sampler) -> float:

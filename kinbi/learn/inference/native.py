@@ -1,13 +1,16 @@
 """The C sampler of ActionFlow and noIPA as a :class:`~kinbi.learn.inference.base.Sampler`.
 
 All K Euler steps of the chunks of a batch run in one call of
-:mod:`kinbi.learn.native.actionflow` (float32 on the CPU; ActionFlow about 5 ms per chunk
-and scene on one core of an AVX-512 Xeon, against about 100 ms for the TorchScript
-trace). Per chunk, torch computes what does not change over the flow (observation tokens,
-the initial noise from the rows' generators, the time embeddings and, for ActionFlow, the
-first IPA's input projection); the C code runs the encoder blocks, the head and the SE(3)
-Euler update. The packed weights are repacked when
-any parameter changes (in place or replaced).
+:mod:`kinbi.learn.native.actionflow` (float32 on the CPU; ActionFlow with the point IPA
+about 5 ms per chunk and scene on one core of an AVX-512 Xeon, against about 100 ms for
+the TorchScript trace). Its three attention modes cover both ActionFlow variants and noIPA:
+the thesis's frame attention (``ipa="thesis"``, the default), the point IPA
+(``ipa="points"``) and noIPA's plain multi-head attention. Per chunk, torch computes what
+does not change over the flow (observation tokens, the initial noise from the rows'
+generators, the time embeddings and, for ActionFlow, the first block's input projection
+``to_in`` of either attention, split into its fixed part ``base`` and its per-step
+``time_part``); the C code runs the encoder blocks, the head and the SE(3) Euler update.
+The packed weights are repacked when any parameter changes (in place or replaced).
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ class _Plan(NamedTuple):
     t_emb: Tensor
     """Time embeddings of the K steps (K, D)."""
     time_part: Tensor | None
-    """ActionFlow: the first IPA's to_in weight times each t_emb (K, F); noIPA: None."""
+    """ActionFlow (either attention): the first block's to_in weight times each t_emb
+    (K, F); noIPA: None."""
     version: tuple
     """:func:`weights_version` when packed."""
 

@@ -2,6 +2,21 @@
 steps of the chunks of a batch of scenes in one call, float32 on CPU, about twice as fast as
 the Inductor-compiled step at batch 1.
 
+Attention modes (the C code's ``ATTENTION``; :data:`_IPA`, :data:`_MHA`, :data:`_FRAME`):
+
+- ``_IPA`` (0): ActionFlow's point IPA (``ipa="points"``,
+  :class:`~kinbi.learn.nets.ipa.InvariantPointAttention`);
+- ``_MHA`` (1): noIPA's plain multi-head attention (``nn.MultiheadAttention``), with the pose
+  embedding added to the action tokens every step;
+- ``_FRAME`` (2): the thesis's IPA, ActionFlow's default (``ipa="thesis"``,
+  :class:`~kinbi.learn.nets.frame_attention.FrameAttention`): the plain attention's path
+  with each head's q, k, v read as homogeneous 4-vectors and transformed by their token's
+  frame before the attention, and each output mapped back into its token's frame after it
+  (the head width D / H must be a multiple of 4).
+
+The two IPA modes take the first block's input projection split into its part fixed over a
+chunk and its per-step time part (``base0``, ``time0``); noIPA projects every step.
+
 :class:`NativeSampler` packs a policy's encoder (IPA or plain attention blocks, the head,
 and for noIPA the pose embedding) once: every linear layer's weight Wᵀ (K, N) as
 ceil(N / 16) column panels (K, 16), zero-padded, its bias padded likewise.
@@ -25,8 +40,11 @@ are batched. The linear layers run over all the token rows of a group of scenes 
 
 Kernels: AVX2 + FMA, and AVX-512F matrix and element-wise kernels where the CPU has them
 (:attr:`NativeSampler.isa`, chosen at run time); both give identical results (the same
-per-lane operations and summation orders). On that Xeon, ActionFlow of the real sizes
-takes 5.1 ms per chunk on one thread with the AVX-512 kernels, 8.0 ms with the AVX2 ones.
+per-lane operations and summation orders). On that Xeon, ActionFlow with the point IPA of
+the real sizes takes 5.1 ms per chunk on one thread with the AVX-512 kernels, 8.0 ms with
+the AVX2 ones. On a 2-core EPYC (AVX2; best of 300 chunks, the other core busy) the C call
+of a chunk took 6.3 ms with the thesis's IPA, 8.1 ms with the point IPA, 6.1 ms for noIPA
+(the whole chunk, torch's preparation included: 8.6, 10.2 and 8.6 ms).
 
 Threads: 1 or 2. Two split every step's tokens between the calling thread and one helper
 (spin barriers), for when the second core is free; with ``OMP_NUM_THREADS=1`` (evaluation
@@ -44,6 +62,7 @@ from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.native.build import load
+from kinbi.learn.nets.frame_attention import FrameAttention
 from kinbi.learn.nets.ipa import _NORM_EPS, InvariantPointAttention
 
 PANEL = 16
@@ -55,7 +74,9 @@ numbering)."""
 
 _DIMS = ("d_emb", "heads", "head_dim", "qk_points", "v_points", "d_ff", "layers", "n_action",
          "n_tokens", "steps", "attention")
-_IPA, _MHA = 0, 1
+_IPA, _MHA, _FRAME = 0, 1, 2
+"""The C code's attention modes: point IPA (``ipa="points"``), noIPA's plain multi-head
+attention, the thesis's frame attention (``ipa="thesis"``)."""
 
 
 def pack_linear(weight: Tensor) -> Tensor:
@@ -78,12 +99,25 @@ def _f32(t: Tensor) -> Tensor:
     return t.detach().to(torch.float32).contiguous()
 
 
+def _attention_mode(attn: nn.Module) -> int:
+    """The C code's mode of a block's attention module (:data:`_IPA`, :data:`_MHA`,
+    :data:`_FRAME`)."""
+    if isinstance(attn, InvariantPointAttention):
+        return _IPA
+    if isinstance(attn, FrameAttention):
+        return _FRAME
+    if isinstance(attn, nn.MultiheadAttention):
+        return _MHA
+    raise ConfigError(f"the native sampler does not implement {type(attn).__name__} blocks")
+
+
 class NativeSampler:
     """The packed encoder of one ActionFlow or noIPA policy (see the module doc).
 
     Args:
-        encoder: the policy's ``_Encoder``: IPA blocks (ActionFlow) or plain attention
-            blocks (noIPA), and the 7-output head.
+        encoder: the policy's ``_Encoder``: IPA blocks (ActionFlow; all of one attention,
+            point IPA or the thesis's frame attention) or plain attention blocks (noIPA),
+            and the 7-output head.
         n_action: action tokens 2 T_p; n_tokens: all tokens N_t; steps: K.
         length_scale: the policy's position scale (positions enter the network × it).
         pose_in: noIPA's pose embedding MLP (Linear(12, D), Mish, Linear(D, D)), added to
@@ -91,7 +125,9 @@ class NativeSampler:
 
     Raises:
         NativeUnavailableError: the C kernel cannot be built or loaded here.
-        ConfigError: an encoder this kernel does not implement.
+        ConfigError: an encoder this kernel does not implement (another attention, blocks
+            of mixed attentions, sizes it does not support: "does not support these
+            sizes").
     """
 
     def __init__(self, encoder: nn.Module, n_action: int, n_tokens: int, steps: int,
@@ -109,18 +145,24 @@ class NativeSampler:
         self._isa = "avx512" if self._avx512 else "avx2"
         blocks = list(encoder.blocks)
         attn = blocks[0].attn
-        self.ipa = isinstance(attn, InvariantPointAttention)
+        self.attention = _attention_mode(attn)
+        if any(_attention_mode(b.attn) != self.attention for b in blocks):
+            raise ConfigError("the native sampler needs one attention for all blocks")
+        self.ipa = self.attention != _MHA
+        """IPA blocks (point or frame attention: invariant, the first projection given as
+        base0 + time0) rather than noIPA's plain attention."""
         if self.ipa == (pose_in is not None):
             raise ConfigError("the native sampler takes IPA blocks without a pose embedding "
                               "(ActionFlow) or attention blocks with one (noIPA)")
         d_emb = blocks[0].norm1.normalized_shape[0]
-        heads = attn.heads if self.ipa else attn.num_heads
+        heads = attn.num_heads if self.attention == _MHA else attn.heads
+        points = self.attention == _IPA
         d_ff = blocks[0].mlp.net[0].out_features
         self.sizes = dict(d_emb=d_emb, heads=heads, head_dim=d_emb // heads,
-                          qk_points=attn.qk_points if self.ipa else 0,
-                          v_points=attn.v_points if self.ipa else 0, d_ff=d_ff,
+                          qk_points=attn.qk_points if points else 0,
+                          v_points=attn.v_points if points else 0, d_ff=d_ff,
                           layers=len(blocks), n_action=n_action, n_tokens=n_tokens,
-                          steps=steps, attention=_IPA if self.ipa else _MHA)
+                          steps=steps, attention=self.attention)
         self.dims = (ctypes.c_int * len(_DIMS))(*(self.sizes[k] for k in _DIMS))
         self.group: int | None = None
         """Scenes per group of :meth:`run_batch` (its linear layers run over a group's token
@@ -130,21 +172,23 @@ class NativeSampler:
         if floats < 0:
             raise ConfigError(f"the native sampler does not support these sizes: {self.sizes}")
         self.workspace = torch.zeros(int(floats), dtype=torch.float32)  # grows with B
-        # scalar-logit weight: IPA's w_L / √C, plain attention's 1 / √C
-        scale = (attn.w_logits if self.ipa else 1.0) / math.sqrt(d_emb // heads)
+        # scalar-logit weight: point IPA's w_L / √C, plain and frame attention's 1 / √C
+        scale = (attn.w_logits if points else 1.0) / math.sqrt(d_emb // heads)
         consts = [scale, blocks[0].norm1.eps, _NORM_EPS, float(length_scale)]
         self.tensors: list[Tensor] = []  # keeps every packed tensor alive
         for block in blocks:
             a = block.attn
             if block.norm1.eps != blocks[0].norm1.eps or block.norm2.eps != blocks[0].norm1.eps:
                 raise ConfigError("the native sampler needs one LayerNorm eps for all blocks")
-            if self.ipa:  # c_h = w_L γ_h w_C / 2
+            if points:  # c_h = w_L γ_h w_C / 2
                 c = (0.5 * a.w_logits * a.w_points) * nn.functional.softplus(a.point_weight)
                 consts += c.detach().double().tolist()
+            else:  # no point weights
+                consts += [0.0] * heads
+            if self.ipa:  # point IPA; frame attention: to_in D -> 3 D (q, k, v), to_out D -> D
                 w_in, b_in = a.to_in.weight, a.to_in.bias
                 w_out, b_out = a.to_out.weight, a.to_out.bias
             else:
-                consts += [0.0] * heads
                 w_in, b_in = a.in_proj_weight, a.in_proj_bias
                 w_out, b_out = a.out_proj.weight, a.out_proj.bias
             lin1, lin2 = block.mlp.net[0], block.mlp.net[-1]

@@ -4,10 +4,18 @@
  *
  * It computes what kinbi.learn.policies.actionflow._Step computes K times, with the same
  * weights (packed by kinbi/learn/native/actionflow.py): tokens s = s_fixed + t_emb[k], the
- * encoder of IPA blocks (kinbi.learn.nets.ipa), the linear head and the Euler update of
- * eq. 8.15, p <- p + R u_p dt, R <- R Exp(u_r dt). For noIPA (ATTENTION = MHA) the blocks
- * use plain multi-head attention and the action tokens add the pose embedding
- * MLP(10 p, R) = W2 Mish(W1 [10 p, vec R] + b1) + b2 every step. Differences from the torch path are
+ * encoder blocks (kinbi.learn.nets.ipa), the linear head and the Euler update of eq. 8.15,
+ * p <- p + R u_p dt, R <- R Exp(u_r dt). The blocks' attention is one of three modes
+ * (dims[ATTENTION]):
+ * - IPA (0): ActionFlow's point IPA (ipa="points", kinbi.learn.nets.ipa.InvariantPointAttention);
+ * - MHA (1): noIPA's plain multi-head attention; the action tokens add the pose embedding
+ *   MLP(10 p, R) = W2 Mish(W1 [10 p, vec R] + b1) + b2 every step;
+ * - FRAME (2): the thesis's IPA (ipa="thesis", kinbi.learn.nets.frame_attention): the MHA
+ *   path plus per-token transforms, each head's q, k, v read as C / 4 homogeneous 4-vectors
+ *   x = (x3, x_w): q' = (R q3, q_w - p . R q3), k' = (R k3 + k_w p, k_w), v' likewise, and each
+ *   head's output o' mapped back into the token's frame, (R^T (o3' - o_w' p), o_w').
+ * IPA and FRAME take the first block's input projection as base0 + time0 (its parts fixed
+ * over the chunk and per step). Differences from the torch path are
  * float32 rounding only (other summation orders; erf as Abramowitz-Stegun 7.1.26, |error|
  * < 1.5e-7, as ATen's vectorised erf; subnormal values flushed to zero, see run()).
  *
@@ -67,7 +75,7 @@
 
 enum { D_EMB, HEADS, HEAD_DIM, QK_POINTS, V_POINTS, D_FF, LAYERS, N_ACT, N_TOK, STEPS, ATTENTION,
        N_DIMS };
-enum { IPA, MHA };         /* ActionFlow's Invariant Point Attention; noIPA's plain attention */
+enum { IPA, MHA, FRAME };  /* point IPA; noIPA's plain attention; the thesis's frame attention */
 enum { AVX2, AVX512 };     /* the kernels' instruction set */
 
 #define AVX512_FN __attribute__((target("avx512f")))
@@ -700,29 +708,78 @@ static void prepare_attention(Sampler *S, int l, int buf, int r0, int r1) {
     prepare_ipa_rows(S, l, buf, r0, r1, S->H, S->C, S->P, S->V);
 }
 
-/* Token rows [r0, r1): plain multi-head q (scaled by a = 1/sqrt(C)), k, v into `buf`
- * (inlined as prepare_ipa_rows). */
+/* FRAME's transforms of one homogeneous 4-vector x = (x3, x_w) by a token's frame (R
+ * row-major, p), as kinbi.learn.nets.frame_attention.to_world / to_local: a query
+ * (T^-1)^T x = (R x3, x_w - p . R x3) times a; a key or value T x = (R x3 + x_w p, x_w);
+ * and an attention output back into the frame, T^-1 o = (R^T (o3 - o_w p), o_w). d[e stride]
+ * is entry e of the result. */
+static inline void frame_query(float *restrict d, int stride, const float *restrict x,
+                               const float *restrict R, const float *restrict p, float a) {
+  const float y0 = R[0] * x[0] + R[1] * x[1] + R[2] * x[2];
+  const float y1 = R[3] * x[0] + R[4] * x[1] + R[5] * x[2];
+  const float y2 = R[6] * x[0] + R[7] * x[1] + R[8] * x[2];
+  d[0] = a * y0, d[stride] = a * y1, d[2 * stride] = a * y2;
+  d[3 * stride] = a * (x[3] - (p[0] * y0 + p[1] * y1 + p[2] * y2));
+}
+static inline void frame_point(float *restrict d, int stride, const float *restrict x,
+                               const float *restrict R, const float *restrict p) {
+  d[0] = R[0] * x[0] + R[1] * x[1] + R[2] * x[2] + x[3] * p[0];
+  d[stride] = R[3] * x[0] + R[4] * x[1] + R[5] * x[2] + x[3] * p[1];
+  d[2 * stride] = R[6] * x[0] + R[7] * x[1] + R[8] * x[2] + x[3] * p[2];
+  d[3 * stride] = x[3];
+}
+static inline void frame_local(float *restrict d, const float *restrict o,
+                               const float *restrict R, const float *restrict p) {
+  const float d0 = o[0] - o[3] * p[0], d1 = o[1] - o[3] * p[1], d2 = o[2] - o[3] * p[2];
+  d[0] = R[0] * d0 + R[3] * d1 + R[6] * d2;
+  d[1] = R[1] * d0 + R[4] * d1 + R[7] * d2;
+  d[2] = R[2] * d0 + R[5] * d1 + R[8] * d2;
+  d[3] = o[3];
+}
+
+/* Token rows [r0, r1): multi-head q (scaled by a = 1/sqrt(C)), k, v into `buf` (inlined as
+ * prepare_ipa_rows): as projected (MHA), or with `frame` (FRAME) each 4-vector transformed
+ * by the token's frame (frame_query, frame_point), written straight into the layouts. */
 static inline __attribute__((always_inline)) void prepare_mha_rows(
-    Sampler *S, int buf, int r0, int r1, const int H, const int C) {
+    Sampler *S, int buf, int r0, int r1, const int H, const int C, const int frame) {
   const int HC = H * C, T = S->n_tok;
   const size_t vpanel = (size_t)T * NR;
   const float a = S->a;
   for (int r = r0; r < r1; r++) {
     const int b = r / T, i = r % T, lane = i % NR, panel = i / NR;
     const float *pr = S->proj + (size_t)r * S->F_in;
+    const float *R = S->frame_R + 9 * r, *p = S->frame_p + 3 * r;
     for (int h = 0; h < H; h++) {
-      copy_scaled(queries(S, buf, b, h) + (size_t)i * C, pr + h * C, a, C);
-      copy_strided(keys(S, buf, b, h) + (size_t)panel * C * NR + lane, NR, pr + HC + h * C, C);
+      float *q = queries(S, buf, b, h) + (size_t)i * C;
+      float *kk = keys(S, buf, b, h) + (size_t)panel * C * NR + lane;
       float *vv = values(S, buf, b, h) + (size_t)i * NR;
-      put_run(vv, vpanel, 0, pr + 2 * HC + h * C, C);
+      const float *qs = pr + h * C, *ks = pr + HC + h * C, *vs = pr + 2 * HC + h * C;
+      if (frame) {
+        for (int j = 0; j < C; j += 4) { /* a 4-vector stays in one value panel (16 % 4 = 0) */
+          frame_query(q + j, 1, qs + j, R, p, a);
+          frame_point(kk + (size_t)j * NR, NR, ks + j, R, p);
+          frame_point(vv + (size_t)(j / NR) * vpanel + j % NR, 1, vs + j, R, p);
+        }
+      } else {
+        copy_scaled(q, qs, a, C);
+        copy_strided(kk, NR, ks, C);
+        put_run(vv, vpanel, 0, vs, C);
+      }
       put_run(vv, vpanel, C, ZEROS, round_up(C, NR) - C);
     }
   }
 }
 
 static void prepare_mha(Sampler *S, int buf, int r0, int r1) {
-  if (S->H == 4 && S->C == 16) prepare_mha_rows(S, buf, r0, r1, 4, 16);
-  else prepare_mha_rows(S, buf, r0, r1, S->H, S->C);
+  const int frame = S->attention == FRAME;
+  if (S->H == 4 && S->C == 16) {
+    if (frame) prepare_mha_rows(S, buf, r0, r1, 4, 16, 1);
+    else prepare_mha_rows(S, buf, r0, r1, 4, 16, 0);
+  } else if (frame) {
+    prepare_mha_rows(S, buf, r0, r1, S->H, S->C, 1);
+  } else {
+    prepare_mha_rows(S, buf, r0, r1, S->H, S->C, 0);
+  }
 }
 
 /* One head's output points o (3 x V, coordinate-major, world frame) into the token's frame
@@ -766,6 +823,11 @@ static void attend_and_update(Sampler *S, int l, int buf, int id, int act, int r
     const int r = act ? action_row(S, c) : c;
     const float *o = S->o + (size_t)c * H * Ev_pad, *R = S->frame_R + 9 * r, *p = S->frame_p + 3 * r;
     float *X = S->x + (size_t)c * S->F_out;
+    if (S->attention == FRAME) { /* each 4-vector back into the token's frame */
+      for (int h = 0; h < H; h++)
+        for (int j = 0; j < C; j += 4) frame_local(X + h * C + j, o + h * Ev_pad + j, R, p);
+      continue;
+    }
     for (int h = 0; h < H; h++)
       for (int j = 0; j < C; j++) X[h * C + j] = o[h * Ev_pad + j];
     if (S->attention == MHA) continue;
@@ -811,7 +873,7 @@ static void *run(void *arg) {
     split(nb * T, S->threads, id, &t0, &t1);
     split(nb * A, S->threads, id, &a0, &a1);
     const float *s_fixed = S->s_fixed + (size_t)g0 * T * D;
-    const float *base0 = S->attention == IPA ? S->base0 + (size_t)g0 * T * F_in : NULL;
+    const float *base0 = S->attention != MHA ? S->base0 + (size_t)g0 * T * F_in : NULL;
     float *p_act = S->p_act + (size_t)g0 * A * 3, *R_act = S->R_act + (size_t)g0 * A * 9;
     float *chunk = S->chunk + (size_t)g0 * A * 8;
     for (int r = t0; r < t1; r++) { /* frames: the action poses, the observation frames */
@@ -828,7 +890,7 @@ static void *run(void *arg) {
     for (int k = 0; k < S->K; k++) {
       for (int r = t0; r < t1; r++) {
         for (int j = 0; j < D; j++) S->s[(size_t)r * D + j] = s_fixed[(size_t)r * D + j] + S->t_emb[(size_t)k * D + j];
-        if (S->attention == IPA) /* the first projection: its fixed part plus its time part */
+        if (S->attention != MHA) /* the first projection: its fixed part plus its time part */
           for (int j = 0; j < F_in; j++)
             S->proj[(size_t)r * F_in + j] = base0[(size_t)r * F_in + j] + S->time0[(size_t)k * F_in + j];
       }
@@ -858,7 +920,7 @@ static void *run(void *arg) {
           gemm(S->isa, t1 - t0, F_in, D, S->s + (size_t)t0 * D, D, S->layer[l].w_in,
                S->layer[l].b_in, S->proj + (size_t)t0 * F_in, F_in);
         if (S->attention == IPA) prepare_attention(S, l, buf, t0, t1);
-        else prepare_mha(S, buf, t0, t1);
+        else prepare_mha(S, buf, t0, t1); /* MHA, or FRAME: MHA with the frames' transforms */
         barrier_wait(&S->barrier, &sense);
         if (last) attend_and_update(S, l, buf, id, 1, a0, a1);
         else attend_and_update(S, l, buf, id, 0, t0, t1);
@@ -935,8 +997,9 @@ static int setup(Sampler *S, const int *dims, int scenes, int group) {
   if (S->L < 1 || S->L > MAX_LAYERS || S->H < 1 || S->H > MAX_HEADS || S->D % NR || S->FF % NR ||
       S->D != S->H * S->C || S->n_act < 1 || S->n_act > S->n_tok || S->K < 1 || scenes < 1)
     return -1;
-  if (S->attention != IPA && S->attention != MHA) return -1;
-  if (S->attention == MHA) S->P = S->V = 0; /* no points: q, k, v and the output are C wide */
+  if (S->attention != IPA && S->attention != MHA && S->attention != FRAME) return -1;
+  if (S->attention == FRAME && S->C % 4) return -1; /* whole homogeneous 4-vectors per head */
+  if (S->attention != IPA) S->P = S->V = 0; /* no points: q, k, v and the output are C wide */
   S->M = S->H * (2 * S->P + S->V);
   S->F_in = 3 * S->H * S->C + 3 * S->M;
   S->F_out = S->H * (S->C + 4 * S->V);
@@ -970,11 +1033,13 @@ long kinbi_af_workspace(const int *dims, int scenes, int group) {
   return (long)layout(&S, NULL);
 }
 
-/* The chunks of `scenes` scenes, in groups of `group` scenes (< 1: automatic). dims: N_DIMS ints; consts: a, ln_eps, norm_eps,
- * length_scale, then c (L x H); weights: W_PER_LAYER pointers per layer, the head's two, and
- * for MHA the pose embedding's four (W1 packed, b1, W2 packed, b2). Per scene (scene-major,
- * contiguous): s_fixed (n_tok x D), R_obs (n_obs x 9), p_obs (n_obs x 3), base0
- * (n_tok x F_in, IPA only, else NULL); shared by all scenes: time0 (K x F_in, IPA only),
+/* The chunks of `scenes` scenes, in groups of `group` scenes (< 1: automatic). dims: N_DIMS
+ * ints (ATTENTION: IPA, MHA or FRAME); consts: a, ln_eps, norm_eps, length_scale, then c
+ * (L x H; IPA's point weights, unused by MHA and FRAME); weights: W_PER_LAYER pointers per
+ * layer, the head's two, and for MHA the pose embedding's four (W1 packed, b1, W2 packed,
+ * b2). Per scene (scene-major, contiguous): s_fixed (n_tok x D), R_obs (n_obs x 9), p_obs
+ * (n_obs x 3), base0 (n_tok x F_in, IPA and FRAME, else NULL); shared by all scenes: time0
+ * (K x F_in, IPA and FRAME),
  * t_emb (K x D), dt (K); per scene p_act (n_act x 3), R_act (n_act x 9): the initial action
  * poses, replaced by the final ones; chunk (n_act x 8): the final poses as position, wxyz
  * quaternion and the last gripper prediction clipped to [-1, 1]. workspace: `floats` floats

@@ -103,6 +103,22 @@ class PolicyConfig:
         return d
 
 
+def config_from_name(name: str, **fields) -> PolicyConfig:
+    """The config a policy name gives: a kind (``actionflow``) or a kind with fields that
+    differ from the defaults (``actionflow[ipa=points,noise=thesis]``, as the studies name
+    their variant cells); ``fields``: further fields (the name's win)."""
+    kind, _, rest = name.partition("[")
+    if rest and not rest.endswith("]"):
+        raise ConfigError(f"policy name {name!r}: expected kind[field=value,...]")
+    overrides = {}
+    for item in filter(None, rest[:-1].split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or key not in ("ipa", "noise"):
+            raise ConfigError(f"policy name {name!r}: {item!r} is not ipa=... or noise=...")
+        overrides[key] = value
+    return PolicyConfig(kind=kind, **(fields | overrides))
+
+
 class Policy(nn.Module, abc.ABC):
     """A generative action-chunk policy (see the module docstring).
 
