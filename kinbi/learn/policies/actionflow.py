@@ -49,8 +49,7 @@ generator (ActionFlow only). This is ``noise="tcp"``, the default.
 ``noise="thesis"`` draws the prior as algorithms 8.5/8.6 write it, RANDN(R³, SO(3)):
 p0 ~ N(0, I₃) [m] in the world frame (:data:`THESIS_POSITION_NOISE`) and R0 uniform on
 SO(3), for training and sampling. That prior does not move with the scene, so the sampler
-is no longer equivariant (the network still is invariant); only the distribution of its
-chunks is, for a prior invariant under T_δ, which N(0, I₃) is not under translations.
+is no longer equivariant (the network still is invariant).
 
 Which observed poses are the TCPs: ``tcp_index = (left, right)``, indices into the N
 observed poses (the dataset's ``pose_names``; see :func:`tcp_index_from_names`). It is kept
