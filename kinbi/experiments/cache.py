@@ -8,7 +8,9 @@ not change a step's result. Each step owns the directory ``ROOT/steps/<kind>-<ke
 
     inputs.json   the step's inputs (written before it starts; for people and tools)
     done.json     written atomically after the artefact is complete: the step's record
-                  (report, summary or success rates) and its compute ``seconds``
+                  (report, summary or success rates), its compute ``seconds``, the
+                  ``machine`` it ran on and its ``outputs_sha256``
+                  (:mod:`kinbi.experiments.provenance`)
     elapsed.json  seconds spent by attempts that did not finish
     ...           the artefact: ``demos.hdf5``, ``checkpoint/``, ``eval.json``
 
@@ -120,8 +122,11 @@ class StepCache:
             seconds = time.perf_counter() - start
             if not finished:  # interrupted or failed: keep what the attempt cost
                 atomic_json(elapsed_path, {"seconds": earlier + seconds})
+        from kinbi.experiments.provenance import machine
+
         record["seconds"] = earlier + seconds
         record["attempt_seconds"] = seconds
+        record["machine"] = machine()
         atomic_json(where / "done.json", record)
         elapsed_path.unlink(missing_ok=True)
         self.executed.append((kind, key))

@@ -16,8 +16,6 @@ and ``out/<study>.png`` (the thesis-style figure).
 from __future__ import annotations
 
 import multiprocessing
-import os
-import platform
 import textwrap
 import time
 from collections.abc import Callable
@@ -28,6 +26,7 @@ import kinbi
 from kinbi.errors import ConfigError
 from kinbi.experiments.cache import StepCache, StepResult, atomic_json
 from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
+from kinbi.experiments.provenance import machine
 from kinbi.experiments.results import Measured, summarize
 from kinbi.experiments.steps import collect_step, eval_step, train_step
 from kinbi.experiments.studies import get_study
@@ -96,14 +95,6 @@ def train_all(cache: StepCache, plan: Plan, datasets: dict[str, StepResult], wor
     return models
 
 
-def _machine() -> dict:
-    import torch
-
-    return {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version(), "torch": torch.__version__,
-            "torch_threads": torch.get_num_threads()}
-
-
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
               say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
@@ -147,6 +138,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
             evals.append(r)
             episodes.append({"task": cell.task, "policy": cell.name, "demos": cell.demos,
                              "seed": cell.seed, "setup": setup.label, "key": r.key,
+                             "outputs_sha256": r.record.get("outputs_sha256"),
                              **{k: r.record.get(k) for k in EPISODE_FIELDS}})
             measured.append(Measured(cell.task, cell.name, cell.demos, cell.seed,
                                      setup.label, int(sum(r.record["success"])),
@@ -166,15 +158,17 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                     "batch_size": models[c].record["batch_size"],
                     "final_loss": models[c].record["final_loss"],
                     "weights": models[c].record["weights"],
+                    "weights_sha256": models[c].record.get("outputs_sha256"),
                     "best_periodic": models[c].record["best"], "evaluated": c in chosen}
                    for c in plan.cells],
         "episodes": episodes,
-        "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"]}
+        "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"],
+                         "arrays_sha256": d.record.get("outputs_sha256")}
                      for t, d in datasets.items()},
         "compute": {"seconds": compute, "total_seconds": sum(compute.values()),
                     "this_run_seconds": time.perf_counter() - start,
                     "steps_executed": len(cache.executed), "steps_cached": len(cache.cached),
-                    "workers": workers, "machine": _machine()},
+                    "workers": workers, "machine": machine()},
         "plan": plan.to_json(),
         "figure": f"{name}.png",
     }

@@ -13,11 +13,13 @@ the first successful seeds and every rollout is seeded, whatever the number of w
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 from kinbi.experiments.cache import StepCache, StepResult
 from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
+from kinbi.experiments.provenance import dataset_sha256, rollouts_sha256
 
 ARM = "panda"
 COLLECT_SEED = 0
@@ -35,7 +37,8 @@ def collect_step(cache: StepCache, task: str, episodes: int, backend: str = "osc
         r = collect(CollectConfig(task, episodes, where / "demos.hdf5", workers, COLLECT_SEED,
                                   backend, ARM), progress=False)
         return {"file": "demos.hdf5", "kept": r.kept, "tried": r.tried,
-                "failures": r.failures, "new_episodes": r.new_episodes}
+                "failures": r.failures, "new_episodes": r.new_episodes,
+                "outputs_sha256": dataset_sha256(where / "demos.hdf5")}
 
     return cache.run("collect", inputs, work, f"{task} x{episodes}")
 
@@ -98,10 +101,13 @@ def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
         config = train_config(cell, settings, path, where / "checkpoint", device)
         summary = train(config, progress=False)
         best = summary["best"]
+        weights = "best" if best.get("epoch") else "final"
+        evaluated = where / "checkpoint" / ("best" if weights == "best" else "")
+        sums = json.loads((evaluated / "policy.json").read_text()).get("sha256", {})
         return {"checkpoint": "checkpoint", "epochs": summary["epochs"],
                 "steps": summary["steps"], "final_loss": summary["final_loss"],
-                "best": best, "batch_size": config.batch_size,
-                "weights": "best" if best.get("epoch") else "final"}
+                "best": best, "batch_size": config.batch_size, "weights": weights,
+                "outputs_sha256": sums.get("ema.safetensors", sums.get("model.safetensors"))}
 
     return cache.run("train", inputs, work, f"{cell.name} on {cell.task} K={cell.demos} "
                      f"seed {cell.seed} ({probe.epochs} epochs)")
@@ -138,7 +144,8 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
                      parse_transform(transform), workers, device=device,
                      pose_limits=pose_limits)
         r.pop("checkpoint", None)
-        return r | {"setup": setup.label, "transform": transform, "task": task}
+        return r | {"setup": setup.label, "transform": transform, "task": task,
+                    "outputs_sha256": rollouts_sha256(r)}
 
     return cache.run("eval", inputs, work,
                      f"{label or model.key} on {setup.label} x{episodes}")

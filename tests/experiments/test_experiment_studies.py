@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from kinbi.experiments import run_study
 
@@ -138,3 +139,22 @@ def test_two_workers_train_the_same_models_as_one(tmp_path):
     assert one["results"] == two["results"]
     again = run_study("sanity", "ci", tmp_path / "two", workers=1)
     assert again["compute"]["steps_executed"] == 0 and again["compute"]["steps_cached"] == 5
+
+
+def test_a_second_run_elsewhere_reproduces_every_steps_outputs(invariance_run, tmp_path):
+    """Every step records the machine and a content hash of what it made; a fresh cache on
+    this machine reproduces the dataset's arrays, the weights and the rollouts bit for bit."""
+    again = run_study("invariance", "ci", tmp_path)
+    assert again["compute"]["steps_executed"] == 5  # nothing shared: all run again
+    for a, b in ((invariance_run, again),):
+        assert [d["arrays_sha256"] for d in a["datasets"].values()] == \
+            [d["arrays_sha256"] for d in b["datasets"].values()]
+        assert [m["weights_sha256"] for m in a["models"]] == \
+            [m["weights_sha256"] for m in b["models"]]
+        assert [e["outputs_sha256"] for e in a["episodes"]] == \
+            [e["outputs_sha256"] for e in b["episodes"]]
+    assert all(len(e["outputs_sha256"]) == 64 for e in again["episodes"])
+    assert again["compute"]["machine"]["versions"]["torch"] == torch.__version__
+    for done in tmp_path.glob("steps/*/done.json"):
+        record = json.loads(done.read_text())
+        assert record["machine"]["cpu"] and len(record["outputs_sha256"]) == 64, done
