@@ -1,11 +1,15 @@
 """Markdown tables of a study: the thesis's figures (tables C.1-C.3) next to kinbi's.
 
+    kinbi experiment report docs/results [--doc docs/results.md] [--partial]
     python -m kinbi.experiments.report runs/experiments/cpu/invariance.json [more.json ...]
     python -m kinbi.experiments.report --study sanity      # the thesis's column only
 
 Rates print as ``mean [min-max]`` (the thesis's format; a single seed prints its rate) with
 kinbi's rollouts; a cell kinbi has not measured reads "not run yet". docs/results.md holds
-these tables.
+these tables between ``<!-- kinbi-table: NAME -->`` and ``<!-- /kinbi-table -->`` markers,
+generated from the study JSONs of a directory (:func:`tables_from`, merging the JSONs of
+one study run in parts, e.g. ``sanity-cpu-lift.json``), never by hand:
+:func:`update_document` rewrites them and a test checks the committed ones.
 """
 
 from __future__ import annotations
@@ -98,8 +102,81 @@ def invariance_table(payload: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def variants_table(payload: dict | None = None) -> str:
+    """The invariance study's ActionFlow and noIPA models, variants included (policy names
+    such as ``actionflow[noise=thesis]``), on every evaluation setup: one row per model."""
+    rows = payload["results"] if payload else []
+    names = list(dict.fromkeys(r["policy"] for r in rows
+                               if r["policy"].split("[")[0] in ("actionflow", "noipa")))
+    setups = list(dict.fromkeys(r["setup"] for r in rows))
+    index = _index(payload)
+    lines = ["| model | " + " | ".join(setups) + " |", "|---|" + "---:|" * len(setups)]
+    for name in names:
+        cells = []
+        for s in setups:
+            row = _find(index, "lift", name, s)
+            cells.append(NOT_RUN if row is None else
+                         f"{row['successes']}/{row['rollouts']} [{row['wilson95'][0]:.2f}-"
+                         f"{row['wilson95'][1]:.2f}]")
+        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 TABLES = {"sanity": sanity_table, "sample_efficiency": sample_efficiency_table,
           "invariance": invariance_table}
+
+DOCUMENT_TABLES = {"sanity": ("sanity", sanity_table),
+                   "sample_efficiency": ("sample_efficiency", sample_efficiency_table),
+                   "invariance": ("invariance", invariance_table),
+                   "invariance_variants": ("invariance", variants_table)}
+"""The tables of docs/results.md: marker name -> (study, table function)."""
+
+BEGIN, END = "<!-- kinbi-table: {} -->", "<!-- /kinbi-table -->"
+
+
+def merged_results(directory: Path, study: str, preset: str = "cpu") -> dict | None:
+    """One payload holding the result rows of every ``<study>.json`` and
+    ``<study>-<preset>*.json`` of ``directory`` whose preset is ``preset`` (a study run in
+    parts); where two files hold the same cell, the later file in name order wins."""
+    paths = sorted(set(directory.glob(f"{study}.json")) | set(directory.glob(f"{study}-*.json")))
+    rows: dict[tuple, dict] = {}
+    for path in paths:
+        payload = json.loads(path.read_text())
+        if payload.get("study") != study or payload.get("preset") != preset:
+            continue
+        for r in payload["results"]:
+            rows[(r["task"], r["policy"], r["demos"], r["setup"])] = r
+    return {"study": study, "preset": preset, "results": list(rows.values())} if rows else None
+
+
+def missing_cells(table: str) -> int:
+    """Cells of a rendered table that kinbi has not measured."""
+    return table.count(NOT_RUN)
+
+
+def tables_from(directory: Path, preset: str = "cpu") -> dict[str, str]:
+    """Every table of docs/results.md from the study JSONs in ``directory``."""
+    return {name: fn(merged_results(directory, study, preset))
+            for name, (study, fn) in DOCUMENT_TABLES.items()}
+
+
+def update_document(text: str, tables: dict[str, str]) -> str:
+    """``text`` with the block after each ``<!-- kinbi-table: NAME -->`` marker (up to its
+    ``<!-- /kinbi-table -->``) replaced by ``tables[NAME]``; a marker without its end, or
+    a marker naming no table, raises ConfigError."""
+    from kinbi.errors import ConfigError
+
+    out, rest = [], text
+    while (start := rest.find("<!-- kinbi-table: ")) >= 0:
+        head = rest.index("-->", start) + 3
+        name = rest[start + len("<!-- kinbi-table: "):head - 3].strip()
+        end = rest.find(END, head)
+        if end < 0 or name not in tables:
+            raise ConfigError(f"results document: marker {name!r} "
+                              + ("has no end" if end < 0 else "names no table"))
+        out += [rest[:head], "\n", tables[name], "\n"]
+        rest = rest[end:]
+    return "".join(out) + rest
 
 
 def main(argv: list[str] | None = None) -> int:
