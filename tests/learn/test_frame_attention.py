@@ -105,7 +105,7 @@ def test_gradients_and_the_given_projection():
     p.requires_grad_(True)
     assert torch.autograd.gradcheck(lambda s, p: m(s, R, p, queries=4), (s, p))
     with torch.no_grad():
-        assert torch.equal(m(s, R, p, proj=m.to_in(s)), m(s, R, p))
+        assert (m(s, R, p, proj=m.to_in(s)) - m(s, R, p)).abs().max() <= 1e-12
 
 
 def test_block_variants_and_refused_sizes():

@@ -19,16 +19,18 @@ back to D. A global T_δ maps every T_i to T_δ T_i and leaves T_i⁻¹ T_j, hen
 unchanged: FrameAttention(s, T_δ T) = FrameAttention(s, T).
 
 The parameters are those of multi-head attention (``to_in`` D → 3 D, ``to_out`` D → D);
-autograd differentiates it (every operation is a standard one). kinbi's other IPA, the
+autograd differentiates it (every operation is a standard one). The transforms run on the
+coordinate planes of all chunks at once (:func:`rotate`), the attention in
+``scaled_dot_product_attention``: a training step's attention costs about 1.2x plain
+multi-head attention's on CPU. kinbi's other IPA, the
 point attention of AlphaFold2 (:class:`~kinbi.learn.nets.ipa.InvariantPointAttention`),
 is ``ipa="points"``.
 """
 
 from __future__ import annotations
 
-import math
-
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
@@ -45,25 +47,18 @@ def check_frame_heads(d_emb: int, heads: int) -> None:
                           f"positive multiple of {CHUNK} (homogeneous 4-vectors)")
 
 
-def to_world(chunks: Tensor, R: Tensor, p: Tensor, n_query: int) -> Tensor:
-    """Transform q, k, v chunks into the world: chunks (B, N, 3 K, 4) (K = D / 4 chunks of
-    q, then of k, then of v) -> (B, N, 3 K, 4) with q' = (T⁻¹)ᵀ q for the first ``n_query``
-    tokens' q chunks and k' = T k, v' = T v (R (B, N, 3, 3), p (B, N, 3))."""
-    K = chunks.shape[2] // 3
-    x, w = chunks[..., :3], chunks[..., 3:]  # (B, N, 3K, 3), (B, N, 3K, 1)
-    Rx = x @ R.transpose(-1, -2)  # R x for every chunk (row vectors)
-    pq = p[:, :n_query, None, :]
-    q_w = w[:, :n_query, :K] - (Rx[:, :n_query, :K] * pq).sum(-1, keepdim=True)
-    q = torch.cat([Rx[:, :n_query, :K], q_w], dim=-1)  # (B, Nq, K, 4)
-    kv = torch.cat([Rx[:, :, K:] + w[:, :, K:] * p[:, :, None, :], w[:, :, K:]], dim=-1)
-    return q, kv  # (B, Nq, K, 4), (B, N, 2K, 4)
+def rotate(R: Tensor, x: list[Tensor], transpose: bool = False) -> list[Tensor]:
+    """R x (or Rᵀ x) for per-token rotations R (B, N, 3, 3) and vectors given as their three
+    coordinate planes x = [x₀, x₁, x₂] (B, N, K) each: the sums of products of whole planes
+    (one elementwise kernel per term; a batched 3 x 3 product per token is several times
+    slower on CPU)."""
+    e = (lambda i, j: R[..., j, i, None]) if transpose else (lambda i, j: R[..., i, j, None])
+    return [x[0] * e(i, 0) + x[1] * e(i, 1) + x[2] * e(i, 2) for i in range(3)]
 
 
-def to_local(o: Tensor, R: Tensor, p: Tensor) -> Tensor:
-    """s = T⁻¹ s' for attention outputs o (B, Nq, K, 4) in the world and the receiving
-    tokens' frames R (B, Nq, 3, 3), p (B, Nq, 3): (Rᵀ (s⃗' − s'_w p), s'_w)."""
-    d = o[..., :3] - o[..., 3:] * p[:, :, None, :]
-    return torch.cat([d @ R, o[..., 3:]], dim=-1)
+def dot_p(x: list[Tensor], p: Tensor) -> Tensor:
+    """p · x for positions p (B, N, 3) and coordinate planes x (B, N, K) each."""
+    return x[0] * p[..., 0, None] + x[1] * p[..., 1, None] + x[2] * p[..., 2, None]
 
 
 class FrameAttention(nn.Module):
@@ -91,17 +86,30 @@ class FrameAttention(nn.Module):
         B, N, D = s.shape
         H, C = self.heads, self.head_dim
         Nq = N if queries is None else queries
-        if proj is None:
-            proj = self.to_in(s)
-        elif proj.shape != (B, N, 3 * D):
+        if proj is not None and proj.shape != (B, N, 3 * D):
             raise InvalidTargetError(f"proj must be to_in(s) (B, N, {3 * D}), "
                                      f"got {tuple(proj.shape)}")
-        q, kv = to_world(proj.view(B, N, 3 * D // CHUNK, CHUNK), R, p, Nq)
-        q = q.reshape(B, Nq, H, C).transpose(1, 2)  # (B, H, Nq, C)
-        k, v = kv.reshape(B, N, 2, H, C).permute(2, 0, 3, 1, 4)  # (B, H, N, C) each
-        logits = (q @ k.transpose(-1, -2)).mul_(1.0 / math.sqrt(C))  # (B, H, Nq, N)
-        if mask is not None:
-            logits = logits.masked_fill(mask[:, None, None, :], float("-inf"))
-        o = (logits.softmax(-1) @ v).transpose(1, 2)  # (B, Nq, H, C), world frame
-        local = to_local(o.reshape(B, Nq, D // CHUNK, CHUNK), R[:, :Nq], p[:, :Nq])
-        return self.to_out(local.reshape(B, Nq, D))
+        D4 = D // CHUNK
+        if proj is None:  # the queries only where they are needed
+            W, b = self.to_in.weight, self.to_in.bias
+            q_in = F.linear(s[:, :Nq], W[:D], b[:D])
+            kv_in = F.linear(s, W[D:], b[D:])
+        else:
+            q_in, kv_in = proj[:, :Nq, :D], proj[..., D:]
+        # q' = (T⁻¹)ᵀ q = (R q⃗, q_w − p · R q⃗) for every 4-vector chunk of every head
+        x = q_in.unflatten(-1, (D4, CHUNK)).unbind(-1)  # 4 x (B, Nq, D / 4)
+        R_q, p_q = R[:, :Nq], p[:, :Nq]
+        Rx = rotate(R_q, x[:3])
+        q = torch.stack([*Rx, x[3] - dot_p(Rx, p_q)], -1).view(B, Nq, H, C).transpose(1, 2)
+        # k' = T k, v' = T v = (R x⃗ + x_w p, x_w)
+        y = kv_in.unflatten(-1, (2 * D4, CHUNK)).unbind(-1)  # 4 x (B, N, D / 2)
+        Ry = rotate(R, y[:3])
+        kv = torch.stack([Ry[i] + y[3] * p[..., i, None] for i in range(3)] + [y[3]], -1)
+        k, v = kv.view(B, N, 2, H, C).permute(2, 0, 3, 1, 4)  # (B, H, N, C) each
+        keep = None if mask is None else ~mask[:, None, None, :]
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=keep)  # softmax(q kᵀ / √C) v
+        # s = T⁻¹ s' = (Rᵀ (s⃗' − s'_w p), s'_w)
+        o = o.transpose(1, 2).reshape(B, Nq, D4, CHUNK).unbind(-1)
+        d = [o[i] - o[3] * p_q[..., i, None] for i in range(3)]
+        local = torch.stack([*rotate(R_q, d, transpose=True), o[3]], -1)
+        return self.to_out(local.view(B, Nq, D))
