@@ -56,6 +56,18 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
 
 
 @contextlib.contextmanager
+def stopped_on_exit_by_error(pool: ProcessPoolExecutor) -> Iterator[ProcessPoolExecutor]:
+    """``pool`` for a ``with`` block inside the pool's own: leaving by an exception (Ctrl-C,
+    SIGTERM, an error) ends the workers at once (:func:`stop_pool`) instead of letting the
+    pool's exit wait for their running tasks, which may take the whole run."""
+    try:
+        yield pool
+    except BaseException:
+        stop_pool(pool)
+        raise
+
+
+@contextlib.contextmanager
 def signals_deferred() -> Iterator[None]:
     """SIGINT and SIGTERM received inside the block are delivered when it ends (to the
     handlers in force before it); outside the main thread, nothing changes."""

@@ -81,11 +81,12 @@ def train_all(cache: StepCache, plan: Plan, datasets: dict[str, StepResult], wor
                     for cell in plan.cells}
         finally:
             torch.set_num_threads(threads)
-    from kinbi.workers import die_with_parent
+    from kinbi.workers import die_with_parent, stopped_on_exit_by_error
 
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(min(workers, len(plan.cells)), mp_context=context,
-                             initializer=die_with_parent) as pool:
+                             initializer=die_with_parent) as pool, \
+            stopped_on_exit_by_error(pool):
         futures = {cell: pool.submit(_train_in_worker, cache.root, cell, plan.train,
                                      datasets[cell.task], say is not None, device)
                    for cell in plan.cells}

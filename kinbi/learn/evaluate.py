@@ -226,14 +226,15 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
         results, timing = _rollouts(job)
         timings = [timing]
     else:
-        from kinbi.workers import die_with_parent
+        from kinbi.workers import die_with_parent, stopped_on_exit_by_error
 
         # the first seed (and the video) go to worker 0
         jobs = [replace(job, seeds=tuple(seeds[i::workers]), video=video if i == 0 else None)
                 for i in range(workers)]
         context = multiprocessing.get_context("forkserver")
         with ProcessPoolExecutor(workers, mp_context=context,
-                                 initializer=die_with_parent) as pool:
+                                 initializer=die_with_parent) as pool, \
+                stopped_on_exit_by_error(pool):
             parts = list(pool.map(_rollouts, jobs))
         results = sorted((r for p, _ in parts for r in p), key=lambda r: r["seed"])
         timings = [t for _, t in parts]

@@ -212,3 +212,25 @@ def test_the_viewer_refuses_a_damaged_dataset_before_serving(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "env_args is damaged" in err, err
     assert data.read_bytes() == copy.read_bytes()
+
+
+def test_an_interrupted_pool_ends_its_running_workers_at_once():
+    """Ctrl-C / SIGTERM in `kinbi experiment --workers 2` (trainings) or `kinbi eval
+    --workers 2` leaves the pool's block by an exception: the workers are ended then, not
+    after their running task (a training of half an hour) finishes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from kinbi.workers import stopped_on_exit_by_error
+
+    start = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool, \
+                stopped_on_exit_by_error(pool):
+            futures = [pool.submit(time.sleep, 120) for _ in range(2)]
+            while not all(f.running() for f in futures):
+                time.sleep(0.05)
+            workers = list(pool._processes.values())
+            raise KeyboardInterrupt
+    assert time.monotonic() - start < 30
+    assert not any(w.is_alive() for w in workers)
