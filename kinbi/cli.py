@@ -11,6 +11,8 @@
     kinbi dataset info FILE [--json OUT]
     kinbi dataset verify FILE
     kinbi dataset extract FILE --out NEW --view poses|images
+    kinbi dataset export FILE --format lerobot --out DIR [--images]
+    kinbi dataset import DIR --task NAME --out FILE
     kinbi train --dataset FILE --policy dp|fm|actionflow|noipa [--epochs E] [--out DIR]
     kinbi eval --checkpoint DIR --episodes N [--task T] [--transform "x y z yaw"]
                [--video FILE.mp4]
@@ -408,6 +410,64 @@ class DatasetExtract:
 
 
 @dataclass(frozen=True)
+class DatasetExport:
+    """Write a dataset as a LeRobotDataset v3.0 directory (parquet, mp4 with --images)."""
+
+    file: tyro.conf.Positional[Path]
+    out: Path
+    """the new dataset directory"""
+    format: str = "lerobot"
+    """lerobot (LeRobotDataset v3.0)"""
+    images: bool = False
+    """also videos: the file's obs/<camera>_image frames, else rendered from its states"""
+    camera: str = "overview"
+    size: int = 84
+    """rendered image height and width [px]"""
+    data_file_size_mb: float = 100.0
+    """start the next parquet file beyond this size [MB]"""
+    video_file_size_mb: float = 200.0
+    """start the next mp4 file beyond this size [MB]"""
+    overwrite: bool = False
+    """replace an existing --out directory (once the new one is complete)"""
+
+    def run(self) -> int:
+        from kinbi.data.lerobot import export
+
+        r = export(self.file, self.out, self.format, self.images, self.camera, self.size,
+                   self.overwrite, self.data_file_size_mb, self.video_file_size_mb)
+        print(f"{r.out}: LeRobot v3.0, {r.episodes} episodes, {r.frames} frames in "
+              f"{r.data_files} data file(s)"
+              + (f", {r.video_files} video file(s)" if r.video_files else "")
+              + f" ({r.seconds:.1f} s)")
+        return 0
+
+
+@dataclass(frozen=True)
+class DatasetImport:
+    """Read a LeRobot v3.0 export of kinbi data back into a kinbi dataset (no states)."""
+
+    directory: tyro.conf.Positional[Path]
+    task: str
+    out: Path
+    backend: str = "osc"
+    """recorded in env_args when the export has no meta/kinbi.json"""
+    arm: str = "panda"
+    """recorded in env_args when the export has no meta/kinbi.json"""
+    overwrite: bool = False
+    """replace an existing --out (atomically, after the new file is complete)"""
+    FILE_OUTPUTS = ("out",)
+
+    def run(self) -> int:
+        from kinbi.data.lerobot_import import import_lerobot
+
+        r = import_lerobot(self.directory, self.task, self.out, self.overwrite, self.backend,
+                           self.arm)
+        print(f"{r.out}: {r.episodes} demos, {r.frames} steps from {self.directory} "
+              "(no states: trains vector policies, cannot be replayed)")
+        return 0
+
+
+@dataclass(frozen=True)
 class BenchCollect:
     """Collection speed (episodes/min) and peak memory for 1..W workers."""
 
@@ -461,6 +521,11 @@ class Train:
     action_horizon: int = 1
     eval_every: int = 0
     eval_episodes: int = 10
+    ipa: str = "thesis"
+    """actionflow's attention: thesis (section 8.4.4) or points (AlphaFold2's point IPA)"""
+    noise: str = "tcp"
+    """actionflow / noipa flow prior: tcp (around each TCP: equivariant) or thesis
+    (RANDN(R³, SO(3)): N(0, I) m in the world, uniform rotations)"""
     device: str = "auto"
     """auto (CUDA when available, else CPU), cpu, cuda, cuda:N or mps"""
     precision: str = "fp32"
@@ -475,7 +540,8 @@ class Train:
         from kinbi.learn.train import TrainConfig, train
 
         pc = PolicyConfig(kind=self.policy, obs_horizon=self.obs_horizon,
-                          pred_horizon=self.pred_horizon, action_horizon=self.action_horizon)
+                          pred_horizon=self.pred_horizon, action_horizon=self.action_horizon,
+                          ipa=self.ipa, noise=self.noise)
         out = self.out or Path("runs") / f"{self.policy}-{self.dataset.stem}"
         r = train(TrainConfig(self.dataset, out, pc, self.epochs, self.batch_size, self.lr,
                               demos=self.demos, seed=self.seed, eval_every=self.eval_every,
@@ -522,6 +588,9 @@ class Eval:
     """where the policy runs: auto (CUDA when available), cpu, cuda, cuda:N or mps"""
     horizon: int | None = None
     """episode length in control steps (default: the task's)"""
+    pose_limits: str = "thesis"
+    """actionflow / noipa targets per control step: thesis (moved into the delta action's
+    ±5 cm / ±0.5 rad around the TCP) or none (as predicted)"""
     json: Path | None = None
     overwrite: bool = False
     """replace existing output files (atomically) instead of refusing them"""
@@ -534,7 +603,7 @@ class Eval:
                      parse_transform(self.transform), self.workers, self.action_horizon,
                      self.video, self.video_size,
                      SamplerOptions(native=self.native, compile=self.compile),
-                     self.device, self.batch, self.horizon)
+                     self.device, self.batch, self.horizon, self.pose_limits)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s "
@@ -596,10 +665,54 @@ class Experiment:
 
 
 @dataclass(frozen=True)
+class ExperimentReport:
+    """The studies' tables (the thesis beside kinbi) from their JSONs; every cell measured."""
+
+    results: tyro.conf.Positional[Path] = Path("docs/results")
+    """a directory of study JSONs (a study's --out, or docs/results)"""
+    preset: str = "cpu"
+    doc: Path | None = None
+    """rewrite the tables of this markdown file in place (between its kinbi-table markers)"""
+    partial: bool = False
+    """allow cells without a JSON (they read 'not run yet'); by default they are an error"""
+
+    def run(self) -> int:
+        import os
+
+        from kinbi.experiments.presets import check_preset
+        from kinbi.experiments.report import missing_cells, tables_from, update_document
+
+        check_preset(self.preset)
+        if not self.results.is_dir():
+            raise ConfigError(f"{self.results}: not a directory of study JSONs")
+        tables = tables_from(self.results, self.preset)
+        missing = {name: missing_cells(t) for name, t in tables.items() if missing_cells(t)}
+        if missing and not self.partial:
+            raise KinbiError(f"{self.results}: cells without a JSON: " + ", ".join(
+                f"{name} {n}" for name, n in missing.items()) + "; run them, or pass "
+                "--partial to print them as 'not run yet'")
+        if self.doc is None:
+            for name, table in tables.items():
+                print(f"<!-- kinbi-table: {name} -->\n{table}\n")
+            return 0
+        try:
+            text = self.doc.read_text()
+            tmp = self.doc.with_name(self.doc.name + ".tmp")
+            tmp.write_text(update_document(text, tables))
+            os.replace(tmp, self.doc)
+        except OSError as exc:
+            raise KinbiError(f"{self.doc}: cannot rewrite ({exc.strerror})") from None
+        print(f"{self.doc}: {len(tables)} tables from {self.results}"
+              + (f" ({sum(missing.values())} cells not run yet)" if missing else ""))
+        return 0
+
+
+@dataclass(frozen=True)
 class BenchPolicy:
     """Train-step time (batch 128) and chunk latency (batch 1) per policy vs a bare encoder."""
 
-    policies: tuple[str, ...] = ("dp", "fm", "actionflow", "noipa")
+    policies: tuple[str, ...] = ("dp", "fm", "actionflow", "actionflow[ipa=points]", "noipa")
+    """kinds, or variants as the studies name them (actionflow[ipa=points])"""
     repeats: int = 5
     threads: int = 1
     """torch threads (ActionFlow's C sampler: the same, at most 2)"""
@@ -623,7 +736,7 @@ class BenchPolicy:
                                  self.device, self.train_batch, self.chunk_batch)
         for kind, r in results.items():
             ratio = r["train_step_ms"] / r["bare_train_step_ms"]
-            print(f"{kind:11s} train step {r['train_step_ms']:7.1f} ms (bare "
+            print(f"{kind:22s} train step {r['train_step_ms']:7.1f} ms (bare "
                   f"{r['bare_train_step_ms']:6.1f} ms, {ratio:.2f}x)  chunk "
                   f"{r['chunk_latency_ms']:6.1f} ms (bare {r['bare_chunk_latency_ms']:6.1f} ms"
                   f"; first chunk {r['first_chunk_s']:.1f} s)")
@@ -738,9 +851,13 @@ class View:
             raise KinbiError(f"--host {self.host} serves the viewer beyond this machine, with "
                              "its recording and teleoperation controls; add --expose to "
                              "mean it")
-        if not loopback:
-            print(f"kinbi view: warning: listening on {self.host}: whoever reaches it can "
-                  "drive episodes and write files here", file=sys.stderr)
+        token = None
+        if not loopback:  # MP4 recording (and --teleop) write here: a token in the URL
+            from kinbi.viewer.server import new_token
+
+            token = new_token()
+            print(f"kinbi view: warning: listening on {self.host}: whoever has the URL with "
+                  "its token can drive episodes and write files here", file=sys.stderr)
         ensure_offscreen_gl()  # before mujoco is imported: MP4 recording renders offscreen
         from kinbi.viewer.app import Viewer, ViewerConfig
 
@@ -754,7 +871,8 @@ class View:
         viewer = Viewer(ViewerConfig(
             task=self.task, source=source, checkpoint=self.checkpoint, dataset=self.dataset,
             episode=self.episode, seed=self.seed, backend=self.backend, arm=self.arm,
-            host=self.host, port=self.port, speed=self.speed, update_rate=self.update_rate,
+            host=self.host, port=self.port, token=token, speed=self.speed,
+            update_rate=self.update_rate,
             teleop_out=self.out, video_dir=self.video_dir, stats=self.stats,
             shadows=self.shadows, device=self.device))
         if self.screenshot is not None:
@@ -769,8 +887,10 @@ class View:
             print(f"{self.screenshot}: screenshot (canvas grey-level std {std:.1f})")
             return 0
         signal.signal(signal.SIGTERM, lambda *_: viewer.stop())
+        from kinbi.viewer.server import viewer_url
+
         print(f"kinbi view: {viewer.task} ({viewer.source.kind}, {viewer.backend}) at "
-              f"http://{self.host}:{self.port}  (Ctrl-C stops)", flush=True)
+              f"{viewer_url(self.host, self.port, token)}  (Ctrl-C stops)", flush=True)
         viewer.serve()
         return 0
 
@@ -783,9 +903,12 @@ COMMANDS: dict[tuple[str, ...], type] = {
     ("dataset", "info"): DatasetInfo,
     ("dataset", "verify"): DatasetVerify,
     ("dataset", "extract"): DatasetExtract,
+    ("dataset", "export"): DatasetExport,
+    ("dataset", "import"): DatasetImport,
     ("train",): Train,
     ("eval",): Eval,
     ("experiment",): Experiment,
+    ("experiment", "report"): ExperimentReport,
     ("view",): View,
     ("bench", "control"): BenchControl,
     ("bench", "tasks"): BenchTasks,

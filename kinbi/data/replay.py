@@ -151,6 +151,10 @@ def verify(path: str | Path, demos: list[str] | None = None) -> list[DemoCheck]:
     file-level differences come first, as a check named ``file``."""
     path = Path(path)
     with reading(path) as f:
+        if "imported_from" in f["data"].attrs:  # kinbi.data.lerobot_import: no states
+            raise DatasetError(f"{path}: imported from a LeRobot export, which holds no "
+                               "simulator states: it cannot be replayed (its actions and "
+                               "observations are as exported)")
         env = env_for(env_args(f), path)
         names = demo_names(f) if demos is None else demos
         out = []

@@ -15,6 +15,7 @@ READERS = {
     "info": ["dataset", "info", "{d}"],
     "verify": ["dataset", "verify", "{d}"],
     "extract": ["dataset", "extract", "{d}", "--out", "{t}/poses.hdf5"],
+    "export": ["dataset", "export", "{d}", "--format", "lerobot", "--out", "{t}/lerobot"],
     "train": ["train", "--dataset", "{d}", "--out", "{t}/run", "--epochs", "1",
               "--batch-size", "32", "--quiet"],
     "collect": ["collect", "--task", "lift", "--episodes", "3", "--out", "{d}", "--quiet"],
