@@ -130,12 +130,18 @@ class RobotsList:
     """List the registered arms."""
 
     def run(self) -> int:
+        from kinbi.robots.gripper import get_gripper, list_grippers
         from kinbi.robots.spec import get_arm, list_arms
 
         for name in list_arms():
             spec = get_arm(name)
-            print(f"{name:8s} {len(spec.arm_joints)} joints, tcp on {spec.ee_parent}: "
-                  f"{spec.description}")
+            mount = spec.gripper_mount
+            where = (f"{mount.gripper.name} on {mount.flange}" if mount is not None
+                     else f"tcp on {spec.ee_parent}")
+            print(f"{name:8s} {len(spec.arm_joints)} joints, {where}: {spec.description}")
+        for name in list_grippers():
+            print(f"gripper {name}: {get_gripper(name).description} "
+                  f"(mount on any arm: robots check --urdf PATH --ee FLANGE --gripper {name})")
         return 0
 
 
@@ -148,7 +154,12 @@ class RobotsCheck:
     urdf: Path | None = None
     """any URDF (example-robot-data meshes are resolved)"""
     ee: str | None = None
-    """end-effector frame of --urdf"""
+    """end-effector frame of --urdf (with --gripper: the flange link the gripper is bolted
+    to)"""
+    gripper: str | None = None
+    """mount this registered gripper (e.g. panda_hand) on --ee of --urdf"""
+    all: bool = False
+    """check every registered arm (composites with mounted grippers included)"""
     base_poses: int = 4
     configurations: int = 10
     seed: int = 0
@@ -157,19 +168,39 @@ class RobotsCheck:
     """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
-        from kinbi.robots.check import FK_TOL, GRAVITY_TOL, JACOBIAN_TOL, check_arm
-        from kinbi.robots.spec import ArmSpec, get_arm
+        from kinbi.robots.gripper import get_gripper
+        from kinbi.robots.spec import ArmSpec, get_arm, list_arms
 
-        if (self.name is None) == (self.urdf is None):
-            raise KinbiError("give either a registered arm NAME or --urdf PATH --ee FRAME")
+        if self.all:
+            if self.name is not None or self.urdf is not None:
+                raise KinbiError("--all checks every registered arm; drop NAME / --urdf")
+        elif (self.name is None) == (self.urdf is None):
+            raise KinbiError("give either a registered arm NAME or --urdf PATH --ee FRAME "
+                             "(or --all)")
+        if self.gripper is not None and self.urdf is None:
+            raise KinbiError("--gripper goes with --urdf PATH --ee FLANGE")
+        if self.base_poses < 1 or self.configurations < 1:
+            raise KinbiError("--base-poses and --configurations must be >= 1")
         if self.urdf is not None:
             if self.ee is None:
                 raise KinbiError("--urdf needs --ee FRAME (the end-effector frame)")
             spec = ArmSpec.from_urdf(self.urdf, self.ee)
+            if self.gripper is not None:
+                spec = spec.with_gripper(get_gripper(self.gripper))
+            specs = [spec]
         else:
-            spec = get_arm(self.name)
-        if self.base_poses < 1 or self.configurations < 1:
-            raise KinbiError("--base-poses and --configurations must be >= 1")
+            specs = [get_arm(n) for n in (list_arms() if self.all else [self.name])]
+        reports = []
+        for spec in specs:
+            reports.append(self._check(spec))
+        ok = all(r.ok for r in reports)
+        _write_json(self.json, reports[0].to_dict() if len(reports) == 1 else
+                    {"ok": bool(ok), "arms": [r.to_dict() for r in reports]})
+        return 0 if ok else EXIT_FAILED
+
+    def _check(self, spec):
+        from kinbi.robots.check import FK_TOL, GRAVITY_TOL, JACOBIAN_TOL, check_arm
+
         report = check_arm(spec, self.base_poses, self.configurations, self.seed)
         n = report.base_poses * report.configurations
         print(f"{spec.name}: {n} configurations x {report.links} links, random base poses")
@@ -181,8 +212,7 @@ class RobotsCheck:
               f"(tol {GRAVITY_TOL:.0e})")
         print(f"  mass matrix vs mj_fullM        {report.mass_matrix_error:.2e}")
         print("  OK" if report.ok else "  FAILED")
-        _write_json(self.json, report.to_dict())
-        return 0 if report.ok else EXIT_FAILED
+        return report
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ def test_robots_check_any_urdf(capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["robots", "check", "kuka"], "unknown robot 'kuka'; valid: panda, z1"),
+    (["robots", "check", "kuka"], "unknown robot 'kuka'; valid: panda, ur5, xarm7, z1, z1_tool"),
     (["robots", "check"], "give either"),
     (["bench", "control", "--backend", "mpc"], "unknown tracker backend 'mpc'; valid: ik, osc"),
     (["bench", "control", "--solver", "cvxopt"], "unknown QP solver"),

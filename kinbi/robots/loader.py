@@ -1,7 +1,8 @@
 """Build the Pinocchio model and the MuJoCo ``MjSpec`` of one arm from the same URDF.
 
-Both builders start from :func:`kinbi.robots.urdf.prepare_urdf`'s text. On top of the URDF
-they add the same things to both engines:
+Both builders start from :func:`arm_urdf` (:func:`kinbi.robots.urdf.prepare_urdf`'s text,
+with a mounted gripper grafted on by :func:`kinbi.robots.gripper.compose_urdf`). On top of
+the URDF they add the same things to both engines:
 
 * a TCP frame (Pinocchio ``OP_FRAME`` / MuJoCo site) named :data:`TCP_FRAME` at
   ``ArmSpec.T_parent_tcp`` in the ``ee_parent`` link;
@@ -20,10 +21,19 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
+from kinbi.robots.gripper import compose_urdf
 from kinbi.robots.spec import TCP_FRAME, ArmSpec
-from kinbi.robots.urdf import prepare_urdf
+from kinbi.robots.urdf import PreparedUrdf, prepare_urdf
 
 GRIPPER_ACTUATOR = "gripper"
+
+
+def arm_urdf(spec: ArmSpec) -> PreparedUrdf:
+    """The one URDF text both engines read for ``spec``: its URDF, prepared, with its
+    gripper (if it has a :class:`~kinbi.robots.gripper.GripperMount`) grafted on."""
+    if spec.gripper_mount is None:
+        return prepare_urdf(spec.urdf_path)
+    return compose_urdf(spec.urdf_path, spec.gripper_mount)
 
 
 def _check_joints(spec: ArmSpec, model: pin.Model) -> None:
@@ -44,7 +54,7 @@ def frame_id(model: pin.Model, name: str) -> int:
 
 def build_arm_pinocchio(spec: ArmSpec) -> pin.Model:
     """Pinocchio model of one arm, base at the URDF root, with the TCP frame added."""
-    prepared = prepare_urdf(spec.urdf_path)
+    prepared = arm_urdf(spec)
     model = pin.buildModelFromXML(prepared.xml)
     if not model.existFrame(spec.ee_parent):
         raise FrameNotFoundError(spec.ee_parent, [f.name for f in model.frames][1:])
@@ -63,7 +73,7 @@ def build_arm_pinocchio(spec: ArmSpec) -> pin.Model:
 
 def build_arm_mjspec(spec: ArmSpec) -> mujoco.MjSpec:
     """MuJoCo spec of one arm with TCP site, joint properties and actuators."""
-    prepared = prepare_urdf(spec.urdf_path)
+    prepared = arm_urdf(spec)
     mj = mujoco.MjSpec.from_string(prepared.xml)
     mj.modelname = spec.name
     body = mj.body(spec.ee_parent)
@@ -108,7 +118,7 @@ def _exclude_gripper_self_contacts(mj: mujoco.MjSpec, spec: ArmSpec) -> None:
 
 def _effort_limits(spec: ArmSpec) -> dict[str, float]:
     """URDF effort limit of each arm joint [N m] (infinite becomes 1e3)."""
-    model = pin.buildModelFromXML(prepare_urdf(spec.urdf_path).xml)
+    model = pin.buildModelFromXML(arm_urdf(spec).xml)
     out = {}
     for name in spec.arm_joints:
         limit = float(model.effortLimit[model.joints[model.getJointId(name)].idx_v])

@@ -26,6 +26,22 @@ from kinbi.robots.spec import TCP_FRAME, ArmSpec, get_arm
 SIDES: tuple[str, str] = ("left", "right")
 
 
+ARM_PAIR = "+"
+"""Joins a mixed rig's arm names, left first: ``panda+ur5`` is a Panda left, a UR5 right."""
+
+
+def split_arms(name: str) -> tuple[str, str]:
+    """``(left, right)`` arm names of ``name`` (``panda`` or ``panda+ur5``)."""
+    parts = name.split(ARM_PAIR)
+    if len(parts) == 1:
+        return name, name
+    if len(parts) != 2 or not all(parts):
+        raise ConfigError(f"arm {name!r}: a mixed rig is two arm names joined by "
+                          f"{ARM_PAIR!r}, left first (e.g. panda{ARM_PAIR}ur5)")
+    get_arm(parts[0]), get_arm(parts[1])
+    return parts[0], parts[1]
+
+
 def check_side(side: str) -> str:
     if side not in SIDES:
         raise UnknownNameError("arm side", side, SIDES)
@@ -64,12 +80,22 @@ class BimanualRig:
              right_arm: str | ArmSpec | None = None) -> BimanualRig:
         """A standard rig.
 
+        ``arm`` may name both arms of a mixed rig, ``left+right`` (e.g. ``panda+ur5``).
+
         Layouts:
             ``opposed``: the bases face each other across the rig origin along y, left at
             +y facing -y, right at -y facing +y, ``separation`` apart.
             ``parallel``: both bases at x = -separation/2 facing +x, left at +y and right at
             -y, 0.5 m apart.
+
+        These are the Panda's base poses; each arm's base then moves by its
+        ``ArmSpec.base_offset`` in its own base frame (+x toward the workspace, +z up), so
+        that arms of other sizes reach the same workspace (mixed rigs included).
         """
+        if isinstance(arm, str) and ARM_PAIR in arm:
+            if right_arm is not None:
+                raise ConfigError(f"arm {arm!r} names both arms; drop right_arm")
+            arm, right_arm = split_arms(arm)
         left_spec, right_spec = get_arm(arm), get_arm(right_arm if right_arm else arm)
         if separation <= 0:
             raise ConfigError(f"separation must be > 0, got {separation}")
@@ -80,7 +106,8 @@ class BimanualRig:
             poses = (yaw_pose(-half, 0.25, height, 0.0), yaw_pose(-half, -0.25, height, 0.0))
         else:
             raise UnknownNameError("rig layout", layout, ("opposed", "parallel"))
-        return cls(ArmMount(left_spec, poses[0]), ArmMount(right_spec, poses[1]))
+        return cls(*(ArmMount(spec, T * pin.SE3(np.eye(3), np.asarray(spec.base_offset, float)))
+                     for spec, T in zip((left_spec, right_spec), poses, strict=True)))
 
     def mount(self, side: str) -> ArmMount:
         return getattr(self, check_side(side))

@@ -10,13 +10,14 @@ arm types: +z is the approach direction (out of the gripper) and +y the closing 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
+from kinbi.robots.gripper import GripperMount, GripperSpec, get_gripper
 from kinbi.robots.urdf import prepare_urdf, robots_dir
 
 TCP_FRAME = "tcp"
@@ -47,6 +48,12 @@ class ArmSpec:
         gripper_kv: velocity gain of the gripper actuator.
         gripper_armature: armature of the actuated gripper joint (keeps kp stiff but stable
             at a 2 ms step).
+        gripper_mount: a gripper grafted onto the URDF at a flange (see
+            :mod:`kinbi.robots.gripper`; made by :meth:`with_gripper`), ``None`` for the
+            URDF as it is.
+        base_offset: where this arm's base stands relative to the Panda's in a standard
+            rig (:meth:`BimanualRig.make <kinbi.robots.rig.BimanualRig.make>`), in the base
+            frame [m]: +x toward the workspace, +z up; e.g. a longer arm stands further back.
     """
 
     name: str
@@ -65,6 +72,8 @@ class ArmSpec:
     gripper_kp: float = 1000.0
     gripper_kv: float = 10.0
     gripper_armature: float = 0.0
+    gripper_mount: GripperMount | None = None
+    base_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     description: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -94,6 +103,28 @@ class ArmSpec:
         """TCP pose in the ``ee_parent`` frame."""
         w, x, y, z = self.tcp_quat
         return pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(self.tcp_pos))
+
+    def with_gripper(self, gripper: str | GripperSpec, flange: str | None = None,
+                     pos: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0),
+                     name: str | None = None, home: tuple[float, ...] | None = None,
+                     base_offset: tuple[float, float, float] | None = None,
+                     description: str | None = None) -> ArmSpec:
+        """This arm with ``gripper`` bolted to ``flange`` (default: this arm's ``ee_parent``)
+        at ``(pos, quat)``; the TCP becomes the gripper's and the gripper joints, limits and
+        gains come from the :class:`GripperSpec`. Whatever the URDF hangs below the flange
+        (and any gripper this spec had) is replaced."""
+        grip = get_gripper(gripper)
+        mount = GripperMount(grip, flange or self.ee_parent, tuple(pos), tuple(quat))
+        return replace(
+            self, name=name or f"{self.name}_{grip.name}", ee_parent=grip.tcp_link,
+            tcp_pos=grip.tcp_pos, tcp_quat=grip.tcp_quat, gripper_joints=grip.joints,
+            gripper_open=grip.open, gripper_closed=grip.closed, gripper_kp=grip.kp,
+            gripper_kv=grip.kv, gripper_armature=grip.armature, gripper_mount=mount,
+            home=self.home if home is None else tuple(home),
+            base_offset=self.base_offset if base_offset is None else tuple(base_offset),
+            description=description if description is not None else
+            f"{self.description or self.name} + {grip.description or grip.name}")
 
     @classmethod
     def from_urdf(cls, urdf: str | Path, ee: str, name: str | None = None) -> ArmSpec:
@@ -156,6 +187,58 @@ Z1 = ArmSpec(
     description="Unitree Z1, 6 DoF, one moving jaw",
 )
 
+Z1_TOOL = replace(Z1, name="z1_tool", description="Unitree Z1, 6 DoF, its own one-jaw gripper "
+                  "(a tool flange for the tool tasks)")
+
+# Arms that end in a flange, with the Panda hand bolted on (kinbi.robots.gripper). The homes
+# put the TCP at the Panda's home TCP pose in the world (kinbi.robots.home.matched_home,
+# checked by tests/robots/test_grippers.py); base_offset says where the base stands relative to
+# the Panda's in a standard rig.
+UR5_FLANGE = ArmSpec(
+    name="ur5_flange",
+    urdf="ur_description/urdf/ur5_robot.urdf",
+    ee_parent="tool0",
+    arm_joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+                "wrist_2_joint", "wrist_3_joint"),
+    home=(-0.3636, -1.9384, 1.442, -1.0744, -1.5708, -1.9344),
+    armature=0.1,
+    damping=0.5,
+    description="Universal Robots UR5, 6 DoF",
+)
+
+XARM7_FLANGE = ArmSpec(
+    name="xarm7_flange",
+    urdf="xarm_description/urdf/xarm7.urdf",
+    ee_parent="link_eef",
+    arm_joints=tuple(f"joint{i}" for i in range(1, 8)),
+    home=(0.0, -0.6757, 0.0, 1.1419, 0.0, 1.8176, 0.0),
+    armature=0.1,
+    damping=0.5,
+    # 6 cm nearer the workspace than the Panda: peg_in_hole's wide rig is otherwise beyond
+    # the shorter xArm7's reach
+    base_offset=(0.06, 0.0, 0.0),
+    # the URDF's 1 N m of dry friction per joint stalls a compliant OSC ~15 mm short of its
+    # target (as the Z1's); kinbi models a back-drivable xArm7 with 0.05 N m
+    frictionloss=0.05,
+    description="UFactory xArm7, 7 DoF",
+)
+
+Z1_FLANGE = replace(
+    Z1, name="z1_flange", ee_parent="link06", tcp_pos=(0.0, 0.0, 0.0),
+    tcp_quat=(1.0, 0.0, 0.0, 0.0), gripper_joints=(), gripper_open=0.0, gripper_closed=0.0,
+    gripper_armature=0.0, gripper_kv=10.0, description="Unitree Z1, 6 DoF")
+
+UR5 = UR5_FLANGE.with_gripper("panda_hand", name="ur5")
+XARM7 = XARM7_FLANGE.with_gripper("panda_hand", name="xarm7")
+Z1_HAND = Z1_FLANGE.with_gripper(
+    "panda_hand", flange="link06", pos=(0.051, 0.0, 0.0),
+    # the hand's z (approach) along link06's x, as the Z1's own jaw, turned 180 deg about it
+    # so that a TCP pointing down with +x forward is within joint6's +-160 deg
+    quat=(0.0, 0.7071067811865476, 0.0, 0.7071067811865476), name="z1",
+    # the Z1 carrying a 20 cm hand reaches a band ~0.5 m high: it stands 15 cm nearer the
+    # workspace than the Panda, on a 30 cm pedestal
+    home=(0.0, 1.3752, -1.1801, 1.3757, 0.0, 0.0), base_offset=(0.15, 0.0, 0.3))
+
 _ARMS: dict[str, ArmSpec] = {}
 
 
@@ -183,4 +266,7 @@ def list_arms() -> list[str]:
 
 
 register_arm(PANDA)
-register_arm(Z1)
+register_arm(Z1_HAND)
+register_arm(Z1_TOOL)
+register_arm(UR5)
+register_arm(XARM7)

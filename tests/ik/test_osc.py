@@ -22,7 +22,7 @@ def _step_targets(tracker, offset, rotate):
 @pytest.mark.parametrize("arm, rotate", [
     ("panda", lambda R: pin.utils.rotate("x", np.deg2rad(30)) @ R),   # world axis
     ("panda", lambda R: R @ pin.utils.rotate("y", np.deg2rad(30))),   # tool axis
-    ("z1", lambda R: R @ pin.utils.rotate("z", np.deg2rad(30))),      # 6-DoF arm: tool roll
+    ("z1_tool", lambda R: R @ pin.utils.rotate("z", np.deg2rad(30))),  # 6-DoF arm: tool roll
 ])
 def test_reaches_10cm_30deg_within_2mm_1deg_in_2s(arm, rotate):
     model, data, tracker = make_tracked_scene(arm, "osc")

@@ -42,7 +42,7 @@ def test_gripper_closes_at_the_rate_limit_and_fingers_follow():
     assert_no_mujoco_warnings(data)
 
 
-@pytest.mark.parametrize("arm", ["panda", "z1"])
+@pytest.mark.parametrize("arm", ["panda", "z1_tool"])
 def test_delta_actions_drive_the_arms(arm):
     model, data, tracker = make_tracked_scene(arm)
     start = tracker.kin.tcp_poses(tracker.binding.q(data))
@@ -65,7 +65,7 @@ def test_delta_actions_drive_the_arms(arm):
 
 
 def test_mixed_arm_rig_tracks():
-    rig = BimanualRig.make("panda", right_arm="z1")
+    rig = BimanualRig.make("panda", right_arm="z1_tool")
     model = build_scene(rig).compile()
     data = mujoco.MjData(model)
     kin = rig.build_kinematics()

@@ -26,9 +26,10 @@ def test_scene_compiles_with_prefixed_arms_and_no_contact_at_home(layout):
 
 
 def test_mixed_arm_types():
-    rig = BimanualRig.make("panda", right_arm="z1")
+    rig = BimanualRig.make("panda", right_arm="z1_tool")
     kin = rig.build_kinematics()
     assert kin.model.nq == 9 + 7
+    assert BimanualRig.make("panda", right_arm="z1").build_kinematics().model.nq == 9 + 8
     model = build_scene(rig).compile()
     RigBinding(model, kin)
 
