@@ -53,6 +53,10 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
             process.terminate()
     for process in processes:
         process.join(timeout=5)
+    for process in processes:  # a worker that ignored SIGTERM (or was slow to die of it)
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=5)
 
 
 @contextlib.contextmanager

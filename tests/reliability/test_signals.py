@@ -233,4 +233,10 @@ def test_an_interrupted_pool_ends_its_running_workers_at_once():
             workers = list(pool._processes.values())
             raise KeyboardInterrupt
     assert time.monotonic() - start < 30
+    # the pool's own manager thread may reap a worker between our join and is_alive (its
+    # waitpid then wins and ours sees ECHILD for a moment), so give the bookkeeping 5 s
+    deadline = time.monotonic() + 5
+    while any(w.is_alive() for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert not any(w.is_alive() for w in workers)
+    assert time.monotonic() - start < 35
