@@ -1,33 +1,40 @@
 #!/usr/bin/env bash
-# Tables C.1 and C.2 at the cpu preset, one task at a time, at low priority, through the step
+# Tables C.1 and C.2 at the cpu preset, one part at a time, at low priority, through the step
 # cache under OUT (rerun the same command after any interruption: finished steps are kept).
-# Each task's JSON is copied to OUT/results/<study>-cpu-<task>.json as soon as it lands.
+# Each part's JSON is copied to OUT/results/<study>-cpu-<name>.json as soon as it lands
+# (`kinbi experiment report` merges the parts cell by cell).
 #
-#   nice -n 19 bench/table_runs.sh OUT [POLICY ...]      # default: all four policies
+#   nice -n 19 bench/table_runs.sh OUT                   # every task, all four policies
+#   nice -n 19 bench/table_runs.sh OUT sanity:lift,place_ball:actionflow sanity:transport
 #
-# KINBI_SRC: a checkout to run (default: this one); it is brought to the commit of
-# KINBI_REV (if set) before each task, so that a long run picks up committed fixes.
+# A part is STUDY:TASK[,TASK...][:POLICY[,POLICY...]] (no policies: all four); its JSON is
+# named after its tasks, then its policies. KINBI_WORKERS: models trained at a time
+# (default 2). KINBI_SRC: a checkout to run (default: this one); it is brought to the commit
+# of KINBI_REV (if set) before each part, so that a long run picks up committed fixes.
 set -u
-out=${1:?usage: table_runs.sh OUT [POLICY ...]}
+out=${1:?usage: table_runs.sh OUT [STUDY:TASK[,TASK...][:POLICY,...] ...]}
 shift
-policies=("$@")
+parts=("$@")
+if [ ${#parts[@]} -eq 0 ]; then
+  for task in lift place_ball pick_place hinged_bin quad_insert transport handover_simple; do
+    parts+=("sanity:$task")
+  done
+  for task in pick_place hinged_bin quad_insert; do parts+=("sample_efficiency:$task"); done
+fi
 src=${KINBI_SRC:-$(cd "$(dirname "$0")/.." && pwd)}
 python=${KINBI_PYTHON:-$src/.venv/bin/python}
 mkdir -p "$out/results"
-run() {  # study task
+for part in "${parts[@]}"; do
+  IFS=: read -r study tasks policies <<<"$part"
   if [ -n "${KINBI_REV:-}" ]; then git -C "$src" checkout -q --detach "$KINBI_REV"; fi
-  local args=(experiment "$1" --preset cpu --out "$out" --tasks "$2")
-  if [ ${#policies[@]} -gt 0 ]; then args+=(--policies "${policies[@]}"); fi
-  echo "== $(date -u +%FT%TZ) $1 $2 ${policies[*]:-all}"
+  args=(experiment "$study" --preset cpu --out "$out" --workers "${KINBI_WORKERS:-2}"
+        --tasks ${tasks//,/ })
+  name=${tasks//,/-}
+  if [ -n "$policies" ]; then args+=(--policies ${policies//,/ }); name+=-${policies//,/-}; fi
+  echo "== $(date -u +%FT%TZ) $study $tasks ${policies:-all}"
   if PYTHONPATH="$src" "$python" -m kinbi.cli "${args[@]}"; then
-    cp "$out/$1.json" "$out/results/$1-cpu-$2.json"
+    cp "$out/$study.json" "$out/results/$study-cpu-$name.json"
   else
-    echo "== $1 $2 failed (exit $?)"
+    echo "== $study $tasks failed (exit $?)"
   fi
-}
-for task in lift place_ball pick_place hinged_bin quad_insert transport handover_simple; do
-  run sanity "$task"
-done
-for task in pick_place hinged_bin quad_insert; do
-  run sample_efficiency "$task"
 done
