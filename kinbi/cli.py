@@ -37,6 +37,7 @@ import tyro
 
 from kinbi.errors import ConfigError, KinbiError, UnknownNameError
 from kinbi.outputs import OutputError, check_output, check_writable_dir, write_json_atomic
+from kinbi.scripts import run_script  # noqa: F401 (kinbi.cli.run_script: the demos' entry point)
 
 EXIT_FAILED = 1
 EXIT_USAGE = 2
@@ -169,7 +170,8 @@ class RobotsCheck:
 
     def run(self) -> int:
         from kinbi.robots.gripper import get_gripper
-        from kinbi.robots.spec import ArmSpec, get_arm, list_arms
+        from kinbi.robots.loader import spec_from_urdf
+        from kinbi.robots.spec import get_arm, list_arms
 
         if self.all:
             if self.name is not None or self.urdf is not None:
@@ -184,7 +186,7 @@ class RobotsCheck:
         if self.urdf is not None:
             if self.ee is None:
                 raise KinbiError("--urdf needs --ee FRAME (the end-effector frame)")
-            spec = ArmSpec.from_urdf(self.urdf, self.ee)
+            spec = spec_from_urdf(self.urdf, self.ee)
             if self.gripper is not None:
                 spec = spec.with_gripper(get_gripper(self.gripper))
             specs = [spec]
@@ -599,6 +601,10 @@ class Eval:
     transform: str | None = None
     """global scene transform 'x y z yaw_deg'"""
     backend: str | None = None
+    """tracker backend, osc or ik (default: the training data's)"""
+    arm: str | None = None
+    """arm type of the rig, e.g. ur5, or a mixed rig panda+ur5 (default: the training
+    data's): actions are TCP poses, so a policy runs on any registered arm"""
     action_horizon: int | None = None
     """actions executed per predicted chunk, T_a (default: the checkpoint's)"""
     video: Path | None = None
@@ -633,7 +639,7 @@ class Eval:
                      parse_transform(self.transform), self.workers, self.action_horizon,
                      self.video, self.video_size,
                      SamplerOptions(native=self.native, compile=self.compile),
-                     self.device, self.batch, self.horizon, self.pose_limits)
+                     self.device, self.batch, self.horizon, self.pose_limits, self.arm)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s "
@@ -645,10 +651,12 @@ class Eval:
 
 @dataclass(frozen=True)
 class Experiment:
-    """Rerun a thesis study (sanity, sample_efficiency, invariance): JSON + figure; cached."""
+    """Rerun a thesis study (sanity, sample_efficiency, invariance) or transfer: JSON + figure;
+    cached."""
 
     name: tyro.conf.Positional[str]
-    """sanity (9.1), sample_efficiency (9.2) or invariance (9.3)"""
+    """sanity (9.1), sample_efficiency (9.2), invariance (9.3) or transfer (across arms and
+    controllers)"""
     preset: str
     """ci (seconds), cpu (hours on 2 cores) or thesis (the thesis's protocol)"""
     out: Path | None = None
@@ -871,7 +879,7 @@ class View:
         import ipaddress
         import signal
 
-        from kinbi.viewer.video import ensure_offscreen_gl
+        from kinbi.sim.render import default_offscreen_gl as ensure_offscreen_gl
 
         try:
             loopback = self.host == "localhost" or ipaddress.ip_address(self.host).is_loopback
@@ -965,17 +973,6 @@ def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]]:
     raise UnknownNameError("command", " ".join(argv[:2]), known)
 
 
-def run_script(main_fn, args_type: type) -> None:
-    """Entry point of a demo script: parse ``args_type`` with tyro, run ``main_fn(args)``,
-    exit with its status; user errors print one line and exit 2."""
-    warnings.filterwarnings("ignore", module="qpsolvers")
-    try:
-        sys.exit(main_fn(tyro.cli(args_type)))
-    except KinbiError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(EXIT_USAGE)
-
-
 def _group_usage(word: str) -> str | None:
     """Usage of a command group (``kinbi dataset``), or None if ``word`` is not one."""
     group = [(w, c) for w, c in COMMANDS.items() if len(w) == 2 and w[0] == word]
@@ -1009,7 +1006,7 @@ def main(argv: list[str] | None = None) -> int:
         print(group)
         return 0 if len(argv) > 1 else EXIT_USAGE
     warnings.filterwarnings("ignore", module="qpsolvers")
-    from kinbi.learn.video import default_offscreen_gl
+    from kinbi.sim.render import default_offscreen_gl
 
     default_offscreen_gl()  # headless: render offscreen through OSMesa (videos, images)
     if threading_main():

@@ -108,6 +108,20 @@ def invariance_figure(rows: list[dict], path: Path, title: str) -> Path:
     return _save(fig, path)
 
 
+def transfer_figure(rows: list[dict], path: Path, title: str) -> Path:
+    """Across arms and controllers: success per setup (groups: the Panda, each other arm,
+    the ik tracker) and policy (bars); the thesis measured none of it."""
+    setups = list(dict.fromkeys(r["setup"] for r in rows))
+    policies = _policies(rows)
+    fig = Figure(figsize=(max(5.0, 1.8 * len(setups)), 3.6))
+    ax = fig.add_subplot()
+    grouped = [r | {"group": r["setup"]} for r in rows]
+    drew = _grouped_bars(ax, setups, grouped, policies, lambda s, p: None)
+    ax.set_title(title, fontsize=9)
+    _legend(ax, policies, drew)
+    return _save(fig, path)
+
+
 def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
     """Figure 9.2: success over K (log axis), one panel per task, one line per policy;
     the thesis's curves dashed and lighter."""

@@ -26,12 +26,17 @@ class EvalSetup:
             of the task's own (``None``: none).
         episodes: rollouts per model on this setup (``None``: the plan's
             ``eval_episodes``).
+        arm: the rig's arm type(s) (``ur5``, ``panda+ur5``; ``None``: the training
+            data's).
+        backend: the tracker backend (``osc``, ``ik``; ``None``: the plan's).
     """
 
     label: str
     task: str | None = None
     transform: tuple[float, float, float, float] | None = None
     episodes: int | None = None
+    arm: str | None = None
+    backend: str | None = None
 
     @classmethod
     def from_text(cls, text: str) -> EvalSetup:

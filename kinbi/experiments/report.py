@@ -122,13 +122,36 @@ def variants_table(payload: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def transfer_table(payload: dict | None = None) -> str:
+    """Across arms and controllers: per policy, the Panda's rate and each other setup's
+    with its share of the Panda's (ActionFlow's goal: at least 80 % on every arm)."""
+    from kinbi.experiments.transfer import PANDA, SETUPS
+
+    index = _index(payload)
+    setups = [s.label for s in SETUPS]
+    lines = [f"| policy | Panda ({PANDA.label}, osc) | " + " | ".join(setups) + " |",
+             "|---|" + "---:|" * (len(setups) + 1)]
+    for p in thesis.POLICIES:
+        base = _find(index, "lift", p, PANDA.label)
+        cells = [fmt_kinbi(base)]
+        for s in setups:
+            row = _find(index, "lift", p, s)
+            text = fmt_kinbi(row)
+            if row is not None and base is not None and base["mean"] > 0:
+                text += f", {row['mean'] / base['mean']:.0%} of Panda"
+            cells.append(text)
+        lines.append(f"| {NAMES[p]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 TABLES = {"sanity": sanity_table, "sample_efficiency": sample_efficiency_table,
-          "invariance": invariance_table}
+          "invariance": invariance_table, "transfer": transfer_table}
 
 DOCUMENT_TABLES = {"sanity": ("sanity", sanity_table),
                    "sample_efficiency": ("sample_efficiency", sample_efficiency_table),
                    "invariance": ("invariance", invariance_table),
-                   "invariance_variants": ("invariance", variants_table)}
+                   "invariance_variants": ("invariance", variants_table),
+                   "transfer": ("transfer", transfer_table)}
 """The tables of docs/results.md: marker name -> (study, table function)."""
 
 BEGIN, END = "<!-- kinbi-table: {} -->", "<!-- /kinbi-table -->"

@@ -173,7 +173,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
         "plan": plan.to_json(),
         "figure": f"{name}.png",
     }
-    title = (f"kinbi {name} ({preset} preset) vs thesis section {study.section}\n"
+    title = (f"kinbi {name} ({preset} preset)"
+             + (f" vs thesis section {study.section}" if study.section else "") + "\n"
              + textwrap.fill(plan.description, 100))
     study.figure(rows, out / f"{name}.png", title)
     atomic_json(out / f"{name}.json", payload)

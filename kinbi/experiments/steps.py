@@ -128,23 +128,29 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
     depend on the batch size). ``pose_limits``: of a pose policy's targets (``none``, the
     only behaviour before the option existed, keeps the keys of that time; vector policies
     pass ``none``: their delta actions are limited either way). The record holds every
-    episode's seed, success, length and failure reason."""
+    episode's seed, success, length and failure reason. ``setup.arm`` / ``setup.backend``:
+    another arm type or tracker than the training data's (named in the key only when set,
+    so the keys of evaluations on the training rig are those of before)."""
     from kinbi.learn.evaluate import evaluate, parse_transform
 
     task = setup.task or train_task
+    backend = setup.backend or backend
     transform = setup.transform_text()
     inputs = {"model": model.key, "weights": model.record["weights"], "task": task,
               "transform": transform, "episodes": episodes, "seed": seed,
               "backend": backend} | device_key(device)
     if pose_limits != "none":
         inputs["pose_limits"] = pose_limits
+    if setup.arm is not None:
+        inputs["arm"] = setup.arm
 
     def work(where: Path) -> dict:
         r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,
                      parse_transform(transform), workers, device=device,
-                     pose_limits=pose_limits)
+                     pose_limits=pose_limits, arm=setup.arm)
         r.pop("checkpoint", None)
         return r | {"setup": setup.label, "transform": transform, "task": task,
+                    "backend": backend,
                     "outputs_sha256": rollouts_sha256(r)}
 
     return cache.run("eval", inputs, work,

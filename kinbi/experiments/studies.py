@@ -1,4 +1,4 @@
-"""The study registry: ``sanity``, ``sample_efficiency``, ``invariance``.
+"""The study registry: ``sanity``, ``sample_efficiency``, ``invariance``, ``transfer``.
 
 A :class:`Study` pairs a plan builder (preset -> :class:`~kinbi.experiments.plan.Plan`) with
 its figure. Adding a study is one module with a ``plan`` function and one entry here.
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kinbi.errors import UnknownNameError
-from kinbi.experiments import figures, invariance, sample_efficiency, sanity
+from kinbi.experiments import figures, invariance, sample_efficiency, sanity, transfer
 from kinbi.experiments.plan import EvalSetup, Plan
 
 
@@ -33,6 +33,7 @@ STUDIES: dict[str, Study] = {
                                figures.sample_efficiency_figure),
     "invariance": Study("invariance", "9.3", invariance.plan, figures.invariance_figure,
                         transforms=True),
+    "transfer": Study("transfer", "", transfer.plan, figures.transfer_figure),
 }
 
 

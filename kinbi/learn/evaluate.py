@@ -83,6 +83,7 @@ class RolloutJob:
     batch: int | None = None
     horizon: int | None = None
     pose_limits: str = "thesis"
+    arm: str | None = None
 
 
 def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
@@ -114,7 +115,7 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
     envs, runners = [], []
     for _ in range(n):
         env = make_task(job.task or args["task"], backend=job.backend or args["backend"],
-                        arm=args["arm"], action_mode="pose" if pose else "delta",
+                        arm=job.arm or args["arm"], action_mode="pose" if pose else "delta",
                         pose_limits=job.pose_limits if pose else "none",
                         global_transform=_env_transform(job.transform), horizon=job.horizon)
         envs.append(env)
@@ -191,7 +192,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              video_size: tuple[int, int] | None = None,
              options: SamplerOptions = DEFAULT_OPTIONS, device: str = "cpu",
              batch: int | None = None, horizon: int | None = None,
-             pose_limits: str = "thesis") -> dict:
+             pose_limits: str = "thesis", arm: str | None = None) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
@@ -208,7 +209,16 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     action's ±5 cm / ±0.5 rad, :func:`~kinbi.ik.targets.limit_targets`; ``none``: as
     predicted); vector policies' delta actions are clipped to [-1, 1] either way.
     ``failures``: per episode, why it failed as the task reports it (None: success).
+    ``arm``: the rig's arm type(s) to roll out on (default: the training data's;
+    e.g. ``ur5`` or ``panda+ur5``): pose and delta actions are TCP commands, so a policy
+    trained on one arm runs on any registered arm.
     """
+    if arm is not None:
+        from kinbi.robots.rig import split_arms
+        from kinbi.robots.spec import get_arm
+
+        for name in split_arms(arm):  # an unknown arm fails before any rollout
+            get_arm(name)
     if episodes < 1 or workers < 1:
         raise ConfigError("episodes and workers must be >= 1")
     if batch is not None and batch < 1:
@@ -221,7 +231,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     start = time.perf_counter()
     video = None if video is None else str(video)
     job = RolloutJob(str(checkpoint), task, tuple(seeds), backend, T, action_horizon, video,
-                     video_size, options, device, batch, horizon, pose_limits)
+                     video_size, options, device, batch, horizon, pose_limits, arm)
     if workers == 1:
         results, timing = _rollouts(job)
         timings = [timing]
@@ -241,7 +251,8 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
     steps = sum(t["control_steps"] for t in timings)
-    return {"checkpoint": str(checkpoint), "task": task, "episodes": len(results),
+    return {"checkpoint": str(checkpoint), "task": task, "arm": arm,
+            "episodes": len(results),
             "action_horizon": action_horizon,
             "success_rate": wins / len(results), "ci95": [lo, hi],
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],

@@ -1,0 +1,56 @@
+"""Across arms and controllers (no thesis counterpart; issue 20): policies trained on Panda
+``lift`` demonstrations collected with the ``osc`` tracker, rolled out unchanged on other
+arm types, on a mixed rig, and with the ``ik`` tracker.
+
+Policies act in TCP space (pose targets, or the thesis's delta action around the TCP), and
+the registered arms share the Panda's hand, TCP convention and home TCP poses in the world
+(:mod:`kinbi.robots.home`), so a checkpoint runs on any rig without a change; what differs
+is the kinematics and dynamics below the TCP that the tracker hides. The measure is each
+setup's success rate against the Panda's (``panda``: the invariance study's ``lift``
+evaluation, the same cache step).
+
+Presets:
+
+* ``ci``: ``actionflow`` of the invariance study's ``ci`` model, 2 episodes per setup.
+* ``cpu``: the invariance study's ``cpu`` models (same cells, so the same cache steps:
+  ``--out`` shared with it trains nothing new), 100 episodes on the Panda, 50 on each other
+  setup: ~6 min of rollouts per model and setup on one core (most of it the 150-step
+  timeouts of failing episodes).
+* ``thesis``: the invariance study's ``thesis`` models (seeds 0-4, best 3), 100 episodes per
+  setup.
+"""
+
+from __future__ import annotations
+
+from kinbi.experiments import invariance
+from kinbi.experiments.plan import EvalSetup, Plan
+
+NAME = "transfer"
+TASK = invariance.TASK
+PANDA = invariance.LIFT
+"""The training rig (Panda, osc): the invariance study's ``lift`` evaluation."""
+ARMS = ("ur5", "xarm7", "z1", "panda+ur5")
+"""Registered arm types other than the Panda's, and a mixed rig (Panda left, UR5 right)."""
+SETUPS = (*(EvalSetup(a, arm=a) for a in ARMS), EvalSetup("ik", backend="ik"))
+"""Every setup besides :data:`PANDA`: each arm with ``osc``, and the Panda with ``ik``."""
+CPU_EPISODES = 50
+
+
+def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
+    """The transfer study at ``preset``: the invariance study's models and datasets,
+    evaluated on :data:`PANDA` and :data:`SETUPS` (``transforms`` are not used)."""
+    base = invariance.plan(preset)
+    cells = tuple(c for c in base.cells if not c.variant)
+    if preset == "ci":
+        setups = SETUPS
+    elif preset == "cpu":
+        setups = tuple(s.with_episodes(CPU_EPISODES) for s in SETUPS)
+    else:
+        setups = SETUPS
+    episodes = base.eval_episodes
+    arms = ", ".join(s.label for s in SETUPS)
+    return Plan(NAME, preset, f"the invariance study's {preset} models on {TASK} (Panda, "
+                f"osc), rolled out on {arms}; {episodes} episodes on the Panda, "
+                f"{setups[0].episodes or episodes} per other setup",
+                base.collect, cells, (PANDA, *setups), episodes, keep_seeds=base.keep_seeds,
+                train=base.train)
