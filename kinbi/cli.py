@@ -713,12 +713,19 @@ class ExperimentReport:
     """rewrite the tables of this markdown file in place (between its kinbi-table markers)"""
     partial: bool = False
     """allow cells without a JSON (they read 'not run yet'); by default they are an error"""
+    figures: Path | None = None
+    """also draw every study's figure and its training-loss curves into this directory"""
 
     def run(self) -> int:
         import os
 
         from kinbi.experiments.presets import check_preset
-        from kinbi.experiments.report import missing_cells, tables_from, update_document
+        from kinbi.experiments.report import (
+            missing_cells,
+            tables_from,
+            update_document,
+            write_figures,
+        )
 
         check_preset(self.preset)
         if not self.results.is_dir():
@@ -729,6 +736,9 @@ class ExperimentReport:
             raise KinbiError(f"{self.results}: cells without a JSON: " + ", ".join(
                 f"{name} {n}" for name, n in missing.items()) + "; run them, or pass "
                 "--partial to print them as 'not run yet'")
+        if self.figures is not None:
+            for path in write_figures(self.results, self.figures, self.preset):
+                print(path)
         if self.doc is None:
             for name, table in tables.items():
                 print(f"<!-- kinbi-table: {name} -->\n{table}\n")

@@ -122,6 +122,33 @@ def transfer_figure(rows: list[dict], path: Path, title: str) -> Path:
     return _save(fig, path)
 
 
+def loss_figure(models: list[dict], path: Path, title: str) -> Path:
+    """Training loss (epoch means, log axis) over optimiser steps: one panel per task, one
+    line per policy (solid: the largest K; lighter: smaller K)."""
+    order = list(thesis.SANITY_TASKS)
+    tasks = sorted(dict.fromkeys(m["task"] for m in models),
+                   key=lambda t: (order.index(t) if t in order else len(order), t))
+    fig = Figure(figsize=(3.2 * len(tasks), 3.0))
+    axes = fig.subplots(1, len(tasks), squeeze=False)[0]
+    for ax, task in zip(axes, tasks, strict=True):
+        mine = [m for m in models if m["task"] == task]
+        top = max(m["demos"] for m in mine)
+        for m in sorted(mine, key=lambda m: (m["policy"], m["demos"])):
+            steps, loss = zip(*m["loss_curve"], strict=True)
+            base = m["policy"].split("[")[0]
+            ax.plot(steps, loss, color=COLORS.get(base, "gray"),
+                    alpha=1.0 if m["demos"] == top else 0.45, linewidth=1.0,
+                    label=m["policy"] + ("" if m["demos"] == top else f" K={m['demos']}"))
+        ax.set_yscale("log")
+        ax.set_title(task, fontsize=9)
+        ax.set_xlabel("optimiser step")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("training loss")
+    axes[-1].legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    return _save(fig, path)
+
+
 def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
     """Figure 9.2: success over K (log axis), one panel per task, one line per policy;
     the thesis's curves dashed and lighter."""

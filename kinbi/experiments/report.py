@@ -163,13 +163,40 @@ def merged_results(directory: Path, study: str, preset: str = "cpu") -> dict | N
     parts); where two files hold the same cell, the later file in name order wins."""
     paths = sorted(set(directory.glob(f"{study}.json")) | set(directory.glob(f"{study}-*.json")))
     rows: dict[tuple, dict] = {}
+    models: dict[tuple, dict] = {}
     for path in paths:
         payload = json.loads(path.read_text())
         if payload.get("study") != study or payload.get("preset") != preset:
             continue
         for r in payload["results"]:
             rows[(r["task"], r["policy"], r["demos"], r["setup"])] = r
-    return {"study": study, "preset": preset, "results": list(rows.values())} if rows else None
+        for m in payload.get("models", []):
+            models[(m["task"], m["policy"], m["demos"], m["seed"])] = m
+    return {"study": study, "preset": preset, "results": list(rows.values()),
+            "models": list(models.values())} if rows else None
+
+
+def write_figures(directory: Path, out: Path, preset: str = "cpu") -> list[Path]:
+    """Every study's figure (thesis style) from the merged JSONs of ``directory`` into
+    ``out/<study>.png``, and ``out/<study>-loss.png`` (training loss over optimiser steps)
+    where its models carry loss curves; returns the paths written."""
+    from kinbi.experiments.figures import loss_figure
+    from kinbi.experiments.studies import STUDIES
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, study in STUDIES.items():
+        merged = merged_results(directory, name, preset)
+        if merged is None:
+            continue
+        title = (f"kinbi {name} ({preset} preset)"
+                 + (f" vs thesis section {study.section}" if study.section else ""))
+        written.append(study.figure(merged["results"], out / f"{name}.png", title))
+        curves = [m for m in merged["models"] if m.get("loss_curve")]
+        if curves:
+            written.append(loss_figure(curves, out / f"{name}-loss.png",
+                                       f"kinbi {name} ({preset} preset): training loss"))
+    return written
 
 
 def missing_cells(table: str) -> int:

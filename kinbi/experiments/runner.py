@@ -28,7 +28,7 @@ from kinbi.experiments.cache import StepCache, StepResult, atomic_json
 from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.provenance import machine
 from kinbi.experiments.results import Measured, summarize
-from kinbi.experiments.steps import collect_step, eval_step, train_step
+from kinbi.experiments.steps import collect_step, eval_step, loss_curve, train_step
 from kinbi.experiments.studies import get_study
 
 EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
@@ -160,7 +160,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                     "final_loss": models[c].record["final_loss"],
                     "weights": models[c].record["weights"],
                     "weights_sha256": models[c].record.get("outputs_sha256"),
-                    "best_periodic": models[c].record["best"], "evaluated": c in chosen}
+                    "best_periodic": models[c].record["best"], "evaluated": c in chosen,
+                    "loss_curve": loss_curve(models[c])}
                    for c in plan.cells],
         "episodes": episodes,
         "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"],

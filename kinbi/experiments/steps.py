@@ -120,6 +120,18 @@ def checkpoint_dir(model: StepResult) -> Path:
     return base / "best" if model.record["weights"] == "best" else base
 
 
+def loss_curve(model: StepResult) -> list[list[float]]:
+    """``[[optimiser step, epoch-mean training loss], ...]`` of a trained model, from its
+    checkpoint's ``log.csv`` (empty where the log is missing)."""
+    import csv
+
+    log = model.path / model.record["checkpoint"] / "log.csv"
+    if not log.is_file():
+        return []
+    with log.open(newline="") as f:
+        return [[int(row["step"]), float(row["loss"])] for row in csv.DictReader(f)]
+
+
 def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalSetup,
               episodes: int, seed: int, backend: str = "osc", workers: int = 1,
               label: str = "", device: str = "cpu", pose_limits: str = "none") -> StepResult:
