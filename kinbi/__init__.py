@@ -1,5 +1,9 @@
 """kinbi: kinematics-first bimanual imitation learning on Pinocchio and MuJoCo."""
 
+from kinbi.portable_math import apply as _portable_math
+
+_portable_math()  # before numpy and torch: one kernel path on every CPU (kinbi.portable_math)
+
 from kinbi.errors import (
     ConfigError,
     FrameNotFoundError,

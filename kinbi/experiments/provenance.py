@@ -47,10 +47,15 @@ def machine() -> dict:
                 break
     except OSError:
         pass
-    env = {k: os.environ[k] for k in ("MKL_CBWR", "ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA",
-                                      "OMP_NUM_THREADS") if k in os.environ}
+    from kinbi.portable_math import PORTABLE_MATH_ENV, in_effect
+
+    env = {k: os.environ[k] for k in (*PORTABLE_MATH_ENV, "ONEDNN_MAX_CPU_ISA",
+                                      "OMP_NUM_THREADS", "KINBI_NATIVE_MATH")
+           if k in os.environ}
     return {"cpu": model, "isa": [f for f in ISA_FLAGS if f in flags], "cpus": os.cpu_count(),
             "torch_threads": torch.get_num_threads(), "env": env,
+            "aten_capability": torch.backends.cpu.get_cpu_capability(),
+            "portable_math": in_effect(),
             "versions": {"python": platform.python_version(), "numpy": np.__version__,
                          "torch": torch.__version__, "mujoco": mujoco.__version__,
                          "pinocchio": pinocchio.__version__, "kinbi": kinbi.__version__}}
