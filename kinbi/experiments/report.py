@@ -144,14 +144,32 @@ def transfer_table(payload: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def transfer_ik_table(payload: dict | None = None) -> str:
+    """The reverse direction: trained on ``ik`` data, rolled out with ``ik`` and ``osc``."""
+    from kinbi.experiments.transfer import IK, OSC
+
+    index = _index(payload)
+    lines = [f"| policy | Panda ({IK.label}, its training tracker) | {OSC.label} |",
+             "|---|---:|---:|"]
+    for p in thesis.POLICIES:
+        base, row = _find(index, "lift", p, IK.label), _find(index, "lift", p, OSC.label)
+        text = fmt_kinbi(row)
+        if row is not None and base is not None and base["mean"] > 0:
+            text += f", {row['mean'] / base['mean']:.0%} of ik"
+        lines.append(f"| {NAMES[p]} | {fmt_kinbi(base)} | {text} |")
+    return "\n".join(lines)
+
+
 TABLES = {"sanity": sanity_table, "sample_efficiency": sample_efficiency_table,
-          "invariance": invariance_table, "transfer": transfer_table}
+          "invariance": invariance_table, "transfer": transfer_table,
+          "transfer_ik": transfer_ik_table}
 
 DOCUMENT_TABLES = {"sanity": ("sanity", sanity_table),
                    "sample_efficiency": ("sample_efficiency", sample_efficiency_table),
                    "invariance": ("invariance", invariance_table),
                    "invariance_variants": ("invariance", variants_table),
-                   "transfer": ("transfer", transfer_table)}
+                   "transfer": ("transfer", transfer_table),
+                   "transfer_ik": ("transfer_ik", transfer_ik_table)}
 """The tables of docs/results.md: marker name -> (study, table function)."""
 
 BEGIN, END = "<!-- kinbi-table: {} -->", "<!-- /kinbi-table -->"

@@ -1,4 +1,5 @@
-"""The study registry: ``sanity``, ``sample_efficiency``, ``invariance``, ``transfer``.
+"""The study registry: ``sanity``, ``sample_efficiency``, ``invariance``, ``transfer``,
+``transfer_ik``.
 
 A :class:`Study` pairs a plan builder (preset -> :class:`~kinbi.experiments.plan.Plan`) with
 its figure. Adding a study is one module with a ``plan`` function and one entry here.
@@ -34,6 +35,7 @@ STUDIES: dict[str, Study] = {
     "invariance": Study("invariance", "9.3", invariance.plan, figures.invariance_figure,
                         transforms=True),
     "transfer": Study("transfer", "", transfer.plan, figures.transfer_figure),
+    "transfer_ik": Study("transfer_ik", "", transfer.plan_ik, figures.transfer_figure),
 }
 
 

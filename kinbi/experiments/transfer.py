@@ -18,9 +18,16 @@ Presets:
   timeouts of failing episodes).
 * ``thesis``: the invariance study's ``thesis`` models (seeds 0-4, best 3), 100 episodes per
   setup.
+
+``transfer_ik`` (:func:`plan_ik`) is the reverse direction: the same cells trained on
+``lift`` demonstrations collected with the ``ik`` tracker, rolled out with ``ik`` (their
+training rig) and with ``osc``; same presets and budgets (``cpu``: a new dataset and models,
+about 1 h of one core for ActionFlow and noIPA).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 from kinbi.experiments import invariance
 from kinbi.experiments.plan import EvalSetup, Plan
@@ -34,6 +41,10 @@ ARMS = ("ur5", "xarm7", "z1", "panda+ur5")
 SETUPS = (*(EvalSetup(a, arm=a) for a in ARMS), EvalSetup("ik", backend="ik"))
 """Every setup besides :data:`PANDA`: each arm with ``osc``, and the Panda with ``ik``."""
 CPU_EPISODES = 50
+NAME_IK = "transfer_ik"
+IK = EvalSetup("ik")
+"""The reverse direction's training rig (Panda, ik; the plan's backend)."""
+OSC = EvalSetup("osc", backend="osc")
 
 
 def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
@@ -54,3 +65,15 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
                 f"{setups[0].episodes or episodes} per other setup",
                 base.collect, cells, (PANDA, *setups), episodes, keep_seeds=base.keep_seeds,
                 train=base.train)
+
+
+def plan_ik(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
+    """The reverse direction at ``preset``: the invariance study's cells trained on data
+    collected with the ``ik`` tracker, evaluated with ``ik`` and with ``osc``."""
+    base = plan(preset)
+    osc = OSC.with_episodes(CPU_EPISODES) if preset == "cpu" else OSC
+    return replace(base, study=NAME_IK, backend="ik", evals=(IK, osc),
+                   description=f"the invariance study's {preset} cells trained on {TASK} "
+                   f"data collected with ik (Panda), rolled out with ik and osc; "
+                   f"{base.eval_episodes} episodes with ik, {osc.episodes or base.eval_episodes}"
+                   " with osc")

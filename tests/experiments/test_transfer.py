@@ -45,3 +45,15 @@ def test_eval_on_an_unknown_arm_is_one_line(tmp_path, capsys):
         from kinbi.learn.evaluate import evaluate
 
         evaluate(tmp_path / "none", 1, arm="panda+")
+
+
+def test_transfer_ik_trains_on_ik_data_and_runs_with_both_trackers(ci_out):
+    r = run_study("transfer_ik", "ci", ci_out)
+    check_outputs(ci_out, r, "transfer_ik")
+    assert [row["setup"] for row in r["results"]] == ["ik", "osc"]
+    inputs = json.loads((ci_out / "steps" / f"collect-{r['datasets']['lift']['key']}"
+                         / "inputs.json").read_text())
+    assert inputs["inputs"]["backend"] == "ik"
+    for e in r["episodes"]:
+        done = json.loads((ci_out / "steps" / f"eval-{e['key']}" / "done.json").read_text())
+        assert done["backend"] == e["setup"]
