@@ -223,9 +223,15 @@ def missing_cells(table: str) -> int:
 
 
 def tables_from(directory: Path, preset: str = "cpu") -> dict[str, str]:
-    """Every table of docs/results.md from the study JSONs in ``directory``."""
-    return {name: fn(merged_results(directory, study, preset))
-            for name, (study, fn) in DOCUMENT_TABLES.items()}
+    """Every table of docs/results.md from the study JSONs in ``directory``, and the
+    chapter-9 claims checked on them (:mod:`kinbi.experiments.claims`)."""
+    from kinbi.experiments.claims import claims_table
+
+    tables = {name: fn(merged_results(directory, study, preset))
+              for name, (study, fn) in DOCUMENT_TABLES.items()}
+    tables["claims"] = claims_table(merged_results(directory, "sanity", preset),
+                                    merged_results(directory, "sample_efficiency", preset))
+    return tables
 
 
 def update_document(text: str, tables: dict[str, str]) -> str:
