@@ -4,7 +4,7 @@ from kinbi.portable_math import apply as _portable_math
 
 _portable_math()  # before numpy and torch: one kernel path on every CPU (kinbi.portable_math)
 
-from kinbi.errors import (
+from kinbi.errors import (  # noqa: E402 (after the pinning, which must come first)
     ConfigError,
     FrameNotFoundError,
     InvalidTargetError,

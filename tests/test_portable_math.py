@@ -16,9 +16,9 @@ from kinbi.portable_math import OPT_OUT, PORTABLE_MATH_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = ("import json, os, kinbi, torch; from kinbi.portable_math import in_effect; "
-         "print(json.dumps({'env': {k: os.environ.get(k) for k in %r}, "
-         "'aten': torch.backends.cpu.get_cpu_capability(), 'in_effect': in_effect()}))"
-         % (list(PORTABLE_MATH_ENV),))
+         f"names = {list(PORTABLE_MATH_ENV)!r}; "
+         "print(json.dumps({'env': {k: os.environ.get(k) for k in names}, "
+         "'aten': torch.backends.cpu.get_cpu_capability(), 'in_effect': in_effect()}))")
 
 
 def _run(code: str, **env: str) -> str:

@@ -7,11 +7,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from test_experiment_studies import check_outputs, executed
 
 from kinbi.errors import KinbiError
 from kinbi.experiments import run_study
 from kinbi.experiments.transfer import ARMS, SETUPS
-from test_experiment_studies import check_outputs, executed
 
 
 def test_transfer_ci_reuses_the_invariance_model_and_runs_every_setup(invariance_run, ci_out):
