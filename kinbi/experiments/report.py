@@ -5,11 +5,12 @@
     python -m kinbi.experiments.report --study sanity      # the thesis's column only
 
 Rates print as ``mean [min-max]`` (the thesis's format; a single seed prints its rate) with
-kinbi's rollouts; a cell kinbi has not measured reads "not run yet". docs/results.md holds
-these tables between ``<!-- kinbi-table: NAME -->`` and ``<!-- /kinbi-table -->`` markers,
-generated from the study JSONs of a directory (:func:`tables_from`, merging the JSONs of
-one study run in parts, e.g. ``sanity-cpu-lift.json``), never by hand:
-:func:`update_document` rewrites them and a test checks the committed ones.
+kinbi's successes / rollouts and their Wilson 95 % interval; a cell kinbi has not measured
+reads "not run yet". docs/results.md holds these tables between
+``<!-- kinbi-table: NAME -->`` and ``<!-- /kinbi-table -->`` markers, generated from the
+study JSONs of a directory (:func:`tables_from`, merging the JSONs of one study run in
+parts, e.g. ``sanity-cpu-lift.json``), never by hand: :func:`update_document` rewrites them
+and a test checks the committed ones.
 """
 
 from __future__ import annotations
@@ -30,12 +31,15 @@ def fmt_thesis(rate: thesis.Rate | None) -> str:
 
 
 def fmt_kinbi(row: dict | None) -> str:
+    """``mean (successes/rollouts; Wilson 95 % lo-hi)``, with ``[min-max]`` over seeds
+    where there are several."""
     if row is None:
         return NOT_RUN
+    lo, hi = row["wilson95"]
+    counts = f"({row['successes']}/{row['rollouts']}; {lo:.2f}-{hi:.2f})"
     if len(row["seeds"]) == 1:
-        return f"{row['mean']:.2f} ({row['successes']}/{row['rollouts']})"
-    return (f"{row['mean']:.2f} [{row['min']:.2f}-{row['max']:.2f}] "
-            f"({row['successes']}/{row['rollouts']})")
+        return f"{row['mean']:.2f} {counts}"
+    return f"{row['mean']:.2f} [{row['min']:.2f}-{row['max']:.2f}] {counts}"
 
 
 def _index(payload: dict | None) -> dict[tuple, dict]:
@@ -160,6 +164,67 @@ def transfer_ik_table(payload: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def loss_drop(curve: list[list[float]]) -> float | None:
+    """Relative fall of the training loss over the last fifth of the steps (0.1: the loss
+    fell 10 % there, so the model was still learning when its budget ended)."""
+    if len(curve) < 5:
+        return None
+    last = curve[-1][0]
+    before = [loss for step, loss in curve if step <= 0.8 * last]
+    return None if not before else 1.0 - curve[-1][1] / before[-1]
+
+
+def below_thesis_table(payload: dict | None = None) -> str:
+    """Every cell whose Wilson interval lies below the thesis's smallest single-model rate,
+    with the evidence the JSONs hold: the episodes' failure reasons (most frequent first),
+    the final training loss and how much it still fell in the last fifth of the run."""
+    from collections import Counter
+
+    if not payload:
+        return "(no cells measured yet)"
+    models = {(m["task"], m["policy"], m["demos"]): m for m in payload.get("models", [])}
+    failures: dict[tuple, Counter] = {}
+    for e in payload.get("episodes", []):
+        counts = failures.setdefault((e["task"], e["policy"], e["demos"]), Counter())
+        counts.update(f for f in (e.get("failures") or []) if f)
+    lines = ["| task | policy | K | kinbi | thesis | steps | final loss | loss fall, last "
+             "fifth | failures (episodes) |", "|---|---|---:|---:|---:|---:|---:|---:|---|"]
+    for r in sorted(payload["results"], key=lambda r: (
+            thesis.SANITY_TASKS.index(r["task"]) if r["task"] in thesis.SANITY_TASKS else 99,
+            r["demos"], r["policy"])):
+        ref = r.get("thesis")
+        if not ref or r["wilson95"][1] >= ref["min"]:
+            continue
+        m = models.get((r["task"], r["policy"], r["demos"]), {})
+        drop = loss_drop(m.get("loss_curve") or [])
+        reasons = failures.get((r["task"], r["policy"], r["demos"]), Counter())
+        top = "; ".join(f"{why} ({n})" for why, n in _grouped(reasons).most_common(2))
+        lines.append(
+            f"| `{r['task']}` | {NAMES.get(r['policy'], r['policy'])} | {r['demos']} | "
+            f"{r['successes']}/{r['rollouts']} | {fmt_thesis(thesis.Rate(**ref))} | "
+            f"{m.get('steps', '?')} | "
+            + (f"{m['final_loss']:.3f}" if "final_loss" in m else "?")
+            + f" | {'?' if drop is None else f'{drop:.0%}'} | {top or '?'} |")
+    return "\n".join(lines)
+
+
+def _grouped(reasons):
+    """Failure reasons with their numbers bucketed (``cup raised 2.7 cm of 10`` and ``cup
+    raised 5.5 cm of 10`` count as ``cup raised < 10 cm`` unless nothing moved)."""
+    import re
+    from collections import Counter
+
+    out: Counter = Counter()
+    for why, n in reasons.items():
+        value = re.search(r"(-?\d+(?:\.\d+)?) cm of (\d+)", why)
+        if value and abs(float(value.group(1))) < 0.5:
+            why = why[:value.start()] + "0 cm (not lifted)"
+        elif value:
+            why = why[:value.start()] + f"< {value.group(2)} cm"
+        out[why] += n
+    return out
+
+
 TABLES = {"sanity": sanity_table, "sample_efficiency": sample_efficiency_table,
           "invariance": invariance_table, "transfer": transfer_table,
           "transfer_ik": transfer_ik_table}
@@ -169,7 +234,9 @@ DOCUMENT_TABLES = {"sanity": ("sanity", sanity_table),
                    "invariance": ("invariance", invariance_table),
                    "invariance_variants": ("invariance", variants_table),
                    "transfer": ("transfer", transfer_table),
-                   "transfer_ik": ("transfer_ik", transfer_ik_table)}
+                   "transfer_ik": ("transfer_ik", transfer_ik_table),
+                   "sanity_below": ("sanity", below_thesis_table),
+                   "sample_efficiency_below": ("sample_efficiency", below_thesis_table)}
 """The tables of docs/results.md: marker name -> (study, table function)."""
 
 BEGIN, END = "<!-- kinbi-table: {} -->", "<!-- /kinbi-table -->"
@@ -182,6 +249,7 @@ def merged_results(directory: Path, study: str, preset: str = "cpu") -> dict | N
     paths = sorted(set(directory.glob(f"{study}.json")) | set(directory.glob(f"{study}-*.json")))
     rows: dict[tuple, dict] = {}
     models: dict[tuple, dict] = {}
+    episodes: dict[tuple, dict] = {}
     for path in paths:
         payload = json.loads(path.read_text())
         if payload.get("study") != study or payload.get("preset") != preset:
@@ -190,8 +258,11 @@ def merged_results(directory: Path, study: str, preset: str = "cpu") -> dict | N
             rows[(r["task"], r["policy"], r["demos"], r["setup"])] = r
         for m in payload.get("models", []):
             models[(m["task"], m["policy"], m["demos"], m["seed"])] = m
+        for e in payload.get("episodes", []):
+            episodes[(e["task"], e["policy"], e["demos"], e["seed"], e["setup"])] = e
     return {"study": study, "preset": preset, "results": list(rows.values()),
-            "models": list(models.values())} if rows else None
+            "models": list(models.values()), "episodes": list(episodes.values())} \
+        if rows else None
 
 
 def write_figures(directory: Path, out: Path, preset: str = "cpu") -> list[Path]:

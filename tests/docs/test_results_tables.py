@@ -30,7 +30,7 @@ def test_report_merges_parts_and_fails_on_missing_cells(tmp_path, capsys):
     assert main(["experiment", "report", str(tmp_path), "--partial"]) == 0
     out = capsys.readouterr().out
     handover = next(line for line in out.splitlines() if line.startswith("| `handover_simple`"))
-    assert NOT_RUN not in handover and "0.90 (18/20)" in handover
+    assert NOT_RUN not in handover and "0.90 (18/20; 0.70-0.97)" in handover
     # a second part of the same study adds its cells; one of another preset is ignored
     part = json.loads((tmp_path / "sanity-cpu-handover_simple.json").read_text())
     for r in part["results"]:
