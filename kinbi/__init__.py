@@ -2,7 +2,7 @@
 
 from kinbi.portable_math import apply as _portable_math
 
-_portable_math()  # before numpy and torch: one kernel path on every CPU (kinbi.portable_math)
+_portable_math()  # KINBI_PORTABLE_MATH=1: one kernel path on every CPU, before numpy and torch
 
 from kinbi.errors import (  # noqa: E402 (after the pinning, which must come first)
     ConfigError,

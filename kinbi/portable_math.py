@@ -18,15 +18,19 @@ variable                       library (what it pins)                           
 ``NPY_DISABLE_CPU_FEATURES``   numpy's dispatched ufunc loops (exp, sin, ...)   AVX-512
 =============================  ===============================================  ========
 
-On an AVX2 machine these are the paths the libraries take anyway (the weights, datasets and
-rollouts are bit for bit those of an unpinned run: checked on the 2-core EPYC); on an
-AVX-512 machine they give up its wider kernels (training somewhat slower) for the AVX2
-machine's bits. ``kinbi`` applies them when it is imported (so in the CLI, its workers and
-any script that imports kinbi before numpy and torch); ``KINBI_NATIVE_MATH=1`` leaves every
-library to its own choice. A variable the user has set is never changed. kinbi's C sampler
-needs no pinning: its AVX2 and AVX-512 kernels give identical bits
-(``kinbi/learn/native/actionflow_sampler.c``). What stays machine-dependent: MuJoCo and
-Pinocchio are compiled without run-time dispatch, so they differ only between builds.
+They change bits on this very machine too: with ``MKL_CBWR`` set at all (even to ``AUTO``)
+MKL runs its reproducible kernels, and the DP and FM rollouts of a tiny checkpoint took
+other actions on the AVX2 EPYC (the trained weights were the same). So the pinning is
+opt-in: ``KINBI_PORTABLE_MATH=1`` (in the environment of the command, before kinbi is
+imported) sets the variables of the table (a variable the user has set is never changed), and
+every study step made under it carries ``"math": "portable"`` in its cache key
+(:func:`cache_key_part`), so that pinned and unpinned steps never share a key. Without it
+nothing changes: the results in docs/results/ were made unpinned. On an AVX-512 machine the
+pinned paths give up its wider kernels (training somewhat slower) for the AVX2 machine's
+bits; whether an AVX-512 Xeon pinned this way reproduces the EPYC's bits has not been
+checked yet. kinbi's C sampler needs no pinning: its AVX2 and AVX-512 kernels give
+identical bits (``kinbi/learn/native/actionflow_sampler.c``). MuJoCo and Pinocchio are
+compiled without run-time dispatch, so they differ only between builds.
 """
 
 from __future__ import annotations
@@ -42,19 +46,24 @@ PORTABLE_MATH_ENV = {
 }
 """The variables :func:`apply` sets (module doc)."""
 
-OPT_OUT = "KINBI_NATIVE_MATH"
-"""Set to 1: :func:`apply` sets nothing."""
+OPT_IN = "KINBI_PORTABLE_MATH"
+"""Set to 1: :func:`apply` pins the libraries (module doc)."""
 
 PINNED_MODULES = ("torch", "numpy")
 """Libraries that read the variables when they are imported."""
 
 
+def requested() -> bool:
+    """Whether this process runs with ``KINBI_PORTABLE_MATH=1``."""
+    return os.environ.get(OPT_IN, "") not in ("", "0")
+
+
 def apply() -> dict[str, str]:
-    """Set every variable of :data:`PORTABLE_MATH_ENV` the environment does not already
-    have (nothing with ``KINBI_NATIVE_MATH=1``); returns what it set. Libraries already
-    imported in this process keep their kernels (:func:`in_effect` tells); processes
-    started afterwards get the pinned ones."""
-    if os.environ.get(OPT_OUT, "") not in ("", "0"):
+    """With ``KINBI_PORTABLE_MATH=1``: set every variable of :data:`PORTABLE_MATH_ENV` the
+    environment does not already have, and return what it set (otherwise nothing).
+    Libraries already imported in this process keep their kernels (:func:`in_effect`
+    tells); processes started afterwards get the pinned ones."""
+    if not requested():
         return {}
     added = {k: v for k, v in PORTABLE_MATH_ENV.items() if k not in os.environ}
     os.environ.update(added)
@@ -77,6 +86,13 @@ def in_effect() -> dict[str, bool]:
             out[name] = not any(__cpu_features__.get(f)
                                 for f in PORTABLE_MATH_ENV["NPY_DISABLE_CPU_FEATURES"].split())
     return out
+
+
+def cache_key_part() -> dict[str, str]:
+    """What a study step adds to its cache key: ``{"math": "portable"}`` under
+    ``KINBI_PORTABLE_MATH=1``, else nothing (the keys of unpinned steps are those of
+    before the option existed)."""
+    return {"math": "portable"} if requested() else {}
 
 
 def _pinned() -> bool:

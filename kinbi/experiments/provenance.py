@@ -50,7 +50,7 @@ def machine() -> dict:
     from kinbi.portable_math import PORTABLE_MATH_ENV, in_effect
 
     env = {k: os.environ[k] for k in (*PORTABLE_MATH_ENV, "ONEDNN_MAX_CPU_ISA",
-                                      "OMP_NUM_THREADS", "KINBI_NATIVE_MATH")
+                                      "OMP_NUM_THREADS", "KINBI_PORTABLE_MATH")
            if k in os.environ}
     return {"cpu": model, "isa": [f for f in ISA_FLAGS if f in flags], "cpus": os.cpu_count(),
             "torch_threads": torch.get_num_threads(), "env": env,

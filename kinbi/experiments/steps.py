@@ -29,9 +29,10 @@ def collect_step(cache: StepCache, task: str, episodes: int, backend: str = "osc
                  workers: int = 1) -> StepResult:
     """``episodes`` expert demonstrations of ``task`` (the first successful seeds from 0)."""
     from kinbi.data.collect import CollectConfig, collect
+    from kinbi.portable_math import cache_key_part
 
     inputs = {"task": task, "episodes": episodes, "seed": COLLECT_SEED, "backend": backend,
-              "arm": ARM}
+              "arm": ARM} | cache_key_part()
 
     def work(where: Path) -> dict:
         r = collect(CollectConfig(task, episodes, where / "demos.hdf5", workers, COLLECT_SEED,
@@ -53,13 +54,16 @@ def dataset_windows(path: Path, demos: int) -> int:
 
 
 def device_key(device: str) -> dict:
-    """The part of a step's cache key that names the torch device: nothing on the CPU
-    (the keys of every step made before devices existed stay valid; ``auto`` without a
-    GPU is the CPU), the resolved device elsewhere (other hardware, other bits)."""
+    """The part of a step's cache key that names where and how its arithmetic runs: the
+    torch device (nothing on the CPU, so the keys of every step made before devices
+    existed stay valid; ``auto`` without a GPU is the CPU; the resolved device elsewhere:
+    other hardware, other bits) and ``"math": "portable"`` under ``KINBI_PORTABLE_MATH=1``
+    (:mod:`kinbi.portable_math`: other kernels, other bits)."""
     from kinbi.learn.devices import resolve_device
+    from kinbi.portable_math import cache_key_part
 
     resolved = resolve_device(device)
-    return {} if resolved.type == "cpu" else {"device": resolved.type}
+    return ({} if resolved.type == "cpu" else {"device": resolved.type}) | cache_key_part()
 
 
 def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path,
