@@ -97,4 +97,4 @@ def test_report_tables(invariance_run):
     assert "0.99 [0.98-1.00]" in invariance_table()  # AF on lift_rotated
     table = invariance_table(invariance_run)
     af = next(line for line in table.splitlines() if line.startswith("| AF"))
-    assert NOT_RUN not in af and "/2)" in af and "T(0 -0.35 0 -90) kinbi" in table
+    assert NOT_RUN not in af and "/2; " in af and "T(0 -0.35 0 -90) kinbi" in table
