@@ -13,7 +13,7 @@ $(BIN)/python:
 # torch first and pinned: an unpinned torch would pull a multi-gigabyte CUDA build
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet "$(TORCH)"
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,ray]"
 	touch $(STAMP)
 
 setup: $(STAMP) system

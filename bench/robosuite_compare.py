@@ -21,7 +21,6 @@ No rendering on either side. Prints both figures and the ratio kinbi / robosuite
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -29,7 +28,11 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+from kinbi.errors import ConfigError
+from kinbi.scripts import run_script
 
 ROBOSUITE = "robosuite>=1.5,<1.6"
 MUJOCO = "mujoco>=3.3,<3.4"
@@ -100,8 +103,8 @@ def time_kinbi(steps: int, warmup: int) -> dict:
     import numpy as np
 
     import kinbi
+    from kinbi.sim.timing import CONTROL_DT
     from kinbi.tasks import make_task
-    from kinbi.tasks.base import CONTROL_DT
 
     env = make_task("lift", backend="osc")
     env.reset(seed=0)
@@ -123,15 +126,21 @@ def time_kinbi(steps: int, warmup: int) -> dict:
             "control_freq": 1.0 / CONTROL_DT, "resets_outside_timing": resets}
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--venv", type=Path, default=Path("/tmp/robosuite-venv"))
-    parser.add_argument("--steps", type=int, default=400)
-    parser.add_argument("--warmup", type=int, default=20)
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args()
+@dataclass(frozen=True)
+class Args:
+    venv: Path = Path("/tmp/robosuite-venv")
+    """virtual environment for robosuite (created, or reused when it has robosuite)"""
+    steps: int = 400
+    """timed env steps on each side"""
+    warmup: int = 20
+    """untimed steps before the timed ones"""
+    json: Path | None = None
+    """write the figures (and versions, machine, load average) to this file"""
+
+
+def main(args: Args) -> int:
     if args.steps < 1 or args.warmup < 0:
-        parser.error("--steps must be >= 1 and --warmup >= 0")
+        raise ConfigError("--steps must be >= 1 and --warmup >= 0")
     python = ensure_venv(args.venv)
     load_before = os.getloadavg()
     robosuite = time_robosuite(python, args.steps, args.warmup)
@@ -157,4 +166,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_script(main, Args)

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from kinbi.viewer.video import ensure_offscreen_gl
+from kinbi.sim.render import default_offscreen_gl
 
-ensure_offscreen_gl()  # before mujoco is imported: the viewer's MP4 button renders offscreen
+default_offscreen_gl()  # before mujoco is imported: the viewer's MP4 button renders offscreen
 
 import numpy as np  # noqa: E402
 
-from kinbi.cli import run_script  # noqa: E402
+from kinbi.scripts import run_script  # noqa: E402
 from kinbi.tasks import make_task  # noqa: E402
 from kinbi.tasks.expert import WaypointExpert  # noqa: E402
 

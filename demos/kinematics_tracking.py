@@ -16,12 +16,12 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from kinbi.cli import run_script
 from kinbi.ik.targets import ArmTarget, PoseTargets
 from kinbi.ik.tracker import PoseTracker
 from kinbi.ik.trajectories import figure_eight
 from kinbi.robots.rig import SIDES, BimanualRig
-from kinbi.tasks.scene import build_scene
+from kinbi.scripts import run_script
+from kinbi.sim.scene import build_scene
 
 CONTROL_HZ = 20
 

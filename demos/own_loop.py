@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinbi.cli import run_script
 from kinbi.learn import load_policy
+from kinbi.scripts import run_script
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,12 @@
     kinbi robots check NAME | --urdf PATH --ee FRAME   [--json FILE]
     kinbi bench control [--backend osc|ik] [--arm NAME] [--solver daqp|osqp] [--json FILE]
     kinbi bench tasks [--task NAME] [--json FILE]
-    kinbi bench collect [--task NAME] [--episodes N] [--workers 1 2] [--json FILE]
+    kinbi bench collect [--task NAME] [--episodes N] [--workers 1 2] [--executor local|ray]
+                        [--json FILE]
     kinbi expert --task NAME --episodes N --seed S [--backend osc|ik] [--json FILE]
     kinbi collect --task NAME --episodes N --out FILE [--workers W] [--seed S]
-                  [--backend osc|ik] [--arm panda|z1]
+                  [--backend osc|ik] [--arm panda|z1] [--executor local|ray]
+                  [--ray-address ADDR]
     kinbi dataset info FILE [--json OUT]
     kinbi dataset verify FILE
     kinbi dataset extract FILE --out NEW --view poses|images
@@ -15,9 +17,10 @@
     kinbi dataset import DIR --task NAME --out FILE
     kinbi train --dataset FILE --policy dp|fm|actionflow|noipa [--epochs E] [--out DIR]
     kinbi eval --checkpoint DIR --episodes N [--task T] [--transform "x y z yaw"]
-               [--video FILE.mp4]
+               [--video FILE.mp4] [--executor local|ray] [--ray-address ADDR]
     kinbi experiment sanity|sample_efficiency|invariance --preset ci|cpu|thesis [--out DIR]
                      [--workers W] [--transform "x y z yaw_deg" ...]
+                     [--executor local|ray] [--ray-address ADDR]
                      [--tasks T ...] [--policies P ...]
     kinbi view --task NAME [--expert | --checkpoint DIR | --dataset FILE | --teleop]
                [--seed S] [--host 127.0.0.1] [--port 8080] [--screenshot PNG]
@@ -83,6 +86,11 @@ WORKER_MEMORY_MB = 200
 """Resident memory of one collection / evaluation worker (measured: about 170 MB)."""
 
 
+MAX_RAY_WORKERS = 100_000
+"""Upper bound of ``--workers`` with ``--executor ray`` (shards running at once on a
+cluster)."""
+
+
 def max_workers() -> int:
     """Worker processes this machine can hold: 4 per core, and no more than the available
     memory allows at :data:`WORKER_MEMORY_MB` each."""
@@ -100,7 +108,8 @@ def max_workers() -> int:
 
 def check_arguments(command) -> None:
     """Ranges of the arguments every command shares by name, before it does any work:
-    seeds in [0, 2**63), counts in [1, MAX_COUNT], workers in [1, :func:`max_workers`],
+    seeds in [0, 2**63), counts in [1, MAX_COUNT], workers in [1, :func:`max_workers`]
+    (with ``--executor ray``: [1, :data:`MAX_RAY_WORKERS`], Ray installed),
     ports in [1, 65535], image sizes in [1, 4096] px."""
     def value(name):
         return getattr(command, name, None)
@@ -114,10 +123,18 @@ def check_arguments(command) -> None:
             raise ConfigError(f"--{name.replace('_', '-')} must be in [1, {MAX_COUNT}], "
                               f"got {n}")
     workers = value("workers")
+    on_ray = value("executor") == "ray"  # a cluster's size is not this machine's
     for w in workers if isinstance(workers, tuple) else (workers,):
-        if isinstance(w, int) and not 1 <= w <= max_workers():
+        if isinstance(w, int) and on_ray and not 1 <= w <= MAX_RAY_WORKERS:
+            raise ConfigError(f"--workers must be in [1, {MAX_RAY_WORKERS}] with --executor "
+                              f"ray, got {w}")
+        if isinstance(w, int) and not on_ray and not 1 <= w <= max_workers():
             raise ConfigError(f"--workers must be in [1, {max_workers()}] on this machine "
                               f"(cores and memory at ~{WORKER_MEMORY_MB} MB a worker), got {w}")
+    if value("executor") is not None:
+        from kinbi.exec import check_executor
+
+        check_executor(value("executor"), value("ray_address"))
     port = value("port")
     if isinstance(port, int) and not 1 <= port <= 65535:
         raise ConfigError(f"--port must be in [1, 65535], got {port}")
@@ -341,6 +358,12 @@ class Collect:
     """first episode seed (seeds S, S+1, ...; failed seeds are skipped)"""
     backend: str = "osc"
     arm: str = "panda"
+    executor: str = "local"
+    """where the episodes run: local (a pool of --workers processes) or ray (--workers Ray
+    tasks at once); this process alone writes the file either way"""
+    ray_address: str | None = None
+    """Ray cluster: HOST:PORT of its head, or auto (the cluster this machine joined with
+    ray start); default: a private Ray on this machine, on 127.0.0.1 only"""
     quiet: bool = False
     RESUMABLE = (("out", False),)
 
@@ -348,7 +371,7 @@ class Collect:
         from kinbi.data.collect import CollectConfig, collect
 
         config = CollectConfig(self.task, self.episodes, self.out, self.workers, self.seed,
-                               self.backend, self.arm)
+                               self.backend, self.arm, self.executor, self.ray_address)
         try:
             r = collect(config, progress=not self.quiet)
         except KeyboardInterrupt as exc:
@@ -357,6 +380,9 @@ class Collect:
             return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
         for part in r.damaged:
             print(f"{self.out}: damaged part {part} skipped; its seed ran again",
+                  file=sys.stderr)
+        if r.retried:
+            print(f"{self.out}: {r.retried} episode(s) ran again after their worker died",
                   file=sys.stderr)
         print(f"{self.out}: {r.kept} demonstrations ({r.failures} failed of {r.tried} "
               f"tried), {r.new_episodes} new in {r.seconds:.1f} s "
@@ -507,21 +533,34 @@ class BenchCollect:
     episodes: int = 40
     workers: tuple[int, ...] = (1, 2)
     backend: str = "osc"
+    executor: str = "local"
+    """local (process pools) or ray (Ray tasks; Ray's start-up is timed apart)"""
+    ray_address: str | None = None
+    """Ray cluster: HOST:PORT of its head, or auto (default: a private Ray on 127.0.0.1)"""
     json: Path | None = None
     overwrite: bool = False
     """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
         from kinbi.bench.collect import bench_collect
+        from kinbi.bench.executors import ray_started
 
         results = []
-        for w in self.workers:
-            r = bench_collect(self.task, self.episodes, w, self.backend)
-            results.append(r)
-            print(f"{self.task} ({self.backend}) {w} worker(s): {r['episodes']} episodes in "
-                  f"{r['seconds']:.1f} s = {r['episodes_per_minute']:.1f} episodes/min, "
-                  f"peak RSS {r['peak_rss_parent_mb']:.0f} MB writer + "
-                  f"{r['peak_rss_worker_mb']:.0f} MB per worker, file {r['file_mb']:.1f} MB")
+        with ray_started(self.executor, max(self.workers), self.ray_address) as startup:
+            if self.executor == "ray":
+                print(f"ray started in {startup:.1f} s (not in the rows)")
+            for w in self.workers:
+                r = bench_collect(self.task, self.episodes, w, self.backend, self.executor,
+                                  self.ray_address)
+                r["startup_s"] = startup
+                results.append(r)
+                print(f"{self.task} ({self.backend}, {self.executor}) {w} worker(s): "
+                      f"{r['episodes']} episodes in {r['seconds']:.1f} s = "
+                      f"{r['episodes_per_minute']:.1f} episodes/min, peak RSS "
+                      f"{r['peak_rss_parent_mb']:.0f} MB writer + "
+                      f"{r['peak_rss_worker_mb']:.0f} MB per worker, file "
+                      f"{r['file_mb']:.1f} MB, {r['overhead_ms_per_task']:.2f} ms overhead "
+                      "per task")
         if len(results) > 1:
             base = results[0]["episodes_per_minute"]
             for r in results[1:]:
@@ -627,6 +666,12 @@ class Eval:
     pose_limits: str = "thesis"
     """actionflow / noipa targets per control step: thesis (moved into the delta action's
     ±5 cm / ±0.5 rad around the TCP) or none (as predicted)"""
+    executor: str = "local"
+    """where the rollouts run: local (--workers processes, one shard of seeds each) or ray
+    (shards of at most --batch episodes as Ray tasks, --workers at once; the checkpoint on
+    storage every node reads); the results are gathered here and do not depend on it"""
+    ray_address: str | None = None
+    """Ray cluster: HOST:PORT of its head, or auto (default: a private Ray on 127.0.0.1)"""
     json: Path | None = None
     overwrite: bool = False
     """replace existing output files (atomically) instead of refusing them"""
@@ -639,7 +684,8 @@ class Eval:
                      parse_transform(self.transform), self.workers, self.action_horizon,
                      self.video, self.video_size,
                      SamplerOptions(native=self.native, compile=self.compile),
-                     self.device, self.batch, self.horizon, self.pose_limits, self.arm)
+                     self.device, self.batch, self.horizon, self.pose_limits, self.arm,
+                     self.executor, self.ray_address)
         lo, hi = r["ci95"]
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s "
@@ -674,6 +720,12 @@ class Experiment:
     device: str = "cpu"
     """where models train and run (auto, cpu, cuda, cuda:N, mps); cpu and auto without a
     GPU share the cache, other devices get their own steps (other bits)"""
+    executor: str = "local"
+    """where the steps run: local (--workers processes) or ray (every collect, train and
+    evaluate step a Ray task, --workers at once, a GPU per train step with --device cuda;
+    --out on storage every node reads); the cache keys and results do not depend on it"""
+    ray_address: str | None = None
+    """Ray cluster: HOST:PORT of its head, or auto (default: a private Ray on 127.0.0.1)"""
     quiet: bool = False
 
     def run(self) -> int:
@@ -687,7 +739,8 @@ class Experiment:
         say = None if self.quiet else (lambda line: print(line, flush=True))
         try:
             r = run_study(self.name, self.preset, out, self.workers, self.transform, say,
-                          self.tasks, self.policies, device=self.device)
+                          self.tasks, self.policies, device=self.device,
+                          executor=self.executor, ray_address=self.ray_address)
         except KeyboardInterrupt as exc:
             print(f"kinbi: interrupted: {out} keeps every finished step; run the same command "
                   "again to continue", file=sys.stderr)
@@ -805,7 +858,12 @@ class BenchEval:
     """auto, cpu, cuda, cuda:N or mps"""
     horizon: int = 100
     """control steps per episode (random weights never succeed: every episode runs all)"""
-    workers: int = 1
+    workers: tuple[int, ...] = (1,)
+    """worker counts to time (several: the speed-up against the first)"""
+    executor: str = "local"
+    """local (process pools) or ray (Ray tasks; Ray's start-up is timed apart)"""
+    ray_address: str | None = None
+    """Ray cluster: HOST:PORT of its head, or auto (default: a private Ray on 127.0.0.1)"""
     json: Path | None = None
     overwrite: bool = False
     """replace existing output files (atomically) instead of refusing them"""
@@ -822,18 +880,37 @@ class BenchEval:
                 raise UnknownNameError("policy", kind, KINDS)
         if self.episodes < 1 or self.horizon < 1 or not self.batch or min(self.batch) < 1:
             raise ConfigError("episodes, horizon and every batch must be >= 1")
+        from kinbi.bench.executors import ray_started
+
         results = {}
-        for kind in self.policy:
-            def say(row, kind=kind):
-                print(f"{kind:11s} batch {row['batch']:4d}: {row['episodes_per_minute']:7.1f} "
-                      f"episodes/min, policy {row['policy_ms_per_step']:6.2f} ms + sim "
-                      f"{row['sim_ms_per_step']:5.2f} ms per control step "
-                      f"({row['sampler']}, {row['device']})", flush=True)
-            results[kind] = bench_eval(kind, self.episodes, self.batch, self.device,
-                                       self.horizon, self.workers, say)
-            runs = results[kind]["runs"]
-            print(f"{kind:11s} speed-up batch {runs[-1]['batch']} vs {runs[0]['batch']}: "
-                  f"{runs[-1]['speedup']:.2f}x")
+        with ray_started(self.executor, max(self.workers), self.ray_address) as startup:
+            if self.executor == "ray":
+                print(f"ray started in {startup:.1f} s (not in the rows)")
+            for kind in self.policy:
+                def say(row, kind=kind):
+                    print(f"{kind:11s} {row['workers']} worker(s) batch {row['batch']:4d}: "
+                          f"{row['episodes_per_minute']:7.1f} episodes/min, policy "
+                          f"{row['policy_ms_per_step']:6.2f} ms + sim "
+                          f"{row['sim_ms_per_step']:5.2f} ms per control step "
+                          f"({row['sampler']}, {row['device']}, {row['shards']} shards on "
+                          f"{self.executor})", flush=True)
+                by_workers = [bench_eval(kind, self.episodes, self.batch, self.device,
+                                         self.horizon, w, say, self.executor,
+                                         self.ray_address) for w in self.workers]
+                for r in by_workers:
+                    runs = r["runs"]
+                    print(f"{kind:11s} {r['workers']} worker(s): speed-up batch "
+                          f"{runs[-1]['batch']} vs {runs[0]['batch']}: "
+                          f"{runs[-1]['speedup']:.2f}x; {r['overhead_ms_per_task']:.2f} ms "
+                          "overhead per task")
+                for r in by_workers[1:]:
+                    ratio = (r["runs"][-1]["episodes_per_minute"]
+                             / by_workers[0]["runs"][-1]["episodes_per_minute"])
+                    r["speedup_vs_first_workers"] = ratio
+                    print(f"{kind:11s} speed-up {r['workers']} vs {by_workers[0]['workers']} "
+                          f"worker(s) at batch {r['runs'][-1]['batch']}: {ratio:.2f}x")
+                results[kind] = by_workers[0] if len(by_workers) == 1 else \
+                    {"policy": kind, "by_workers": by_workers, "startup_s": startup}
         _write_json(self.json, results)
         return 0
 

@@ -10,7 +10,7 @@ import mujoco
 
 from kinbi.ik.tracker import PoseTracker
 from kinbi.robots.rig import BimanualRig
-from kinbi.tasks.scene import build_scene
+from kinbi.sim.scene import build_scene
 
 
 def make_tracked_scene(arm: str = "panda", backend="osc", layout: str = "opposed"):

@@ -68,14 +68,24 @@ class PeakRSS:
         self._thread.join()
 
 
-def bench_collect(task: str, episodes: int, workers: int, backend: str = "osc") -> dict:
-    """Collect ``episodes`` demonstrations into a temporary file; time and memory."""
+def bench_collect(task: str, episodes: int, workers: int, backend: str = "osc",
+                  executor: str = "local", ray_address: str | None = None) -> dict:
+    """Collect ``episodes`` demonstrations into a temporary file on ``executor``
+    (:mod:`kinbi.exec`; Ray already started, :func:`kinbi.bench.executors.ray_started`,
+    or its start-up is timed too); time, memory and the executor's overhead per shard
+    (one episode a shard)."""
+    from kinbi.bench.executors import shard_overhead_ms
+
     with tempfile.TemporaryDirectory() as tmp, PeakRSS() as rss:
         out = Path(tmp) / f"{task}.hdf5"
         report = collect(CollectConfig(task, episodes, out, workers=workers,
-                                       backend=backend), progress=False)
+                                       backend=backend, executor=executor,
+                                       ray_address=ray_address), progress=False)
         size = out.stat().st_size
+    overhead = shard_overhead_ms(executor, workers, ray_address)
     return {"task": task, "backend": backend, "workers": workers, "episodes": episodes,
+            "executor": executor, "overhead_ms_per_task": overhead,
+            "retried": report.retried,
             "tried": report.tried, "seconds": report.seconds,
             "episodes_per_minute": report.episodes_per_minute,
             "peak_rss_parent_mb": rss.parent, "peak_rss_worker_mb": rss.worker,

@@ -16,12 +16,11 @@ import mujoco
 import numpy as np
 
 from kinbi.ik.targets import ArmTarget, PoseTargets
-from kinbi.ik.tracker import SUBSTEPS, PoseTracker, make_backend
+from kinbi.ik.tracker import PoseTracker, make_backend
 from kinbi.ik.trajectories import figure_eight
 from kinbi.robots.rig import SIDES, BimanualRig
-from kinbi.tasks.scene import build_scene
-
-CONTROL_DT = SUBSTEPS * 0.002
+from kinbi.sim.scene import build_scene
+from kinbi.sim.timing import CONTROL_DT, SUBSTEPS
 
 
 @dataclass(frozen=True)

@@ -40,8 +40,11 @@ def random_checkpoint(kind: str, out: Path, demos: Path) -> Path:
 
 def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8, 32, 100),
                device: str = "cpu", horizon: int = DEFAULT_HORIZON, workers: int = 1,
-               say=None) -> dict:
-    """Throughput of ``kind`` per batch size (module doc)."""
+               say=None, executor: str = "local", ray_address: str | None = None) -> dict:
+    """Throughput of ``kind`` per batch size (module doc), the rollouts on ``executor``
+    (:mod:`kinbi.exec`, ``workers`` shards at once), with the executor's overhead per
+    shard [ms]."""
+    from kinbi.bench.executors import shard_overhead_ms
     from kinbi.data.collect import CollectConfig, collect
 
     rows = []
@@ -51,12 +54,14 @@ def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8,
         checkpoint = random_checkpoint(kind, Path(tmp) / kind, demos)
         for batch in batches:
             r = evaluate(checkpoint, episodes, seed=0, device=device, batch=batch,
-                         horizon=horizon, workers=workers)
+                         horizon=horizon, workers=workers, executor=executor,
+                         ray_address=ray_address)
             row = {"batch": r["batch"], "episodes": r["episodes"],
                    "episodes_per_minute": 60.0 * r["episodes"] / r["seconds"],
                    "policy_ms_per_step": r["policy_ms_per_step"],
                    "sim_ms_per_step": r["sim_ms_per_step"], "seconds": r["seconds"],
-                   "sampler": r["sampler"], "device": r["device"]}
+                   "sampler": r["sampler"], "device": r["device"], "shards": r["shards"],
+                   "workers": workers, "executor": executor}
             rows.append(row)
             if say:
                 say(row)
@@ -64,4 +69,6 @@ def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8,
     for row in rows:
         row["speedup"] = row["episodes_per_minute"] / base
     return {"policy": kind, "task": TASK, "horizon": horizon, "workers": workers,
+            "executor": executor,
+            "overhead_ms_per_task": shard_overhead_ms(executor, workers, ray_address),
             "threads": torch.get_num_threads(), "runs": rows}

@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from kinbi.tasks.base import CONTROL_DT
+from kinbi.sim.timing import CONTROL_DT
 
 
 def _viewer(task: str, speed: float):
@@ -214,6 +214,6 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    from kinbi.cli import run_script
+    from kinbi.scripts import run_script
 
     run_script(main, Args)

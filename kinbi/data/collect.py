@@ -3,16 +3,16 @@
 Episode seeds are tried in increasing order from ``seed``, skipping seeds the file already
 holds or counted as failed; the dataset ends with the first ``episodes`` successful seeds,
 whatever the number of workers and however often the run was interrupted and resumed.
-Workers only simulate; the parent process alone writes the file (see
-:mod:`kinbi.data.store`), so memory stays flat in the number of episodes.
+Workers only simulate, one episode per shard (:mod:`kinbi.exec`: a local process pool or
+Ray tasks on a cluster); the driver process alone writes the file (see
+:mod:`kinbi.data.store`), so memory stays flat in the number of episodes, and an episode
+whose worker or node died runs again elsewhere without anything written twice.
 """
 
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +40,10 @@ class CollectConfig:
         seed: the first episode seed.
         backend: PoseTracker backend (``osc`` or ``ik``).
         arm: arm type of both arms.
+        executor: where the episodes run (:mod:`kinbi.exec`): ``local`` (this process
+            or a local pool of ``workers`` processes) or ``ray`` (``workers`` Ray tasks at
+            once, one CPU and one episode each; the file is written here either way).
+        ray_address: the Ray cluster (``None``: a private one on this machine).
     """
 
     task: str
@@ -49,6 +53,8 @@ class CollectConfig:
     seed: int = 0
     backend: str = "osc"
     arm: str = "panda"
+    executor: str = "local"
+    ray_address: str | None = None
 
     def __post_init__(self) -> None:
         from kinbi.ik.tracker import BACKENDS
@@ -63,6 +69,9 @@ class CollectConfig:
             raise UnknownNameError("robot", self.arm, list_arms())
         if self.episodes < 1 or self.workers < 1 or self.seed < 0:
             raise ConfigError("--episodes and --workers must be >= 1 and --seed >= 0")
+        from kinbi.exec import check_executor
+
+        check_executor(self.executor, self.ray_address)
 
     def env_args(self) -> dict:
         """What the data was made with (robomimic's ``env_args`` plus kinbi's fields)."""
@@ -81,66 +90,56 @@ class CollectReport:
     new_episodes: int
     damaged: tuple[str, ...] = ()
     """Part files found damaged or missing on resume; their seeds ran again."""
+    retried: int = 0
+    """Episodes that ran again because their worker process or node died."""
 
     @property
     def episodes_per_minute(self) -> float:
         return 60.0 * self.new_episodes / self.seconds if self.seconds > 0 else 0.0
 
 
-# worker process state: one env and expert per process, built once
-_ENV = None
-_EXPERT = None
+# worker process state: one env and expert per process and (task, backend, arm), built
+# by the first episode a worker runs and kept for the next ones
+_WORKER: dict[tuple[str, str, str], tuple] = {}
 
 
-def _init_worker(task: str, backend: str, arm: str, pooled: bool = False) -> None:
-    global _ENV, _EXPERT
-    import warnings
+def _worker_env(task: str, backend: str, arm: str) -> tuple:
+    key = (task, backend, arm)
+    if key not in _WORKER:
+        import warnings
 
-    if pooled:
-        from kinbi.workers import die_with_parent
+        from kinbi.tasks import make_task
+        from kinbi.tasks.expert import WaypointExpert
 
-        die_with_parent(ignore_sigint=True)
-
-    from kinbi.tasks import make_task
-    from kinbi.tasks.expert import WaypointExpert
-
-    warnings.filterwarnings("ignore", module="qpsolvers")
-    _ENV = make_task(task, backend=backend, arm=arm)
-    _EXPERT = WaypointExpert(_ENV)
+        warnings.filterwarnings("ignore", module="qpsolvers")
+        _WORKER.clear()
+        env = make_task(task, backend=backend, arm=arm)
+        _WORKER[key] = (env, WaypointExpert(env))
+    return _WORKER[key]
 
 
-def _run_episode(seed: int) -> EpisodeRecord | FailedEpisode:
-    return record_expert_episode(_ENV, _EXPERT, seed)
-
-
-def _stop_on_error(pool, kind) -> bool:
-    """(An ExitStack exit function, run before the pool's own exit.) When the collection is
-    leaving by an exception ``kind`` (Ctrl-C, SIGTERM, an error), end the workers at once
-    instead of waiting for their running episodes. Never swallows the exception."""
-    if kind is not None:
-        from kinbi.workers import stop_pool
-
-        stop_pool(pool)
-    return False
+def run_episode(task: str, backend: str, arm: str, seed: int
+                ) -> EpisodeRecord | FailedEpisode:
+    """(A shard.) The expert's episode ``seed`` of ``task``, in whatever process runs it."""
+    env, expert = _worker_env(task, backend, arm)
+    return record_expert_episode(env, expert, seed)
 
 
 def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
     """Collect until the file holds ``config.episodes`` demonstrations (see module doc)."""
     from tqdm import tqdm
 
+    from kinbi.exec import make_executor
+
     start = time.perf_counter()
+    _WORKER.clear()  # this process's episodes (one worker) run on a new env, as ever
     with contextlib.ExitStack() as stack:
-        pool = None
-        if config.workers > 1:
-            # the workers are forked before the writer opens (and locks) the file, so they
-            # hold no handle of it; they never fork again (the pool keeps its processes)
-            pool = stack.enter_context(ProcessPoolExecutor(
-                config.workers, mp_context=multiprocessing.get_context("fork"),
-                initializer=_init_worker,
-                initargs=(config.task, config.backend, config.arm, True)))
-            stack.push(lambda kind, exc, tb, pool=pool: _stop_on_error(pool, kind))
-            for ready in [pool.submit(time.sleep, 0.05) for _ in range(config.workers)]:
-                ready.result()
+        # local workers are forked before the writer opens (and locks) the file, so they
+        # hold no handle of it (a pool that broke is replaced by one forked later: its
+        # workers inherit the lock's descriptor, which the writer still unlocks itself)
+        executor = stack.enter_context(make_executor(
+            config.executor, config.workers, config.ray_address, context="fork",
+            ignore_sigint=True))
         writer = stack.enter_context(DatasetWriter(config.out, config.env_args()))
         target = config.episodes
         if len(writer.kept) > target:
@@ -171,24 +170,17 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
             bar.set_postfix(success=f"{len(writer.kept) / max(len(writer.tried), 1):.2f}",
                             ep_s=f"{new / elapsed:.2f}")
 
-        def give_up() -> bool:
-            return len(writer.tried) >= limit
+        def fill() -> None:  # one episode per shard, at most one per worker running
+            while (executor.pending < config.workers and len(writer.kept) < target
+                   and len(writer.tried) + executor.pending < limit):
+                seed = next(next_seed)
+                executor.submit(run_episode, (config.task, config.backend, config.arm, seed),
+                                tag=seed)
 
-        if config.workers == 1:
-            _init_worker(config.task, config.backend, config.arm)
-            while len(writer.kept) < target and not give_up():
-                store(_run_episode(next(next_seed)))
-        else:
-            running: set[Future] = set()
-            while True:
-                while (len(running) < config.workers and len(writer.kept) < target
-                       and len(writer.tried) + len(running) < limit):
-                    running.add(pool.submit(_run_episode, next(next_seed)))
-                if not running:
-                    break
-                finished, running = wait(running, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    store(future.result())
+        fill()
+        for _, result in executor.as_completed():
+            store(result)
+            fill()
         bar.close()
         if len(writer.kept) < target:
             raise DatasetError(
@@ -199,4 +191,4 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
         return CollectReport(kept=len(writer.kept), tried=len(writer.tried),
                              failures=len(writer.failed),
                              seconds=time.perf_counter() - start, new_episodes=new,
-                             damaged=tuple(writer.damaged))
+                             damaged=tuple(writer.damaged), retried=len(executor.retried))

@@ -26,7 +26,8 @@ import numpy as np
 from kinbi.data.replay import env_for
 from kinbi.data.store import DatasetError, demo_names, env_args, reading
 from kinbi.errors import UnknownNameError
-from kinbi.ik.lie import matrix_to_quat
+from kinbi.sim.lie import matrix_to_quat
+from kinbi.sim.render import OffscreenRenderer
 from kinbi.tasks.base import BimanualTask
 
 VIEWS = ("poses", "images")
@@ -46,29 +47,14 @@ class ImageView:
 
     def __init__(self, camera: str = "overview", height: int = 84, width: int = 84):
         self.camera, self.height, self.width = camera, height, width
-        self._renderer = None
-        self._model = None
+        self._renderer = OffscreenRenderer(height, width, camera, DatasetError)
 
     def __call__(self, env: BimanualTask) -> dict[str, np.ndarray]:
-        import mujoco
-
-        if self._model is not env.model:  # the scene is rebuilt when the geometry changes
-            self.close()
-            try:
-                self._renderer = mujoco.Renderer(env.model, self.height, self.width)
-            except Exception as exc:  # no OpenGL: name the fix
-                raise DatasetError(
-                    f"offscreen rendering is unavailable ({exc}); on a machine without a "
-                    "display install libosmesa6 and set MUJOCO_GL=osmesa") from None
-            self._model = env.model
-        self._renderer.update_scene(env.data, camera=self.camera)
-        return {f"{self.camera}_image": self._renderer.render().copy()}
+        # the renderer follows the scene, rebuilt when the geometry changes
+        return {f"{self.camera}_image": self._renderer.render(env.model, env.data).copy()}
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-            self._model = None
+        self._renderer.close()
 
 
 def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview",

@@ -39,7 +39,7 @@ from kinbi.data.store import DatasetError
 
 CODEBASE_VERSION = "v3.0"
 FPS = 20
-"""Frames per second: kinbi's control rate (``kinbi.tasks.base.CONTROL_DT`` = 0.05 s)."""
+"""Frames per second: kinbi's control rate (``kinbi.sim.timing.CONTROL_DT`` = 0.05 s)."""
 CHUNKS_SIZE = 1000
 DATA_FILES_SIZE_MB = 100
 VIDEO_FILES_SIZE_MB = 200

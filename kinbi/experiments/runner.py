@@ -1,11 +1,12 @@
 """Run a study: collect, train, select seeds, evaluate, summarise, plot.
 
 ``run_study(name, preset, out)`` executes the study's :class:`~kinbi.experiments.plan.Plan`
-step by step through the :class:`~kinbi.experiments.cache.StepCache` under ``out``: every
-dataset first, then every model, then (after the thesis's best-seed selection where the
-plan asks for it) every evaluation. A finished step is never recomputed, so a run that was
-interrupted (Ctrl-C, a crash, a reboot) continues where it stopped when started again with
-the same arguments, and studies started with the same ``out`` share their datasets, models
+through the :class:`~kinbi.experiments.cache.StepCache` under ``out``, each step as soon as
+its inputs exist (:mod:`kinbi.experiments.schedule`): a dataset, then its models, then
+(after the thesis's best-seed selection where the plan asks for it) their evaluations. A
+finished step is never recomputed, so a run that was interrupted (Ctrl-C, a crash, a
+reboot, a killed node) continues where it stopped when started again with the same
+arguments, and studies started with the same ``out`` share their datasets, models
 and evaluations wherever their inputs agree.
 
 Writes ``out/<study>.json`` (every measured success rate, see
@@ -15,20 +16,19 @@ and ``out/<study>.png`` (the thesis-style figure).
 
 from __future__ import annotations
 
-import multiprocessing
 import textwrap
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import kinbi
 from kinbi.errors import ConfigError
-from kinbi.experiments.cache import StepCache, StepResult, atomic_json
-from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
+from kinbi.experiments.cache import StepCache, atomic_json
+from kinbi.experiments.plan import EvalSetup
 from kinbi.experiments.provenance import machine
 from kinbi.experiments.results import Measured, summarize
-from kinbi.experiments.steps import collect_step, eval_step, loss_curve, train_step
+from kinbi.experiments.schedule import run_plan, select_seeds  # noqa: F401 -- (re-exported)
+from kinbi.experiments.steps import loss_curve
 from kinbi.experiments.studies import get_study
 
 EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
@@ -36,79 +36,26 @@ EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
 task's reason per failed episode; None for evaluations recorded before reasons were)."""
 
 
-def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
-    """The cells to evaluate: all, or per (task, policy, K) the ``plan.keep_seeds`` seeds
-    with the best periodic evaluation during training (ties: the lower seed)."""
-    if plan.keep_seeds is None:
-        return list(plan.cells)
-    groups: dict[tuple, list[Cell]] = {}
-    for cell in plan.cells:
-        groups.setdefault((cell.task, cell.name, cell.demos), []).append(cell)
-    keep = set()
-    for cells in groups.values():
-        ranked = sorted(cells, key=lambda c: (-models[c].record["best"]["success_rate"],
-                                              c.seed))
-        keep.update(ranked[:plan.keep_seeds])
-    return [c for c in plan.cells if c in keep]
-
-
-def _train_in_worker(root: Path, cell: Cell, settings: TrainSettings, dataset: StepResult,
-                     talk: bool, device: str = "cpu") -> StepResult:
-    """One train step in a pool process, on one torch thread (two processes with two threads
-    each on two cores run several times slower than one thread each)."""
-    import torch
-
-    torch.set_num_threads(1)
-    say = (lambda text: print(text, flush=True)) if talk else None
-    return train_step(StepCache(root, say=say), cell, settings, dataset, device)
-
-
-def train_all(cache: StepCache, plan: Plan, datasets: dict[str, StepResult], workers: int,
-              say: Callable[[str], None] | None = None, device: str = "cpu"
-              ) -> dict[Cell, StepResult]:
-    """Every model of ``plan``: in this process (``workers == 1``), or ``workers`` at a time
-    in spawned processes. Training always runs on one torch thread, so that a model is the
-    same bits whatever ``workers`` was (the thread count changes the order of floating-point
-    sums) and its cache key, which does not name ``workers``, stays truthful. The cache
-    records which steps ran and which were cached either way."""
-    if workers == 1 or len(plan.cells) == 1:
-        import torch
-
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)  # as in the workers: same floating-point sums, same model
-        try:
-            return {cell: train_step(cache, cell, plan.train, datasets[cell.task], device)
-                    for cell in plan.cells}
-        finally:
-            torch.set_num_threads(threads)
-    from kinbi.workers import die_with_parent, stopped_on_exit_by_error
-
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(min(workers, len(plan.cells)), mp_context=context,
-                             initializer=die_with_parent) as pool, \
-            stopped_on_exit_by_error(pool):
-        futures = {cell: pool.submit(_train_in_worker, cache.root, cell, plan.train,
-                                     datasets[cell.task], say is not None, device)
-                   for cell in plan.cells}
-        models = {cell: f.result() for cell, f in futures.items()}
-    for m in models.values():
-        (cache.executed if m.executed else cache.cached).append((m.kind, m.key))
-    return models
-
-
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
               say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
-              policies: tuple[str, ...] = (), device: str = "cpu") -> dict:
+              policies: tuple[str, ...] = (), device: str = "cpu", executor: str = "local",
+              ray_address: str | None = None) -> dict:
     """Run study ``name`` at ``preset`` under ``out`` (see the module docstring) and return
     what ``out/<study>.json`` holds. ``transforms``: ``"x y z yaw_deg"`` texts replacing the
     study's extra evaluation transforms (studies without transforms refuse them).
     ``tasks``, ``policies``: run only these cells of the study (empty: all); the rest of the
     study can follow later through the same cache. ``device``: where models train and
-    run (steps off the CPU have their own cache keys)."""
+    run (steps off the CPU have their own cache keys). ``executor``: where the steps run
+    (:mod:`kinbi.experiments.schedule`: ``local`` processes, or Ray tasks on the cluster at
+    ``ray_address``, ``out`` then on storage every node reads); keys and results do not
+    depend on it."""
+    from kinbi.exec import check_executor
     from kinbi.learn.devices import resolve_device
 
-    resolve_device(device)  # an unavailable device fails before any step
+    check_executor(executor, ray_address)
+    if executor == "local":  # on Ray, the nodes that run the steps have the devices
+        resolve_device(device)  # an unavailable device fails before any step
     study = get_study(name)
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
@@ -124,18 +71,12 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     if say:
         say(f"{name} ({preset}): {plan.description}")
 
-    datasets = {task: collect_step(cache, task, n, plan.backend, workers)
-                for task, n in plan.collect.items()}
-    models = train_all(cache, plan, datasets, workers, say, device)
-    chosen = select_seeds(plan, models)
+    datasets, models, chosen, done = run_plan(plan, cache, workers, executor, ray_address,
+                                              device, say)
     measured, evals, episodes = [], [], []
     for cell in chosen:
         for setup in plan.evals:
-            r = eval_step(cache, models[cell], cell.task, setup,
-                          setup.episodes or plan.eval_episodes,
-                          plan.eval_seed, plan.backend, workers, device=device,
-                          label=f"{cell.name} {cell.task} K={cell.demos} seed {cell.seed}",
-                          pose_limits=plan.limits(cell))
+            r = done[(cell, setup.label)]
             evals.append(r)
             episodes.append({"task": cell.task, "policy": cell.name, "demos": cell.demos,
                              "seed": cell.seed, "setup": setup.label, "key": r.key,
@@ -170,7 +111,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
         "compute": {"seconds": compute, "total_seconds": sum(compute.values()),
                     "this_run_seconds": time.perf_counter() - start,
                     "steps_executed": len(cache.executed), "steps_cached": len(cache.cached),
-                    "workers": workers, "machine": machine()},
+                    "workers": workers, "executor": executor, "machine": machine()},
         "plan": plan.to_json(),
         "figure": f"{name}.png",
     }

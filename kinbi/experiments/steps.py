@@ -7,8 +7,11 @@
 * :func:`eval_step`: rollouts of a trained model on one :class:`EvalSetup` (the record is
   :func:`~kinbi.learn.evaluate.evaluate`'s result).
 
-``workers`` (collection and evaluation processes) is not part of any key: collection keeps
-the first successful seeds and every rollout is seeded, whatever the number of workers.
+``workers`` (collection and evaluation processes) and the executor they run on
+(:mod:`kinbi.exec`: local or Ray) are not part of any key: collection keeps the first
+successful seeds and every rollout is seeded, whatever ran them where. An evaluation keeps
+each finished shard of rollouts in its step's ``shards/`` directory, so an interrupted one
+continues with the seeds it had not finished.
 """
 
 from __future__ import annotations
@@ -26,8 +29,10 @@ COLLECT_SEED = 0
 
 
 def collect_step(cache: StepCache, task: str, episodes: int, backend: str = "osc",
-                 workers: int = 1) -> StepResult:
-    """``episodes`` expert demonstrations of ``task`` (the first successful seeds from 0)."""
+                 workers: int = 1, executor: str = "local",
+                 ray_address: str | None = None) -> StepResult:
+    """``episodes`` expert demonstrations of ``task`` (the first successful seeds from 0),
+    ``workers`` episodes at once on ``executor`` (:mod:`kinbi.exec`; not in the key)."""
     from kinbi.data.collect import CollectConfig, collect
     from kinbi.portable_math import cache_key_part
 
@@ -36,7 +41,7 @@ def collect_step(cache: StepCache, task: str, episodes: int, backend: str = "osc
 
     def work(where: Path) -> dict:
         r = collect(CollectConfig(task, episodes, where / "demos.hdf5", workers, COLLECT_SEED,
-                                  backend, ARM), progress=False)
+                                  backend, ARM, executor, ray_address), progress=False)
         return {"file": "demos.hdf5", "kept": r.kept, "tried": r.tried,
                 "failures": r.failures, "new_episodes": r.new_episodes,
                 "outputs_sha256": dataset_sha256(where / "demos.hdf5")}
@@ -56,14 +61,18 @@ def dataset_windows(path: Path, demos: int) -> int:
 def device_key(device: str) -> dict:
     """The part of a step's cache key that names where and how its arithmetic runs: the
     torch device (nothing on the CPU, so the keys of every step made before devices
-    existed stay valid; ``auto`` without a GPU is the CPU; the resolved device elsewhere:
-    other hardware, other bits) and ``"math": "portable"`` under ``KINBI_PORTABLE_MATH=1``
+    existed stay valid; ``auto`` without a GPU is the CPU; the device type elsewhere:
+    other hardware, other bits; ``cuda`` and ``mps`` are named without this machine having
+    them, as a Ray driver without a GPU schedules steps on nodes that have one; ``auto`` is
+    resolved here) and ``"math": "portable"`` under ``KINBI_PORTABLE_MATH=1``
     (:mod:`kinbi.portable_math`: other kernels, other bits)."""
     from kinbi.learn.devices import resolve_device
     from kinbi.portable_math import cache_key_part
 
-    resolved = resolve_device(device)
-    return ({} if resolved.type == "cpu" else {"device": resolved.type}) | cache_key_part()
+    text = str(device).strip().lower()
+    kind = text.split(":")[0] if text in ("mps", "cuda") or text.startswith("cuda:") else \
+        resolve_device(device).type
+    return ({} if kind == "cpu" else {"device": kind}) | cache_key_part()
 
 
 def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path,
@@ -136,9 +145,27 @@ def loss_curve(model: StepResult) -> list[list[float]]:
         return [[int(row["step"]), float(row["loss"])] for row in csv.DictReader(f)]
 
 
+def arm_fingerprint(arm: str) -> str:
+    """SHA-256 (16 hex digits) of the arm descriptions of rig ``arm`` (``ur5``,
+    ``panda+ur5``): every field of each side's :class:`~kinbi.robots.spec.ArmSpec` (URDF,
+    flange, home, base offset, gripper, gains), so that an evaluation on another arm is
+    rerun when that arm's description changes, not taken from the cache."""
+    import dataclasses
+    import hashlib
+    import json
+
+    from kinbi.robots.rig import split_arms
+    from kinbi.robots.spec import get_arm
+
+    specs = [dataclasses.asdict(get_arm(name)) for name in split_arms(arm)]
+    text = json.dumps(specs, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalSetup,
               episodes: int, seed: int, backend: str = "osc", workers: int = 1,
-              label: str = "", device: str = "cpu", pose_limits: str = "none") -> StepResult:
+              label: str = "", device: str = "cpu", pose_limits: str = "none",
+              executor: str = "local", ray_address: str | None = None) -> StepResult:
     """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``),
     batched (:func:`~kinbi.learn.evaluate.evaluate`: the result, like the key, does not
     depend on the batch size). ``pose_limits``: of a pose policy's targets (``none``, the
@@ -159,11 +186,13 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
         inputs["pose_limits"] = pose_limits
     if setup.arm is not None:
         inputs["arm"] = setup.arm
+        inputs["arm_spec"] = arm_fingerprint(setup.arm)
 
     def work(where: Path) -> dict:
         r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,
                      parse_transform(transform), workers, device=device,
-                     pose_limits=pose_limits, arm=setup.arm)
+                     pose_limits=pose_limits, arm=setup.arm, executor=executor,
+                     ray_address=ray_address, journal=where / "shards")
         r.pop("checkpoint", None)
         return r | {"setup": setup.label, "transform": transform, "task": task,
                     "backend": backend,

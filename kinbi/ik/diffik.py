@@ -13,7 +13,7 @@ At every substep the reference is tracked by an inverse-dynamics joint PD,
 
 with M the arm block of the mass matrix (refreshed once per control step) and b the Coriolis
 and gravity torques. After the iterations the IK solution's TCP residual is returned in an
-:class:`~kinbi.ik.tracker.IKResidual`; a residual above tolerance marks the target as not
+:class:`~kinbi.ik.backend.IKResidual`; a residual above tolerance marks the target as not
 reached, so an unreachable target is reported rather than silently ignored.
 """
 
@@ -27,14 +27,15 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError, UnknownNameError
-from kinbi.ik.lie import angle_between
-from kinbi.ik.tracker import IKResidual, TrackerBackend
+from kinbi.ik.backend import IKResidual, TrackerBackend
 from kinbi.robots.binding import RigBinding
 from kinbi.robots.rig import SIDES, RigKinematics
 from kinbi.robots.spec import TCP_FRAME
+from kinbi.sim.lie import angle_between
+from kinbi.sim.scene import build_scene
+from kinbi.sim.timing import CONTROL_DT
 
 SOLVERS = ("daqp", "osqp")
-CONTROL_DT = 0.05
 
 
 @dataclass(frozen=True)
@@ -114,8 +115,6 @@ class DiffIKBackend(TrackerBackend):
     def __init__(self, kin: RigKinematics, config: DiffIKConfig = DiffIKConfig(),
                  scene: mujoco.MjModel | None = None):
         if scene is None:
-            from kinbi.tasks.scene import build_scene
-
             scene = build_scene(kin.rig).compile()
         self.config = config
         self.kin = kin

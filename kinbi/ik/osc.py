@@ -41,7 +41,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError
-from kinbi.ik.tracker import TrackerBackend
+from kinbi.ik.backend import TrackerBackend
 from kinbi.robots.rig import SIDES, RigKinematics
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

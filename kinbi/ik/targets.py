@@ -22,8 +22,8 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import InvalidTargetError
-from kinbi.ik.lie import check_pose, pose, pose_to_vec, rotation_error, so3_exp
 from kinbi.robots.rig import SIDES, check_side
+from kinbi.sim.lie import check_pose, pose, pose_to_vec, rotation_error, so3_exp
 
 DELTA_POS_SCALE = 0.05
 """Δp [m] per unit of delta action."""

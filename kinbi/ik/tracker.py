@@ -9,61 +9,19 @@ step: targets, then ``n_substeps`` × (apply, ``mj_step``).
 
 from __future__ import annotations
 
-import abc
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
 from kinbi.errors import UnknownNameError
+from kinbi.ik.backend import IKResidual, TrackerBackend
 from kinbi.ik.gripper import GripperController
-from kinbi.ik.lie import angle_between
 from kinbi.ik.targets import PoseTargets
 from kinbi.robots.binding import RigBinding
 from kinbi.robots.rig import SIDES, RigKinematics
-
-SUBSTEPS = 25
-"""Physics substeps per control step: 500 Hz physics under a 20 Hz policy."""
-
-
-class TrackerBackend(abc.ABC):
-    """Turns TCP targets into arm torques. One instance controls both arms."""
-
-    name: str
-
-    @abc.abstractmethod
-    def reset(self, q: np.ndarray) -> None:
-        """Forget internal state; the arms are at configuration q (nq,)."""
-
-    @abc.abstractmethod
-    def set_targets(self, p_des: np.ndarray, R_des: np.ndarray, q: np.ndarray,
-                    v: np.ndarray) -> IKResidual | None:
-        """Store targets, positions (2, 3) and rotations (2, 3, 3), at state q (nq,), v (nv,)."""
-
-    @abc.abstractmethod
-    def torques(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Arm torques (n_left + n_right,) [N m] at state q (nq,), v (nv,)."""
-
-    def get_state(self) -> np.ndarray:
-        """Internal state that carries over between control steps (empty by default)."""
-        return np.zeros(0)
-
-    def set_state(self, state: np.ndarray) -> None:  # noqa: B027 (stateless by default)
-        """Restore :meth:`get_state`."""
-
-
-class IKResidual(NamedTuple):
-    """How far the IK solution is from the targets after the solver's iterations.
-
-    Attributes:
-        position: per arm (left, right) position residual [m], shape (2,).
-        rotation: per arm rotation residual [rad], shape (2,).
-        reached: per arm, both residuals within the backend's tolerance, shape (2,).
-    """
-
-    position: np.ndarray
-    rotation: np.ndarray
-    reached: np.ndarray
+from kinbi.sim.lie import pose_error
+from kinbi.sim.timing import SUBSTEPS
 
 
 class TrackResult(NamedTuple):
@@ -186,9 +144,7 @@ class PoseTracker:
         """Tracking errors of the current state against the current targets."""
         assert self.targets is not None
         tcp = self.kin.tcp_poses(self.binding.q(data))
-        pos = np.array([np.linalg.norm(self.targets[s].T_world_tcp.translation - tcp[s].translation)
-                        for s in SIDES])
-        rot = np.array([angle_between(self.targets[s].T_world_tcp.rotation, tcp[s].rotation)
-                        for s in SIDES])
+        errors = [pose_error(self.targets[s].T_world_tcp, tcp[s]) for s in SIDES]
+        pos, rot = np.array([e[0] for e in errors]), np.array([e[1] for e in errors])
         grip = np.array([g.command if g is not None else 0.0 for g in self.grippers.values()])
         return TrackResult(pos, rot, grip, ik if ik is not None else self._last_ik)

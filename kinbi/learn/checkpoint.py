@@ -25,6 +25,7 @@ from safetensors.torch import load_file, save_file
 from kinbi.errors import KinbiError
 from kinbi.learn.data import OBS_LAYOUT, Normalizer
 from kinbi.learn.policies.base import Policy, PolicyConfig
+from kinbi.learn.policies.registry import build_policy
 
 FORMAT = 1
 
@@ -42,17 +43,6 @@ class PolicyBundle:
     env_args: dict
     obs_keys: tuple[str, ...]
     """Vector form: the observation keys concatenated (sorted); pose form: pose names."""
-
-
-def build_policy(config: PolicyConfig, sizes: dict[str, int]) -> Policy:
-    """A fresh policy of ``config.kind`` for the data sizes ``sizes``."""
-    if config.kind in ("dp", "fm"):
-        from kinbi.learn.policies.vector import VectorPolicy
-
-        return VectorPolicy(config, sizes["obs_dim"], sizes["action_dim"])
-    from kinbi.learn.policies.actionflow import ActionFlowPolicy
-
-    return ActionFlowPolicy(config, sizes["poses"], sizes["features"])
 
 
 def _atomic_json(path: Path, payload: dict) -> None:

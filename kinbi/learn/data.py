@@ -9,10 +9,13 @@ Two forms:
 
 * ``vector`` (Diffusion Policy, Flow Matching): ``obs`` (T_o, D) the low-dimensional
   observation keys concatenated in sorted order, every ``*_quat`` as the continuous 6-D
-  rotation code of :func:`observation_vector`, ``action`` (T_p, A) delta actions;
+  rotation code of :func:`~kinbi.learn.forms.observation_vector`, ``action`` (T_p, A)
+  delta actions;
 * ``pose`` (ActionFlow): ``action_poses`` (T_p, 2, 8) per arm position, wxyz quaternion and
   gripper; ``obs_poses`` (T_o, N, 7) every observed pose of ``env.poses()`` (position, wxyz
   quaternion) and ``obs_features`` (T_o, N, F) their features, zero-padded to the longest.
+
+What differs between the forms is their :class:`~kinbi.learn.forms.DataForm`.
 
 Everything is read from the HDF5 file once into memory; ``__getitem__`` only slices numpy
 arrays. Normalisation lives outside the networks: :class:`Normalizer` holds per-dimension
@@ -30,43 +33,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinbi.data.extract import pose_view
 from kinbi.data.replay import env_for
 from kinbi.data.store import DatasetError, demo_names, env_args, reading
 from kinbi.errors import ConfigError, UnknownNameError
-
-FORMS = ("vector", "pose")
+from kinbi.learn.forms import FORMS, DataForm, get_form
 
 OBS_LAYOUT = "rot6d-1"
 """Version of :func:`observation_vector`'s layout, stored with statistics and checkpoints."""
-
-
-def quat_to_rot6d(q: np.ndarray) -> np.ndarray:
-    """First two columns of the rotation matrix of wxyz quaternions (..., 4) -> (..., 6).
-
-    R's entries are quadratic in q, so q and −q give the same code, and the code is
-    continuous in the rotation (Zhou et al. 2019). Quaternions are normalised first.
-    """
-    q = np.asarray(q, dtype=np.float64)
-    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
-                     2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)],
-                    axis=-1)
-
-
-def observation_vector(obs, keys, steps: int) -> np.ndarray:
-    """The vector-form observation (steps, D) of ``obs[k]`` (steps, ...) for ``keys``.
-
-    Keys are concatenated in the given order; a ``*_quat`` key (wxyz) enters as its 6-D
-    rotation code (:func:`quat_to_rot6d`): kinbi's w ≥ 0 quaternions jump to −q where w
-    crosses 0, and a downward-pointing TCP sits right there (w ≈ 0.01), so a raw
-    quaternion input flips sign within an episode for a fraction of a degree of rotation.
-    """
-    parts = []
-    for k in keys:
-        x = np.asarray(obs[k]).reshape(steps, -1)
-        parts.append(quat_to_rot6d(x) if k.endswith("_quat") and x.shape[1] == 4 else x)
-    return np.concatenate(parts, axis=1)
 
 
 @dataclass(frozen=True)
@@ -169,6 +142,7 @@ class WindowDataset(torch.utils.data.Dataset):
     def __init__(self, path: str | Path, config: WindowConfig = WindowConfig()):
         self.path = Path(path)
         self.config = config
+        self.form: DataForm = get_form(config.form)
         self.episodes: list[dict[str, np.ndarray]] = []
         with reading(self.path) as f:
             self.env_args = env_args(f)
@@ -182,7 +156,7 @@ class WindowDataset(torch.utils.data.Dataset):
                                        f"fewer than the {config.demos} asked for")
                 names = names[:config.demos]
             self.demo_names = names
-            env = env_for(self.env_args, self.path) if config.form == "pose" else None
+            env = env_for(self.env_args, self.path) if self.form.replays_states else None
             for name in names:
                 self.episodes.append(self._load(f["data"][name], name, env))
         for name, episode in zip(self.demo_names, self.episodes, strict=True):
@@ -211,32 +185,14 @@ class WindowDataset(torch.utils.data.Dataset):
             if n == 0:
                 raise DatasetError(f"{self.path}: {name} has no steps (0 actions); a demo "
                                    "needs at least one")
-            steps = {"action_poses": len(out["action_poses"])}
-            if self.config.form == "vector":
-                keys = self.config.obs_keys or tuple(sorted(group["obs"]))
-                missing = [k for k in keys if k not in group["obs"]]
-                if missing:
-                    raise DatasetError(f"{self.path}: {name} has no observation {missing[0]!r} "
-                                       f"(has {', '.join(sorted(group['obs']))})")
-                steps.update({f"obs/{k}": len(group["obs"][k]) for k in keys})
-            else:
-                steps["states"] = len(group["states"])
+            steps = {"action_poses": len(out["action_poses"]),
+                     **self.form.step_counts(self, group, name)}
             wrong = {k: v for k, v in steps.items() if v != n}
             if wrong:
                 raise DatasetError(f"{self.path}: {name} has {n} actions but "
                                    + ", ".join(f"{v} {k}" for k, v in wrong.items())
                                    + " (every per-step array needs one row per action)")
-            if self.config.form == "vector":
-                first = getattr(self, "obs_keys", keys)
-                if keys != first:
-                    raise DatasetError(f"{self.path}: {name} observes "
-                                       f"{', '.join(sorted(set(keys) ^ set(first)))} unlike "
-                                       "the demos before it (one observation set per file)")
-                self.obs_keys = keys
-                out["obs"] = observation_vector({k: group["obs"][k][()] for k in keys},
-                                                keys, len(out["action"])).astype(np.float32)
-            else:
-                out.update(self._poses(group, env))
+            out.update(self.form.load(self, group, name, n, env))
         except KeyError as exc:
             raise DatasetError(f"{self.path}: {name} is damaged or incomplete ({exc})") from None
         return out
@@ -253,22 +209,6 @@ class WindowDataset(torch.utils.data.Dataset):
                 h.update(array.tobytes())
         return h.hexdigest()
 
-    def _poses(self, group, env) -> dict[str, np.ndarray]:
-        """Observed poses and features per step, from the stored states."""
-        frames = []
-        for state in group["states"][()]:
-            env.set_state(state)
-            frames.append(pose_view(env))
-        names = sorted({k[:-5] for k in frames[0] if k.endswith("_pose")})
-        self.pose_names = names
-        width = max(frames[0][f"{n}_features"].shape[0] for n in names)
-        poses = np.stack([[fr[f"{n}_pose"] for n in names] for fr in frames])
-        feats = np.zeros((len(frames), len(names), width))
-        for j, n in enumerate(names):
-            f = np.stack([fr[f"{n}_features"] for fr in frames])
-            feats[:, j, :f.shape[1]] = f
-        return {"obs_poses": poses.astype(np.float32), "obs_features": feats.astype(np.float32)}
-
     def _normalizer(self) -> Normalizer:
         """Statistics of these demos, read from or written to ``<file>.norm-<K>.json``."""
         sidecar = self.path.with_name(f"{self.path.name}.norm-{len(self.episodes)}"
@@ -279,8 +219,7 @@ class WindowDataset(torch.utils.data.Dataset):
             payload = json.loads(sidecar.read_text())
             if payload.get("stamp") == stamp:
                 return Normalizer.from_json(payload["stats"])
-        keys = ["action", "action_poses"] + (["obs"] if self.config.form == "vector"
-                                             else ["obs_poses", "obs_features"])
+        keys = self.form.stat_keys
         stats = Normalizer.fit({k: np.concatenate([e[k] for e in self.episodes])
                                 for k in keys})
         tmp = sidecar.with_name(sidecar.name + ".tmp")
@@ -298,9 +237,4 @@ class WindowDataset(torch.utils.data.Dataset):
         n = len(e["action"])
         past = _padded_index(t, self._obs_offsets, n)
         ahead = _padded_index(t, self._act_offsets, n)
-        if self.config.form == "vector":
-            return {"obs": torch.from_numpy(e["obs"][past]),
-                    "action": torch.from_numpy(e["action"][ahead])}
-        return {"obs_poses": torch.from_numpy(e["obs_poses"][past]),
-                "obs_features": torch.from_numpy(e["obs_features"][past]),
-                "action_poses": torch.from_numpy(e["action_poses"][ahead])}
+        return self.form.window(e, past, ahead)

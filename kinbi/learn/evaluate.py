@@ -6,8 +6,9 @@ one sampler call predicts for all live episodes that need a chunk, and a finishe
 episode's slot takes the next seed. Every episode keeps its own seed and its own
 ``torch.Generator``, and the samplers compute each row from that row alone (bit for bit:
 :mod:`kinbi.learn.inference`), so an episode's actions, length and outcome do not depend
-on ``batch`` or on which episodes share its batch. ``workers`` processes each batch their
-share of the seeds.
+on ``batch`` or on which episodes share its batch. The seeds are split into shards, each
+batched in one process (:mod:`kinbi.exec`: ``workers`` local processes, or Ray tasks on a
+cluster), and the one aggregator in the calling process gathers them.
 ``transform`` moves the whole scene (rig and objects; the world frame stays), for
 invariance studies: a policy that only sees world-frame observations must generalise to
 it, an SE(3)-invariant one does so by construction. ``video``: the first episode (seed
@@ -17,10 +18,9 @@ that runs that seed).
 
 from __future__ import annotations
 
+import json
 import math
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -104,7 +104,8 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
     # on the CPU one torch thread per process: a batch-1 chunk is as fast on one thread as
     # on two here (fm 46 vs 50 ms), and a second thread waiting for a busy core makes
     # chunks seconds long; several processes (--workers) use the cores instead
-    if resolve_device(job.device).type == "cpu":
+    device = resolve_device(job.device)
+    if device.type == "cpu":
         torch.set_num_threads(1)
     bundle = load_policy(job.checkpoint)
     sampler = make_sampler(bundle.policy, job.device, job.options)
@@ -171,7 +172,7 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
                                 "length": envs[i].steps,
                                 "failure": None if success else envs[i].failure(),
                                 "seconds": time.perf_counter() - began,
-                                "sampler": sampler.name,
+                                "sampler": sampler.name, "device": str(device),
                                 "actions_sha256": digests[i].hexdigest()})
                     if recorder is not None and i == 0:
                         recorder.close()
@@ -185,6 +186,43 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
     return sorted(out, key=lambda r: r["seed"]), timing
 
 
+def _job_json(job: RolloutJob) -> dict:
+    """What a journal entry must share with a job to stand for its episodes: every field
+    but the seeds, the video and the batch (per-episode results do not depend on them)."""
+    from dataclasses import asdict
+
+    d = asdict(job)
+    for k in ("seeds", "video", "batch"):
+        d.pop(k)
+    return json.loads(json.dumps(d))
+
+
+def _journaled(journal: Path | None, job: RolloutJob) -> list[tuple[list[dict], dict]]:
+    """The shards of ``job`` that a journal holds from an earlier, interrupted run."""
+    if journal is None or not journal.is_dir():
+        return []
+    want, out = _job_json(job), []
+    for path in sorted(journal.glob("shard-*.json")):
+        try:
+            entry = json.loads(path.read_text())
+        except ValueError:  # never half-written (atomic); unreadable: its seeds run again
+            continue
+        if entry.get("job") == want:
+            out.append((entry["rows"], entry["timing"]))
+    return out
+
+
+def _journal(journal: Path, job: RolloutJob, rows: list[dict], timing: dict) -> None:
+    """One finished shard, written atomically: a rerun of the evaluation keeps it."""
+    import os
+
+    journal.mkdir(parents=True, exist_ok=True)
+    name = f"shard-{rows[0]['seed']:012d}-{len(rows)}.json"
+    tmp = journal / (name + ".tmp")
+    tmp.write_text(json.dumps({"job": _job_json(job), "rows": rows, "timing": timing}))
+    os.replace(tmp, journal / name)
+
+
 def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | None = None,
              backend: str | None = None, transform: pin.SE3 | None = None,
              workers: int = 1, action_horizon: int | None = None,
@@ -192,7 +230,8 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
              video_size: tuple[int, int] | None = None,
              options: SamplerOptions = DEFAULT_OPTIONS, device: str = "cpu",
              batch: int | None = None, horizon: int | None = None,
-             pose_limits: str = "thesis", arm: str | None = None) -> dict:
+             pose_limits: str = "thesis", arm: str | None = None, executor: str = "local",
+             ray_address: str | None = None, journal: str | Path | None = None) -> dict:
     """Success rate of a checkpoint over ``episodes`` seeded rollouts (see module doc).
 
     ``action_horizon``: actions executed per predicted chunk (default: the policy's T_a).
@@ -212,6 +251,12 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     ``arm``: the rig's arm type(s) to roll out on (default: the training data's;
     e.g. ``ur5`` or ``panda+ur5``): pose and delta actions are TCP commands, so a policy
     trained on one arm runs on any registered arm.
+    ``executor``: where the shards of seeds run (:mod:`kinbi.exec`: ``local``, one shard
+    per worker process; ``ray``, shards of at most ``batch`` episodes as Ray tasks on the
+    cluster at ``ray_address``, the checkpoint on storage every node reads); the results
+    are gathered here and do not depend on it. ``journal``: a directory where every
+    finished shard is kept, so that an interrupted evaluation run again with the same
+    arguments rolls out only the seeds it had not finished.
     """
     if arm is not None:
         from kinbi.robots.rig import split_arms
@@ -223,31 +268,45 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
         raise ConfigError("episodes and workers must be >= 1")
     if batch is not None and batch < 1:
         raise ConfigError(f"batch must be >= 1, got {batch}")
-    device = str(resolve_device(device))  # an unavailable device fails before any rollout
+    from kinbi.exec import Resources, check_executor, make_executor
+
+    check_executor(executor, ray_address)
+    if executor == "local":  # an unavailable device fails before any rollout
+        device = str(resolve_device(device))
     if pose_limits not in POSE_LIMITS:
         raise UnknownNameError("pose limits", pose_limits, POSE_LIMITS)
     seeds = list(range(seed, seed + episodes))
     T = None if transform is None else (*transform.rotation.ravel(), *transform.translation)
     start = time.perf_counter()
     video = None if video is None else str(video)
+    journal = None if journal is None else Path(journal)
     job = RolloutJob(str(checkpoint), task, tuple(seeds), backend, T, action_horizon, video,
                      video_size, options, device, batch, horizon, pose_limits, arm)
-    if workers == 1:
-        results, timing = _rollouts(job)
-        timings = [timing]
-    else:
-        from kinbi.workers import die_with_parent, stopped_on_exit_by_error
-
-        # the first seed (and the video) go to worker 0
-        jobs = [replace(job, seeds=tuple(seeds[i::workers]), video=video if i == 0 else None)
-                for i in range(workers)]
-        context = multiprocessing.get_context("forkserver")
-        with ProcessPoolExecutor(workers, mp_context=context,
-                                 initializer=die_with_parent) as pool, \
-                stopped_on_exit_by_error(pool):
-            parts = list(pool.map(_rollouts, jobs))
-        results = sorted((r for p, _ in parts for r in p), key=lambda r: r["seed"])
-        timings = [t for _, t in parts]
+    wanted = set(seeds)
+    rows_by_seed: dict[int, dict] = {}
+    timings = []
+    for rows, timing in _journaled(journal, job):
+        if any(r["seed"] in wanted and r["seed"] not in rows_by_seed for r in rows):
+            rows_by_seed.update({r["seed"]: r for r in rows if r["seed"] in wanted})
+            timings.append(timing)
+    todo = [s for s in seeds if s not in rows_by_seed]
+    ex = make_executor(executor, workers, ray_address, context="forkserver")
+    gpus = 1.0 if executor == "ray" and device.startswith("cuda") else 0.0
+    n = ex.shard_count(len(todo), batch or DEFAULT_BATCH) if todo else 0
+    # the first seed (and the video) go to the first shard
+    jobs = [replace(job, seeds=tuple(todo[i::n]), video=video if seed in todo[i::n] else None)
+            for i in range(n)]
+    if todo:
+        with ex:
+            for _, (rows, timing) in ex.as_completed_map(_rollouts, [(j,) for j in jobs],
+                                                         Resources(gpus=gpus)):
+                if journal is not None:
+                    _journal(journal, job, rows, timing)
+                rows_by_seed.update({r["seed"]: r for r in rows})
+                timings.append(timing)
+    results = [rows_by_seed[s] for s in seeds]
+    if executor == "ray":
+        device = ",".join(sorted({r.get("device", device) for r in results}))
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
     steps = sum(t["control_steps"] for t in timings)
@@ -260,8 +319,10 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "failures": [r["failure"] for r in results], "pose_limits": pose_limits,
             "actions_sha256": [r["actions_sha256"] for r in results], "video": video,
             "sampler": ",".join(sorted({r["sampler"] for r in results})),
-            "device": device,
-            "batch": max(1, min(batch or DEFAULT_BATCH, -(-len(seeds) // workers))),
+            "device": device, "executor": executor, "shards": n,
+            "retried": len(ex.retried),
+            "batch": max(1, min(batch or DEFAULT_BATCH,
+                                max((len(j.seeds) for j in jobs), default=1))),
             "control_steps": steps,
             "policy_ms_per_step": 1e3 * sum(t["policy_s"] for t in timings) / max(1, steps),
             "sim_ms_per_step": 1e3 * sum(t["sim_s"] for t in timings) / max(1, steps),

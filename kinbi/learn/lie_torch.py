@@ -1,6 +1,6 @@
 """Batched SO(3) / SE(3) helpers in torch (float32 and float64, autograd-safe).
 
-The torch counterpart of :mod:`kinbi.ik.lie` for the policies: every function takes any
+The torch counterpart of :mod:`kinbi.sim.lie` for the policies: every function takes any
 number of leading batch dimensions ``...`` and broadcasts them. Conventions are kinbi's:
 
 - rotation vectors are axis-angle ``w = θ·axis`` [rad], shape (..., 3);

@@ -41,11 +41,12 @@ import pinocchio as pin
 import torch
 
 from kinbi.errors import ConfigError
-from kinbi.ik.lie import quat_to_matrix
 from kinbi.learn.checkpoint import CheckpointError, PolicyBundle
 from kinbi.learn.checkpoint import load_policy as load_bundle
 from kinbi.learn.inference import Sampler, make_sampler
+from kinbi.learn.policies.registry import data_form
 from kinbi.learn.runner import PolicyRunner, check_fits, predict_chunks
+from kinbi.sim.lie import quat_to_matrix
 
 
 class _ObservationSource:
@@ -97,6 +98,7 @@ class KinbiPolicy:
                  action_horizon: int | None = None, seed: int = 0):
         self.bundle, self.sampler = bundle, sampler
         self.config = bundle.policy.config
+        self._form = data_form(bundle.policy)
         self._horizon, self._seed = action_horizon, seed
         self._source: _ObservationSource | None = None
         self._runner: PolicyRunner | None = None
@@ -106,7 +108,7 @@ class KinbiPolicy:
     def bind(self, env) -> None:
         """Act in ``env`` (checked against the policy now): pose policies read their poses
         from it; vector policies only check it (they read the observation dicts)."""
-        if self.form == "pose":
+        if self._form.observes_env:
             self._runner = PolicyRunner(self.bundle, env, self._seed, self._horizon,
                                         self.sampler)
         else:
@@ -126,7 +128,7 @@ class KinbiPolicy:
     @property
     def action_mode(self) -> str:
         """The env ``action_mode`` its actions are for: ``delta`` or ``pose``."""
-        return "delta" if self.form == "vector" else "pose"
+        return self._form.action_mode
 
     @property
     def n_obs_steps(self) -> int:
@@ -157,7 +159,7 @@ class KinbiPolicy:
         from kinbi.tasks.base import TaskConfig
 
         args = self.bundle.env_args
-        limits = {"pose_limits": "thesis"} if self.form == "pose" \
+        limits = {"pose_limits": "thesis"} if self._form.limits_poses \
             and "pose_limits" in TaskConfig.__dataclass_fields__ else {}
         env = make_task(task or args["task"], backend=backend or args["backend"],
                         arm=args["arm"], action_mode=self.action_mode, horizon=horizon,
@@ -176,7 +178,7 @@ class KinbiPolicy:
 
     def _runner_for(self, obs) -> tuple[PolicyRunner, bool]:
         values, tensors = _as_numpy(obs)
-        if self.form == "pose":
+        if self._form.observes_env:
             if self._runner is None:
                 raise ConfigError(f"a {self.kind} policy observes SE(3) poses with features "
                                   "that the observation dict does not hold: give it its env "

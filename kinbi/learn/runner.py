@@ -21,57 +21,19 @@ import numpy as np
 import torch
 
 from kinbi.errors import ConfigError
-from kinbi.ik.targets import PoseTargets, delta_to_targets
+from kinbi.ik.targets import PoseTargets
 from kinbi.learn.checkpoint import CheckpointError, PolicyBundle
-from kinbi.learn.data import observation_vector
 from kinbi.learn.inference import Sampler, make_sampler
+from kinbi.learn.policies.registry import data_form
 from kinbi.tasks.base import BimanualTask
-
-
-def _names(names) -> str:
-    return ", ".join(sorted(names)) or "none"
 
 
 def check_fits(bundle: PolicyBundle, env: BimanualTask) -> None:
     """CheckpointError unless ``env`` gives the observations the policy of ``bundle`` reads
     and takes the actions it predicts (see the module docstring)."""
-    policy = bundle.policy
-    task = getattr(env.task, "name", type(env.task).__name__)
-    trained = bundle.env_args.get("task", "?")
-    if policy.form == "vector":
-        obs = env.observe()
-        need, have = set(bundle.obs_keys), set(obs)
-        if need - have:
-            raise CheckpointError(
-                f"the {policy.config.kind} policy (trained on {trained}) reads observation "
-                f"keys this {task} env lacks: missing {_names(need - have)}; the env has "
-                f"extra {_names(have - need)}")
-        width = observation_vector(obs, bundle.obs_keys, 1).shape[1]
-        if width != policy.obs_dim:
-            sizes = ", ".join(f"{k} {np.asarray(obs[k]).size}" for k in bundle.obs_keys)
-            raise CheckpointError(f"{task} observations give a vector of {width} values "
-                                  f"({sizes}), the policy takes {policy.obs_dim}")
-        if env.action_dim != policy.action_dim:
-            raise CheckpointError(f"the policy predicts {policy.action_dim}-value actions, "
-                                  f"this {task} env takes {env.action_dim}")
-        return
-    from kinbi.data.extract import pose_view
-
-    view = pose_view(env)
-    have = {k[:-5] for k in view if k.endswith("_pose")}
-    need = set(bundle.obs_keys)
-    if need - have:
-        raise CheckpointError(
-            f"the {policy.config.kind} policy (trained on {trained}) observes poses this "
-            f"{task} env lacks: missing {_names(need - have)}; the env has extra "
-            f"{_names(have - need)}")
-    width = getattr(policy, "features", None)
-    if width is not None:
-        wide = {n: len(view[f"{n}_features"]) for n in need
-                if len(view[f"{n}_features"]) > width}
-        if wide:
-            raise CheckpointError(f"pose features wider than the policy's {width}: "
-                                  + ", ".join(f"{n} {w}" for n, w in sorted(wide.items())))
+    problem = data_form(bundle.policy).misfit(bundle, env)
+    if problem is not None:
+        raise CheckpointError(problem)
 
 
 class PolicyRunner:
@@ -86,6 +48,7 @@ class PolicyRunner:
                  action_horizon: int | None = None, sampler: Sampler | None = None):
         self.bundle = bundle
         self.policy = bundle.policy
+        self.form = data_form(bundle.policy)
         self.config = bundle.policy.config
         T_p = self.config.pred_horizon
         self.action_horizon = self.config.action_horizon if action_horizon is None \
@@ -110,21 +73,7 @@ class PolicyRunner:
 
     # -------------------------------------------------------------- inputs
     def _observation(self) -> dict[str, np.ndarray]:
-        if self.policy.form == "vector":
-            obs = self.env.observe()
-            keys = self.bundle.obs_keys
-            return {"obs": observation_vector(obs, keys, 1)[0]}
-        from kinbi.data.extract import pose_view
-
-        view = pose_view(self.env)
-        names = self.bundle.obs_keys
-        width = self.policy.features if hasattr(self.policy, "features") else 0
-        feats = np.zeros((len(names), width))
-        for j, n in enumerate(names):
-            f = view[f"{n}_features"]
-            feats[j, :len(f)] = f
-        return {"obs_poses": np.stack([view[f"{n}_pose"] for n in names]),
-                "obs_features": feats}
+        return self.form.observation(self.bundle, self.env)
 
     def observe(self) -> None:
         """Append the env's current observation to the history (the first one T_o times)."""
@@ -153,12 +102,8 @@ class PolicyRunner:
         """Plan the first T_a actions of a predicted chunk (the sampler's row for this
         runner, unnormalised): delta actions (T_p, A) are clipped to [-1, 1]; pose chunks
         (T_p, 2, 8) are absolute targets. Returns the chunk."""
-        chunk = np.asarray(raw, dtype=np.float64)
-        if self.policy.form == "vector":
-            chunk = np.clip(chunk, -1.0, 1.0)
-            self._last = (chunk, self.env.tcp_poses())
-        else:
-            self._last = (chunk, {})
+        chunk, context = self.form.plan(np.asarray(raw, dtype=np.float64), self.env)
+        self._last = (chunk, context)
         self.plan = list(chunk[:self.action_horizon])
         return chunk
 
@@ -169,16 +114,8 @@ class PolicyRunner:
         the previous target (perfect tracking assumed)."""
         if self._last is None:
             return []
-        chunk, tcp = self._last
-        if self.policy.form != "vector":
-            return [PoseTargets.from_array(a) for a in chunk]
-        out = []
-        for a in chunk:
-            full = a if len(a) == 14 else np.insert(a, [6, 12], 1.0)
-            targets = delta_to_targets(full, tcp)
-            out.append(targets)
-            tcp = {s: targets[s].T_world_tcp for s in ("left", "right")}
-        return out
+        chunk, context = self._last
+        return self.form.targets(chunk, context)
 
     @torch.no_grad()
     def predict_chunk(self) -> np.ndarray:
@@ -213,9 +150,5 @@ def predict_chunks(runners: list[PolicyRunner]) -> list[np.ndarray]:
     first = runners[0]
     batch = collate([r.window() for r in runners], first.bundle)
     out = first.sampler.sample(batch, [r.generator for r in runners])
-    if first.policy.form == "vector":
-        raw = first.bundle.normalizer.unnormalize("action", out["action"].float().cpu())
-    else:
-        raw = out["action_poses"].float().cpu()
-    raw = raw.numpy()
+    raw = first.form.chunk(out, first.bundle.normalizer).numpy()
     return [r.take_chunk(raw[i]) for i, r in enumerate(runners)]

@@ -49,6 +49,7 @@ from kinbi.learn.checkpoint import (
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.devices import autocast, check_precision, resolve_device
 from kinbi.learn.policies.base import Policy, PolicyConfig
+from kinbi.learn.policies.registry import data_form
 
 
 @dataclass(frozen=True)
@@ -149,10 +150,6 @@ def resident_windows(data: WindowDataset, device: torch.device,
     return ResidentWindows({k: torch.cat([p[k] for p in parts]).to(device) for k in first})
 
 
-def _form(kind: str) -> str:
-    return "vector" if kind in ("dp", "fm") else "pose"
-
-
 def _param_groups(policy, config: TrainConfig) -> list[dict]:
     if policy.config.kind != "dp":
         return [{"params": list(policy.parameters()), "weight_decay": 1e-4}]
@@ -186,11 +183,7 @@ def _lr_factor(step: int, warmup: int, total: int) -> float:
 
 
 def _normalise(batch: dict, dataset: WindowDataset) -> dict:
-    if dataset.config.form != "vector":
-        return batch
-    n = dataset.normalizer
-    return {"obs": n.normalize("obs", batch["obs"]),
-            "action": n.normalize("action", batch["action"])}
+    return dataset.form.normalise(batch, dataset.normalizer)
 
 
 class RankBatches(torch.utils.data.Sampler):
@@ -285,20 +278,10 @@ def policy_for_dataset(config: PolicyConfig, data: WindowDataset, seed: int
     """A fresh policy of ``config`` for the windows of ``data`` (weights from
     ``torch.manual_seed(seed)``, on the CPU), its sizes and its observation keys (vector
     form) or pose names (pose form, whose two TCPs it is told)."""
-    first = data[0]
-    if data.config.form == "vector":
-        sizes = {"obs_dim": first["obs"].shape[-1], "action_dim": first["action"].shape[-1]}
-        keys = tuple(data.obs_keys)
-    else:
-        sizes = {"poses": first["obs_poses"].shape[1],
-                 "features": first["obs_features"].shape[2]}
-        keys = tuple(data.pose_names)
+    sizes, keys = data.form.sizes(data[0], data)
     torch.manual_seed(seed)
     policy = build_policy(config, sizes)
-    if data.config.form == "pose":  # which observed poses are the two TCPs
-        from kinbi.learn.policies.actionflow import tcp_index_from_names
-
-        policy.tcp_index.copy_(torch.tensor(tcp_index_from_names(data.pose_names)))
+    policy.name_observations(keys)  # e.g. which observed poses are the two TCPs
     return policy, sizes, keys
 
 
@@ -311,7 +294,7 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
         raise ConfigError(f"batch_size {config.batch_size} is not divisible by the world size "
                           f"{world} (the global batch is split evenly across ranks)")
     data = WindowDataset(config.dataset, WindowConfig(pc.obs_horizon, pc.pred_horizon,
-                                                      _form(pc.kind), config.demos))
+                                                      data_form(pc.kind).name, config.demos))
     if len(data) < config.batch_size:
         raise ConfigError(f"{config.dataset}: {len(data)} windows ({len(data.episodes)} "
                           f"demos), fewer than one batch of {config.batch_size}")

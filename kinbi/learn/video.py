@@ -7,33 +7,20 @@ Frames are streamed to ffmpeg (an episode is never held in memory) under a tempo
 that is renamed at the end; a failed episode leaves no partial file.
 
 On a machine without a display MuJoCo renders through OSMesa (``MUJOCO_GL=osmesa``, set
-before ``mujoco`` is imported); :func:`default_offscreen_gl` chooses it when nothing else is
-configured, and the ``kinbi`` command calls it first.
+before ``mujoco`` is imported); :func:`kinbi.sim.render.default_offscreen_gl` chooses it when
+nothing else is configured, and the ``kinbi`` command calls it first.
 """
 
 from __future__ import annotations
 
-import ctypes.util
 import os
-import sys
 from pathlib import Path
 
 from kinbi.errors import ConfigError
+from kinbi.sim.render import CAMERA, OffscreenRenderer
 
-CAMERA = "overview"
 DEFAULT_SIZE = (640, 480)
 """Frame width and height [px]."""
-
-
-def default_offscreen_gl() -> None:
-    """``MUJOCO_GL=osmesa`` when no GL backend is chosen, there is no display and OSMesa is
-    installed (before ``mujoco`` is imported; afterwards it would have no effect)."""
-    if "MUJOCO_GL" in os.environ or "mujoco" in sys.modules:
-        return
-    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-        return
-    if ctypes.util.find_library("OSMesa"):
-        os.environ["MUJOCO_GL"] = "osmesa"
 
 
 class EpisodeVideo:
@@ -65,9 +52,9 @@ class EpisodeVideo:
         except ImportError:
             raise ConfigError("--video needs imageio-ffmpeg (pip install imageio-ffmpeg)") \
                 from None
-        self._renderer = None
-        self._model = None
-        self._ensure_renderer(env)
+        self._renderer = OffscreenRenderer(height, width, camera, ConfigError,
+                                           "--video: offscreen rendering")
+        self._renderer.ensure(env.model)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(self.path.stem + ".part.mp4")
         self._writer = imageio.get_writer(self._tmp, format="FFMPEG", mode="I", fps=self.fps,
@@ -75,37 +62,13 @@ class EpisodeVideo:
                                           ffmpeg_log_level="error")
         self.frames = 0
 
-    def _ensure_renderer(self, env) -> None:
-        import mujoco
-
-        if self._model is env.model:
-            return
-        if self._renderer is not None:  # the env rebuilt its model (new task geometry)
-            self._renderer.close()
-            self._renderer = None
-        width, height = self.size
-        vis = env.model.vis.global_
-        vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
-        try:
-            self._renderer = mujoco.Renderer(env.model, height, width)
-        except Exception as exc:  # no OpenGL: name the fix
-            raise ConfigError(f"--video: offscreen rendering is unavailable ({exc}); on a "
-                              "machine without a display install libosmesa6 and set "
-                              "MUJOCO_GL=osmesa") from None
-        self._model = env.model
-
     def frame(self, env) -> None:
         """Render the current state of ``env`` and append it."""
-        self._ensure_renderer(env)
-        self._renderer.update_scene(env.data, camera=self.camera)
-        self._writer.append_data(self._renderer.render())
+        self._writer.append_data(self._renderer.render(env.model, env.data))
         self.frames += 1
 
     def _release(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-            self._model = None
+        self._renderer.close()
         if self._writer is not None:
             self._writer.close()
             self._writer = None

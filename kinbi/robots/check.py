@@ -20,10 +20,10 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import random_pose
 from kinbi.robots.binding import RigBinding
 from kinbi.robots.rig import SIDES, ArmMount, BimanualRig
 from kinbi.robots.spec import ArmSpec
+from kinbi.sim.lie import random_pose
 
 FK_TOL = 1e-9
 JACOBIAN_TOL = 1e-6

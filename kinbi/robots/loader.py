@@ -16,6 +16,8 @@ and contact exclusions between the gripper's own moving bodies.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pinocchio as pin
@@ -124,3 +126,25 @@ def _effort_limits(spec: ArmSpec) -> dict[str, float]:
         limit = float(model.effortLimit[model.joints[model.getJointId(name)].idx_v])
         out[name] = limit if np.isfinite(limit) and limit > 0 else 1e3
     return out
+
+
+def spec_from_urdf(urdf: str | Path, ee: str, name: str | None = None) -> ArmSpec:
+    """Describe an arbitrary URDF: arm joints are the movable joints from the root to ``ee``.
+
+    The home pose is the middle of each joint's range (zero for unbounded joints).
+    Raises :class:`FrameNotFoundError` naming the URDF's frames if ``ee`` is absent.
+    """
+    prepared = prepare_urdf(urdf)
+    model = pin.buildModelFromXML(prepared.xml)
+    if not model.existFrame(ee):
+        raise FrameNotFoundError(ee, [f.name for f in model.frames if f.name != "universe"])
+    joint_id = model.frames[frame_id(model, ee)].parentJoint
+    chain = [j for j in model.supports[joint_id] if j != 0]
+    names = tuple(model.names[j] for j in chain)
+    home = []
+    for j in chain:
+        iq = model.joints[j].idx_q
+        lo, hi = model.lowerPositionLimit[iq], model.upperPositionLimit[iq]
+        home.append(float((lo + hi) / 2) if np.isfinite(lo) and np.isfinite(hi) else 0.0)
+    return ArmSpec(name=name or Path(urdf).stem, urdf=str(Path(urdf).resolve()), ee_parent=ee,
+                   arm_joints=names, home=tuple(home))

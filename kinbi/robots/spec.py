@@ -1,8 +1,10 @@
 """Arm descriptions (:class:`ArmSpec`) and the arm registry.
 
-An :class:`ArmSpec` names everything kinbi needs to know about an arm beyond its URDF: the
-end-effector (TCP) frame, which joints form the arm and which the gripper, the home
-configuration, and the actuator and joint properties used in MuJoCo.
+An :class:`ArmSpec` is pure data (building a model from it, or a spec from an arbitrary URDF
+with :func:`kinbi.robots.loader.spec_from_urdf`, is the loader's work). It names everything
+kinbi needs to know about an arm beyond its URDF: the end-effector (TCP) frame, which joints
+form the arm and which the gripper, the home configuration, and the actuator and joint
+properties used in MuJoCo.
 
 Every registered arm's TCP frame follows one convention so that pose actions transfer across
 arm types: +z is the approach direction (out of the gripper) and +y the closing direction.
@@ -16,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
+from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.robots.gripper import GripperMount, GripperSpec, get_gripper
-from kinbi.robots.urdf import prepare_urdf, robots_dir
+from kinbi.robots.urdf import robots_dir
 
 TCP_FRAME = "tcp"
 """Name of the TCP frame kinbi adds to every arm (a Pinocchio frame and a MuJoCo site)."""
@@ -126,30 +128,6 @@ class ArmSpec:
             description=description if description is not None else
             f"{self.description or self.name} + {grip.description or grip.name}")
 
-    @classmethod
-    def from_urdf(cls, urdf: str | Path, ee: str, name: str | None = None) -> ArmSpec:
-        """Describe an arbitrary URDF: arm joints are the movable joints from the root to ``ee``.
-
-        The home pose is the middle of each joint's range (zero for unbounded joints).
-        Raises :class:`FrameNotFoundError` naming the URDF's frames if ``ee`` is absent.
-        """
-        prepared = prepare_urdf(urdf)
-        model = pin.buildModelFromXML(prepared.xml)
-        if not model.existFrame(ee):
-            raise FrameNotFoundError(ee, [f.name for f in model.frames if f.name != "universe"])
-        from kinbi.robots.loader import frame_id
-
-        joint_id = model.frames[frame_id(model, ee)].parentJoint
-        chain = [j for j in model.supports[joint_id] if j != 0]
-        names = tuple(model.names[j] for j in chain)
-        home = []
-        for j in chain:
-            iq = model.joints[j].idx_q
-            lo, hi = model.lowerPositionLimit[iq], model.upperPositionLimit[iq]
-            home.append(float((lo + hi) / 2) if np.isfinite(lo) and np.isfinite(hi) else 0.0)
-        return cls(name=name or Path(urdf).stem, urdf=str(Path(urdf).resolve()), ee_parent=ee,
-                   arm_joints=names, home=tuple(home))
-
 
 PANDA = ArmSpec(
     name="panda",
@@ -211,12 +189,15 @@ XARM7_FLANGE = ArmSpec(
     urdf="xarm_description/urdf/xarm7.urdf",
     ee_parent="link_eef",
     arm_joints=tuple(f"joint{i}" for i in range(1, 8)),
-    home=(0.0, -0.6757, 0.0, 1.1419, 0.0, 1.8176, 0.0),
+    home=(0.0, -0.585, 0.0, 1.1953, 0.0, 1.7802, 0.0),
     armature=0.1,
     damping=0.5,
-    # 6 cm nearer the workspace than the Panda: peg_in_hole's wide rig is otherwise beyond
-    # the shorter xArm7's reach
-    base_offset=(0.06, 0.0, 0.0),
+    # 3 cm nearer the workspace than the Panda: peg_in_hole's wide rig (1.5 m) is beyond the
+    # shorter xArm7 from the Panda's base pose (0/20 plans feasible); 6 cm put the low
+    # targets near the base (quad_insert's handles, place_ball's ball) too close for the
+    # plan check (about 1 seed in 20 refused); from 3 cm the plan check passes seeds 0-99 of
+    # every task but one (hinged_bin seed 18)
+    base_offset=(0.03, 0.0, 0.0),
     # the URDF's 1 N m of dry friction per joint stalls a compliant OSC ~15 mm short of its
     # target (as the Z1's); kinbi models a back-drivable xArm7 with 0.05 N m
     frictionloss=0.05,

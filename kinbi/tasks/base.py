@@ -32,7 +32,6 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError, InvalidTargetError, UnknownNameError
-from kinbi.ik.lie import matrix_to_quat
 from kinbi.ik.targets import (
     ACTION_DIM,
     POSE_LIMITS,
@@ -43,13 +42,14 @@ from kinbi.ik.targets import (
 )
 from kinbi.ik.tracker import BACKENDS, PoseTracker
 from kinbi.robots.rig import SIDES, BimanualRig
-from kinbi.tasks.scene import FrictionModel, TableSpec, build_scene
+from kinbi.sim.lie import matrix_to_quat
+from kinbi.sim.render import OffscreenRenderer
+from kinbi.sim.scene import FrictionModel, TableSpec, build_scene
+from kinbi.sim.timing import CONTROL_DT  # noqa: F401 (the control period of every task)
 
 ACTION_MODES = ("delta", "pose")
 GRIPPER_ENTRIES = [6, 13]
 """Indices of the gripper values in a 14-value delta action."""
-CONTROL_DT = 0.05
-"""Control period [s] (20 Hz)."""
 
 
 class PoseFeature(NamedTuple):
@@ -113,7 +113,7 @@ class TaskDef(abc.ABC):
     """Distance between the two arm bases [m] (see ``BimanualRig.make``)."""
     table: ClassVar[TableSpec] = TableSpec()
     friction: ClassVar[FrictionModel] = FrictionModel()
-    """Friction cone and impratio of the scene (see :class:`~kinbi.tasks.scene.FrictionModel`)."""
+    """Friction cone and impratio of the scene (see :class:`~kinbi.sim.scene.FrictionModel`)."""
     grippers: ClassVar[bool] = True
     """False for tasks whose tools replace the grippers: the fingers stay closed, the action
     has 6 values per arm (12) and the observation no gripper state (thesis section 4.2.3)."""
@@ -197,7 +197,7 @@ class BimanualTask(gym.Env):
         self._steps = 0
         self.last_targets: PoseTargets | None = None
         """The PoseTargets of the last step (what a delta action mapped to)."""
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer = OffscreenRenderer(480, 640)
         rng = np.random.default_rng(0)
         self._compile(task.sample_params(rng), config.backend)
         self._n_params = len(task.params)
@@ -234,9 +234,7 @@ class BimanualTask(gym.Env):
         self.tracker = PoseTracker(self.model, self.kin,
                                    backend if backend is not None else self.tracker.backend)
         self.binding = self.tracker.binding
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()  # a new model: the next render builds a renderer for it
 
     def _home_reset(self, rng: np.random.Generator) -> None:
         model, data, kin = self.model, self.data, self.kin
@@ -409,12 +407,7 @@ class BimanualTask(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, 480, 640)
-        self._renderer.update_scene(self.data, camera="overview")
-        return self._renderer.render()
+        return self._renderer.render(self.model, self.data)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()

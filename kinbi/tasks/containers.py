@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError
-from kinbi.ik.lie import matrix_to_quat
+from kinbi.sim.lie import matrix_to_quat
 from kinbi.tasks.objects import ContactSpec, add_box
 
 

@@ -11,6 +11,11 @@ tolerances (and it has been held for ``min_steps``). A waypoint with an ``update
 recomputed from the current state at every step (precise insertions). Before an episode
 runs, :class:`PlanChecker` solves every waypoint with mink (joint limits, arm–arm collision
 avoidance) so that an infeasible plan is reported instead of executed.
+
+The closed-loop toolkit builds waypoints whose targets follow the scene: a :class:`Follow`
+target is recomputed at every step (with the value the reachability check solves),
+:class:`Retreat` and :class:`Parking` move an arm away from where it actually is, and
+:func:`stage` joins two targets, fixed or following, into one waypoint.
 """
 
 from __future__ import annotations
@@ -24,9 +29,10 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import KinbiError
-from kinbi.ik.lie import angle_between, rotation_error
-from kinbi.ik.targets import ACTION_DIM, ARM_ACTION_DIM, DELTA_POS_SCALE, DELTA_ROT_SCALE, ArmTarget
+from kinbi.ik.targets import ArmTarget, PoseTargets, targets_to_delta
 from kinbi.robots.rig import SIDES
+from kinbi.sim.lie import pose_error
+from kinbi.sim.scene import build_scene
 
 if TYPE_CHECKING:
     from kinbi.tasks.base import BimanualTask
@@ -81,19 +87,13 @@ class Waypoint:
 
 
 def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
-    """Delta action (14,) of eq. 6.1 toward ``waypoint`` from the current TCP poses.
+    """Delta action (14,) of eq. 6.1 toward ``waypoint`` from the current TCP poses: the
+    waypoint's :func:`~kinbi.ik.targets.targets_to_delta`, clipped to [-1, 1].
 
     Both arms' pose entries are scaled down together if any exceeds ``waypoint.speed``.
     """
-    action = np.empty(ACTION_DIM)
-    for i, side in enumerate(SIDES):
-        target, T = waypoint.arm(side), tcp[side]
-        s = i * ARM_ACTION_DIM
-        action[s:s + 3] = (target.T_world_tcp.translation - T.translation) / DELTA_POS_SCALE
-        action[s + 3:s + 6] = rotation_error(target.T_world_tcp.rotation, T.rotation) \
-            / DELTA_ROT_SCALE
-        action[s + 6] = target.gripper
-    action = np.clip(action, -1.0, 1.0)
+    action = np.clip(targets_to_delta(PoseTargets(waypoint.left, waypoint.right), tcp),
+                     -1.0, 1.0)
     pose = np.r_[0:6, 7:13]
     largest = np.abs(action[pose]).max()
     if largest > waypoint.speed:
@@ -101,19 +101,23 @@ def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
     return action
 
 
+def judged_error(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> tuple[float, float]:
+    """The largest position [m] and rotation [rad] error of the waypoint's judged arms
+    (zero if none is judged)."""
+    pos = rot = 0.0
+    for side in waypoint.judged:
+        p, r = pose_error(waypoint.arm(side).T_world_tcp, tcp[side])
+        pos, rot = max(pos, p), max(rot, r)
+    return pos, rot
+
+
 def reached(waypoint: Waypoint, env: BimanualTask) -> bool:
     """Both TCPs (or the waypoint's own ``error``) within the waypoint's tolerances."""
     if waypoint.error is not None:
         pos, rot = waypoint.error(env)
-        return pos <= waypoint.pos_tol and rot <= waypoint.rot_tol
-    tcp = env.tcp_poses()
-    for side in waypoint.judged:
-        target = waypoint.arm(side).T_world_tcp
-        if np.linalg.norm(target.translation - tcp[side].translation) > waypoint.pos_tol:
-            return False
-        if angle_between(target.rotation, tcp[side].rotation) > waypoint.rot_tol:
-            return False
-    return True
+    else:
+        pos, rot = judged_error(waypoint, env.tcp_poses())
+    return pos <= waypoint.pos_tol and rot <= waypoint.rot_tol
 
 
 LIMIT_MARGIN = 0.1
@@ -132,7 +136,6 @@ class PlanChecker:
     def __init__(self, env: BimanualTask, iterations: int = 60,
                  limit_margin: float = LIMIT_MARGIN):
         from kinbi.ik.diffik import DiffIKBackend, DiffIKConfig
-        from kinbi.tasks.scene import build_scene
 
         scene = build_scene(env.rig, env.task.table).compile()
         for side in SIDES:  # arm joints only: open fingers sit at their limit
@@ -161,6 +164,88 @@ class PlanChecker:
                     f"waypoint {i} ({waypoint.name or 'unnamed'}) is out of reach for the "
                     f"{arm} arm: residual {1e3 * residual.position.max():.1f} mm, "
                     f"{np.rad2deg(residual.rotation.max()):.1f} deg")
+
+
+# ----------------------------------------------------------- closed-loop toolkit
+class Follow:
+    """An arm target recomputed at every step: ``fn(env)`` → ArmWaypoint, with the value
+    ``planned`` that the pre-episode reachability check solves."""
+
+    def __init__(self, fn: Callable[[BimanualTask], ArmWaypoint], planned: ArmWaypoint):
+        self.fn, self.planned = fn, planned
+
+    def __call__(self, env: BimanualTask) -> ArmWaypoint:
+        return self.fn(env)
+
+
+class Retreat:
+    """Targets of an arm (gripper open) moving away from where it was when its first target
+    is computed (``planned_start`` before that)."""
+
+    def __init__(self, side: str, planned_start: pin.SE3):
+        self.side, self.start, self.measured = side, planned_start, False
+
+    def _to(self, offset: Callable[[pin.SE3], np.ndarray]) -> Follow:
+        def pose() -> pin.SE3:
+            return pin.SE3(self.start.rotation, self.start.translation + offset(self.start))
+
+        def fn(env: BimanualTask) -> ArmWaypoint:
+            if not self.measured:
+                self.start, self.measured = env.tcp_poses()[self.side], True
+            return ArmWaypoint(pose(), -1.0)
+        return Follow(fn, ArmWaypoint(pose(), -1.0))
+
+    def up(self, dz: float) -> Follow:
+        """Straight up by ``dz`` [m]."""
+        return self._to(lambda T: np.array([0.0, 0.0, dz]))
+
+    def back(self, distance: float) -> Follow:
+        """Back along the approach axis (out of the fingers' way)."""
+        return self._to(lambda T: -distance * T.rotation[:, 2])
+
+
+class Parking(Follow):
+    """An arm's TCP at ``point`` (gripper open), keeping the orientation it has when the
+    target is first computed (``R_planned`` before that)."""
+
+    def __init__(self, side: str, point: np.ndarray, R_planned: np.ndarray):
+        self.side, self.point, self.R = side, point, None
+
+        def fn(env: BimanualTask) -> ArmWaypoint:
+            if self.R is None:
+                self.R = env.tcp_poses()[self.side].rotation
+            return ArmWaypoint(pin.SE3(self.R, self.point), -1.0)
+        super().__init__(fn, ArmWaypoint(pin.SE3(R_planned, point), -1.0))
+
+
+def stage(name: str, left: ArmWaypoint | Follow, right: ArmWaypoint | Follow,
+          done: Callable[[BimanualTask], bool] | None = None, *,
+          pos_tol: float = Waypoint.pos_tol, rot_tol: float = Waypoint.rot_tol,
+          min_steps: int = Waypoint.min_steps, max_steps: int = Waypoint.max_steps,
+          speed: float = Waypoint.speed, check: bool = Waypoint.check,
+          judged: tuple[str, ...] = Waypoint.judged) -> Waypoint:
+    """A waypoint of two targets (fixed or :class:`Follow`), reached when the judged arms are
+    within the tolerances and ``done(env)`` (if given) holds; the other arguments are the
+    :class:`Waypoint`'s."""
+    current: dict[str, Waypoint] = {}
+
+    def build(left_wp: ArmWaypoint, right_wp: ArmWaypoint) -> Waypoint:
+        current["wp"] = Waypoint(left=left_wp, right=right_wp, name=name, pos_tol=pos_tol,
+                                 rot_tol=rot_tol, min_steps=min_steps, max_steps=max_steps,
+                                 speed=speed, check=check, judged=judged, update=update,
+                                 error=error)
+        return current["wp"]
+
+    def error(env: BimanualTask) -> tuple[float, float]:
+        pos, rot = judged_error(current["wp"], env.tcp_poses())
+        if done is not None and not done(env):
+            pos = np.inf
+        return pos, rot
+
+    def update(env: BimanualTask) -> Waypoint:
+        return build(*(a(env) if isinstance(a, Follow) else a for a in (left, right)))
+
+    return build(*(a.planned if isinstance(a, Follow) else a for a in (left, right)))
 
 
 class ExpertEpisode(NamedTuple):

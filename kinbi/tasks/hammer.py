@@ -46,6 +46,30 @@ class HammerSpec:
         return np.array([x if end == "head" else -x, 0.0, 0.0])
 
 
+@dataclass(frozen=True)
+class HammerSizes:
+    """The per-episode hammer of a task: handle thickness and length drawn uniformly [m].
+
+    The task's ``sample_params`` returns :meth:`sample` (the episode parameters are
+    ``(thickness, length)``) and its ``build`` sizes the hammer with :meth:`hammer`.
+    """
+
+    length: tuple[float, float]
+    thickness: tuple[float, float] = (0.03, 0.04)
+
+    def sample(self, rng: np.random.Generator) -> tuple[float, float]:
+        """Draw ``(thickness, length)``, thickness first."""
+        return (float(rng.uniform(*self.thickness)), float(rng.uniform(*self.length)))
+
+    @staticmethod
+    def hammer(params: tuple[float, ...], current: HammerSpec) -> HammerSpec:
+        """The hammer of the episode parameters ``(thickness, length)``; ``current`` when
+        there are none yet."""
+        if not params:
+            return current
+        return HammerSpec(thickness=params[0], length=params[1])
+
+
 def build_hammer(spec: mujoco.MjSpec, hammer: HammerSpec, name: str = "hammer") -> None:
     """A free hammer body ``name`` with geoms ``{name}_handle`` and ``{name}_head``."""
     body = add_free_body(spec, name)

@@ -129,6 +129,14 @@ def ends_nearest_first(env: BimanualTask, hammer: HammerSpec, side: str = "right
     return end, other_end(end)
 
 
+def plans_by_end(env: BimanualTask, hammer: HammerSpec,
+                 plan_for: Callable[[BimanualTask, str], list[Waypoint]],
+                 name: str = "hammer") -> list[list[Waypoint]]:
+    """One plan per hammer end, gripping the end nearer to the right arm first (a task's
+    :meth:`~kinbi.tasks.base.TaskDef.plans`); ``plan_for(env, end)`` makes each."""
+    return [plan_for(env, end) for end in ends_nearest_first(env, hammer, name=name)]
+
+
 def other_end(end: str) -> str:
     return "free" if end == "head" else "head"
 

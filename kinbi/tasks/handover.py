@@ -18,17 +18,17 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError
-from kinbi.ik.lie import matrix_to_quat
 from kinbi.robots.rig import yaw_pose
 from kinbi.robots.spec import TCP_FRAME
+from kinbi.sim.lie import matrix_to_quat
+from kinbi.sim.scene import GRASP_FRICTION
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.hammer import HammerSpec, build_hammer, hammer_geoms, side_grasp
-from kinbi.tasks.hammer_pick import ends_nearest_first, hand_points, pick_waypoints
+from kinbi.tasks.hammer import HammerSizes, HammerSpec, build_hammer, hammer_geoms, side_grasp
+from kinbi.tasks.hammer_pick import hand_points, pick_waypoints, plans_by_end
 from kinbi.tasks.hammer_pick import handover_waypoints as top_handover_waypoints
 from kinbi.tasks.objects import body_pose, set_free_pose, site_pose
 from kinbi.tasks.registry import register_task
-from kinbi.tasks.scene import GRASP_FRICTION
 
 HOLD_HEIGHT = 0.10
 HANDOVER_HEIGHT = 0.40
@@ -93,16 +93,16 @@ def handover_failure(model, data) -> str | None:
 class HandoverSimpleTask(TaskDef):
     name = "handover_simple"
     horizon = 150
+    hammer_sizes = HammerSizes(length=(0.10, 0.25))
 
     def __init__(self):
         self.hammer = HammerSpec()
 
     def sample_params(self, rng: np.random.Generator) -> tuple[float, ...]:
-        return (float(rng.uniform(0.03, 0.04)), float(rng.uniform(0.10, 0.25)))
+        return self.hammer_sizes.sample(rng)
 
     def build(self, spec: mujoco.MjSpec) -> None:
-        if self.params:
-            self.hammer = HammerSpec(thickness=self.params[0], length=self.params[1])
+        self.hammer = self.hammer_sizes.hammer(self.params, self.hammer)
         build_hammer(spec, self.hammer)
 
     def initial_grippers(self) -> dict[str, float]:
@@ -250,7 +250,7 @@ class HandoverTask(HandoverSimpleTask):
 
     def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
         """Gripping the end nearer to the right arm first, the other end second."""
-        return [self.plan_for(env, end) for end in ends_nearest_first(env, self.hammer)]
+        return plans_by_end(env, self.hammer, self.plan_for)
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)

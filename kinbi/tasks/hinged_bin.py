@@ -45,17 +45,24 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import angle_between, matrix_to_quat
 from kinbi.robots.rig import SIDES, yaw_pose
+from kinbi.sim.lie import matrix_to_quat
+from kinbi.sim.scene import GRASP_FRICTION
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.containers import OpenBoxSpec, build_open_box, inside, mocap_pose, set_mocap_pose
-from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.hammer import HEAD_LENGTH, HEAD_WIDTH, HammerSpec, build_hammer, hammer_geoms
+from kinbi.tasks.expert import ArmWaypoint, Follow, Parking, Retreat, Waypoint, stage
+from kinbi.tasks.hammer import (
+    HEAD_LENGTH,
+    HEAD_WIDTH,
+    HammerSizes,
+    HammerSpec,
+    build_hammer,
+    hammer_geoms,
+)
 from kinbi.tasks.hammer_pick import PRE_GRASP, backed_off, lifted, top_grasp
 from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import ContactSpec, add_box, body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
-from kinbi.tasks.scene import GRASP_FRICTION
 
 STIFF = dict(solref=(0.004, 1.0), solimp=(0.95, 0.99, 0.001, 0.5, 2.0))
 """Stiff contact (4 ms time constant, dmax 0.99): a gripper's squeeze barely sinks in."""
@@ -178,6 +185,7 @@ def build_hinged_bin(spec: mujoco.MjSpec, name: str, bin_spec: BinSpec,
 class HingedBinTask(TaskDef):
     name = "hinged_bin"
     horizon = 300
+    hammer_sizes = HammerSizes(length=(0.10, 0.15))
     friction = GRASP_FRICTION
     hammer_region = ((-0.17, -0.07), 0.05)
     """Centre (rig frame x, y) and half side [m] of the hammer's handle-centre square."""
@@ -230,11 +238,10 @@ class HingedBinTask(TaskDef):
 
     # ------------------------------------------------------------------ build
     def sample_params(self, rng: np.random.Generator) -> tuple[float, ...]:
-        return (float(rng.uniform(0.03, 0.04)), float(rng.uniform(0.10, 0.15)))
+        return self.hammer_sizes.sample(rng)
 
     def build(self, spec: mujoco.MjSpec) -> None:
-        if self.params:
-            self.hammer = HammerSpec(thickness=self.params[0], length=self.params[1])
+        self.hammer = self.hammer_sizes.hammer(self.params, self.hammer)
         build_hammer(spec, self.hammer)
         build_hinged_bin(spec, "bin", self.bin_spec, self.lid)
 
@@ -412,17 +419,6 @@ class HingedBinTask(TaskDef):
         ]
 
 
-class Follow:
-    """An arm target recomputed at every step: ``fn(env)`` → ArmWaypoint, with the value
-    ``planned`` that the pre-episode reachability check solves."""
-
-    def __init__(self, fn: Callable[[BimanualTask], ArmWaypoint], planned: ArmWaypoint):
-        self.fn, self.planned = fn, planned
-
-    def __call__(self, env: BimanualTask) -> ArmWaypoint:
-        return self.fn(env)
-
-
 class LidServo:
     """Left-arm targets on the handle's arc.
 
@@ -498,73 +494,6 @@ class HammerPlacer:
             delta = goal.actInv(body_pose(env.model, env.data, "hammer").translation)
             return bool(np.linalg.norm(delta[:2]) <= 2 * tol and delta[2] <= tol)
         return done
-
-
-class Retreat:
-    """Targets of an arm (gripper open) moving away from where it was when its first target
-    is computed (``planned_start`` before that)."""
-
-    def __init__(self, side: str, planned_start: pin.SE3):
-        self.side, self.start, self.measured = side, planned_start, False
-
-    def _to(self, offset: Callable[[pin.SE3], np.ndarray]) -> Follow:
-        def pose() -> pin.SE3:
-            return pin.SE3(self.start.rotation, self.start.translation + offset(self.start))
-
-        def fn(env: BimanualTask) -> ArmWaypoint:
-            if not self.measured:
-                self.start, self.measured = env.tcp_poses()[self.side], True
-            return ArmWaypoint(pose(), -1.0)
-        return Follow(fn, ArmWaypoint(pose(), -1.0))
-
-    def up(self, dz: float) -> Follow:
-        return self._to(lambda T: np.array([0.0, 0.0, dz]))
-
-    def back(self, distance: float) -> Follow:
-        """Back along the approach axis (out of the fingers' way)."""
-        return self._to(lambda T: -distance * T.rotation[:, 2])
-
-
-class Parking(Follow):
-    """An arm's TCP at ``point`` (gripper open), keeping the orientation it has when the
-    target is first computed (``R_planned`` before that)."""
-
-    def __init__(self, side: str, point: np.ndarray, R_planned: np.ndarray):
-        self.side, self.point, self.R = side, point, None
-
-        def fn(env: BimanualTask) -> ArmWaypoint:
-            if self.R is None:
-                self.R = env.tcp_poses()[self.side].rotation
-            return ArmWaypoint(pin.SE3(self.R, self.point), -1.0)
-        super().__init__(fn, ArmWaypoint(pin.SE3(R_planned, point), -1.0))
-
-
-def stage(name: str, left: ArmWaypoint | Follow, right: ArmWaypoint | Follow,
-          done: Callable[[BimanualTask], bool] | None = None, **kw) -> Waypoint:
-    """A waypoint of two targets (fixed or :class:`Follow`), reached when the judged arms are
-    within the tolerances and ``done(env)`` (if given) holds."""
-    current: dict[str, Waypoint] = {}
-
-    def build(left_wp: ArmWaypoint, right_wp: ArmWaypoint) -> Waypoint:
-        current["wp"] = Waypoint(left=left_wp, right=right_wp, name=name, update=update,
-                                 error=error, **kw)
-        return current["wp"]
-
-    def error(env: BimanualTask) -> tuple[float, float]:
-        wp, tcp = current["wp"], env.tcp_poses()
-        pos = rot = 0.0
-        for side in wp.judged:
-            T = wp.arm(side).T_world_tcp
-            pos = max(pos, float(np.linalg.norm(T.translation - tcp[side].translation)))
-            rot = max(rot, angle_between(T.rotation, tcp[side].rotation))
-        if done is not None and not done(env):
-            pos = np.inf
-        return pos, rot
-
-    def update(env: BimanualTask) -> Waypoint:
-        return build(*(a(env) if isinstance(a, Follow) else a for a in (left, right)))
-
-    return build(*(a.planned if isinstance(a, Follow) else a for a in (left, right)))
 
 
 register_task("hinged_bin", HingedBinTask)

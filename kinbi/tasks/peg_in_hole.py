@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import matrix_to_quat
+from kinbi.sim.lie import matrix_to_quat
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.objects import ContactSpec, add_tool_geom, add_tool_site, site_pose

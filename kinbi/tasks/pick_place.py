@@ -14,8 +14,9 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import matrix_to_quat
 from kinbi.robots.rig import yaw_pose
+from kinbi.sim.lie import matrix_to_quat
+from kinbi.sim.scene import GRASP_FRICTION
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.containers import (
     OpenBoxSpec,
@@ -27,16 +28,15 @@ from kinbi.tasks.containers import (
     set_mocap_pose,
 )
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec, build_hammer, hammer_geoms
+from kinbi.tasks.hammer import HEAD_LENGTH, HammerSizes, HammerSpec, build_hammer, hammer_geoms
 from kinbi.tasks.hammer_pick import (
-    ends_nearest_first,
     hammer_points,
     pick_hand_over_and_lay,
+    plans_by_end,
 )
 from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
-from kinbi.tasks.scene import GRASP_FRICTION
 
 CLEARANCE = 0.01
 """Least distance [m] between the box and the hammer's footprint widened to the reach of a
@@ -48,6 +48,7 @@ BOX = OpenBoxSpec()
 class PickPlaceTask(TaskDef):
     name = "pick_place"
     horizon = 300
+    hammer_sizes = HammerSizes(length=(0.22, 0.25))
     separation = 1.3
     friction = GRASP_FRICTION
     hammer_region = ((-0.05, 0.05), (-0.24, -0.14))
@@ -60,11 +61,10 @@ class PickPlaceTask(TaskDef):
         self.hammer = HammerSpec(length=0.235)
 
     def sample_params(self, rng: np.random.Generator) -> tuple[float, ...]:
-        return (float(rng.uniform(0.03, 0.04)), float(rng.uniform(0.22, 0.25)))
+        return self.hammer_sizes.sample(rng)
 
     def build(self, spec: mujoco.MjSpec) -> None:
-        if self.params:
-            self.hammer = HammerSpec(thickness=self.params[0], length=self.params[1])
+        self.hammer = self.hammer_sizes.hammer(self.params, self.hammer)
         build_hammer(spec, self.hammer)
         build_open_box(spec, "box", self.box)
 
@@ -113,7 +113,7 @@ class PickPlaceTask(TaskDef):
 
     def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
         """The right arm gripping the end nearer to it first, the other end second."""
-        return [self.plan_for(env, end) for end in ends_nearest_first(env, self.hammer)]
+        return plans_by_end(env, self.hammer, self.plan_for)
 
     def plan_for(self, env: BimanualTask, end: str) -> list[Waypoint]:
         left = ArmWaypoint(env.tcp_poses()["left"], -1.0)

@@ -19,8 +19,8 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import matrix_to_quat
 from kinbi.robots.rig import SIDES, yaw_pose
+from kinbi.sim.lie import matrix_to_quat
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.grasps import handle_grasps, raised

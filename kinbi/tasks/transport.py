@@ -22,8 +22,9 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import matrix_to_quat
 from kinbi.robots.rig import SIDES, yaw_pose
+from kinbi.sim.lie import matrix_to_quat
+from kinbi.sim.scene import GRASP_FRICTION, TableSpec
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
 from kinbi.tasks.containers import (
     OpenBoxSpec,
@@ -47,7 +48,6 @@ from kinbi.tasks.hammer_pick import (
 from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import ContactSpec, add_box, add_free_body, body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
-from kinbi.tasks.scene import GRASP_FRICTION, TableSpec
 
 CARRY_HEIGHT = 0.14
 """Height [m] by which cube and lid are lifted before they are moved."""

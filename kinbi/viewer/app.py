@@ -29,11 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from kinbi.errors import ConfigError, KinbiError, UnknownNameError
-from kinbi.ik.lie import matrix_to_quat
 from kinbi.ik.tracker import BACKENDS
 from kinbi.robots.rig import SIDES
+from kinbi.sim.lie import matrix_to_quat
+from kinbi.sim.timing import CONTROL_DT
 from kinbi.tasks import list_tasks, make_task
-from kinbi.tasks.base import CONTROL_DT, BimanualTask
+from kinbi.tasks.base import BimanualTask
 from kinbi.viewer.mirror import BodyPoses, SceneMirror
 from kinbi.viewer.server import (
     DEFAULT_HOST,

@@ -19,9 +19,9 @@ import numpy as np
 import pinocchio as pin
 import viser
 
-from kinbi.ik.lie import matrix_to_quat
 from kinbi.ik.targets import PoseTargets
 from kinbi.robots.rig import SIDES
+from kinbi.sim.lie import matrix_to_quat
 from kinbi.viewer.mirror import send_pose
 
 ROOT = "/overlays"

@@ -117,6 +117,7 @@ class PolicySource(Source):
                  device: str = "cpu"):
         from kinbi.learn.checkpoint import CheckpointError, load_policy
         from kinbi.learn.inference import make_sampler
+        from kinbi.learn.policies.registry import data_form
 
         checkpoint = Path(checkpoint)
         if not checkpoint.is_dir():
@@ -125,8 +126,9 @@ class PolicySource(Source):
         self.bundle = load_policy(checkpoint)
         self.sampler = make_sampler(self.bundle.policy, device)
         self.task = self.bundle.env_args["task"]
-        self.action_mode = "delta" if self.bundle.policy.form == "vector" else "pose"
-        self.pose_limits = "thesis" if self.action_mode == "pose" else "none"
+        form = data_form(self.bundle.policy)
+        self.action_mode = form.action_mode
+        self.pose_limits = "thesis" if form.limits_poses else "none"
         self.action_horizon = action_horizon
         self._runner = None
         self._env: BimanualTask | None = None

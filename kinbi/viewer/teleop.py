@@ -19,9 +19,9 @@ import viser
 from kinbi.data.records import EpisodeRecord
 from kinbi.data.store import DatasetWriter
 from kinbi.errors import ConfigError
-from kinbi.ik.lie import matrix_to_quat, pose
 from kinbi.ik.targets import ArmTarget, PoseTargets
 from kinbi.robots.rig import SIDES
+from kinbi.sim.lie import matrix_to_quat, pose
 from kinbi.tasks.base import BimanualTask
 
 TELEOP_SOURCE = "teleop"

@@ -5,7 +5,8 @@ poses: a few hundred floats) into a queue; a writer thread restores it into its 
 ``MjData``, renders it with ``mujoco.Renderer`` from the scene's ``overview`` camera and
 appends the frame to an H.264 MP4 through imageio (imageio-ffmpeg), one frame per control
 step (20 fps: the video plays at real time). Rendering therefore never slows the control
-loop; on CPU-only machines MuJoCo renders through OSMesa (:func:`ensure_offscreen_gl`).
+loop; on CPU-only machines MuJoCo renders through OSMesa
+(:func:`kinbi.sim.render.default_offscreen_gl`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from kinbi.errors import KinbiError
-from kinbi.learn.video import default_offscreen_gl as ensure_offscreen_gl  # noqa: F401
+from kinbi.sim.render import OffscreenRenderer
 
 FPS = 20
 """Frames per second of a recording: one per 20 Hz control step (real time)."""
@@ -71,7 +72,8 @@ class VideoRecorder:
         import imageio.v2 as imageio
         import mujoco
 
-        writer = renderer = None
+        writer = None
+        renderer = OffscreenRenderer(self.height, self.width, self.camera, VideoError)
         model_now = data = None
         try:
             writer = imageio.get_writer(self.path, fps=FPS, codec="libx264", quality=7,
@@ -79,17 +81,13 @@ class VideoRecorder:
             while (item := self._queue.get()) is not None:
                 model, qpos, mocap_pos, mocap_quat = item
                 if model is not model_now:  # the scene was rebuilt (new geometry)
-                    if renderer is not None:
-                        renderer.close()
-                    renderer = mujoco.Renderer(model, self.height, self.width)
                     data, model_now = mujoco.MjData(model), model
                 data.qpos[:] = qpos
                 data.mocap_pos[:] = mocap_pos
                 data.mocap_quat[:] = mocap_quat
                 mujoco.mj_kinematics(model, data)
                 mujoco.mj_camlight(model, data)
-                renderer.update_scene(data, camera=self.camera)
-                writer.append_data(np.asarray(renderer.render()))
+                writer.append_data(np.asarray(renderer.render(model, data)))
         except Exception as exc:  # reported by add()/close()
             self.error = exc
             while self._queue.get() is not None:  # drain so close() returns
@@ -97,5 +95,4 @@ class VideoRecorder:
         finally:
             if writer is not None:
                 writer.close()
-            if renderer is not None:
-                renderer.close()
+            renderer.close()

@@ -56,7 +56,7 @@ def test_sample_efficiency_ci(ci_out):
 
 
 def test_sanity_ci_interrupted_and_resumed(tmp_path, monkeypatch):
-    import kinbi.experiments.runner as runner
+    import kinbi.experiments.schedule as runner  # where the steps run
 
     real = runner.eval_step
     calls = []

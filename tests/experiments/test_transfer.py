@@ -11,6 +11,7 @@ from test_experiment_studies import check_outputs, executed
 
 from kinbi.errors import KinbiError
 from kinbi.experiments import run_study
+from kinbi.experiments.steps import arm_fingerprint
 from kinbi.experiments.transfer import ARMS, SETUPS
 
 
@@ -30,6 +31,10 @@ def test_transfer_ci_reuses_the_invariance_model_and_runs_every_setup(invariance
         done = json.loads((ci_out / "steps" / f"eval-{records[setup.label]['key']}"
                            / "done.json").read_text())
         assert done["arm"] == setup.arm
+        if setup.arm is not None:  # the key names the arm's description, not only its name
+            inputs = json.loads((ci_out / "steps" / f"eval-{records[setup.label]['key']}"
+                                 / "inputs.json").read_text())["inputs"]
+            assert inputs["arm_spec"] == arm_fingerprint(setup.arm)
         assert done["backend"] == (setup.backend or "osc")
         assert len(done["lengths"]) == 2 and all(n >= 1 for n in done["lengths"])
     assert set(ARMS) <= set(records)
@@ -57,3 +62,17 @@ def test_transfer_ik_trains_on_ik_data_and_runs_with_both_trackers(ci_out):
     for e in r["episodes"]:
         done = json.loads((ci_out / "steps" / f"eval-{e['key']}" / "done.json").read_text())
         assert done["backend"] == e["setup"]
+
+
+def test_an_arms_fingerprint_follows_its_description(monkeypatch):
+    import dataclasses
+
+    import kinbi.robots.spec as spec
+
+    ur5 = arm_fingerprint("ur5")
+    assert ur5 == arm_fingerprint("ur5") != arm_fingerprint("xarm7")
+    assert arm_fingerprint("panda+ur5") not in (ur5, arm_fingerprint("panda"))
+    moved = dataclasses.replace(spec.get_arm("ur5"), base_offset=(0.01, 0.0, 0.0))
+    real = spec.get_arm
+    monkeypatch.setattr(spec, "get_arm", lambda name: moved if name == "ur5" else real(name))
+    assert arm_fingerprint("ur5") != ur5

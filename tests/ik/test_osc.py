@@ -71,7 +71,7 @@ def test_posture_torque_stays_in_the_null_space():
 def _trajectory(period: int, radius: float, cycle: float,
                 steps: int = 60) -> tuple[np.ndarray, np.ndarray]:
     from kinbi.robots.rig import BimanualRig
-    from kinbi.tasks.scene import build_scene
+    from kinbi.sim.scene import build_scene
 
     rig = BimanualRig.make("panda")
     model = build_scene(rig).compile()

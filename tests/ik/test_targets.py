@@ -3,7 +3,6 @@ import pinocchio as pin
 import pytest
 
 from kinbi.errors import InvalidTargetError
-from kinbi.ik.lie import random_pose
 from kinbi.ik.targets import (
     ACTION_DIM,
     DELTA_POS_SCALE,
@@ -14,6 +13,7 @@ from kinbi.ik.targets import (
     limit_targets,
     targets_to_delta,
 )
+from kinbi.sim.lie import random_pose
 
 
 @pytest.fixture

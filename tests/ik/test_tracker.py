@@ -8,7 +8,7 @@ from kinbi.errors import InvalidTargetError, UnknownNameError
 from kinbi.ik.targets import ArmTarget, PoseTargets, delta_to_targets
 from kinbi.ik.tracker import PoseTracker
 from kinbi.robots.rig import SIDES, BimanualRig
-from kinbi.tasks.scene import build_scene
+from kinbi.sim.scene import build_scene
 
 
 def test_unknown_backend_lists_valid_names():

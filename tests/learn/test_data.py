@@ -13,7 +13,8 @@ from kinbi.data.extract import extract, pose_view
 from kinbi.data.replay import env_for
 from kinbi.data.store import DatasetError
 from kinbi.errors import ConfigError, UnknownNameError
-from kinbi.learn.data import Normalizer, WindowConfig, WindowDataset, quat_to_rot6d
+from kinbi.learn.data import Normalizer, WindowConfig, WindowDataset
+from kinbi.learn.forms import quat_to_rot6d
 
 
 @pytest.fixture(scope="module")

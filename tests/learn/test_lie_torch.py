@@ -1,4 +1,4 @@
-"""Torch SO(3)/SE(3) helpers against Pinocchio and kinbi.ik.lie, near 0 and near π."""
+"""Torch SO(3)/SE(3) helpers against Pinocchio and kinbi.sim.lie, near 0 and near π."""
 
 import math
 
@@ -7,7 +7,6 @@ import pinocchio as pin
 import pytest
 import torch
 
-from kinbi.ik import lie
 from kinbi.learn.lie_torch import (
     hat,
     matrix_to_quat,
@@ -20,6 +19,7 @@ from kinbi.learn.lie_torch import (
     so3_log,
     vee,
 )
+from kinbi.sim import lie
 
 F64 = torch.float64
 

@@ -86,18 +86,18 @@ def test_collect_resume_skips_a_damaged_part_and_reruns_its_seed(tmp_path, capsy
     reference = tmp_path / "ref.hdf5"
     collect(CollectConfig("lift", 3, reference), progress=False)
     out = tmp_path / "lift.hdf5"
-    run_episode, calls = collect_module._run_episode, {"n": 0}
+    run_episode, calls = collect_module.run_episode, {"n": 0}
 
-    def interrupted(seed):
+    def interrupted(task, backend, arm, seed):
         calls["n"] += 1
         if calls["n"] == 3:
             raise KeyboardInterrupt
-        return run_episode(seed)
+        return run_episode(task, backend, arm, seed)
 
-    monkeypatch.setattr(collect_module, "_run_episode", interrupted)
+    monkeypatch.setattr(collect_module, "run_episode", interrupted)
     with pytest.raises(KeyboardInterrupt):
         collect(CollectConfig("lift", 3, out), progress=False)
-    monkeypatch.setattr(collect_module, "_run_episode", run_episode)
+    monkeypatch.setattr(collect_module, "run_episode", run_episode)
     parts = parts_dir(out)
     victim = sorted(parts.glob("seed_*.hdf5"))[-1]
     if damage == "missing":

@@ -11,9 +11,9 @@ from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
 from kinbi.robots.check import check_arm
 from kinbi.robots.gripper import GripperMount, compose_urdf, get_gripper, list_grippers
 from kinbi.robots.home import home_tcp, matched_home, reference_tcp
-from kinbi.robots.loader import build_arm_mjspec, build_arm_pinocchio
+from kinbi.robots.loader import build_arm_mjspec, build_arm_pinocchio, spec_from_urdf
 from kinbi.robots.rig import SIDES, BimanualRig, split_arms
-from kinbi.robots.spec import TCP_FRAME, ArmSpec, get_arm, list_arms
+from kinbi.robots.spec import TCP_FRAME, get_arm, list_arms
 from kinbi.robots.urdf import robots_dir
 
 COMPOSITES = ["ur5", "xarm7", "z1"]
@@ -135,7 +135,7 @@ def test_the_hand_remounted_on_the_pandas_flange_is_the_panda():
 
 def test_gripper_on_a_user_urdf():
     urdf = robots_dir() / "ur_description/urdf/ur3_robot.urdf"
-    spec = ArmSpec.from_urdf(urdf, "tool0", name="ur3").with_gripper("panda_hand")
+    spec = spec_from_urdf(urdf, "tool0", name="ur3").with_gripper("panda_hand")
     assert spec.name == "ur3_panda_hand" and spec.ee_parent == "panda_hand_tcp"
     assert check_arm(spec, base_poses=1, configurations=2).ok
 

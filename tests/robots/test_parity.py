@@ -5,8 +5,9 @@ import pinocchio as pin
 import pytest
 
 from kinbi.robots.check import check_arm, frame_jacobian_fd, random_configuration
+from kinbi.robots.loader import spec_from_urdf
 from kinbi.robots.rig import BimanualRig
-from kinbi.robots.spec import ArmSpec, get_arm
+from kinbi.robots.spec import get_arm
 from kinbi.robots.urdf import robots_dir
 
 
@@ -23,7 +24,7 @@ def test_engines_agree_at_random_base_poses(arm):
 
 
 def test_generic_loader_on_another_example_robot_data_arm():
-    spec = ArmSpec.from_urdf(robots_dir() / "ur_description/urdf/ur5_robot.urdf", "tool0")
+    spec = spec_from_urdf(robots_dir() / "ur_description/urdf/ur5_robot.urdf", "tool0")
     report = check_arm(spec, base_poses=1, configurations=3, seed=1)
     assert report.ok, report
 

@@ -4,10 +4,10 @@ import pinocchio as pin
 import pytest
 
 from kinbi.errors import ConfigError, UnknownNameError
-from kinbi.ik.lie import random_pose
 from kinbi.robots.binding import BindingError, RigBinding
 from kinbi.robots.rig import SIDES, BimanualRig
-from kinbi.tasks.scene import build_scene
+from kinbi.sim.lie import random_pose
+from kinbi.sim.scene import build_scene
 
 
 @pytest.mark.parametrize("layout", ["opposed", "parallel"])

@@ -1,6 +1,7 @@
 import pytest
 
 from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
+from kinbi.robots.loader import spec_from_urdf
 from kinbi.robots.spec import ArmSpec, get_arm, list_arms
 from kinbi.robots.urdf import robots_dir
 
@@ -20,14 +21,14 @@ def test_unknown_robot_lists_valid_names():
 
 
 def test_from_urdf_finds_the_chain_to_the_frame():
-    spec = ArmSpec.from_urdf(robots_dir() / "ur_description/urdf/ur5_robot.urdf", "tool0")
+    spec = spec_from_urdf(robots_dir() / "ur_description/urdf/ur5_robot.urdf", "tool0")
     assert spec.arm_joints == ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                                "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
 
 
 def test_from_urdf_unknown_frame_names_the_frames_it_has():
     with pytest.raises(FrameNotFoundError) as info:
-        ArmSpec.from_urdf(robots_dir() / "panda_description/urdf/panda.urdf", "flange")
+        spec_from_urdf(robots_dir() / "panda_description/urdf/panda.urdf", "flange")
     assert "panda_hand_tcp" in str(info.value) and "panda_link7" in str(info.value)
 
 

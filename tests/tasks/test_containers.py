@@ -5,6 +5,7 @@ import pytest
 
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.robots.rig import BimanualRig, yaw_pose
+from kinbi.sim.scene import FrictionModel, build_scene
 from kinbi.tasks.containers import (
     OpenBoxSpec,
     build_open_box,
@@ -13,7 +14,6 @@ from kinbi.tasks.containers import (
     mocap_pose,
     set_mocap_pose,
 )
-from kinbi.tasks.scene import FrictionModel, build_scene
 
 
 def test_open_box_is_a_mocap_body_whose_pose_is_state():

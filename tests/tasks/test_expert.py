@@ -2,7 +2,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kinbi.ik.lie import quat_to_matrix
+from kinbi.sim.lie import quat_to_matrix
 from kinbi.tasks import make_task
 from kinbi.tasks.expert import (
     ArmWaypoint,

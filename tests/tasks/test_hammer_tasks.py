@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kinbi.ik.lie import matrix_to_quat, quat_to_matrix
+from kinbi.sim.lie import matrix_to_quat, quat_to_matrix
 from kinbi.tasks import make_task
 from kinbi.tasks.containers import mocap_pose
 from kinbi.tasks.expert import WaypointExpert

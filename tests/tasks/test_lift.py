@@ -1,7 +1,7 @@
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import quat_to_matrix
+from kinbi.sim.lie import quat_to_matrix
 from kinbi.tasks import make_task
 from kinbi.tasks.lift import ROTATED_TRANSFORM
 

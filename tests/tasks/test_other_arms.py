@@ -20,7 +20,7 @@ UNSOLVED = {
     ("handover_simple", "z1"): "as handover",
     ("quad_insert", "z1"): "the handle grasps are beyond the Z1's reach",
 }
-SEED = {("quad_insert", "xarm7"): 1, ("hinged_bin", "z1"): 3}
+SEED = {("hinged_bin", "z1"): 3}
 """A seed the expert solves where seed 0 is out of reach (the plan check says so)."""
 
 

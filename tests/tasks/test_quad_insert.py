@@ -2,7 +2,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.ik.lie import quat_to_matrix
+from kinbi.sim.lie import quat_to_matrix
 from kinbi.tasks import make_task
 
 

@@ -178,8 +178,8 @@ def test_registered_env_is_a_gymnasium_env():
 
 @pytest.mark.parametrize("name", TASKS)
 def test_global_transform_moves_rig_and_objects_together(name):
-    from kinbi.ik.lie import quat_to_matrix
     from kinbi.robots.rig import yaw_pose
+    from kinbi.sim.lie import quat_to_matrix
 
     T = yaw_pose(0.07, -0.05, 0.0, 0.6)
     plain, moved = make_task(name), make_task(name, global_transform=T)

@@ -8,8 +8,8 @@ import pytest
 
 from kinbi.cli import main
 from kinbi.data.replay import info, verify
-from kinbi.ik.lie import angle_between, matrix_to_quat, so3_exp
 from kinbi.robots.rig import SIDES
+from kinbi.sim.lie import angle_between, matrix_to_quat, so3_exp
 from kinbi.viewer.app import Viewer, ViewerConfig
 from kinbi.viewer.server import free_port
 

@@ -250,6 +250,7 @@ class ActionFlowPolicy(Policy):
     """
 
     form = "pose"
+
     def __init__(self, config: PolicyConfig, poses: int, features: int,
                  tcp_index: tuple[int, int] | None = None):
         super().__init__()
@@ -395,6 +396,10 @@ class ActionFlowPolicy(Policy):
             return eps, random_rotation((B, T_p, ARMS), generator, dtype=dtype)
         return eps, so3_exp(ROTATION_NOISE * torch.randn(B, T_p, ARMS, 3,
                                                          generator=generator, dtype=dtype))
+
+    def name_observations(self, names: tuple[str, ...]) -> None:
+        """Find the two TCPs among the observed pose ``names`` (:func:`tcp_index_from_names`)."""
+        self.tcp_index.copy_(torch.tensor(tcp_index_from_names(names)))
 
     # ------------------------------------------------------------------ policy
     def forward(self, batch: dict[str, Tensor],

@@ -151,6 +151,10 @@ class Policy(nn.Module, abc.ABC):
         it). ``generators``: one for the batch, or one per row (:mod:`kinbi.learn.noise`:
         a row's chunk then depends on its own generator and observations only)."""
 
+    def name_observations(self, names: tuple[str, ...]) -> None:  # noqa: B027 (optional)
+        """Told the names of what it observes (the vector form's observation keys, the pose
+        form's pose names) when it is made for a dataset; nothing to do by default."""
+
     @torch.no_grad()
     def sample(self, batch: dict[str, Tensor], generators: Generators = None
                ) -> dict[str, Tensor]:

@@ -1,0 +1,132 @@
+"""A study's steps as shards of one executor, each started as soon as its inputs exist.
+
+:func:`run_plan` runs every step of a :class:`~kinbi.experiments.plan.Plan` through an
+executor (:mod:`kinbi.exec`): a dataset's collect step first, each of its models' train
+steps the moment it is written, each model's evaluations the moment the model is trained
+(with ``plan.keep_seeds``: the moment every seed of its (task, policy, K) is trained and
+the best are chosen). At most ``workers`` steps run at once; a train step (and an
+evaluation) on ``cuda`` asks for a GPU, every step for one CPU. A step runs in a worker
+(this process when ``--workers 1`` runs locally; a process of a local pool; a Ray task on
+any node) and writes its artefact into the step cache at ``root``, which must be a path
+every worker reads and writes (a shared file system on a cluster); its record comes back
+to the driver. What a step computes, and its cache key, do not depend on where it ran.
+
+A collect step collects its episodes ``max(1, workers // datasets)`` at a time on the same
+executor (its workers would be idle otherwise: every other step waits for a dataset),
+writing the file from the step's own process; train and evaluate steps run in their one
+process (an evaluation batches its rollouts there): the parallelism is across steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from kinbi.experiments.cache import StepCache, StepResult
+from kinbi.experiments.plan import Cell, Plan
+from kinbi.experiments.steps import collect_step, eval_step, train_step
+
+
+def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
+    """The cells to evaluate: all, or per (task, policy, K) the ``plan.keep_seeds`` seeds
+    with the best periodic evaluation during training (ties: the lower seed)."""
+    if plan.keep_seeds is None:
+        return list(plan.cells)
+    keep = set()
+    for cells in _groups(plan).values():
+        keep.update(_best(plan, cells, models))
+    return [c for c in plan.cells if c in keep]
+
+
+def _groups(plan: Plan) -> dict[tuple, list[Cell]]:
+    groups: dict[tuple, list[Cell]] = {}
+    for cell in plan.cells:
+        groups.setdefault((cell.task, cell.name, cell.demos), []).append(cell)
+    return groups
+
+
+def _best(plan: Plan, cells: list[Cell], models: dict[Cell, StepResult]) -> list[Cell]:
+    ranked = sorted(cells, key=lambda c: (-models[c].record["best"]["success_rate"], c.seed))
+    return ranked[:plan.keep_seeds]
+
+
+def run_step(kind: str, root: str, say: Callable[[str], None] | bool, args: dict
+             ) -> StepResult:
+    """(A shard.) Step ``kind`` (``collect``, ``train``, ``eval``) with ``args`` (the step
+    function's arguments after the cache) through the step cache at ``root``. ``say``:
+    progress lines (a callable in the driver's own process, ``True`` to print them).
+    Train and evaluate steps run on one torch thread, so that a model is the same bits
+    wherever it trained (the thread count changes the order of floating-point sums)."""
+    if say is True:
+        say = lambda text: print(text, flush=True)  # noqa: E731
+    cache = StepCache(Path(root), say=say or None)
+    if kind == "collect":
+        return collect_step(cache, **args)
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        step = train_step if kind == "train" else eval_step
+        return step(cache, **args)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "local",
+             ray_address: str | None = None, device: str = "cpu",
+             say: Callable[[str], None] | None = None
+             ) -> tuple[dict[str, StepResult], dict[Cell, StepResult], list[Cell],
+                        dict[tuple[Cell, str], StepResult]]:
+    """Every step of ``plan`` (module doc): the datasets per task, the models per cell, the
+    cells evaluated and the evaluations per (cell, setup label). ``cache.executed`` and
+    ``cache.cached`` list the steps in the order they finished."""
+    from kinbi.exec import CPU, Resources, make_executor
+
+    ex = make_executor(executor, workers, ray_address, context="spawn")
+    root = str(cache.root)
+    talk = say if ex.inline else say is not None
+    gpu = Resources(gpus=1.0) if str(device).startswith("cuda") else CPU
+    inner = max(1, workers // max(1, len(plan.collect)))
+    datasets: dict[str, StepResult] = {}
+    models: dict[Cell, StepResult] = {}
+    evals: dict[tuple[Cell, str], StepResult] = {}
+    groups = _groups(plan)
+
+    def submit(kind: str, tag, args: dict, resources=CPU) -> None:
+        ex.submit(run_step, (kind, root, talk, args), tag=(kind, tag), resources=resources)
+
+    def evaluate(cell: Cell) -> None:
+        for setup in plan.evals:
+            submit("eval", (cell, setup.label), {
+                "model": models[cell], "train_task": cell.task, "setup": setup,
+                "episodes": setup.episodes or plan.eval_episodes, "seed": plan.eval_seed,
+                "backend": plan.backend, "workers": 1, "device": device,
+                "label": f"{cell.name} {cell.task} K={cell.demos} seed {cell.seed}",
+                "pose_limits": plan.limits(cell)}, gpu)
+
+    with ex:
+        for task, n in plan.collect.items():
+            submit("collect", task, {"task": task, "episodes": n, "backend": plan.backend,
+                                     "workers": inner, "executor": executor,
+                                     "ray_address": ray_address})
+        for (kind, tag), result in ex.as_completed():
+            (cache.executed if result.executed else cache.cached).append((kind, result.key))
+            if kind == "collect":
+                datasets[tag] = result
+                for cell in plan.cells:
+                    if cell.task == tag:
+                        submit("train", cell, {"cell": cell, "settings": plan.train,
+                                               "dataset": result, "device": device}, gpu)
+            elif kind == "train":
+                models[tag] = result
+                if plan.keep_seeds is None:
+                    evaluate(tag)
+                    continue
+                group = groups[(tag.task, tag.name, tag.demos)]
+                if all(c in models for c in group):
+                    for cell in _best(plan, group, models):
+                        evaluate(cell)
+            else:
+                evals[tag] = result
+    return datasets, models, select_seeds(plan, models), evals
