@@ -97,6 +97,7 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
     import torch
 
     from kinbi.learn.checkpoint import load_policy
+    from kinbi.learn.forms import get_form
     from kinbi.learn.inference import make_sampler
     from kinbi.learn.runner import PolicyRunner, predict_chunks
     from kinbi.tasks import make_task
@@ -112,12 +113,12 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
     args = bundle.env_args
     seeds = list(job.seeds)
     n = max(1, min(job.batch or DEFAULT_BATCH, len(seeds)))
-    pose = bundle.policy.form == "pose"
+    form = get_form(bundle.policy.form)
     envs, runners = [], []
     for _ in range(n):
         env = make_task(job.task or args["task"], backend=job.backend or args["backend"],
-                        arm=job.arm or args["arm"], action_mode="pose" if pose else "delta",
-                        pose_limits=job.pose_limits if pose else "none",
+                        arm=job.arm or args["arm"], action_mode=form.action_mode,
+                        pose_limits=job.pose_limits if form.limits_poses else "none",
                         global_transform=_env_transform(job.transform), horizon=job.horizon)
         envs.append(env)
         runners.append(PolicyRunner(bundle, env, action_horizon=job.action_horizon,
