@@ -48,3 +48,23 @@ def test_report_merges_parts_and_fails_on_missing_cells(tmp_path, capsys):
     assert doc.read_text().startswith("x\n") and doc.read_text().endswith("y\n")
     with pytest.raises(Exception, match="has no end"):
         update_document("<!-- kinbi-table: sanity -->\n", {"sanity": ""})
+
+
+def test_figures_and_the_evidence_of_cells_below_the_thesis(tmp_path):
+    from kinbi.experiments.report import below_thesis_table, loss_drop, merged_results
+
+    assert main(["experiment", "report", str(DOCS / "results"), "--partial",
+                 "--figures", str(tmp_path)]) == 0
+    for name in ("sanity.png", "sanity-loss.png", "invariance.png", "transfer.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert loss_drop([[s, 1.0] for s in range(1, 11)]) == 0.0
+    assert abs(loss_drop([[s, 2.0 if s <= 8 else 1.0] for s in range(1, 11)]) - 0.5) < 1e-12
+    assert loss_drop([[1, 1.0]]) is None
+    sanity = merged_results(DOCS / "results", "sanity")
+    table = below_thesis_table(sanity)
+    lift_dp = next(line for line in table.splitlines() if line.startswith("| `lift` | DP"))
+    assert "2/20" in lift_dp and "cup raised 0 cm (not lifted) (14)" in lift_dp
+    for r in sanity["results"]:  # exactly the cells whose interval lies below the thesis
+        below = r["thesis"] is not None and r["wilson95"][1] < r["thesis"]["min"]
+        name = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "AF"}[r["policy"]]
+        assert (f"| `{r['task']}` | {name} |" in table) == below, (r["task"], name)
