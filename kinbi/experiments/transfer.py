@@ -14,8 +14,8 @@ Presets:
 * ``ci``: ``actionflow`` of the invariance study's ``ci`` model, 2 episodes per setup.
 * ``cpu``: the invariance study's ``cpu`` models (same cells, so the same cache steps:
   ``--out`` shared with it trains nothing new), 100 episodes on the Panda, 50 on each other
-  setup: ~6 min of rollouts per model and setup on one core (most of it the 150-step
-  timeouts of failing episodes).
+  setup: 1-2 min of rollouts per model and setup for ActionFlow and noIPA on the loaded
+  2-core machine (measured: 66-110 s), more for a policy whose episodes time out.
 * ``thesis``: the invariance study's ``thesis`` models (seeds 0-4, best 3), 100 episodes per
   setup.
 
@@ -52,12 +52,8 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
     evaluated on :data:`PANDA` and :data:`SETUPS` (``transforms`` are not used)."""
     base = invariance.plan(preset)
     cells = tuple(c for c in base.cells if not c.variant)
-    if preset == "ci":
-        setups = SETUPS
-    elif preset == "cpu":
-        setups = tuple(s.with_episodes(CPU_EPISODES) for s in SETUPS)
-    else:
-        setups = SETUPS
+    setups = tuple(s.with_episodes(CPU_EPISODES) for s in SETUPS) if preset == "cpu" \
+        else SETUPS
     episodes = base.eval_episodes
     arms = ", ".join(s.label for s in SETUPS)
     return Plan(NAME, preset, f"the invariance study's {preset} models on {TASK} (Panda, "
