@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import combinations
 
-from kinbi.experiments import thesis_results as thesis
+import kinbi.experiments.thesis_results as thesis
 
 POSE = ("actionflow", "noipa")
 """The per-pose token models."""

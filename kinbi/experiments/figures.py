@@ -14,7 +14,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from kinbi.experiments import thesis_results as thesis
+import kinbi.experiments.thesis_results as thesis
 
 COLORS = {"dp": "#1f77b4", "fm": "#ff7f0e", "noipa": "#2ca02c", "actionflow": "#d62728"}
 LABELS = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "ActionFlow"}

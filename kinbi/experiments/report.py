@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from kinbi.experiments import thesis_results as thesis
+import kinbi.experiments.thesis_results as thesis
 
 NOT_RUN = "not run yet"
 NAMES = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "AF"}

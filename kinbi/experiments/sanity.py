@@ -19,7 +19,7 @@ Presets:
 
 from __future__ import annotations
 
-from kinbi.experiments import thesis_results as thesis
+import kinbi.experiments.thesis_results as thesis
 from kinbi.experiments.plan import Cell, EvalSetup, Plan
 from kinbi.experiments.presets import (
     CI_DEMOS,

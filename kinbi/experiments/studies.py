@@ -11,8 +11,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import kinbi.experiments.figures as figures
+import kinbi.experiments.invariance as invariance
+import kinbi.experiments.sample_efficiency as sample_efficiency
+import kinbi.experiments.sanity as sanity
+import kinbi.experiments.transfer as transfer
 from kinbi.errors import UnknownNameError
-from kinbi.experiments import figures, invariance, sample_efficiency, sanity, transfer
 from kinbi.experiments.plan import EvalSetup, Plan
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from kinbi.experiments import invariance
+import kinbi.experiments.invariance as invariance
 from kinbi.experiments.plan import EvalSetup, Plan
 
 NAME = "transfer"
