@@ -114,15 +114,13 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
     seeds = list(job.seeds)
     n = max(1, min(job.batch or DEFAULT_BATCH, len(seeds)))
     form = get_form(bundle.policy.form)
-    envs, runners = [], []
-    for _ in range(n):
-        env = make_task(job.task or args["task"], backend=job.backend or args["backend"],
-                        arm=job.arm or args["arm"], action_mode=form.action_mode,
-                        pose_limits=job.pose_limits if form.limits_poses else "none",
-                        global_transform=_env_transform(job.transform), horizon=job.horizon)
-        envs.append(env)
-        runners.append(PolicyRunner(bundle, env, action_horizon=job.action_horizon,
-                                    sampler=sampler))
+    first = make_task(job.task or args["task"], backend=job.backend or args["backend"],
+                      arm=job.arm or args["arm"], action_mode=form.action_mode,
+                      pose_limits=job.pose_limits if form.limits_poses else "none",
+                      global_transform=_env_transform(job.transform), horizon=job.horizon)
+    envs = [first, *(first.replica() for _ in range(n - 1))]  # equal envs, compiled once
+    runners = [PolicyRunner(bundle, env, action_horizon=job.action_horizon, sampler=sampler)
+               for env in envs]
     recorder = None
     if job.video is not None and seeds:
         from kinbi.learn.video import DEFAULT_SIZE, EpisodeVideo

@@ -16,6 +16,7 @@ and contact exclusions between the gripper's own moving bodies.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import mujoco
@@ -55,7 +56,15 @@ def frame_id(model: pin.Model, name: str) -> int:
 
 
 def build_arm_pinocchio(spec: ArmSpec) -> pin.Model:
-    """Pinocchio model of one arm, base at the URDF root, with the TCP frame added."""
+    """Pinocchio model of one arm, base at the URDF root, with the TCP frame added.
+
+    A copy of one model built per arm description and process (like :func:`arm_urdf`'s
+    URDF text), so that an evaluation's many environments parse each URDF once."""
+    return _arm_pinocchio(spec).copy()
+
+
+@functools.cache
+def _arm_pinocchio(spec: ArmSpec) -> pin.Model:
     prepared = arm_urdf(spec)
     model = pin.buildModelFromXML(prepared.xml)
     if not model.existFrame(spec.ee_parent):
@@ -74,7 +83,14 @@ def build_arm_pinocchio(spec: ArmSpec) -> pin.Model:
 
 
 def build_arm_mjspec(spec: ArmSpec) -> mujoco.MjSpec:
-    """MuJoCo spec of one arm with TCP site, joint properties and actuators."""
+    """MuJoCo spec of one arm with TCP site, joint properties and actuators.
+
+    A copy (``MjSpec.copy``) of one spec built per arm description and process."""
+    return _arm_mjspec(spec).copy()
+
+
+@functools.cache
+def _arm_mjspec(spec: ArmSpec) -> mujoco.MjSpec:
     prepared = arm_urdf(spec)
     mj = mujoco.MjSpec.from_string(prepared.xml)
     mj.modelname = spec.name
@@ -120,7 +136,7 @@ def _exclude_gripper_self_contacts(mj: mujoco.MjSpec, spec: ArmSpec) -> None:
 
 def _effort_limits(spec: ArmSpec) -> dict[str, float]:
     """URDF effort limit of each arm joint [N m] (infinite becomes 1e3)."""
-    model = pin.buildModelFromXML(arm_urdf(spec).xml)
+    model = _arm_pinocchio(spec)
     out = {}
     for name in spec.arm_joints:
         limit = float(model.effortLimit[model.joints[model.getJointId(name)].idx_v])

@@ -206,6 +206,16 @@ class RigKinematics:
                 gripper_q=np.array([jid(n).idx_q for n in spec.gripper_joints], dtype=np.int64),
             )
 
+    def copy(self) -> RigKinematics:
+        """An equal one with its own copies of the models and its own scratch data, made
+        without building the models again (``pinocchio.Model`` copies)."""
+        twin = object.__new__(RigKinematics)
+        twin.rig, twin.arms = self.rig, dict(self.arms)
+        twin.arm_models = {side: model.copy() for side, model in self.arm_models.items()}
+        twin.model = self.model.copy()
+        twin.data = twin.model.createData()
+        return twin
+
     def home_q(self) -> np.ndarray:
         """Two-arm configuration with both arms at home and grippers open, shape (nq,)."""
         q = pin.neutral(self.model)

@@ -23,6 +23,7 @@ features, for pose-based policies.
 from __future__ import annotations
 
 import abc
+import copy
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, NamedTuple
 
@@ -41,7 +42,7 @@ from kinbi.ik.targets import (
     limit_targets,
 )
 from kinbi.ik.tracker import BACKENDS, PoseTracker
-from kinbi.robots.rig import SIDES, BimanualRig
+from kinbi.robots.rig import SIDES, BimanualRig, RigKinematics
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.sim.render import OffscreenRenderer
 from kinbi.sim.scene import FrictionModel, TableSpec, build_scene
@@ -176,13 +177,25 @@ STATE_BOUND = 1e6
 itself declares instability at 1e10 and resets the model; a real episode stays below 1e4)."""
 
 
+class _Build(NamedTuple):
+    """What an environment built when it was made: the geometry params, the compiled model
+    and its spec, the task definition as its ``build`` left it (tasks derive sizes from
+    their params there) and the rig's Pinocchio kinematics."""
+
+    params: tuple[float, ...]
+    model: mujoco.MjModel
+    spec: mujoco.MjSpec
+    task: TaskDef
+    kin: RigKinematics
+
+
 class BimanualTask(gym.Env):
     """A task definition run as a gymnasium environment (see the module docstring)."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, task: TaskDef, config: TaskConfig = TaskConfig(),
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, *, _first: _Build | None = None):
         if render_mode not in (None, "rgb_array"):
             raise UnknownNameError("render mode", str(render_mode), ("rgb_array",))
         self.task = task
@@ -192,14 +205,16 @@ class BimanualTask(gym.Env):
         self.rig = BimanualRig.make(config.arm, layout=task.layout,
                                     separation=task.separation).transformed(
             config.global_transform)
-        self.kin = self.rig.build_kinematics()
+        self.kin = self.rig.build_kinematics() if _first is None else _first.kin.copy()
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self._steps = 0
         self.last_targets: PoseTargets | None = None
         """The PoseTargets of the last step (what a delta action mapped to)."""
         self._renderer = OffscreenRenderer(480, 640)
         rng = np.random.default_rng(0)
-        self._compile(task.sample_params(rng), config.backend)
+        self._compile(task.sample_params(rng), config.backend, _first)
+        self._first = _first if _first is not None and _first.params == self.task.params else (
+            _Build(self.task.params, self.model, self.mj_spec, copy.deepcopy(task), self.kin))
         self._n_params = len(task.params)
         self._home_reset(rng)
         sample = self._observe()
@@ -223,13 +238,27 @@ class BimanualTask(gym.Env):
         return full if self.task.grippers else np.delete(full, GRIPPER_ENTRIES)
 
     # ----------------------------------------------------------------- episode
-    def _compile(self, params: tuple[float, ...], backend=None) -> None:
-        """(Re)build the MuJoCo model for the task geometry ``params``."""
+    def replica(self) -> BimanualTask:
+        """A new environment of this one's task, config and render mode, equal to one made
+        afresh (same model, same state after any reset), made without compiling again: it
+        copies the ``MjModel`` this one compiled when it was made (``mj_copyModel``, 2 ms,
+        against 12 ms for a compile; no task writes its model). A batched evaluation makes
+        its environments this way."""
+        return BimanualTask(copy.deepcopy(self._first.task), self.config, self.render_mode,
+                            _first=self._first)
+
+    def _compile(self, params: tuple[float, ...], backend=None,
+                 built: _Build | None = None) -> None:
+        """(Re)build the MuJoCo model for the task geometry ``params`` (a copy of ``built``'s
+        model where that was compiled for the same params)."""
         self.task.params = tuple(float(p) for p in params)
-        spec = build_scene(self.rig, self.task.table, self.task.friction)
-        self.task.build(spec)
+        if built is not None and built.params == self.task.params:
+            spec, self.model = built.spec, copy.copy(built.model)
+        else:
+            spec = build_scene(self.rig, self.task.table, self.task.friction)
+            self.task.build(spec)
+            self.model = spec.compile()
         self.mj_spec = spec
-        self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.tracker = PoseTracker(self.model, self.kin,
                                    backend if backend is not None else self.tracker.backend)

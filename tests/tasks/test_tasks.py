@@ -193,3 +193,32 @@ def test_global_transform_moves_rig_and_objects_together(name):
                                atol=1e-9), key
         else:
             assert np.allclose(value, b[key], atol=1e-9), key
+
+
+def _model_bytes(model: mujoco.MjModel) -> bytes:
+    buf = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buf)
+    return buf.tobytes()
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_a_replica_is_a_newly_made_env_bit_for_bit(name):
+    """A replica (made from a used env's first build, no compile) has the fresh env's model
+    bytes, task definition and Pinocchio model, and steps to the same states bit for bit,
+    also after a reset that changes the task geometry (seed 0 does on the hammer tasks)."""
+    template = make_task(name)
+    template.reset(seed=5)  # used: its task state and maybe its geometry have moved on
+    fresh, twin = make_task(name), template.replica()
+    assert _model_bytes(twin.model) == _model_bytes(fresh.model)
+    assert repr(vars(twin.task)) == repr(vars(fresh.task))
+    assert str(twin.kin.model) == str(fresh.kin.model) and twin.kin.model is not fresh.kin.model
+    for seed in (0, 7):
+        runs = []
+        for env in (fresh, twin):
+            env.reset(seed=seed)
+            rng = np.random.default_rng(seed)
+            for _ in range(15):
+                env.step(rng.uniform(-1.0, 1.0, env.action_dim))
+            runs.append((env.get_state().tobytes(), _model_bytes(env.model)))
+        assert runs[0] == runs[1]
+    assert twin.data is not fresh.data and twin.model is not template.model
