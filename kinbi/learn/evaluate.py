@@ -11,7 +11,8 @@ batched in one process (:mod:`kinbi.exec`: ``workers`` local processes, or Ray t
 cluster), and the one aggregator in the calling process gathers them.
 ``transform`` moves the whole scene (rig and objects; the world frame stays), for
 invariance studies: a policy that only sees world-frame observations must generalise to
-it, an SE(3)-invariant one does so by construction. ``video``: the first episode (seed
+it, an equivariant one (ActionFlow's sampler: its chunk moves with the scene) does so by
+construction. ``video``: the first episode (seed
 ``seed``) is recorded as an mp4 (:mod:`kinbi.learn.video`; with several workers by the one
 that runs that seed).
 """

@@ -111,3 +111,32 @@ def test_limit_targets_keeps_near_targets_and_moves_far_ones_onto_the_range(tcp,
     assert np.allclose(got[7:10], far_delta[7:10], atol=1e-12)
     assert (limited["left"].gripper, limited["right"].gripper) == (0.5, -1.0)
     assert np.abs(got[:6]).max() <= 1.0 + 1e-12 and np.abs(got[7:13]).max() <= 1.0 + 1e-9
+
+
+@pytest.mark.parametrize("yaw_deg, commutes", [(90.0, True), (-90.0, True), (45.0, False)])
+def test_thesis_limits_are_a_box_in_world_axes(tcp, rng, yaw_deg, commutes):
+    """The thesis's range is ±5 cm / ±0.5 rad per world axis, a box: limiting commutes with a
+    global turn that maps the axes onto themselves (quarter turns about z) and not with a
+    45° one (so a limited pose policy is equivariant only under the former)."""
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    G = pin.SE3(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.array([0.1, -0.3, 0.0]))
+    far = np.zeros(ACTION_DIM)
+    far[:6] = [3.0, 1.5, -0.4, 0.2, -2.5, 0.8]  # out of range in position and rotation
+    far[7:13] = [-2.0, 0.7, 0.3, 1.8, 0.4, -0.6]
+    targets = PoseTargets(*(ArmTarget(pin.SE3(pin.exp3(DELTA_ROT_SCALE * far[i + 3:i + 6])
+                                              @ tcp[side].rotation,
+                                              tcp[side].translation
+                                              + DELTA_POS_SCALE * far[i:i + 3]), 0.0)
+                            for i, side in ((0, "left"), (7, "right"))))
+    moved_tcp = {side: G * T for side, T in tcp.items()}
+    moved = PoseTargets(*(ArmTarget(G * targets[side].T_world_tcp, 0.0)
+                          for side in ("left", "right")))
+    limited, n = limit_targets(targets, tcp)
+    limited_moved, n_moved = limit_targets(moved, moved_tcp)
+    err = max(np.abs((G * limited[side].T_world_tcp).homogeneous
+                     - limited_moved[side].T_world_tcp.homogeneous).max()
+              for side in ("left", "right"))
+    if commutes:
+        assert n_moved == n and err <= 1e-12
+    else:
+        assert err > 1e-3

@@ -198,7 +198,7 @@ def test_actionflow_sampler_is_equivariant(ipa):
     del scene["action_poses"]
     Rd, pd = _global_transform(B)
     moved = _transform_scene(scene, Rd, pd)
-    policy = _policy("actionflow", ipa=ipa).eval()
+    policy = _policy("actionflow", ipa=ipa, noise="tcp").eval()
     chunk = policy.sample(scene, torch.Generator().manual_seed(5))["action_poses"]
     chunk_moved = policy.sample(moved, torch.Generator().manual_seed(5))["action_poses"]
     expected = _transform_poses(chunk, Rd, pd)

@@ -114,8 +114,10 @@ def test_one_and_two_threads_give_identical_chunks(options):
 
 @pytest.mark.parametrize("ipa", ["thesis", "points"])
 def test_native_sampler_is_equivariant(ipa):
+    """With the TCP-attached prior (``noise="tcp"``, the default; the thesis's prior,
+    which stays in the world frame, is not equivariant: test_actionflow.py)."""
     B = 2
-    policy, scene = _policy(ipa=ipa), _obs(B)
+    policy, scene = _policy(ipa=ipa, noise="tcp"), _obs(B)
     sampler = _native(policy)
     Rd, pd = _global_transform(B, dtype=F32)
     chunk = _chunk(sampler, scene, 5)

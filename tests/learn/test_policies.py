@@ -130,9 +130,15 @@ def test_config_fields_of_older_checkpoints_and_model_identity(lift2, tmp_path):
     assert PolicyConfig(kind="actionflow").model_fields()["ipa"] == "thesis"
     assert PolicyConfig(kind="noipa", noise="thesis").model_fields()["noise"] == "thesis"
     assert "noise" not in PolicyConfig(kind="fm", noise="thesis").model_fields()
+    thesis = tmp_path / "thesis"  # the default: recorded, and loaded as the frame attention
+    train(TrainConfig(lift2, thesis, PolicyConfig(kind="actionflow", **TINY),
+                      epochs=1, batch_size=32), progress=False)
+    assert json.loads((thesis / "policy.json").read_text())["config"]["ipa"] == "thesis"
+    assert type(load_policy(thesis).policy.encoder.blocks[0].attn).__name__ == "FrameAttention"
     out = tmp_path / "points"
     train(TrainConfig(lift2, out, PolicyConfig(kind="actionflow", ipa="points", **TINY),
                       epochs=1, batch_size=32), progress=False)
+    assert json.loads((out / "policy.json").read_text())["config"]["ipa"] == "points"
     meta = json.loads((out / "policy.json").read_text())
     del meta["config"]["ipa"], meta["config"]["noise"]  # as written before the fields
     (out / "policy.json").write_text(json.dumps(meta))
