@@ -1,0 +1,238 @@
+"""``kinbi bench``: control, task, collection, policy and rollout speed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from kinbi.cli.base import write_json
+from kinbi.errors import ConfigError, KinbiError, UnknownNameError
+
+
+@dataclass(frozen=True)
+class BenchControl:
+    """Bimanual control steps per second (two arms, a table, 25 substeps per step)."""
+
+    backend: str = "osc"
+    """osc or ik"""
+    arm: str = "panda"
+    solver: str = "daqp"
+    """QP solver of the ik backend: daqp or osqp"""
+    dynamics_period: int = 25
+    """osc: substeps between exact re-evaluations of the law (1: textbook OSC)"""
+    steps: int = 400
+    json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
+
+    def run(self) -> int:
+        from kinbi.bench.control import ControlBenchConfig, bench_control
+        from kinbi.ik.diffik import SOLVERS
+        from kinbi.ik.tracker import BACKENDS
+        from kinbi.robots.spec import get_arm
+
+        if self.backend not in BACKENDS:
+            raise UnknownNameError("tracker backend", self.backend, BACKENDS)
+        if self.solver not in SOLVERS:
+            raise UnknownNameError("QP solver", self.solver, SOLVERS)
+        get_arm(self.arm)
+        if self.steps < 1 or self.dynamics_period < 1:
+            raise KinbiError("--steps and --dynamics-period must be >= 1")
+        result = bench_control(ControlBenchConfig(
+            arm=self.arm, backend=self.backend, solver=self.solver, steps=self.steps,
+            dynamics_period=self.dynamics_period))
+        label = self.backend + (f" ({self.solver})" if self.backend == "ik" else "")
+        sub = result["per_substep_us"]
+        err = result["tracking_error"]
+        print(f"{self.arm} x2, {label}: {result['steps_per_second']:.0f} control steps/s "
+              f"({result['real_time_factor']:.1f}x real time)")
+        print(f"  per substep: controller {sub['controller']:.1f} us, "
+              f"physics {sub['physics']:.1f} us; per step: targets "
+              f"{result['per_step_us']['set_targets']:.0f} us")
+        print(f"  tracking a moving figure eight: {err['position_mean_mm']:.2f} mm, "
+              f"{err['rotation_mean_deg']:.2f} deg mean lag")
+        write_json(self.json, result)
+        return 0
+
+
+@dataclass(frozen=True)
+class BenchTasks:
+    """Env steps/s (observations included) and expert episodes per minute, per task."""
+
+    task: str | None = None
+    """one task (default: all)"""
+    backend: str = "osc"
+    env_steps: int = 300
+    episodes: int = 5
+    json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
+
+    def run(self) -> int:
+        from kinbi.bench.tasks import bench_task
+        from kinbi.tasks import list_tasks
+
+        names = list_tasks() if self.task is None else [self.task]
+        for name in names:
+            if name not in list_tasks():
+                raise UnknownNameError("task", name, list_tasks())
+        results = {}
+        for name in names:
+            r = bench_task(name, self.backend, self.env_steps, self.episodes)
+            results[name] = r
+            print(f"{name:14s} {r['env_steps_per_second']:6.0f} env steps/s  "
+                  f"{r['episodes_per_minute']:6.1f} expert episodes/min  "
+                  f"(expert success {r['expert_success']:.0%})")
+        write_json(self.json, results)
+        return 0
+
+
+@dataclass(frozen=True)
+class BenchCollect:
+    """Collection speed (episodes/min) and peak memory for 1..W workers."""
+
+    task: str = "lift"
+    episodes: int = 40
+    workers: tuple[int, ...] = (1, 2)
+    backend: str = "osc"
+    executor: str = "local"
+    """local (process pools) or ray (Ray tasks; Ray's start-up is timed apart)"""
+    ray_address: str | None = None
+    """Ray cluster: HOST:PORT of its head, or auto (default: a private Ray on 127.0.0.1)"""
+    json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
+
+    def run(self) -> int:
+        from kinbi.bench.collect import bench_collect
+        from kinbi.bench.executors import ray_started
+
+        results = []
+        with ray_started(self.executor, max(self.workers), self.ray_address) as startup:
+            if self.executor == "ray":
+                print(f"ray started in {startup:.1f} s (not in the rows)")
+            for w in self.workers:
+                r = bench_collect(self.task, self.episodes, w, self.backend, self.executor,
+                                  self.ray_address)
+                r["startup_s"] = startup
+                results.append(r)
+                print(f"{self.task} ({self.backend}, {self.executor}) {w} worker(s): "
+                      f"{r['episodes']} episodes in {r['seconds']:.1f} s = "
+                      f"{r['episodes_per_minute']:.1f} episodes/min, peak RSS "
+                      f"{r['peak_rss_parent_mb']:.0f} MB writer + "
+                      f"{r['peak_rss_worker_mb']:.0f} MB per worker, file "
+                      f"{r['file_mb']:.1f} MB, {r['overhead_ms_per_task']:.2f} ms overhead "
+                      "per task")
+        if len(results) > 1:
+            base = results[0]["episodes_per_minute"]
+            for r in results[1:]:
+                print(f"  speed-up {r['workers']} vs {results[0]['workers']} worker(s): "
+                      f"{r['episodes_per_minute'] / base:.2f}x")
+        write_json(self.json, {"runs": results})
+        return 0
+
+
+@dataclass(frozen=True)
+class BenchPolicy:
+    """Train-step time (batch 128) and chunk latency (batch 1) per policy vs a bare encoder."""
+
+    policies: tuple[str, ...] = ("dp", "fm", "actionflow", "actionflow[ipa=points]", "noipa")
+    """kinds, or variants as the studies name them (actionflow[ipa=points])"""
+    repeats: int = 5
+    threads: int = 1
+    """torch threads (ActionFlow's C sampler: the same, at most 2)"""
+    compile: bool = False
+    """time chunks with the sampler compiled by torch.compile (actionflow, noipa; only where
+    their C sampler cannot be built)"""
+    device: str = "cpu"
+    """auto, cpu, cuda, cuda:N or mps"""
+    train_batch: int = 128
+    """batch of the timed train steps"""
+    chunk_batch: int = 1
+    """observation windows per timed chunk"""
+    json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
+
+    def run(self) -> int:
+        from kinbi.bench.policy import bench_policies
+
+        results = bench_policies(self.policies, self.repeats, self.threads, self.compile,
+                                 self.device, self.train_batch, self.chunk_batch)
+        for kind, r in results.items():
+            ratio = r["train_step_ms"] / r["bare_train_step_ms"]
+            print(f"{kind:22s} train step {r['train_step_ms']:7.1f} ms (bare "
+                  f"{r['bare_train_step_ms']:6.1f} ms, {ratio:.2f}x)  chunk "
+                  f"{r['chunk_latency_ms']:6.1f} ms (bare {r['bare_chunk_latency_ms']:6.1f} ms"
+                  f"; first chunk {r['first_chunk_s']:.1f} s)")
+        write_json(self.json, results)
+        return 0
+
+
+@dataclass(frozen=True)
+class BenchEval:
+    """Batched rollouts: episodes/min, policy and simulation ms per control step per batch."""
+
+    policy: tuple[str, ...] = ("fm",)
+    """dp, fm, actionflow, noipa (random weights, the real shapes, lift observations)"""
+    episodes: int = 100
+    batch: tuple[int, ...] = (1, 8, 32, 100)
+    """lockstep batch sizes to time (the first is the speed-up's reference)"""
+    device: str = "cpu"
+    """auto, cpu, cuda, cuda:N or mps"""
+    horizon: int = 100
+    """control steps per episode (random weights never succeed: every episode runs all)"""
+    workers: tuple[int, ...] = (1,)
+    """worker counts to time (several: the speed-up against the first)"""
+    executor: str = "local"
+    """local (process pools) or ray (Ray tasks; Ray's start-up is timed apart)"""
+    ray_address: str | None = None
+    """Ray cluster: HOST:PORT of its head, or auto (default: a private Ray on 127.0.0.1)"""
+    json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
+
+    def run(self) -> int:
+        from kinbi.bench.rollouts import bench_eval
+        from kinbi.learn.devices import resolve_device
+        from kinbi.learn.policies.base import KINDS
+
+        resolve_device(self.device)
+        for kind in self.policy:
+            if kind not in KINDS:
+                raise UnknownNameError("policy", kind, KINDS)
+        if self.episodes < 1 or self.horizon < 1 or not self.batch or min(self.batch) < 1:
+            raise ConfigError("episodes, horizon and every batch must be >= 1")
+        from kinbi.bench.executors import ray_started
+
+        results = {}
+        with ray_started(self.executor, max(self.workers), self.ray_address) as startup:
+            if self.executor == "ray":
+                print(f"ray started in {startup:.1f} s (not in the rows)")
+            for kind in self.policy:
+                def say(row, kind=kind):
+                    print(f"{kind:11s} {row['workers']} worker(s) batch {row['batch']:4d}: "
+                          f"{row['episodes_per_minute']:7.1f} episodes/min, policy "
+                          f"{row['policy_ms_per_step']:6.2f} ms + sim "
+                          f"{row['sim_ms_per_step']:5.2f} ms per control step "
+                          f"({row['sampler']}, {row['device']}, {row['shards']} shards on "
+                          f"{self.executor})", flush=True)
+                by_workers = [bench_eval(kind, self.episodes, self.batch, self.device,
+                                         self.horizon, w, say, self.executor,
+                                         self.ray_address) for w in self.workers]
+                for r in by_workers:
+                    runs = r["runs"]
+                    print(f"{kind:11s} {r['workers']} worker(s): speed-up batch "
+                          f"{runs[-1]['batch']} vs {runs[0]['batch']}: "
+                          f"{runs[-1]['speedup']:.2f}x; {r['overhead_ms_per_task']:.2f} ms "
+                          "overhead per task")
+                for r in by_workers[1:]:
+                    ratio = (r["runs"][-1]["episodes_per_minute"]
+                             / by_workers[0]["runs"][-1]["episodes_per_minute"])
+                    r["speedup_vs_first_workers"] = ratio
+                    print(f"{kind:11s} speed-up {r['workers']} vs {by_workers[0]['workers']} "
+                          f"worker(s) at batch {r['runs'][-1]['batch']}: {ratio:.2f}x")
+                results[kind] = by_workers[0] if len(by_workers) == 1 else \
+                    {"policy": kind, "by_workers": by_workers, "startup_s": startup}
+        write_json(self.json, results)
+        return 0
