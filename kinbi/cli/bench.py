@@ -5,28 +5,29 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from kinbi.bench.control import ControlBenchConfig
 from kinbi.cli.base import write_json
+from kinbi.cli.flags import build, flags_of
 from kinbi.errors import ConfigError, KinbiError, UnknownNameError
+
+CONTROL_FLAGS = flags_of(
+    ControlBenchConfig, exclude=("warmup",),
+    help={"backend": "osc or ik", "solver": "QP solver of the ik backend: daqp or osqp",
+          "dynamics_period": "osc: substeps between exact re-evaluations of the law (1: "
+                             "textbook OSC)"})
+"""ControlBenchConfig's flags (its warm-up stays the benchmark's)."""
 
 
 @dataclass(frozen=True)
-class BenchControl:
+class BenchControl(CONTROL_FLAGS):
     """Bimanual control steps per second (two arms, a table, 25 substeps per step)."""
 
-    backend: str = "osc"
-    """osc or ik"""
-    arm: str = "panda"
-    solver: str = "daqp"
-    """QP solver of the ik backend: daqp or osqp"""
-    dynamics_period: int = 25
-    """osc: substeps between exact re-evaluations of the law (1: textbook OSC)"""
-    steps: int = 400
     json: Path | None = None
     overwrite: bool = False
     """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
-        from kinbi.bench.control import ControlBenchConfig, bench_control
+        from kinbi.bench.control import bench_control
         from kinbi.ik.diffik import SOLVERS
         from kinbi.ik.tracker import BACKENDS
         from kinbi.robots.spec import get_arm
@@ -38,9 +39,7 @@ class BenchControl:
         get_arm(self.arm)
         if self.steps < 1 or self.dynamics_period < 1:
             raise KinbiError("--steps and --dynamics-period must be >= 1")
-        result = bench_control(ControlBenchConfig(
-            arm=self.arm, backend=self.backend, solver=self.solver, steps=self.steps,
-            dynamics_period=self.dynamics_period))
+        result = bench_control(build(self, ControlBenchConfig))
         label = self.backend + (f" ({self.solver})" if self.backend == "ik" else "")
         sub = result["per_substep_us"]
         err = result["tracking_error"]
@@ -78,7 +77,8 @@ class BenchTasks:
                 raise UnknownNameError("task", name, list_tasks())
         results = {}
         for name in names:
-            r = bench_task(name, self.backend, self.env_steps, self.episodes)
+            r = bench_task(name, backend=self.backend, env_steps=self.env_steps,
+                           episodes=self.episodes)
             results[name] = r
             print(f"{name:14s} {r['env_steps_per_second']:6.0f} env steps/s  "
                   f"{r['episodes_per_minute']:6.1f} expert episodes/min  "
@@ -112,8 +112,8 @@ class BenchCollect:
             if self.executor == "ray":
                 print(f"ray started in {startup:.1f} s (not in the rows)")
             for w in self.workers:
-                r = bench_collect(self.task, self.episodes, w, self.backend, self.executor,
-                                  self.ray_address)
+                r = bench_collect(self.task, self.episodes, w, backend=self.backend,
+                                  executor=self.executor, ray_address=self.ray_address)
                 r["startup_s"] = startup
                 results.append(r)
                 print(f"{self.task} ({self.backend}, {self.executor}) {w} worker(s): "
@@ -157,8 +157,9 @@ class BenchPolicy:
     def run(self) -> int:
         from kinbi.bench.policy import bench_policies
 
-        results = bench_policies(self.policies, self.repeats, self.threads, self.compile,
-                                 self.device, self.train_batch, self.chunk_batch)
+        results = bench_policies(self.policies, repeats=self.repeats, threads=self.threads,
+                                 compile_sampler=self.compile, device=self.device,
+                                 train_batch=self.train_batch, chunk_batch=self.chunk_batch)
         for kind, r in results.items():
             ratio = r["train_step_ms"] / r["bare_train_step_ms"]
             print(f"{kind:22s} train step {r['train_step_ms']:7.1f} ms (bare "
@@ -217,9 +218,10 @@ class BenchEval:
                           f"{row['sim_ms_per_step']:5.2f} ms per control step "
                           f"({row['sampler']}, {row['device']}, {row['shards']} shards on "
                           f"{self.executor})", flush=True)
-                by_workers = [bench_eval(kind, self.episodes, self.batch, self.device,
-                                         self.horizon, w, say, self.executor,
-                                         self.ray_address) for w in self.workers]
+                by_workers = [bench_eval(kind, self.episodes, self.batch, device=self.device,
+                                         horizon=self.horizon, workers=w, say=say,
+                                         executor=self.executor, ray_address=self.ray_address)
+                              for w in self.workers]
                 for r in by_workers:
                     runs = r["runs"]
                     print(f"{kind:11s} {r['workers']} worker(s): speed-up batch "

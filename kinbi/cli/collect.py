@@ -4,38 +4,30 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 from kinbi.cli.base import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
+from kinbi.cli.flags import build, flags_of
+from kinbi.data.collect import CollectConfig
 
 
 @dataclass(frozen=True)
-class Collect:
+class Collect(flags_of(CollectConfig, help={
+        "seed": "first episode seed (seeds S, S+1, ...; failed seeds are skipped)",
+        "executor": "where the episodes run: local (a pool of --workers processes) or ray "
+                    "(--workers Ray tasks at once); this process alone writes the file "
+                    "either way",
+        "ray_address": "Ray cluster: HOST:PORT of its head, or auto (the cluster this "
+                       "machine joined with ray start); default: a private Ray on this "
+                       "machine, on 127.0.0.1 only"})):
     """Collect expert demonstrations into an HDF5 dataset (crash-safe, resumable)."""
 
-    task: str
-    episodes: int
-    """successful demonstrations the file holds at the end"""
-    out: Path
-    workers: int = 1
-    seed: int = 0
-    """first episode seed (seeds S, S+1, ...; failed seeds are skipped)"""
-    backend: str = "osc"
-    arm: str = "panda"
-    executor: str = "local"
-    """where the episodes run: local (a pool of --workers processes) or ray (--workers Ray
-    tasks at once); this process alone writes the file either way"""
-    ray_address: str | None = None
-    """Ray cluster: HOST:PORT of its head, or auto (the cluster this machine joined with
-    ray start); default: a private Ray on this machine, on 127.0.0.1 only"""
     quiet: bool = False
     RESUMABLE = (("out", False),)
 
     def run(self) -> int:
-        from kinbi.data.collect import CollectConfig, collect
+        from kinbi.data.collect import collect
 
-        config = CollectConfig(self.task, self.episodes, self.out, self.workers, self.seed,
-                               self.backend, self.arm, self.executor, self.ray_address)
+        config = build(self, CollectConfig)
         try:
             r = collect(config, progress=not self.quiet)
         except KeyboardInterrupt as exc:

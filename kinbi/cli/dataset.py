@@ -81,7 +81,7 @@ class DatasetExtract:
     def run(self) -> int:
         from kinbi.data.extract import extract
 
-        n = extract(self.file, self.out, self.view, self.camera, self.size,
+        n = extract(self.file, self.out, self.view, camera=self.camera, size=self.size,
                     overwrite=self.overwrite)
         print(f"{self.out}: {n} demos with the {self.view} view")
         return 0
@@ -111,8 +111,10 @@ class DatasetExport:
     def run(self) -> int:
         from kinbi.data.lerobot import export
 
-        r = export(self.file, self.out, self.format, self.images, self.camera, self.size,
-                   self.overwrite, self.data_file_size_mb, self.video_file_size_mb)
+        r = export(self.file, self.out, format=self.format, images=self.images,
+                   camera=self.camera, size=self.size, overwrite=self.overwrite,
+                   data_file_size_mb=self.data_file_size_mb,
+                   video_file_size_mb=self.video_file_size_mb)
         print(f"{r.out}: LeRobot v3.0, {r.episodes} episodes, {r.frames} frames in "
               f"{r.data_files} data file(s)"
               + (f", {r.video_files} video file(s)" if r.video_files else "")
@@ -138,8 +140,8 @@ class DatasetImport:
     def run(self) -> int:
         from kinbi.data.lerobot_import import import_lerobot
 
-        r = import_lerobot(self.directory, self.task, self.out, self.overwrite, self.backend,
-                           self.arm)
+        r = import_lerobot(self.directory, self.task, self.out, overwrite=self.overwrite,
+                           backend=self.backend, arm=self.arm)
         print(f"{r.out}: {r.episodes} demos, {r.frames} steps from {self.directory} "
               "(no states: trains vector policies, cannot be replayed)")
         return 0

@@ -55,8 +55,9 @@ class Experiment:
         out = self.out or Path("runs") / "experiments" / self.preset
         say = None if self.quiet else (lambda line: print(line, flush=True))
         try:
-            r = run_study(self.name, self.preset, out, self.workers, self.transform, say,
-                          self.tasks, self.policies, device=self.device,
+            r = run_study(self.name, self.preset, out, workers=self.workers,
+                          transforms=self.transform, say=say, tasks=self.tasks,
+                          policies=self.policies, device=self.device,
                           executor=self.executor, ray_address=self.ray_address)
         except KeyboardInterrupt as exc:
             print(f"kinbi: interrupted: {out} keeps every finished step; run the same command "

@@ -30,7 +30,8 @@ class Expert:
             raise UnknownNameError("task", self.task, list_tasks())
         if self.episodes < 1:
             raise KinbiError("--episodes must be >= 1")
-        r = run_expert(self.task, self.episodes, self.seed, self.backend, self.arm)
+        r = run_expert(self.task, self.episodes, seed=self.seed, backend=self.backend,
+                       arm=self.arm)
         print(f"{self.task} ({self.backend}): success {r['success_rate']:.2%} of "
               f"{r['episodes']} episodes, mean length {r['mean_length']:.1f} steps, "
               f"{r['seconds_per_episode']:.2f} s/episode")

@@ -6,61 +6,42 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from kinbi.cli.flags import build, flags_of
 from kinbi.errors import KinbiError
+from kinbi.viewer.app import Viewer, ViewerConfig  # (main set OSMesa up before mujoco)
+
+VIEWER_FLAGS = flags_of(
+    ViewerConfig, rename={"teleop_out": "out"}, exclude=("source", "token", "auto_advance"),
+    help={"task": "task to show (default: the checkpoint's or dataset's)",
+          "checkpoint": "drive the episode with a trained policy",
+          "dataset": "play back a stored demo (scrub through it in the GUI)",
+          "speed": "simulated seconds per wall second (inf: as fast as possible)",
+          "host": "interface to listen on; other machines can connect only with an explicit "
+                  "--host and --expose"})
+"""ViewerConfig's flags; ``teleop_out`` is ``--out``, the source comes from the flags that
+choose it, the token from ``--host``."""
 
 
 @dataclass(frozen=True)
-class View:
+class View(VIEWER_FLAGS):
     """Browser viewer (viser): live scene, targets, waypoints, predicted chunks, teleop."""
 
-    task: str | None = None
-    """task to show (default: the checkpoint's or dataset's)"""
     expert: bool = False
     """drive the episode with the waypoint expert (the default source)"""
-    checkpoint: Path | None = None
-    """drive it with a trained policy"""
-    dataset: Path | None = None
-    """play back a stored demo (scrub through it in the GUI)"""
-    episode: int = 0
-    """dataset episode index"""
     teleop: bool = False
     """drive it yourself: a gizmo per end-effector; demos are recorded to --out"""
-    out: Path | None = None
-    """dataset that teleoperated demos are appended to (default data/teleop-TASK.hdf5)"""
-    seed: int = 0
-    backend: str | None = None
-    """osc or ik (default: the checkpoint's or dataset's, else osc)"""
-    arm: str = "panda"
-    host: str = "127.0.0.1"
-    """interface to listen on; other machines can connect only with an explicit --host and
-    --expose"""
     expose: bool = False
     """allow a --host beyond loopback (anyone who reaches it can drive the episode and
     write videos and teleoperated demos on this machine)"""
-    port: int = 8080
-    speed: float = 1.0
-    """simulated seconds per wall second (inf: as fast as possible)"""
-    update_rate: float = 40.0
-    """scene updates pushed to the browser per second [Hz]"""
-    video_dir: Path = Path("videos")
-    stats: Path | None = None
-    """write live figures (update rate, real-time factor, memory, scene nodes) as JSON"""
-    shadows: bool = True
-    """shadows in the browser (--no-shadows: faster software rendering)"""
     screenshot: Path | None = None
     """save a headless-Chromium screenshot at step --screenshot-step as PNG and exit"""
     screenshot_step: int = 60
     overwrite: bool = False
     """replace an existing --stats / --screenshot file instead of refusing it"""
-    device: str = "cpu"
-    """where a --checkpoint's policy runs: auto (CUDA when available), cpu, cuda, cuda:N,
-    mps"""
 
     def run(self) -> int:
         import ipaddress
         import signal
-
-        from kinbi.sim.render import default_offscreen_gl as ensure_offscreen_gl
 
         try:
             loopback = self.host == "localhost" or ipaddress.ip_address(self.host).is_loopback
@@ -77,9 +58,6 @@ class View:
             token = new_token()
             print(f"kinbi view: warning: listening on {self.host}: whoever has the URL with "
                   "its token can drive episodes and write files here", file=sys.stderr)
-        ensure_offscreen_gl()  # before mujoco is imported: MP4 recording renders offscreen
-        from kinbi.viewer.app import Viewer, ViewerConfig
-
         # a --dataset can go with another source (then it is one choice of the GUI's)
         chosen = [n for n, on in (("--expert", self.expert), ("--teleop", self.teleop),
                                   ("--checkpoint", self.checkpoint is not None)) if on]
@@ -87,13 +65,7 @@ class View:
             raise KinbiError(f"choose one source: {' or '.join(chosen)}")
         source = ("teleop" if self.teleop else "expert" if self.expert
                   else "policy" if self.checkpoint else "dataset" if self.dataset else "expert")
-        viewer = Viewer(ViewerConfig(
-            task=self.task, source=source, checkpoint=self.checkpoint, dataset=self.dataset,
-            episode=self.episode, seed=self.seed, backend=self.backend, arm=self.arm,
-            host=self.host, port=self.port, token=token, speed=self.speed,
-            update_rate=self.update_rate,
-            teleop_out=self.out, video_dir=self.video_dir, stats=self.stats,
-            shadows=self.shadows, device=self.device))
+        viewer = Viewer(build(self, ViewerConfig, source=source, token=token))
         if self.screenshot is not None:
             from kinbi.viewer.snapshot import take_screenshot
 

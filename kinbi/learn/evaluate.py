@@ -327,3 +327,75 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "policy_ms_per_step": 1e3 * sum(t["policy_s"] for t in timings) / max(1, steps),
             "sim_ms_per_step": 1e3 * sum(t["sim_s"] for t in timings) / max(1, steps),
             "seconds": time.perf_counter() - start}
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What ``kinbi eval`` runs: the arguments of :func:`evaluate` as one object.
+
+    Attributes:
+        checkpoint: the checkpoint directory (``kinbi train`` output).
+        episodes: rollouts, with seeds ``seed, seed + 1, …``.
+        seed: the first episode seed.
+        task: evaluate on another task (e.g. lift_rotated for a policy trained on lift;
+            ``None``: the checkpoint's).
+        backend: tracker backend, osc or ik (default: the training data's).
+        transform: global scene transform 'x y z yaw_deg' [m, m, m, deg] (``None``: none).
+        workers: local worker processes, one shard of seeds each (with the ray executor:
+            Ray tasks at once).
+        action_horizon: actions executed per predicted chunk, T_a (default: the
+            checkpoint's).
+        video: record the first episode (the first seed's) as this mp4 (overview camera,
+            20 frames/s).
+        video_size: video frame width and height [px].
+        options: what the sampler may be (the C sampler, torch.compile).
+        device: where the policy runs: auto (CUDA when available), cpu, cuda, cuda:N or
+            mps.
+        batch: episodes run in lockstep per worker, one policy call per control step for
+            all of them (default: all, up to 32); per-episode results do not depend on it.
+        horizon: episode length in control steps (default: the task's).
+        pose_limits: actionflow / noipa targets per control step: thesis (moved into the
+            delta action's ±5 cm / ±0.5 rad around the TCP) or none (as predicted).
+        arm: arm type of the rig, e.g. ur5, or a mixed rig panda+ur5 (default: the
+            training data's): actions are TCP poses, so a policy runs on any registered
+            arm.
+        executor: where the rollouts run: local (``workers`` processes, one shard of
+            seeds each) or ray (shards of at most ``batch`` episodes as Ray tasks,
+            ``workers`` at once; the checkpoint on storage every node reads); the results
+            are gathered here and do not depend on it.
+        ray_address: Ray cluster: HOST:PORT of its head, or auto (default: a private Ray
+            on 127.0.0.1).
+        journal: a directory keeping every finished shard, so that an interrupted
+            evaluation run again rolls out only the seeds it had not finished (``None``:
+            none).
+    """
+
+    checkpoint: Path
+    episodes: int
+    seed: int = 0
+    task: str | None = None
+    backend: str | None = None
+    transform: str | None = None
+    workers: int = 1
+    action_horizon: int | None = None
+    video: Path | None = None
+    video_size: tuple[int, int] = (640, 480)
+    options: SamplerOptions = DEFAULT_OPTIONS
+    device: str = "cpu"
+    batch: int | None = None
+    horizon: int | None = None
+    pose_limits: str = "thesis"
+    arm: str | None = None
+    executor: str = "local"
+    ray_address: str | None = None
+    journal: Path | None = None
+
+    def evaluate(self) -> dict:
+        """:func:`evaluate` with these arguments (the transform parsed)."""
+        return evaluate(self.checkpoint, self.episodes, seed=self.seed, task=self.task,
+                        backend=self.backend, transform=parse_transform(self.transform),
+                        workers=self.workers, action_horizon=self.action_horizon,
+                        video=self.video, video_size=self.video_size, options=self.options,
+                        device=self.device, batch=self.batch, horizon=self.horizon,
+                        pose_limits=self.pose_limits, arm=self.arm, executor=self.executor,
+                        ray_address=self.ray_address, journal=self.journal)

@@ -1,0 +1,104 @@
+"""The command line over the config dataclasses: flags made from a config carry its fields'
+types, defaults and docstrings, build the config they came from, and every command's
+summary line is its class docstring's."""
+
+import dataclasses
+import typing
+from pathlib import Path
+
+import pytest
+
+from kinbi.cli.commands import COMMANDS, command_class, summary
+from kinbi.cli.flags import build, field_docs, flags_of
+from kinbi.errors import ConfigError
+
+
+@dataclasses.dataclass(frozen=True)
+class Demo:
+    """A config as kinbi writes them.
+
+    Attributes:
+        task: registered task name.
+        episodes: rollouts, seeds ``seed, seed + 1, …``; see
+            :func:`~kinbi.learn.evaluate.evaluate`.
+        lo, hi: the range [m].
+        kind: one of :data:`KINDS`.
+    """
+
+    task: str
+    episodes: int = 3
+    lo: float = 0.0
+    hi: float = 1.0
+    kind: str = "fm"
+
+    def __post_init__(self):
+        if self.lo > self.hi:
+            raise ConfigError("lo > hi")
+
+
+def test_field_docs_read_the_attributes_section_as_plain_text():
+    docs = field_docs(Demo)
+    assert docs["task"] == "registered task name."
+    assert docs["episodes"] == "rollouts, seeds seed, seed + 1, …; see evaluate."
+    assert docs["lo"] == docs["hi"] == "lo, hi: the range [m]."
+    assert docs["kind"] == "one of KINDS."
+
+
+def test_flags_carry_the_config_fields_and_build_it():
+    flags = flags_of(Demo, rename={"kind": "policy"}, defaults={"episodes": 50},
+                     help={"hi": "upper end"}, exclude=("lo",))
+    fields = {f.name: f for f in dataclasses.fields(flags)}
+    assert list(fields) == ["task", "episodes", "hi", "policy"]
+    assert fields["task"].default is dataclasses.MISSING  # required as in the config
+    assert fields["episodes"].default == 50 and fields["policy"].default == "fm"
+    assert fields["policy"].metadata["help"] == "one of KINDS."
+    assert fields["hi"].metadata["help"] == "upper end"
+    assert typing.get_type_hints(flags)["episodes"] is int
+
+    @dataclasses.dataclass(frozen=True)
+    class Command(flags):
+        quiet: bool = False
+
+    command = Command(task="lift", policy="dp", hi=2.0)
+    assert build(command, Demo, lo=0.5) == Demo("lift", 50, 0.5, 2.0, "dp")
+    with pytest.raises(ConfigError, match="lo > hi"):  # the config validates when built
+        build(Command(task="lift", hi=-1.0), Demo)
+    with pytest.raises(TypeError, match="no flags of"):
+        build(command, dataclasses.make_dataclass("Other", [("x", int)]))
+
+
+def test_flags_of_refuses_names_the_config_lacks():
+    for kwargs in ({"rename": {"tsak": "x"}},
+                   {"rename": {"kind": "policy"}, "defaults": {"kind": "dp"}},  # by flag name
+                   {"help": {"lo": "x"}, "exclude": ("lo",)}, {"exclude": ("nope",)}):
+        with pytest.raises(TypeError, match="no such fields"):
+            flags_of(Demo, **kwargs)
+
+
+def test_commands_over_configs_build_them_from_their_defaults(tmp_path):
+    """Parsed with only the required flags, each command gives the config its library
+    callers get with the same values, except the defaults the command line sets itself."""
+    import tyro
+
+    from kinbi.data.collect import CollectConfig
+    from kinbi.learn.evaluate import EvalConfig
+    from kinbi.learn.inference import SamplerOptions
+    from kinbi.learn.policies.base import PolicyConfig
+    from kinbi.learn.train import TrainConfig
+
+    collect = tyro.cli(command_class(("collect",)), args=[
+        "--task", "lift", "--episodes", "2", "--out", str(tmp_path / "d.hdf5")])
+    assert build(collect, CollectConfig) == CollectConfig("lift", 2, tmp_path / "d.hdf5")
+    train = tyro.cli(command_class(("train",)), args=[
+        "--dataset", "d.hdf5", "--policy", "actionflow", "--ipa", "points"])
+    assert build(train, TrainConfig, out=Path("o"), policy=build(train, PolicyConfig)) == \
+        TrainConfig(Path("d.hdf5"), Path("o"), PolicyConfig(kind="actionflow", ipa="points"),
+                    device="auto")
+    ev = tyro.cli(command_class(("eval",)), args=["--checkpoint", "ck", "--no-native"])
+    assert build(ev, EvalConfig, options=build(ev, SamplerOptions)) == EvalConfig(
+        Path("ck"), 50, options=SamplerOptions(native=False), device="auto")
+
+
+def test_every_summary_is_its_class_docstring():
+    for words in COMMANDS:
+        assert summary(words) == command_class(words).__doc__.strip().splitlines()[0]
