@@ -1,6 +1,6 @@
 """The command line over the config dataclasses: flags made from a config carry its fields'
 types, defaults and docstrings, build the config they came from, and every command's
-summary line is its class docstring's."""
+summary line is its class docstring's first paragraph."""
 
 import dataclasses
 import typing
@@ -100,5 +100,9 @@ def test_commands_over_configs_build_them_from_their_defaults(tmp_path):
 
 
 def test_every_summary_is_its_class_docstring():
+    import inspect
+
     for words in COMMANDS:
-        assert summary(words) == command_class(words).__doc__.strip().splitlines()[0]
+        doc = inspect.cleandoc(command_class(words).__doc__)
+        assert summary(words) == " ".join(doc.split("\n\n")[0].split()), words
+    assert summary(("experiment",)).endswith("JSON + figure; cached.")  # two lines in source

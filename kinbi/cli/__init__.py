@@ -27,6 +27,13 @@
 
 User errors (unknown names, bad files, impossible settings) print one line on stderr and exit
 with status 2; a failed check exits with status 1.
+
+One module per command group (:mod:`kinbi.cli.robots`, ``expert``, ``collect``, ``dataset``,
+``train``, ``eval``, ``experiment``, ``view``, ``bench``), each command a dataclass that tyro
+parses and whose ``run()`` returns the exit status; where a config dataclass exists the
+command's flags are made from it (:mod:`kinbi.cli.flags`). :mod:`kinbi.cli.commands` maps
+the command words to the classes, :mod:`kinbi.cli.checks` holds the checks every command
+passes before it runs.
 """
 
 from __future__ import annotations

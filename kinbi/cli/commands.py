@@ -54,9 +54,10 @@ def _docstrings(module: str) -> dict[str, str]:
 
 
 def summary(words: tuple[str, ...]) -> str:
-    """The first line of the command's docstring, read from its module's source."""
+    """The first paragraph of the command's docstring (on one line), read from its module's
+    source."""
     module, name = COMMANDS[words].split(".")
-    return _docstrings(module)[name].splitlines()[0]
+    return " ".join(_docstrings(module)[name].split("\n\n")[0].split())
 
 
 def resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]]:
@@ -69,20 +70,25 @@ def resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]]:
     raise UnknownNameError("command", " ".join(argv[:2]), known)
 
 
+def _lines(commands: list[tuple[str, ...]]) -> list[str]:
+    width = max(len(" ".join(w)) for w in COMMANDS)
+    return [f"  kinbi {' '.join(w):{width}s}  {summary(w)}" for w in commands]
+
+
 def usage() -> str:
     """Every command with its summary."""
-    lines = ["usage: kinbi COMMAND [OPTIONS]   (kinbi COMMAND --help for options)", ""]
-    for words in COMMANDS:
-        lines.append(f"  kinbi {' '.join(words):16s} {summary(words)}")
-    return "\n".join(lines)
+    return "\n".join(["usage: kinbi COMMAND [OPTIONS]   (kinbi COMMAND --help for options)", "",
+                      *_lines(list(COMMANDS))])
 
 
 def group_usage(word: str) -> str | None:
-    """Usage of a command group (``kinbi dataset``), or None if ``word`` is not one."""
+    """Usage of a command group (``kinbi dataset``): its commands, and the one-word command
+    of the same name (``kinbi experiment NAME``) if there is one; None if ``word`` is no
+    group."""
     group = [w for w in COMMANDS if len(w) == 2 and w[0] == word]
     if not group:
         return None
-    lines = [f"usage: kinbi {word} COMMAND [OPTIONS]   (kinbi {word} COMMAND --help)", ""]
-    for words in group:
-        lines.append(f"  kinbi {' '.join(words):16s} {summary(words)}")
-    return "\n".join(lines)
+    if (word,) in COMMANDS:
+        group.insert(0, (word,))
+    return "\n".join([f"usage: kinbi {word} COMMAND [OPTIONS]   (kinbi {word} COMMAND --help)",
+                      "", *_lines(group)])
