@@ -10,15 +10,18 @@ from kinbi.cli.flags import build, flags_of
 from kinbi.data.collect import CollectConfig
 
 
+COLLECT_FLAGS = flags_of(CollectConfig, help={
+    "seed": "first episode seed (seeds S, S+1, ...; failed seeds are skipped)",
+    "executor": "where the episodes run: local (a pool of --workers processes) or ray "
+                "(--workers Ray tasks at once); this process alone writes the file either way",
+    "ray_address": "Ray cluster: HOST:PORT of its head, or auto (the cluster this machine "
+                   "joined with ray start); default: a private Ray on this machine, on "
+                   "127.0.0.1 only"})
+"""CollectConfig's flags, three with the command line's own words."""
+
+
 @dataclass(frozen=True)
-class Collect(flags_of(CollectConfig, help={
-        "seed": "first episode seed (seeds S, S+1, ...; failed seeds are skipped)",
-        "executor": "where the episodes run: local (a pool of --workers processes) or ray "
-                    "(--workers Ray tasks at once); this process alone writes the file "
-                    "either way",
-        "ray_address": "Ray cluster: HOST:PORT of its head, or auto (the cluster this "
-                       "machine joined with ray start); default: a private Ray on this "
-                       "machine, on 127.0.0.1 only"})):
+class Collect(COLLECT_FLAGS):
     """Collect expert demonstrations into an HDF5 dataset (crash-safe, resumable)."""
 
     quiet: bool = False
