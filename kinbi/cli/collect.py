@@ -9,7 +9,6 @@ from kinbi.cli.base import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
 from kinbi.cli.flags import build, flags_of
 from kinbi.data.collect import CollectConfig
 
-
 COLLECT_FLAGS = flags_of(CollectConfig, help={
     "seed": "first episode seed (seeds S, S+1, ...; failed seeds are skipped)",
     "executor": "where the episodes run: local (a pool of --workers processes) or ray "
