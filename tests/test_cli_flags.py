@@ -106,3 +106,9 @@ def test_every_summary_is_its_class_docstring():
         doc = inspect.cleandoc(command_class(words).__doc__)
         assert summary(words) == " ".join(doc.split("\n\n")[0].split()), words
     assert summary(("experiment",)).endswith("JSON + figure; cached.")  # two lines in source
+
+
+def test_bench_policy_times_every_variant_the_benchmark_knows():
+    from kinbi.bench.policy import POLICIES
+
+    assert command_class(("bench", "policy"))().policies == POLICIES
