@@ -36,11 +36,7 @@ FLOORS: list[tuple[str, ...]] = [
 ]
 """Bottom to top; a module imports only from its own floor or a lower rank."""
 
-KNOWN_CYCLES: list[frozenset[str]] = [
-    # issue 21, point 3: the viewer's app and its GUI panel import each other (the panel
-    # type-checks against the app); it goes with the split of the viewer
-    frozenset({"kinbi.viewer.app", "kinbi.viewer.gui"}),
-]
+KNOWN_CYCLES: list[frozenset[str]] = []
 """Import cycles that exist and are to be removed; any other cycle fails."""
 
 

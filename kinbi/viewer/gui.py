@@ -1,24 +1,22 @@
 """The viewer's GUI panel: episode control, sources, dataset scrubber, teleoperation, video.
 
-Every widget only queues a command (:meth:`Viewer.submit`); the viewer's control loop runs
-it between two control steps, so the simulation is never touched from viser's threads.
-Values the loop changes itself (frame of a playback, seed after auto-advance) are written
-back to the widgets; such server-side writes are ignored by the callbacks.
+The panel knows the viewer only through :mod:`kinbi.viewer.interface`: every widget sends
+a :class:`~kinbi.viewer.interface.Command` (the viewer's control loop runs it between two
+control steps, so the simulation is never touched from viser's threads), and
+:meth:`Panel.redraw` shows a :class:`~kinbi.viewer.interface.PanelState` snapshot, writing
+only what changed since the last one. Such server-side writes are ignored by the callbacks.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Callable
 
 import viser
 
 from kinbi.ik.tracker import BACKENDS
 from kinbi.robots.rig import SIDES
 from kinbi.tasks import list_tasks
-from kinbi.viewer.overlays import banner_html
-
-if TYPE_CHECKING:
-    from kinbi.viewer.app import Viewer
+from kinbi.viewer.interface import Command, PanelState
 
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0, "8x": 8.0,
           "max": float("inf")}
@@ -38,35 +36,35 @@ def _from_user(event) -> bool:
 
 
 class Panel:
-    """The GUI of one :class:`~kinbi.viewer.app.Viewer`."""
+    """The GUI of one viewer: built from its first :class:`PanelState`, sending each user
+    action as a :class:`Command` to ``send``."""
 
-    def __init__(self, server: viser.ViserServer, viewer: Viewer):
-        self.viewer = viewer
+    def __init__(self, server: viser.ViserServer, state: PanelState,
+                 send: Callable[[Command], None]):
+        self.send = send
         gui = server.gui
-        v = viewer
-        self.banner = gui.add_html(banner_html("paused", "starting"))
+        self.banner = gui.add_html(state.banner)
 
         with gui.add_folder("Episode"):
-            self.task = gui.add_dropdown("Task", list_tasks(), initial_value=v.task)
-            self.source = gui.add_dropdown("Source", tuple(v.sources), initial_value=v.source.kind)
-            self.backend = gui.add_dropdown("Backend", BACKENDS, initial_value=v.backend)
-            self.seed = gui.add_number("Seed", v.seed, min=0, step=1)
+            self.task = gui.add_dropdown("Task", list_tasks(), initial_value=state.task)
+            self.source = gui.add_dropdown("Source", state.sources, initial_value=state.source)
+            self.backend = gui.add_dropdown("Backend", BACKENDS, initial_value=state.backend)
+            self.seed = gui.add_number("Seed", state.seed, min=0, step=1)
             self.reset = gui.add_button("Reset with seed", icon=viser.Icon.REFRESH)
             self.play = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
             self.step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
-            labels = tuple(SPEEDS) if speed_label(v.speed) in SPEEDS \
-                else (*SPEEDS, speed_label(v.speed))
-            self.speed = gui.add_dropdown("Speed", labels, initial_value=speed_label(v.speed))
-            self.advance = gui.add_checkbox("Next seed when done", v.auto_advance)
+            label = speed_label(state.speed)
+            labels = tuple(SPEEDS) if label in SPEEDS else (*SPEEDS, label)
+            self.speed = gui.add_dropdown("Speed", labels, initial_value=label)
+            self.advance = gui.add_checkbox("Next seed when done", state.auto_advance)
 
         self.dataset_folder = gui.add_folder("Dataset episode", visible=False)
         with self.dataset_folder:
-            n = max(v.dataset.episodes - 1, 0) if v.dataset else 0
-            length = v.dataset.length if v.dataset else 1
-            self.episode = gui.add_slider("Episode", 0, max(n, 1), 1,
-                                          v.dataset.episode if v.dataset else 0,
+            d = state.dataset
+            n = max(d.episodes - 1, 0) if d else 0
+            self.episode = gui.add_slider("Episode", 0, max(n, 1), 1, d.episode if d else 0,
                                           disabled=n == 0)
-            self.frame = gui.add_slider("Time step", 0, max(length, 1), 1, 0)
+            self.frame = gui.add_slider("Time step", 0, max(d.length if d else 1, 1), 1, 0)
 
         self.teleop_folder = gui.add_folder("Teleoperation", visible=False)
         with self.teleop_folder:
@@ -78,120 +76,98 @@ class Panel:
             self.save = gui.add_button("Save demo", icon=viser.Icon.DEVICE_FLOPPY,
                                        disabled=True)
             self.discard = gui.add_button("Discard demo", icon=viser.Icon.TRASH, disabled=True)
-            self.teleop_status = gui.add_markdown(f"Demos go to `{v.teleop_path}`")
+            self.teleop_status = gui.add_markdown(state.teleop_note)
 
         with gui.add_folder("Video", expand_by_default=False):
             self.video = gui.add_button("Record MP4", icon=viser.Icon.VIDEO)
-            self.video_status = gui.add_markdown(f"MP4 files go to `{v.video_dir}/`")
+            self.video_status = gui.add_markdown(state.video_note)
 
         with gui.add_folder("Overlays", expand_by_default=False):
             self.layers = {layer: gui.add_checkbox(label, True) for layer, label in (
                 ("tcp", "End-effector frames"), ("targets", "Pose targets"),
                 ("waypoints", "Expert waypoints"), ("chunk", "Predicted chunk"))}
 
-        self.stats = gui.add_markdown("")
+        self.stats = gui.add_markdown(state.stats)
         self._bind()
+        self._shown: PanelState | None = None
+        self.redraw(state)
 
     def _bind(self) -> None:
-        v = self.viewer
+        send = self.send
 
-        @self.task.on_update
-        def _(event) -> None:
-            if _from_user(event):
-                v.submit(v.set_task, self.task.value)
+        def on_user_update(handle, name: str, value: Callable) -> None:
+            """A browser's change of ``handle`` sends ``name(value())``."""
+            @handle.on_update
+            def _(event) -> None:
+                if _from_user(event):
+                    send(Command(name, (value(),)))
 
-        @self.source.on_update
-        def _(event) -> None:
-            if _from_user(event):
-                v.submit(v.set_source, self.source.value)
+        on_user_update(self.task, "set_task", lambda: self.task.value)
+        on_user_update(self.source, "set_source", lambda: self.source.value)
+        on_user_update(self.backend, "set_backend", lambda: self.backend.value)
+        on_user_update(self.speed, "set_speed", lambda: SPEEDS.get(self.speed.value, 1.0))
+        on_user_update(self.advance, "set_auto_advance", lambda: bool(self.advance.value))
+        on_user_update(self.episode, "set_episode", lambda: int(self.episode.value))
+        on_user_update(self.frame, "seek", lambda: int(self.frame.value))
 
-        @self.backend.on_update
-        def _(event) -> None:
-            if _from_user(event):
-                v.submit(v.set_backend, self.backend.value)
-
-        @self.reset.on_click
-        def _(_) -> None:
-            v.submit(v.reset, int(self.seed.value))
-
-        @self.play.on_click
-        def _(_) -> None:
-            v.submit(v.toggle_play)
-
-        @self.step.on_click
-        def _(_) -> None:
-            v.submit(v.step_once)
-
-        @self.speed.on_update
-        def _(event) -> None:
-            if _from_user(event):
-                v.submit(v.set_speed, SPEEDS.get(self.speed.value, 1.0))
-
-        @self.advance.on_update
-        def _(event) -> None:
-            if _from_user(event):
-                v.submit(setattr, v, "auto_advance", bool(self.advance.value))
-
-        @self.episode.on_update
-        def _(event) -> None:
-            if _from_user(event):
-                v.submit(v.set_episode, int(self.episode.value))
-
-        @self.frame.on_update
-        def _(event) -> None:
-            if _from_user(event):
-                v.submit(v.seek, int(self.frame.value))
-
+        self.reset.on_click(lambda _: send(Command("reset", (int(self.seed.value),))))
+        for button, name in ((self.play, "toggle_play"), (self.step, "step_once"),
+                             (self.snap, "snap_gizmos"), (self.record, "start_recording"),
+                             (self.save, "save_recording"),
+                             (self.discard, "discard_recording"),
+                             (self.video, "toggle_video")):
+            button.on_click(lambda _, name=name: send(Command(name)))
         for side, group in self.grippers.items():
-            group.on_click(lambda event, s=side: v.submit(
-                v.set_gripper, s, 1.0 if event.target.value == "close" else -1.0))
-
-        @self.snap.on_click
-        def _(_) -> None:
-            v.submit(v.snap_gizmos)
-
-        @self.record.on_click
-        def _(_) -> None:
-            v.submit(v.start_recording)
-
-        @self.save.on_click
-        def _(_) -> None:
-            v.submit(v.save_recording)
-
-        @self.discard.on_click
-        def _(_) -> None:
-            v.submit(v.discard_recording)
-
-        @self.video.on_click
-        def _(_) -> None:
-            v.submit(v.toggle_video)
-
+            group.on_click(lambda event, s=side: send(Command(
+                "set_gripper", (s, 1.0 if event.target.value == "close" else -1.0))))
         for layer, box in self.layers.items():
-            box.on_update(lambda event, name=layer, b=box: v.submit(
-                v.overlays.set_visible, name, bool(b.value)))
+            box.on_update(lambda event, name=layer, b=box: send(Command(
+                "set_overlay", (name, bool(b.value)))))
 
-    # ------------------------------------------------------- write-backs
-    def sync(self) -> None:
-        """Show the viewer's current settings (after a change made by the loop)."""
-        v = self.viewer
-        self.task.value = v.task
-        self.source.value = v.source.kind
-        self.backend.value = v.backend
-        self.seed.value = v.seed
-        self.play.label = "Pause" if v.playing else "Play"
-        self.play.icon = viser.Icon.PLAYER_PAUSE if v.playing else viser.Icon.PLAYER_PLAY
-        self.speed.value = speed_label(v.speed)
-        self.dataset_folder.visible = v.source.kind == "dataset"
-        self.teleop_folder.visible = v.source.kind == "teleop"
-        self.task.disabled = self.backend.disabled = v.source.kind == "dataset"
-        if v.dataset is not None:
-            self.episode.value = v.dataset.episode
-            self.frame.max = max(v.dataset.length, 1)
-            self.frame.value = v.dataset.frame
-        recording = v.recorder.active
-        self.record.disabled = recording
-        self.save.disabled = self.discard.disabled = not (recording and v.recorder.steps)
-        self.video.label = "Stop MP4" if v.video is not None else "Record MP4"
+    # ----------------------------------------------------------- redraw
+    def redraw(self, state: PanelState) -> None:
+        """Show ``state``: the widgets whose part of it changed since the last redraw (all
+        setting widgets when ``state.settings`` changed)."""
+        old = self._shown
+        every = old is None or old.settings != state.settings
 
-    def show_frame(self, frame: int) -> None:
-        self.frame.value = frame
+        def changed(*fields: str) -> bool:
+            return every or any(getattr(old, f) != getattr(state, f) for f in fields)
+
+        if changed("task"):
+            self.task.value = state.task
+        if changed("source"):
+            self.source.value = state.source
+        if changed("backend"):
+            self.backend.value = state.backend
+        if changed("seed"):
+            self.seed.value = state.seed
+        if changed("playing"):
+            self.play.label = "Pause" if state.playing else "Play"
+            self.play.icon = viser.Icon.PLAYER_PAUSE if state.playing else viser.Icon.PLAYER_PLAY
+        if changed("speed"):
+            self.speed.value = speed_label(state.speed)
+        if changed("auto_advance"):
+            self.advance.value = state.auto_advance
+        if changed("playing_dataset", "teleoperated", "fixed"):
+            self.dataset_folder.visible = state.playing_dataset
+            self.teleop_folder.visible = state.teleoperated
+            self.task.disabled = "task" in state.fixed
+            self.backend.disabled = "backend" in state.fixed
+        d = state.dataset
+        if d is not None and (every or old.dataset is None or old.dataset[:3] != d[:3]):
+            self.episode.value = d.episode
+            self.frame.max = max(d.length, 1)
+        if d is not None and changed("dataset"):
+            self.frame.value = d.frame
+        if changed("recording", "recorded"):
+            self.record.disabled = state.recording
+            self.save.disabled = self.discard.disabled = not (state.recording
+                                                              and state.recorded)
+        if changed("video"):
+            self.video.label = "Stop MP4" if state.video else "Record MP4"
+        for field, widget in (("banner", self.banner), ("teleop_note", self.teleop_status),
+                              ("video_note", self.video_status), ("stats", self.stats)):
+            if changed(field):
+                widget.content = getattr(state, field)
+        self._shown = state

@@ -1,8 +1,10 @@
 """What drives the viewed episode: the expert, a policy checkpoint, a stored demo, or a person.
 
 A source starts an episode (:meth:`Source.start`) and advances it one 20 Hz control step
-at a time (:meth:`Source.step`), and tells the overlays what it intends: the PoseTargets of
-the step, an expert's plan and current waypoint, a policy's predicted chunk. The expert,
+at a time (:meth:`Source.step`), and draws what it intends over the scene
+(:meth:`Source.draw`): the PoseTargets of the step, and its own layer — an expert's plan and
+current waypoint, a policy's predicted chunk. It also says what it fixes of the env (a
+dataset: its task, backend and arm) and how the banner names it. The expert,
 the policy and teleoperation step the physics through the env's PoseTracker; a dataset
 source restores stored states instead (exact playback, any frame reachable by
 :meth:`DatasetSource.seek`).
@@ -12,13 +14,16 @@ from __future__ import annotations
 
 import abc
 from pathlib import Path
-from typing import ClassVar, NamedTuple
+from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import numpy as np
 
 from kinbi.errors import ConfigError
 from kinbi.ik.targets import PoseTargets, targets_to_delta
 from kinbi.tasks.base import BimanualTask
+
+if TYPE_CHECKING:
+    from kinbi.viewer.overlays import Overlays
 
 SOURCES = ("expert", "policy", "dataset", "teleop")
 
@@ -49,15 +54,13 @@ class Source(abc.ABC):
     """The env's limits on pose targets (a pose policy's: the thesis's, as in evaluation)."""
     task: str | None = None
     """The task this source is bound to (a checkpoint's or dataset's), or None for any."""
-
-    plan: list | None = None
-    """The expert's plan (waypoints), if any."""
-    waypoint = None
-    """The waypoint of the last step, if any."""
-    chunk: list[PoseTargets] | None = None
-    """The last predicted chunk (T_p PoseTargets), if any."""
+    teleoperated: ClassVar[bool] = False
+    """A person drives it through the gizmos (shown, recordable, never auto-advanced)."""
+    fixed: ClassVar[dict[str, str]] = {}
+    """Settings (``task``, ``backend``) this source fixes, each with the reason a change is
+    refused."""
     predictions: int = 0
-    """Chunks predicted so far (the overlay redraws when this changes)."""
+    """Chunks (or plans) produced so far (an overlay redraws when this changes)."""
 
     @abc.abstractmethod
     def start(self, env: BimanualTask, seed: int) -> None:
@@ -71,6 +74,22 @@ class Source(abc.ABC):
         """The PoseTargets being tracked now."""
         return env.last_targets
 
+    def env_settings(self, task: str, backend: str, arm: str) -> tuple[str, str, str]:
+        """(task, backend, arm) of the env this source runs in, given the viewer's."""
+        return task, backend, arm
+
+    def describe(self, task: str, seed: int) -> str:
+        """What the banner says the episode is (``lift · expert · seed 3``)."""
+        return f"{task} · {self.kind} · seed {seed}"
+
+    def draw(self, overlays: Overlays, env: BimanualTask, episode: int) -> None:
+        """Draw the PoseTargets and this source's own layer; ``episode`` (a counter of
+        started episodes) keys what is drawn once per episode. This base draws no layer of
+        its own: no waypoints, no chunk."""
+        overlays.show_targets(self.targets(env))
+        overlays.show_plan(None)
+        overlays.show_chunk(None)
+
 
 class ExpertSource(Source):
     """The task's waypoint expert (:meth:`WaypointExpert.steps`), plan check included."""
@@ -81,6 +100,10 @@ class ExpertSource(Source):
         self._expert = None
         self._env: BimanualTask | None = None
         self._steps = None
+        self.plan: list | None = None
+        """The plan (waypoints) of the episode, once the first step made it."""
+        self.waypoint = None
+        """The waypoint of the last step."""
 
     def start(self, env: BimanualTask, seed: int) -> None:
         from kinbi.tasks.expert import WaypointExpert
@@ -107,6 +130,13 @@ class ExpertSource(Source):
                            f" ({s.waypoint.name})")
         return Outcome(True, False, False)
 
+    def draw(self, overlays: Overlays, env: BimanualTask, episode: int) -> None:
+        """The PoseTargets and the plan's waypoints, the current one larger (the trail is
+        sent once per episode)."""
+        overlays.show_targets(self.targets(env))
+        overlays.show_plan(self.plan, episode, self.waypoint)
+        overlays.show_chunk(None)
+
 
 class PolicySource(Source):
     """A trained policy from a checkpoint directory, run by :class:`PolicyRunner`."""
@@ -132,6 +162,8 @@ class PolicySource(Source):
         self.action_horizon = action_horizon
         self._runner = None
         self._env: BimanualTask | None = None
+        self.chunk: list[PoseTargets] | None = None
+        """The last predicted chunk (T_p PoseTargets)."""
 
     def start(self, env: BimanualTask, seed: int) -> None:
         from kinbi.learn.runner import PolicyRunner
@@ -157,6 +189,12 @@ class PolicySource(Source):
         return Outcome(True, done, bool(info["success"]),
                        "horizon reached" if truncated else "")
 
+    def draw(self, overlays: Overlays, env: BimanualTask, episode: int) -> None:
+        """The PoseTargets and the predicted chunk (redrawn at each prediction)."""
+        overlays.show_targets(self.targets(env))
+        overlays.show_plan(None)
+        overlays.show_chunk(self.chunk, self.predictions)
+
 
 class DatasetSource(Source):
     """Playback of one stored demo: ``seek(t)`` restores the state before action t
@@ -171,6 +209,9 @@ class DatasetSource(Source):
     """
 
     kind = "dataset"
+    fixed: ClassVar[dict[str, str]] = {
+        "task": "a dataset's task is fixed; choose another source first",
+        "backend": "a dataset replays with the backend it was recorded with"}
 
     def __init__(self, path: Path, episode: int = 0):
         from kinbi.data.store import demo_names, env_args, reading
@@ -228,6 +269,14 @@ class DatasetSource(Source):
         t = min(self.frame, self.length - 1)
         return PoseTargets.from_array(self.action_poses[t]) if self.length else None
 
+    def env_settings(self, task: str, backend: str, arm: str) -> tuple[str, str, str]:
+        """The demo's own task, backend and arm (exact playback), whatever the viewer's."""
+        return self.task, self.env_args["backend"], self.env_args["arm"]
+
+    def describe(self, task: str, seed: int) -> str:
+        return (f"{self.task} · demo {self.episode} of {self.episodes} (seed {self.seed}) · "
+                f"frame {self.frame}/{self.length}")
+
 
 class TeleopSource(Source):
     """A person in the browser: each step tracks the PoseTargets that ``read_targets``
@@ -239,6 +288,7 @@ class TeleopSource(Source):
     """
 
     kind = "teleop"
+    teleoperated = True
 
     def __init__(self, read_targets):
         self.read_targets = read_targets
