@@ -99,8 +99,17 @@ def test_backend_and_task_switches_rebuild_the_scene(tmp_path):
         v.set_task("quad_insert")
         assert "/scene/bracket" in v.mirror.node_names and cup not in v.mirror.node_names
         assert v.server.scene.get_handle_by_name(cup) is None
+        v.step()
+        v.publish()
+        assert v.overlays.waypoints["left"].count > 0  # the expert draws its plan
         v.set_source("teleop")
+        v.publish()
         assert v.gizmos.handles["left"].visible and not v.auto_advance
+        # a teleoperated source draws its targets (the gizmos) and no expert layer
+        assert v.overlays.waypoints["left"].count == 0
+        assert not v.overlays.waypoints["left"].axes.visible
+        assert not v.overlays.current["left"].visible and v.overlays.targets["left"].visible
+        assert "quad_insert · teleop · seed 0" in v.panel.banner.content
     finally:
         v.close()
 
