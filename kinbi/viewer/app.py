@@ -7,8 +7,8 @@ speed) and, independently, pushes the scene to the browser ``update_rate`` times
 second: the body poses of the last two control steps are interpolated to the push time
 (:mod:`kinbi.viewer.keyframes`), so motion is smooth at any update rate while each push
 costs one batch of pose messages. The panel (:mod:`kinbi.viewer.gui`) redraws from a
-:class:`~kinbi.viewer.interface.PanelState` at each push and sends
-:class:`~kinbi.viewer.interface.Command` s from viser's threads; they are queued and run by
+:class:`~kinbi.viewer.interface.PanelState` at each push and sends commands
+(:class:`~kinbi.viewer.interface.Command`) from viser's threads; they are queued and run by
 the loop between steps (:meth:`Viewer.submit_command`). Teleoperation and MP4 recording are
 :mod:`kinbi.viewer.teleop_control` and :mod:`kinbi.viewer.video_control`; each source
 draws its own overlays (:meth:`~kinbi.viewer.sources.Source.draw`).
