@@ -129,6 +129,8 @@ class Panel:
         """Show ``state``: the widgets whose part of it changed since the last redraw (all
         setting widgets when ``state.settings`` changed)."""
         old = self._shown
+        if state == old:
+            return
         every = old is None or old.settings != state.settings
 
         def changed(*fields: str) -> bool:
