@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from kinbi.data.store import demo_names, reading
+from kinbi.errors import ConfigError
 from kinbi.viewer.app import Viewer, ViewerConfig
 from kinbi.viewer.server import free_port
 
@@ -40,6 +41,13 @@ def test_dataset_playback_scrubs_to_the_stored_states(lift2, tmp_path):
         assert np.array_equal(v.env.get_state(), final)
         assert v.done and v.outcome.success and v.status == "success"
         assert v.panel.frame.value == len(states)
+        assert f"lift · demo 1 of 2 (seed 1) · frame {len(states)}/{len(states)}" in \
+            v.panel.banner.content
+        for change, message in ((lambda: v.set_task("quad_insert"), "task is fixed"),
+                                (lambda: v.set_backend("ik"), "backend it was recorded")):
+            with pytest.raises(ConfigError, match=message):
+                change()
+        assert v.panel.task.disabled and v.panel.dataset_folder.visible
         v.advance()  # after the last demo: the first
         assert v.dataset.episode == 0 and v.seed == 0 and v.dataset.frame == 0 and not v.done
     finally:
