@@ -50,7 +50,7 @@ def test_scene_arrives_in_headless_chromium_and_the_port_is_freed(tmp_path):
             assert proc.poll() is None, proc.stdout.read()
             assert time.monotonic() < deadline, "the viewer did not start in 60 s"
             time.sleep(0.1)
-        with Browser((800, 450)) as browser:
+        with Browser((800, 450), timeout=90) as browser:  # a loaded machine screenshots slowly
             browser.open(f"http://127.0.0.1:{port}/")
             image, png, std = browser.wait_for_scene(timeout=60)
             (tmp_path / "viewer.png").write_bytes(png)  # kept as the test's artifact
