@@ -142,5 +142,10 @@ class RollingVideo:
         self._segments, self._size, self.frames = [], 0, 0
 
     def close(self) -> None:
+        """Write the last file and remove this camera's scratch segments (only its own:
+        the other cameras' segments are still to be joined)."""
         self._finish()
-        shutil.rmtree(self.root / ".segments", ignore_errors=True)
+        shutil.rmtree(self._scratch, ignore_errors=True)
+        scratch = self._scratch.parent
+        if scratch.is_dir() and not any(scratch.iterdir()):
+            scratch.rmdir()

@@ -261,6 +261,35 @@ def test_images_become_videos_with_the_right_frames(world, tmp_path):
     assert not (tmp_path / "lr2/.segments").exists()
 
 
+def test_every_camera_gets_its_own_video(world, tmp_path):
+    """Two cameras: each its own video of every frame (closing one camera's writer must
+    not remove the other's pending segments)."""
+    reason = offscreen_rendering_available()
+    if reason:
+        pytest.skip(reason)
+    import imageio.v3 as iio
+
+    from kinbi.data.extract import extract
+
+    images = tmp_path / "two.hdf5"
+    extract(world / "lift.hdf5", images, "images", size=32)
+    with h5py.File(images, "a") as f:
+        for g in f["data"].values():  # a second camera: the negative of the first
+            g["obs"].create_dataset("wrist_image", data=255 - g["obs/overview_image"][()])
+    report = export(images, tmp_path / "lr", images=True)
+    assert report.video_files == 2
+    info = json.loads((tmp_path / "lr/meta/info.json").read_text())
+    decoded = {}
+    for cam in ("overview", "wrist"):
+        key = f"observation.images.{cam}"
+        assert info["features"][key]["shape"] == [32, 32, 3]
+        video = tmp_path / "lr/videos" / key / "chunk-000/file-000.mp4"
+        decoded[cam] = np.stack(list(iio.imiter(video))).astype(float)
+        assert len(decoded[cam]) == info["total_frames"]
+    assert np.abs(decoded["wrist"] - (255 - decoded["overview"])).mean() < 12
+    assert not (tmp_path / "lr/.segments").exists()
+
+
 def test_bad_requests_are_typed_one_line_errors(world, tmp_path, capsys):
     with pytest.raises(UnknownNameError, match="export format 'rlds'; valid: lerobot"):
         export(world / "lift.hdf5", tmp_path / "x", format="rlds")
