@@ -42,14 +42,78 @@ import numpy as np
 
 
 def _reader():
+    """(LeRobotDataset, its compute_stats module, the package's name)."""
     try:
+        from ledataset.datasets import compute_stats
         from ledataset.datasets.lerobot_dataset import LeRobotDataset
 
-        return LeRobotDataset, "lerobot-dataset"
+        return LeRobotDataset, compute_stats, "lerobot-dataset"
     except ImportError:
+        from lerobot.datasets import compute_stats
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-        return LeRobotDataset, "lerobot"
+        return LeRobotDataset, compute_stats, "lerobot"
+
+
+def _lerobot_stats(root: Path, features: dict, fps: int, demos: list[dict], compute_stats
+                   ) -> dict[tuple[str, str], tuple[float, float]]:
+    """The statistics LeRobot's own writer computes for these episodes (its
+    ``compute_episode_stats`` on the stored columns, images from PNG files as its writer
+    keeps them, then ``aggregate_stats`` episode by episode as its writer does) against the
+    export's ``stats/<feature>/<stat>`` episode columns and ``meta/stats.json``:
+    (feature, stat) -> (largest absolute difference over the episodes, in stats.json)."""
+    import tempfile
+    from functools import reduce
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from PIL import Image
+
+    rows = [r for p in sorted((root / "meta/episodes").glob("chunk-*/file-*.parquet"))
+            for r in pq.read_table(p).to_pylist()]
+    table = pa.concat_tables([pq.read_table(p) for p in
+                              sorted((root / "data").glob("chunk-*/file-*.parquet"))])
+    feats = {k: {**f, "shape": tuple(f["shape"])} for k, f in features.items()}
+    diff: dict[tuple[str, str], list[float]] = {}
+
+    def compare(key, name, stored, value, at):
+        stored = np.asarray(stored, dtype=float)
+        d = float(np.max(np.abs(stored - np.asarray(value, dtype=float).reshape(stored.shape))))
+        slot = diff.setdefault((key, name), [0.0, 0.0])
+        slot[at] = max(slot[at], d)
+
+    per_episode = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for row, d in zip(rows, demos, strict=True):
+            lo, hi = row["dataset_from_index"], row["dataset_to_index"]
+            data = {}
+            for key, f in feats.items():
+                if f["dtype"] == "video":
+                    paths = []
+                    for t, frame in enumerate(d[key]):
+                        path = Path(tmp) / f"{key}-{row['episode_index']}-{t}.png"
+                        Image.fromarray(frame).save(path)
+                        paths.append(str(path))
+                    data[key] = paths
+                    continue
+                col = table.column(key).slice(lo, hi - lo).combine_chunks()
+                if pa.types.is_fixed_size_list(col.type):
+                    data[key] = col.flatten().to_numpy().reshape(hi - lo, -1)
+                else:
+                    data[key] = col.to_numpy(zero_copy_only=False)
+            # LeRobot's writer: statistics of the float64 frame_index / fps, stored float32
+            data["timestamp"] = data["frame_index"] / fps
+            stats = compute_stats.compute_episode_stats(data, feats)
+            per_episode.append(stats)
+            for key, st in stats.items():
+                for name, value in st.items():
+                    compare(key, name, row[f"stats/{key}/{name}"], value, 0)
+    total = reduce(lambda a, b: compute_stats.aggregate_stats([a, b]), per_episode)
+    stored = json.loads((root / "meta/stats.json").read_text())
+    for key, st in total.items():
+        for name, value in st.items():
+            compare(key, name, stored[key][name], value, 1)
+    return {k: (v[0], v[1]) for k, v in diff.items()}
 
 
 def _demos(path: Path) -> list[dict[str, np.ndarray]]:
@@ -72,6 +136,81 @@ def _demos(path: Path) -> list[dict[str, np.ndarray]]:
     return out
 
 
+def _lerobot_writes(root: Path, LeRobotDataset, demos: list[dict], out: Path) -> dict:
+    """Write the same frames with LeRobot's own writer (``LeRobotDataset.create``,
+    ``add_frame``, ``save_episode``, ``finalize``; vector features only, no videos) into
+    ``out`` and compare it with the export ``root``: info.json, the data and episodes
+    files' column names and Arrow types, tasks.parquet, stats.json and the per-episode
+    statistics. Returns {what: (equal, detail)}."""
+    import pyarrow.parquet as pq
+
+    info = json.loads((root / "meta/info.json").read_text())
+    vectors = {k: f for k, f in info["features"].items() if f["dtype"] != "video"
+               and k not in ("timestamp", "frame_index", "episode_index", "index",
+                             "task_index")}
+    task = pq.read_table(root / "meta/tasks.parquet").column("task")[0].as_py()
+    ds = LeRobotDataset.create("kinbi/writer", fps=info["fps"], root=out,
+                               robot_type=info["robot_type"], use_videos=False,
+                               features={k: {**f, "shape": tuple(f["shape"])}
+                                         for k, f in vectors.items()})
+    for d in demos:
+        for t in range(len(d["action"])):
+            frame = {k: np.asarray(d[k][t], dtype=vectors[k]["dtype"]).reshape(
+                vectors[k]["shape"]) for k in vectors}
+            ds.add_frame({**frame, "task": task})
+        ds.save_episode()
+    ds.finalize()
+    mine = json.loads((out / "meta/info.json").read_text())
+    ours = {k: v for k, v in info.items() if k != "video_path"}
+    theirs = {k: v for k, v in mine.items() if k != "video_path"}
+    ours["features"] = {k: v for k, v in ours["features"].items() if v["dtype"] != "video"}
+    result = {"info.json": (ours == theirs, ", ".join(
+        sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))) or "equal")}
+
+    def schema(path: Path, drop_video: bool) -> dict:
+        fields = {f.name: str(f.type) for f in pq.read_schema(path)}
+        return {k: v for k, v in fields.items()
+                if not (drop_video and (k.startswith("videos/") or "images" in k))}
+
+    for name, rel in (("data", "data/chunk-000/file-000.parquet"),
+                      ("episodes", "meta/episodes/chunk-000/file-000.parquet")):
+        a, b = schema(root / rel, True), schema(out / rel, True)
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        result[f"{name} columns and types"] = (not diff, ", ".join(
+            f"{k}: {a.get(k)} vs {b.get(k)}" for k in diff[:4]) or f"{len(a)} columns")
+    ta = pq.read_table(root / "meta/tasks.parquet").to_pandas()
+    tb = pq.read_table(out / "meta/tasks.parquet").to_pandas()
+    result["tasks.parquet"] = (  # the index is named "task" from lerobot-dataset 0.5.0 on
+        list(ta.index) == list(tb.index) and list(ta["task_index"]) == list(tb["task_index"]),
+        f"index {list(tb.index)}, named {ta.index.name!r} here, {tb.index.name!r} there")
+    sa = json.loads((root / "meta/stats.json").read_text())
+    sb = json.loads((out / "meta/stats.json").read_text())
+    worst, where = 0.0, ""
+    for key in sb:
+        for stat in sb[key]:
+            d = float(np.max(np.abs(np.asarray(sa[key][stat], float)
+                                    - np.asarray(sb[key][stat], float))))
+            if d > worst:
+                worst, where = d, f"{key}/{stat}"
+    result["stats.json"] = (set(sa) >= set(sb) and worst < 1e-9,
+                            f"largest difference {worst:.2g} ({where or '-'})")
+    ea = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    eb = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    worst, where, same = 0.0, "", True
+    for ra, rb in zip(ea, eb, strict=True):
+        for k, v in rb.items():
+            if k.startswith("stats/"):
+                d = float(np.max(np.abs(np.asarray(ra[k], float) - np.asarray(v, float))))
+                if d > worst:
+                    worst, where = d, k
+            elif ra[k] != v:
+                same = False
+                where = k
+    result["episodes rows"] = (same and worst < 1e-9, f"statistics: largest difference "
+                               f"{worst:.2g} ({where or '-'})")
+    return result
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("hdf5", type=Path)
@@ -82,7 +221,7 @@ def main() -> int:
     args = parser.parse_args()
     import torch
 
-    LeRobotDataset, package = _reader()
+    LeRobotDataset, compute_stats, package = _reader()
     from importlib.metadata import version
 
     checks: list[tuple[str, bool, str]] = []
@@ -170,6 +309,26 @@ def main() -> int:
     check("DataLoader batch", tuple(batch["action"].shape) == (8, demos[0]["action"].shape[1]))
     check("stats", all(k in ds.meta.stats for k in keys), ", ".join(
         sorted(ds.meta.stats["action"])))
+    diff = _lerobot_stats(args.export, ds.meta.features, ds.fps, demos, compute_stats)
+    for key in ds.features:
+        if key not in ds.meta.stats:
+            continue
+        worst = {name: max(d) for (k, name), d in diff.items() if k == key}
+        if ds.features[key]["dtype"] == "video":  # std: LeRobot's uint8 overflow (module doc)
+            check(f"{key} statistics but std equal LeRobot's",
+                  max(v for n, v in worst.items() if n != "std") < 1e-9,
+                  f"largest difference {max(v for n, v in worst.items() if n != 'std'):.2g}; "
+                  f"std differs by up to {worst['std']:.3g}")
+        else:
+            check(f"{key} statistics equal LeRobot's", max(worst.values()) < 1e-9,
+                  f"largest difference {max(worst.values()):.2g}")
+    if not videos:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            for what, (ok, detail) in _lerobot_writes(args.export, LeRobotDataset, demos,
+                                                      Path(tmp) / "lerobot").items():
+                check(f"LeRobot's own writer, same frames: {what}", ok, detail)
     if args.json is not None:
         args.json.write_text(json.dumps([{"check": n, "ok": ok, "detail": d}
                                          for n, ok, d in checks], indent=2) + "\n")

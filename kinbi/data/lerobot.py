@@ -261,7 +261,10 @@ def _write(f, names, root: Path, features, state, image_keys, cameras, render, a
         with _writing(out):
             chunk, file = data.place(table.nbytes)
             data.write(table)
-        stats = {k: fmt.vector_stats(v) for k, v in cols.items()}
+        # LeRobot's writer takes the statistics of the float64 timestamps frame_index / fps
+        # before it stores them as float32: so do we (the same values, the same bins)
+        stats = {k: fmt.vector_stats(cols["frame_index"] / fmt.FPS if k == "timestamp"
+                                     else v) for k, v in cols.items()}
         row = {"episode_index": e, "tasks": [task], "length": T, "data/chunk_index": chunk,
                "data/file_index": file, "dataset_from_index": frames,
                "dataset_to_index": frames + T}

@@ -23,8 +23,12 @@ Statistics are LeRobot's: per episode over its frames (vectors per dimension; im
 channel over frames sampled as LeRobot samples them, scaled to [0, 1], shape (3, 1, 1)),
 quantiles by LeRobot's histogram estimate; the dataset's by LeRobot's aggregation
 (count-weighted mean, pooled variance, min of min, max of max, quantiles: the
-count-weighted mean of the episodes', as lerobot-dataset 0.5 computes them). They agree
-with what LeRobot's own writer computes for the same frames to 1e-7 (float32 timestamps).
+count-weighted mean of the episodes', as lerobot-dataset 0.5 computes them), the
+timestamps' from their float64 values, as LeRobot's writer takes them before it stores
+float32. ``bench/lerobot_read_check.py`` writes the same frames with LeRobot's own writer
+(lerobot-dataset 0.4.4; its statistics code is 0.5.0's): the statistics agree to 1e-9
+(LeRobot's one-pass std), except images' std, which that release computes as 0 (uint8
+squares overflow; fixed upstream in lerobot PR 3697) and kinbi as the true value.
 """
 
 from __future__ import annotations

@@ -138,6 +138,11 @@ def test_episodes_tasks_and_stats_are_lerobots(world):
         assert np.allclose(s["mean"], x.mean(0), atol=1e-12)
         assert np.allclose(s["std"], x.std(0), atol=1e-9)
     assert stats["next.done"]["mean"] == pytest.approx([2 / sum(T)])
+    # the timestamps' statistics are those of frame_index / fps in float64, as LeRobot's
+    # writer takes them (the column stores float32: float32(2.8) != 2.8)
+    assert stats["timestamp"]["max"] == [(max(T) - 1) / 20]
+    assert stats["timestamp"]["mean"][0] == pytest.approx(
+        np.concatenate([np.arange(n) / 20 for n in T]).mean(), abs=1e-15)
     tasks = pq.read_table(world / "lr/meta/tasks.parquet")
     assert tasks.column("task").to_pylist() == [prompt("lift")]
     assert tasks.column("task_index").to_pylist() == [0]
