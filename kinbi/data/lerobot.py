@@ -13,9 +13,10 @@ camera, ``observation.images.<camera>``, from the file's ``obs/<camera>_image`` 
 (``kinbi dataset extract --view images``) or, when it has none, rendered from its states as
 that extraction renders them.
 
-The export streams: one episode in memory at a time, one parquet row group per episode, the
-next file begun when a file reaches its size limit. It is written under a temporary name
-and renamed when complete; an existing output is replaced only with ``overwrite``.
+The export streams: one episode in memory at a time (and the frames of the data row group
+being filled, :data:`DATA_ROWS`), the next file begun when a file reaches its size limit.
+It is written under a temporary name and renamed when complete; an existing output is
+replaced only with ``overwrite``.
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ from kinbi.errors import ConfigError, UnknownNameError
 FORMATS = ("lerobot",)
 EPISODE_ROWS = 256
 """Episode rows buffered per row group of the episodes metadata."""
+DATA_ROWS = 4096
+"""Frames buffered per row group of the data files (about 2 MB of a lift export). A row
+group per episode, as LeRobot's writer makes them, leaves ~14 kB of footer metadata per
+episode in memory until the file closes (22 MB for 1600 episodes, measured)."""
 
 
 @dataclass(frozen=True)
@@ -238,7 +243,7 @@ def _write(f, names, root: Path, features, state, image_keys, cameras, render, a
     with _writing(out):
         root.mkdir(parents=True)
     data = RollingParquet(root, fmt.DATA_PATH, fmt.frame_schema(features), data_mb,
-                          chunks_size)
+                          chunks_size, DATA_ROWS)
     episodes = RollingParquet(root, fmt.EPISODES_PATH, _episode_schema(features), data_mb,
                               chunks_size, EPISODE_ROWS)
     videos = {cam: RollingVideo(root, f"observation.images.{cam}", video_mb, chunks_size)

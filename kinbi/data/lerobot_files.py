@@ -2,6 +2,11 @@
 to the next file index at their size limit (LeRobot's rule: a new file when the current
 one's size plus the next episode's would reach the limit; a file always takes its first
 episode), the next chunk after ``chunks_size`` files. Used by :mod:`kinbi.data.lerobot`.
+
+LeRobot's writer measures a parquet file by its size on disk (compressed) plus the next
+episode's estimate; kinbi by the uncompressed Arrow size, known before anything is written,
+so at the same limit kinbi's files hold at most as many episodes as LeRobot's. The limit is
+the writer's choice: LeRobot's reader finds every file through the episodes' indices.
 """
 
 from __future__ import annotations
@@ -22,8 +27,8 @@ MIB = 1024 * 1024
 
 class RollingParquet:
     """Parquet files of one path template, each closed and the next begun when the next
-    table would take it past ``limit_mb`` (the uncompressed Arrow size); tables of
-    ``batch_rows`` rows or more become a row group each, smaller ones are buffered."""
+    table would take it past ``limit_mb`` (the uncompressed Arrow size); tables are
+    buffered until they hold ``batch_rows`` rows, then written as one row group."""
 
     def __init__(self, root: Path, template: str, schema: pa.Schema, limit_mb: float,
                  chunks_size: int, batch_rows: int = 1):
@@ -46,6 +51,9 @@ class RollingParquet:
     def write(self, table: pa.Table) -> None:
         """Append ``table`` to the current file (call :meth:`place` first)."""
         self._buffer.append(table.cast(self.schema))
+        if len(self._buffer) > 1:  # one contiguous table: hundreds of one-row tables of
+            # ~170 columns held ~0.15 MB each (measured), their concatenation a few kB
+            self._buffer = [pa.concat_tables(self._buffer).combine_chunks()]
         self._size += table.nbytes
         if sum(t.num_rows for t in self._buffer) >= self.batch_rows:
             self._flush()

@@ -16,8 +16,9 @@ is a directory::
     videos/<key>/chunk-CCC/file-FFF.mp4        the frames of the episodes of that file, in order
 
 Episodes are appended to a file until it would pass its size limit (``data_files_size_in_mb``,
-``video_files_size_in_mb``; the data size is the uncompressed Arrow size, as LeRobot counts
-it), then the next file begins; a chunk holds at most ``chunks_size`` files.
+``video_files_size_in_mb``; kinbi measures data by its uncompressed Arrow size, LeRobot's
+writer by the compressed file, :mod:`kinbi.data.lerobot_files`), then the next file begins;
+a chunk holds at most ``chunks_size`` files.
 
 Statistics are LeRobot's: per episode over its frames (vectors per dimension; images per
 channel over frames sampled as LeRobot samples them, scaled to [0, 1], shape (3, 1, 1)),

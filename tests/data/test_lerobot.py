@@ -88,7 +88,7 @@ def test_info_json_follows_the_v30_schema(world):
 
 def test_frames_equal_the_hdf5_and_indices_are_continuous(world):
     pf = pq.ParquetFile(world / "lr/data/chunk-000/file-000.parquet")
-    assert pf.num_row_groups == 2  # one row group per episode: the export streams
+    assert pf.num_row_groups == 1  # episodes gather into row groups of DATA_ROWS frames
     schema = pf.schema_arrow
     for key, size in (("observation.state", 29), ("action", 14), ("action.pose", 16)):
         typ = schema.field(key).type  # LeRobot's Sequence(length=N): a fixed-size list
