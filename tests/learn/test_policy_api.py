@@ -2,6 +2,10 @@
 plain env observations gives the very actions of kinbi's evaluator."""
 
 import hashlib
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +20,7 @@ from kinbi.learn.train import TrainConfig, train
 from kinbi.tasks import make_task
 
 HORIZON = 9
+DEMO = Path(__file__).parents[2] / "demos" / "own_loop.py"
 
 
 @pytest.fixture(scope="module")
@@ -96,3 +101,15 @@ def test_bad_inputs_are_typed_errors(checkpoints):
         policy.select_action(obs)
     with pytest.raises(CheckpointError, match="policy.json"):
         load_policy(checkpoints["fm"].parent / "nowhere")
+
+
+def test_the_own_loop_demo_drives_a_checkpoint(checkpoints):
+    """demos/own_loop.py, on a given checkpoint with torch observations: one full episode."""
+    done = subprocess.run([sys.executable, str(DEMO), "--checkpoint", str(checkpoints["fm"]),
+                           "--episodes", "1", "--seed", "4", "--torch"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "fm policy on lift: T_o 4, T_p 8, T_a 2, delta actions" in done.stdout
+    episode = re.search(r"seed 4: (success|failure) after (\d+) steps .* first chunk "
+                        r"\(8, 14\)", done.stdout)
+    assert episode and 0 < int(episode.group(2)) <= 150, done.stdout
