@@ -1,18 +1,25 @@
 """LeRobot's own reader on a `kinbi dataset export --format lerobot` directory, compared with
-the HDF5 it came from: episodes, frames, features and every value.
+the HDF5 it came from: episodes, frames, features and every value; and LeRobot's own writer
+on the same frames, compared with the export.
 
-    # once, in a separate environment (LeRobot needs Python >= 3.12 and its own torch,
-    # which cannot live beside kinbi's; about 8 GB with the CUDA libraries pip brings):
-    python3.12 -m venv /tmp/lerobot-venv
-    /tmp/lerobot-venv/bin/pip install lerobot-dataset h5py      # or: lerobot h5py
+    # once, in a separate environment (LeRobot's torch cannot live beside kinbi's). What
+    # worked on this machine (x86_64, 2026-12): lerobot-dataset 0.4.4 on Python 3.11 with
+    # the torch / torchvision pair on its disk (the CUDA build: 6.3 GB in the venv):
+    python3.11 -m venv /tmp/lrvenv
+    /tmp/lrvenv/bin/pip install torch==2.14.1 torchvision==0.29.1 lerobot-dataset==0.4.4 \
+        h5py torchcodec==0.17.0
+    # videos are decoded with torchcodec, which needs FFmpeg's shared libraries (Debian 12:
+    # apt-get install libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4
+    # libavdevice59 libavfilter8). lerobot-dataset 0.5.0 needs Python >= 3.12, numpy < 2.3
+    # and torchvision < 0.26 (torch <= 2.10); it also ran with torch 2.14.1 (PyPI's cp312
+    # wheel) and torchvision 0.29.1, beyond that pin.
     # then, with kinbi's own environment for the export:
     .venv/bin/kinbi dataset export data/lift.hdf5 --format lerobot --out /tmp/lift-lr
-    /tmp/lerobot-venv/bin/python bench/lerobot_read_check.py data/lift.hdf5 /tmp/lift-lr
-    # videos (--images) are decoded with torchcodec, which needs FFmpeg's libraries
-    # (Debian: apt-get install ffmpeg); compare them with `extract --view images` frames:
+    /tmp/lrvenv/bin/python bench/lerobot_read_check.py data/lift.hdf5 /tmp/lift-lr
+    # with videos rendered from the states, compare them with `extract --view images`:
     .venv/bin/kinbi dataset extract data/lift.hdf5 --out /tmp/lift-img.hdf5 --view images
     .venv/bin/kinbi dataset export data/lift.hdf5 --out /tmp/lift-lr-v --images
-    /tmp/lerobot-venv/bin/python bench/lerobot_read_check.py data/lift.hdf5 /tmp/lift-lr-v \
+    /tmp/lrvenv/bin/python bench/lerobot_read_check.py data/lift.hdf5 /tmp/lift-lr-v \
         --images /tmp/lift-img.hdf5
 
 The script imports no kinbi (it runs in LeRobot's environment) and reads the HDF5 with
@@ -25,8 +32,12 @@ HDF5's float64 values rounded to float32) and as stored (the Arrow columns: equa
 HDF5's float64 values bit for bit); the task string; a ``delta_timestamps`` query of an
 action chunk with its padding at the episode's end; a DataLoader batch; and for video
 features the decoded frames (C, H, W) against the HDF5's ``obs/<camera>_image`` (or those
-of ``--images FILE``, for an export that rendered them from the states). Prints one line
-per check and exits 1 if any fails; ``--json FILE`` writes them.
+of ``--images FILE``, for an export that rendered them from the states); the statistics
+against LeRobot's ``compute_episode_stats`` / ``aggregate_stats`` (images but their std,
+which lerobot-dataset <= 0.5.0 computes as 0: uint8 squares overflow); and, for an export
+without videos, LeRobot's writer's directory for the same frames: info.json, column names
+and types, tasks, statistics. Prints one line per check and exits 1 if any fails;
+``--json FILE`` writes them.
 """
 
 from __future__ import annotations
