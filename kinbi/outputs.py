@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -20,6 +21,20 @@ from kinbi.errors import KinbiError
 class OutputError(KinbiError, ValueError):
     """An output path cannot be written: it exists (and overwriting was not asked for), is
     a directory where a file is wanted (or the reverse), or its directory is not writable."""
+
+
+def os_reason(exc: BaseException) -> str:
+    """One line saying why an OS-level write failed: ``strerror`` where the error has it,
+    else the ``errno = N`` that HDF5 puts inside its multi-line messages (as
+    ``os.strerror(N)``), else the message's first line."""
+    reason = getattr(exc, "strerror", None)
+    if reason:
+        return str(reason)
+    text = str(exc)
+    found = re.search(r"errno = (\d+)", text)
+    if found:
+        return os.strerror(int(found.group(1)))
+    return text.splitlines()[0] if text.strip() else type(exc).__name__
 
 
 def check_writable_dir(directory: str | Path) -> None:
@@ -32,12 +47,12 @@ def check_writable_dir(directory: str | Path) -> None:
         raise OutputError(f"{directory}: exists and is not a directory") from None
     except OSError as exc:
         raise OutputError(f"{directory}: cannot create the output directory "
-                          f"({exc.strerror or exc})") from None
+                          f"({os_reason(exc)})") from None
     try:
         with tempfile.NamedTemporaryFile(dir=directory, prefix=".kinbi-write-test-"):
             pass
     except OSError as exc:
-        raise OutputError(f"{directory}: not writable ({exc.strerror or exc})") from None
+        raise OutputError(f"{directory}: not writable ({os_reason(exc)})") from None
 
 
 def check_output(path: str | Path | None, overwrite: bool = False, what: str = "output",
@@ -71,4 +86,4 @@ def write_json_atomic(path: Path, payload: dict) -> None:
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+        raise OutputError(f"{path}: cannot write ({os_reason(exc)})") from None

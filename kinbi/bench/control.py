@@ -18,9 +18,14 @@ import numpy as np
 from kinbi.ik.targets import ArmTarget, PoseTargets
 from kinbi.ik.tracker import PoseTracker, make_backend
 from kinbi.ik.trajectories import figure_eight
+from kinbi.limits import check_count
 from kinbi.robots.rig import SIDES, BimanualRig
 from kinbi.sim.scene import build_scene
 from kinbi.sim.timing import CONTROL_DT, SUBSTEPS
+
+MAX_STEPS = 1_000_000
+"""Upper bound of timed control steps (~10 min at the slowest backend; the targets of all
+steps are made up front, 2 x 7 floats each)."""
 
 
 @dataclass(frozen=True)
@@ -61,7 +66,11 @@ def _make(config: ControlBenchConfig):
 
 
 def bench_control(config: ControlBenchConfig = ControlBenchConfig()) -> dict:
-    """Run the benchmark; returns a JSON-ready dict (``steps_per_second`` and breakdown)."""
+    """Run the benchmark; returns a JSON-ready dict (``steps_per_second`` and breakdown).
+    ``steps`` in [1, :data:`MAX_STEPS`], ``dynamics_period`` in [1, 10^4]."""
+    check_count("--steps", config.steps, 1, MAX_STEPS)
+    check_count("--dynamics-period", config.dynamics_period, 1, 10_000)
+    check_count("warmup", config.warmup, 0, MAX_STEPS)
     model, data, tracker, targets = _make(config)
     for i in range(config.warmup):
         tracker.step(data, targets[i])

@@ -25,6 +25,7 @@ from kinbi.learn.devices import resolve_device
 from kinbi.learn.inference import SamplerOptions, make_sampler, sampler_in_use
 from kinbi.learn.lie_torch import matrix_to_quat, random_rotation
 from kinbi.learn.policies.base import PolicyConfig, config_from_name
+from kinbi.limits import MAX_BATCH, check_count, max_threads
 
 POLICIES = ("dp", "fm", "actionflow", "actionflow[ipa=points]", "noipa")
 """What ``kinbi bench policy`` times by default: every kind, and ActionFlow with both IPAs."""
@@ -69,11 +70,22 @@ def _on(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device) for k, v in batch.items()}
 
 
+def check_bench_policy(repeats: int, threads: int, train_batch: int, chunk_batch: int
+                       ) -> None:
+    """The benchmark's counts in range (:mod:`kinbi.limits`), else ConfigError."""
+    check_count("--repeats", repeats)
+    check_count("--threads", threads, 1, max_threads())
+    check_count("--train-batch", train_batch, 1, MAX_BATCH)
+    check_count("--chunk-batch", chunk_batch, 1, MAX_BATCH)
+
+
 def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
                  compile_sampler: bool = False, device: str = "cpu",
                  train_batch: int = 128, chunk_batch: int = 1) -> dict:
     """Train step (``train_batch``) and chunk latency (``chunk_batch`` windows) of ``kind``
-    (a kind, or a variant: ``actionflow[ipa=points]``) and its bare twin, on ``device``."""
+    (a kind, or a variant: ``actionflow[ipa=points]``) and its bare twin, on ``device``.
+    ``repeats`` in [1, 10^7], ``threads`` in [1, cores], batches in [1, 65536]."""
+    check_bench_policy(repeats, threads, train_batch, chunk_batch)
     torch.set_num_threads(threads)
     dev = resolve_device(device)
     config = config_from_name(kind)
@@ -139,5 +151,6 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
 def bench_policies(kinds: tuple[str, ...] = POLICIES, repeats: int = 5, threads: int = 1,
                    compile_sampler: bool = False, device: str = "cpu", train_batch: int = 128,
                    chunk_batch: int = 1) -> dict[str, dict]:
+    check_bench_policy(repeats, threads, train_batch, chunk_batch)  # before the first kind
     return {k: bench_policy(k, repeats, threads, compile_sampler, device, train_batch,
                             chunk_batch) for k in kinds}

@@ -38,6 +38,7 @@ from kinbi.data import lerobot_format as fmt
 from kinbi.data.lerobot_files import RollingParquet, RollingVideo
 from kinbi.data.store import DatasetError, demo_names, env_args, reading
 from kinbi.errors import ConfigError, UnknownNameError
+from kinbi.outputs import os_reason
 
 FORMATS = ("lerobot",)
 EPISODE_ROWS = 256
@@ -67,7 +68,7 @@ def _writing(out: Path):
     try:
         yield
     except OSError as exc:
-        raise DatasetError(f"{out}: cannot write the export ({exc.strerror or exc}); "
+        raise DatasetError(f"{out}: cannot write the export ({os_reason(exc)}); "
                            "nothing was written") from None
 
 

@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 from kinbi.data import lerobot_format as fmt
 from kinbi.data.lerobot_format import LeRobotFormatError
 from kinbi.data.store import FORMAT, VALID_EVERY
+from kinbi.outputs import os_reason
 
 EPISODE_COLUMNS = ("episode_index", "length", "dataset_from_index", "dataset_to_index",
                    "data/chunk_index", "data/file_index")
@@ -247,7 +248,7 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
                 f.require_group("mask").create_dataset(key, data=np.array(chosen, dtype="S"))
         os.replace(tmp, out)
     except OSError as exc:
-        raise LeRobotFormatError(f"{out}: cannot write ({exc.strerror or exc})") from None
+        raise LeRobotFormatError(f"{out}: cannot write ({os_reason(exc)})") from None
     finally:
         tmp.unlink(missing_ok=True)
     return ImportReport(out, n, total)

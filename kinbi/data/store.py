@@ -37,6 +37,7 @@ import numpy as np
 
 from kinbi.data.records import EpisodeRecord, FailedEpisode
 from kinbi.errors import KinbiError
+from kinbi.outputs import os_reason
 
 FORMAT = 1
 """kinbi dataset format version (attribute ``data.attrs['kinbi']``)."""
@@ -243,7 +244,7 @@ class DatasetWriter:
         except OSError as exc:  # a full disk, a vanished directory: the index is as before
             self.kept, self.steps, self.failed = kept, steps, failed
             raise DatasetError(f"{self.path}: cannot write episode {result.seed} "
-                               f"({exc.strerror or exc}); the file keeps the {len(kept)} "
+                               f"({os_reason(exc)}); the file keeps the {len(kept)} "
                                "episodes before it; free space and run the same command "
                                "again") from None
 

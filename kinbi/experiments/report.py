@@ -271,8 +271,9 @@ def write_figures(directory: Path, out: Path, preset: str = "cpu") -> list[Path]
     where its models carry loss curves; returns the paths written."""
     from kinbi.experiments.figures import loss_figure
     from kinbi.experiments.studies import STUDIES
+    from kinbi.outputs import check_writable_dir
 
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable_dir(out)  # before any figure is drawn
     written = []
     for name, study in STUDIES.items():
         merged = merged_results(directory, name, preset)
@@ -311,6 +312,9 @@ def update_document(text: str, tables: dict[str, str]) -> str:
     a marker naming no table, raises ConfigError."""
     from kinbi.errors import ConfigError
 
+    if "<!-- kinbi-table: " not in text:  # rewriting it would change nothing, silently
+        raise ConfigError("results document: it has no <!-- kinbi-table: NAME --> marker; "
+                          "add one where a table goes")
     out, rest = [], text
     while (start := rest.find("<!-- kinbi-table: ")) >= 0:
         head = rest.index("-->", start) + 3

@@ -52,6 +52,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     depend on it."""
     from kinbi.exec import check_executor
     from kinbi.learn.devices import resolve_device
+    from kinbi.outputs import check_writable_dir
 
     check_executor(executor, ray_address)
     if executor == "local":  # on Ray, the nodes that run the steps have the devices
@@ -65,7 +66,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms)) \
         .subset(tuple(tasks), tuple(policies))
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable_dir(out)  # a file there, or no way to write: one line, before any step
     cache = StepCache(out, say=say)
     start = time.perf_counter()
     if say:

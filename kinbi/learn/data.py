@@ -25,6 +25,7 @@ min/max statistics of the first K demos, computed once and stored next to the da
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass
@@ -210,21 +211,32 @@ class WindowDataset(torch.utils.data.Dataset):
         return h.hexdigest()
 
     def _normalizer(self) -> Normalizer:
-        """Statistics of these demos, read from or written to ``<file>.norm-<K>.json``."""
+        """Statistics of these demos, read from or written to ``<file>.norm-<K>.json``.
+
+        The file is a cache: one that does not parse or whose stamp (demos, content hash)
+        differs is recomputed and replaced, and where it cannot be written (a read-only
+        dataset directory, a full disk) the statistics are used without it."""
         sidecar = self.path.with_name(f"{self.path.name}.norm-{len(self.episodes)}"
                                       f"-{self.config.form}.json")
         stamp = {"demos": self.demo_names, "total": int(self.index.shape[0]),
                  "obs_layout": OBS_LAYOUT, "sha256": self.content_sha256}
         if sidecar.is_file():
-            payload = json.loads(sidecar.read_text())
-            if payload.get("stamp") == stamp:
-                return Normalizer.from_json(payload["stats"])
+            try:
+                payload = json.loads(sidecar.read_text())
+                if payload.get("stamp") == stamp:
+                    return Normalizer.from_json(payload["stats"])
+            except (OSError, ValueError, AttributeError, KeyError, TypeError):
+                pass  # damaged: recomputed below
         keys = self.form.stat_keys
         stats = Normalizer.fit({k: np.concatenate([e[k] for e in self.episodes])
                                 for k in keys})
         tmp = sidecar.with_name(sidecar.name + ".tmp")
-        tmp.write_text(json.dumps({"stamp": stamp, "stats": stats.to_json()}))
-        os.replace(tmp, sidecar)
+        try:
+            tmp.write_text(json.dumps({"stamp": stamp, "stats": stats.to_json()}))
+            os.replace(tmp, sidecar)
+        except OSError:  # no cache this time; the statistics are the same
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
         return stats
 
     # --------------------------------------------------------------- samples

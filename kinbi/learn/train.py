@@ -92,6 +92,10 @@ class TrainConfig:
         check_precision(self.precision)
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+        if self.eval_every < 0 or self.eval_episodes < 1 or self.warmup_epochs < 0:
+            raise ConfigError(f"eval_every must be >= 0 (0: never), eval_episodes >= 1 and "
+                              f"warmup_epochs >= 0; got {self.eval_every}, "
+                              f"{self.eval_episodes}, {self.warmup_epochs}")
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -293,6 +297,7 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
     if config.batch_size % world:
         raise ConfigError(f"batch_size {config.batch_size} is not divisible by the world size "
                           f"{world} (the global batch is split evenly across ranks)")
+    check_run_directory(Path(config.out), pc.kind)  # before anything is read or written
     data = WindowDataset(config.dataset, WindowConfig(pc.obs_horizon, pc.pred_horizon,
                                                       data_form(pc.kind).name, config.demos))
     if len(data) < config.batch_size:
@@ -314,11 +319,6 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
     if state_json.is_file():  # resume
         start_epoch, best, ema = _resume(out, config, policy, ema, opt,
                                          None if allow_other_dataset else data.content_sha256)
-    elif (out / "policy.json").is_file():
-        held = _held_kind(out)
-        if held is not None and held != pc.kind:
-            raise CheckpointError(f"{out}: holds a {held!r} checkpoint, not {pc.kind!r}; "
-                                  "choose another --out")
     bundle = PolicyBundle(policy, data.normalizer, data.env_args, keys)
     lead = rank == 0  # the one rank that writes files and shows progress
     model = policy
@@ -413,6 +413,38 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
             "rank": rank, "world_size": world}
 
 
+RUN_FILES = frozenset({"model.safetensors", "ema.safetensors", "policy.json", "log.csv",
+                       "train_state.json", "train_state.safetensors", "best"})
+"""What a run directory holds (``*.tmp`` files of an interrupted write aside)."""
+
+
+def check_run_directory(out: Path, kind: str) -> None:
+    """``out`` can take a run of policy ``kind``: absent, empty, a run to resume
+    (``train_state.json``), or a run of ``kind`` begun here (its ``log.csv``) whose first
+    checkpoint was never completed. Anything else is refused before a byte is written
+    (CheckpointError naming it): a directory of other files (a dataset's, a project's), a
+    checkpoint copied or exported without its training state (no log: a ``best/`` copy),
+    or a checkpoint of another kind, which a fresh run would overwrite."""
+    if not out.is_dir():
+        return
+    entries = {p.name for p in out.iterdir() if not p.name.endswith(".tmp")}
+    if not entries or "train_state.json" in entries:
+        return
+    others = sorted(entries - RUN_FILES)
+    if others:
+        raise CheckpointError(f"{out}: holds files that are not a training run's ("
+                              f"{', '.join(others[:3])}{', ...' if len(others) > 3 else ''})"
+                              "; choose a new or empty --out")
+    held = _held_kind(out) if "policy.json" in entries else None
+    if held is not None and held != kind:
+        raise CheckpointError(f"{out}: holds a {held!r} checkpoint, not {kind!r}; "
+                              "choose another --out")
+    if "log.csv" not in entries:
+        raise CheckpointError(f"{out}: holds a checkpoint without its training state "
+                              "(train_state.json) or log: a copy, which a new run would "
+                              "overwrite; choose another --out")
+
+
 def _held_kind(out: Path) -> str | None:
     try:
         return json.loads((out / "policy.json").read_text()).get("kind")
@@ -462,6 +494,7 @@ def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainC
     no device): it loads anywhere; ``trained_on`` only records where it was made. Every file
     is written beside and renamed, train_state.json last, so a failed write leaves the
     previous epoch whole; SIGINT / SIGTERM take effect only once all are written."""
+    from kinbi.outputs import os_reason
     from kinbi.workers import signals_deferred
 
     try:
@@ -477,7 +510,7 @@ def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainC
         for tmp in out.glob("*.tmp"):
             tmp.unlink(missing_ok=True)
         raise CheckpointError(f"{out}: cannot write the checkpoint of epoch {epoch} "
-                              f"({getattr(exc, 'strerror', None) or exc}); the files there "
+                              f"({os_reason(exc)}); the files there "
                               f"hold epoch {epoch - 1}; free space and run the same command "
                               "again to resume") from None
 

@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from kinbi.limits import check_count
 from kinbi.robots.binding import RigBinding
 from kinbi.robots.rig import SIDES, ArmMount, BimanualRig
 from kinbi.robots.spec import ArmSpec
@@ -93,7 +94,10 @@ def frame_jacobian_fd(model: pin.Model, q: np.ndarray, frame: int, h: float = 1e
 
 def check_arm(spec: ArmSpec, base_poses: int = 4, configurations: int = 10,
               seed: int = 0) -> CheckReport:
-    """Run every check for ``spec`` mounted twice at random base poses; see the module doc."""
+    """Run every check for ``spec`` mounted twice at random base poses; see the module doc.
+    ``base_poses`` and ``configurations`` in [1, 1000] (each pose compiles a scene)."""
+    check_count("--base-poses", base_poses, 1, 1000)
+    check_count("--configurations", configurations, 1, 1000)
     rng = np.random.default_rng(seed)
     fk = jac_fd = jac_mj = grav = mass = 0.0
     links = 0

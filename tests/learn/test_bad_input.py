@@ -101,6 +101,10 @@ def test_checkpoint_of_another_policy_type(lift2, fm, tmp_path, capsys):
     with pytest.raises(CheckpointError, match="holds a 'fm' checkpoint, not 'dp'"):
         train(_config(lift2, run, kind="dp"), progress=False)
     assert (run / "model.safetensors").read_bytes() == before  # nothing overwritten
+    (run / "log.csv").unlink()  # a copy of best/ or an export: not a run begun here
+    with pytest.raises(CheckpointError, match="without its training state"):
+        train(_config(lift2, run), progress=False)
+    assert (run / "model.safetensors").read_bytes() == before
 
 
 # ---------------------------------------------------------------- small datasets
