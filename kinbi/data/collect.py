@@ -12,6 +12,7 @@ whose worker or node died runs again elsewhere without anything written twice.
 from __future__ import annotations
 
 import contextlib
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -125,6 +126,19 @@ def run_episode(task: str, backend: str, arm: str, seed: int
     return record_expert_episode(env, expert, seed)
 
 
+def first_seed(writer: DatasetWriter) -> int | None:
+    """The seed a resumed file's collection began at: the lowest it tried, its damaged
+    parts' seeds included (None for a new file). A collection from seed S tries S, S + 1,
+    ... in order, so a file whose lowest seed is not ``--seed`` was begun by another
+    command; continuing it would give a dataset neither command describes."""
+    seeds = set(writer.tried)
+    for part in writer.damaged:
+        found = re.search(r"seed_(\d+)\.hdf5", part)
+        if found:
+            seeds.add(int(found.group(1)))
+    return min(seeds) if seeds else None
+
+
 def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
     """Collect until the file holds ``config.episodes`` demonstrations (see module doc)."""
     from tqdm import tqdm
@@ -146,6 +160,11 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
             raise DatasetError(f"{config.out}: holds {len(writer.kept)} demonstrations, more "
                                f"than --episodes {target}; nothing changed")
         tried = writer.tried
+        first = first_seed(writer)
+        if first is not None and first != config.seed:
+            raise DatasetError(f"{config.out}: holds a collection begun at seed {first}, not "
+                               f"--seed {config.seed}; pass --seed {first} to continue it, "
+                               "or choose another --out; nothing changed")
         limit = len(tried) + MAX_TRIES_FACTOR * (target - len(writer.kept)) + 10
 
         def seeds():

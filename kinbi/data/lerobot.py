@@ -22,6 +22,7 @@ replaced only with ``overwrite``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import time
@@ -189,8 +190,10 @@ def export_lerobot(src: str | Path, out: str | Path, images: bool = False,
 
     start_time = time.perf_counter()
     src, out = Path(src), Path(out)
-    if data_file_size_mb <= 0 or video_file_size_mb <= 0 or chunks_size < 1:
-        raise ConfigError("file size limits must be > 0 MB and chunks_size >= 1")
+    if not (0 < data_file_size_mb < math.inf and 0 < video_file_size_mb < math.inf) \
+            or chunks_size < 1:  # NaN fails every comparison
+        raise ConfigError("file size limits must be finite and > 0 MB and chunks_size >= 1, "
+                          f"got {data_file_size_mb}, {video_file_size_mb}, {chunks_size}")
     if images and (size < 16 or size % 2):
         raise ConfigError(f"--size {size}: video frames need an even size >= 16 px (H.264)")
     check_output(out, overwrite, "output directory", directory=True)

@@ -139,8 +139,14 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     if config.kind in ("dp", "fm") and meta.get("obs_layout") != OBS_LAYOUT:
         raise CheckpointError(f"{directory}: observation layout {meta.get('obs_layout')!r}, "
                               f"this kinbi builds {OBS_LAYOUT!r} (retrain the policy)")
-    name = "ema.safetensors" if use_ema and (directory / "ema.safetensors").is_file() \
-        else "model.safetensors"
+    recorded = meta.get("sha256") or {}
+    if not isinstance(recorded, dict):
+        raise CheckpointError(f"{path}: corrupt (sha256 is a {type(recorded).__name__}, not "
+                              "an object of file checksums)")
+    # EMA weights where the checkpoint has them; a checkpoint whose policy.json records EMA
+    # weights that are gone is damaged (never a silent fall back to the raw weights)
+    has_ema = (directory / "ema.safetensors").is_file() or "ema.safetensors" in recorded
+    name = "ema.safetensors" if use_ema and has_ema else "model.safetensors"
     weights = directory / name
     if not weights.is_file():
         raise CheckpointError(f"{directory}: no {name} (the weights are missing)")
@@ -148,7 +154,7 @@ def load_policy(directory: str | Path, use_ema: bool = True,
         state = load_file(str(weights))
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(f"{weights}: corrupt or unreadable ({exc})") from None
-    expected = (meta.get("sha256") or {}).get(name)  # absent in checkpoints made before it
+    expected = recorded.get(name)  # absent in checkpoints made before it
     if expected is not None and tensors_sha256(state) != expected:
         raise CheckpointError(f"{weights}: its content does not match the SHA-256 in "
                               "policy.json (damaged, or replaced by other weights)")

@@ -462,6 +462,8 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
         held = {"device": config.device, "precision": "fp32", **meta["config"]}  # older runs
         held["policy"] = PolicyConfig.from_dict(held["policy"]).to_dict()  # older fields
         same = {k: held[k] for k in ("epochs", "out", "device")}  # may differ on resume
+        if meta.get("dataset_sha256") is not None:  # the content decides, not its spelling
+            same["dataset"] = held["dataset"]  # (w/x.hdf5, ./w/x.hdf5, a moved copy)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"{out / 'train_state.json'}: corrupt ({exc!r}); delete the "
                               "directory or choose another --out") from None
