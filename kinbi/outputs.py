@@ -9,6 +9,8 @@ writer of JSON results.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import re
@@ -24,17 +26,35 @@ class OutputError(KinbiError, ValueError):
 
 
 def os_reason(exc: BaseException) -> str:
-    """One line saying why an OS-level write failed: ``strerror`` where the error has it,
-    else the ``errno = N`` that HDF5 puts inside its multi-line messages (as
-    ``os.strerror(N)``), else the message's first line."""
-    reason = getattr(exc, "strerror", None)
-    if reason:
-        return str(reason)
-    text = str(exc)
-    found = re.search(r"errno = (\d+)", text)
-    if found:
-        return os.strerror(int(found.group(1)))
+    """One line saying why an OS-level operation failed: the text of its ``errno`` (HDF5
+    puts its multi-line messages in ``strerror``, and sometimes the errno only inside them,
+    as ``errno = N`` or ``[Errno N]``), else the first line of its message."""
+    code = getattr(exc, "errno", None)
+    text = str(getattr(exc, "strerror", None) or exc)
+    if code is None:
+        found = re.search(r"errno = (\d+)|\[Errno (\d+)\]", text)
+        code = int(found.group(1) or found.group(2)) if found else None
+    if code is not None:
+        return os.strerror(code)
     return text.splitlines()[0] if text.strip() else type(exc).__name__
+
+
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
+"""errno values that only a write gives (a full disk or quota, a file too large, a
+read-only file system): an error with one of them is the output's fault, never a sign
+that an input is damaged."""
+
+
+def is_write_failure(exc: BaseException) -> bool:
+    """Whether ``exc`` is an OSError of :data:`WRITE_ERRNOS` (its ``errno``, or the
+    ``errno = N`` / ``[Errno N]`` inside an HDF5 message)."""
+    if not isinstance(exc, OSError):
+        return False
+    code = exc.errno
+    if code is None:
+        found = re.search(r"errno = (\d+)|\[Errno (\d+)\]", str(exc))
+        code = int(found.group(1) or found.group(2)) if found else None
+    return code in WRITE_ERRNOS
 
 
 def check_writable_dir(directory: str | Path) -> None:
@@ -78,12 +98,42 @@ def check_output(path: str | Path | None, overwrite: bool = False, what: str = "
 
 def write_json_atomic(path: Path, payload: dict) -> None:
     """``payload`` as indented JSON at ``path``: written beside it and renamed, so an
-    existing file is never left half-written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    existing file is never left half-written. Where that fails late (a disk that filled
+    during the run), the result is not lost: it goes to :func:`fallback_path` and the
+    OutputError says where (or, failing that too, that nothing could be saved)."""
+    text = json.dumps(payload, indent=2) + "\n"
     tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_text(json.dumps(payload, indent=2) + "\n")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(text)
         os.replace(tmp, path)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot write ({os_reason(exc)})") from None
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        saved = _save_elsewhere(path, text)
+        raise OutputError(f"{path}: cannot write ({os_reason(exc)}); "
+                          + (f"the result is saved in {saved} instead" if saved else
+                             "no other place to save the result could be written either")
+                          ) from None
+
+
+def fallback_path(path: Path) -> Path:
+    """Where a result meant for ``path`` goes when ``path`` cannot be written: the
+    system's temporary directory (``$TMPDIR``), a name no other run takes."""
+    fd, name = tempfile.mkstemp(prefix=f"kinbi-{path.stem}-", suffix=path.suffix or ".json")
+    os.close(fd)
+    return Path(name)
+
+
+def _save_elsewhere(path: Path, text: str) -> Path | None:
+    try:
+        other = fallback_path(path)
+    except OSError:
+        return None
+    try:
+        other.write_text(text)
+    except OSError:
+        with contextlib.suppress(OSError):
+            other.unlink()
+        return None
+    return other

@@ -63,7 +63,7 @@ def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview
     number of demos written. ``dst`` is written to a temporary name and renamed at the end,
     so an interrupted extraction leaves no partial file; an existing ``dst`` is refused
     unless ``overwrite`` (and then replaced only once the new file is complete)."""
-    from kinbi.outputs import check_output
+    from kinbi.outputs import OutputError, check_output, os_reason
 
     src, dst = Path(src), Path(dst)
     if view not in VIEWS:
@@ -110,6 +110,9 @@ def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview
                     else:
                         obs.create_dataset(key, data=array)
         os.replace(tmp, dst)
+    except OSError as exc:  # the output's (reading()'s errors are DatasetErrors)
+        raise OutputError(f"{dst}: cannot write ({os_reason(exc)}); nothing was written "
+                          "there") from None
     finally:
         if images is not None:
             images.close()

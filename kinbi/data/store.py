@@ -37,7 +37,7 @@ import numpy as np
 
 from kinbi.data.records import EpisodeRecord, FailedEpisode
 from kinbi.errors import KinbiError
-from kinbi.outputs import os_reason
+from kinbi.outputs import is_write_failure, os_reason
 
 FORMAT = 1
 """kinbi dataset format version (attribute ``data.attrs['kinbi']``)."""
@@ -317,15 +317,25 @@ def reading(path: str | Path) -> Iterator[h5py.File]:
     """The dataset open read-only (:func:`open_dataset`) for the block; what the HDF5
     library raises inside it on a damaged file (unreadable metadata or data, a missing
     object, attributes that do not decode) becomes a :class:`DatasetError` naming the file;
-    kinbi's own errors pass unchanged."""
+    kinbi's own errors, and write failures (a full disk: :func:`kinbi.outputs.is_write_failure`)
+    of what the block writes, pass unchanged."""
     f = open_dataset(path)
     try:
         yield f
     except KinbiError:
         raise
-    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
-        raise DatasetError(f"{path}: damaged or incomplete ({type(exc).__name__}: "
-                           f"{str(exc).splitlines()[0] if str(exc) else exc!r}); "
-                           "`kinbi dataset verify` says what else is wrong") from None
+    except OSError as exc:
+        if is_write_failure(exc):  # a full disk under the block's output: not this file's
+            raise
+        raise _damaged(path, exc) from None
+    except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+        raise _damaged(path, exc) from None
     finally:
         f.close()
+
+
+def _damaged(path, exc: BaseException) -> DatasetError:
+    """The one-line error of a damaged dataset at ``path``."""
+    return DatasetError(f"{path}: damaged or incomplete ({type(exc).__name__}: "
+                        f"{str(exc).splitlines()[0] if str(exc) else exc!r}); "
+                        "`kinbi dataset verify` says what else is wrong")

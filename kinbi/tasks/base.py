@@ -175,6 +175,24 @@ class TaskDef(abc.ABC):
 STATE_BOUND = 1e6
 """Largest magnitude :meth:`BimanualTask.set_state` accepts in any state entry (MuJoCo
 itself declares instability at 1e10 and resets the model; a real episode stays below 1e4)."""
+POSITION_BOUND = 1e3
+"""Largest magnitude of a joint position (``qpos``: metres of a free body, radians of a
+hinge, quaternion entries) :meth:`BimanualTask.set_state` accepts (the scene spans ~2 m)."""
+VELOCITY_BOUND = 1e4
+"""Largest magnitude of a joint velocity (``qvel``: m/s, rad/s) it accepts."""
+
+
+def _physics_slices(model) -> dict[str, slice]:
+    """Where ``qpos`` and ``qvel`` lie in an ``mjSTATE_INTEGRATION`` vector (MuJoCo writes
+    the parts in the order of their bits: time, qpos, qvel, ...)."""
+    out, start = {}, 0
+    for name, bit in (("time", mujoco.mjtState.mjSTATE_TIME),
+                      ("qpos", mujoco.mjtState.mjSTATE_QPOS),
+                      ("qvel", mujoco.mjtState.mjSTATE_QVEL)):
+        n = mujoco.mj_stateSize(model, bit)
+        out[name] = slice(start, start + n)
+        start += n
+    return out
 
 
 class _Build(NamedTuple):
@@ -404,7 +422,12 @@ class BimanualTask(gym.Env):
                                [self._steps]])
 
     def set_state(self, state: np.ndarray) -> None:
-        """Restore a state from :meth:`get_state`; observations then match exactly."""
+        """Restore a state from :meth:`get_state`; observations then match exactly.
+
+        Refused (InvalidTargetError, nothing changed): a vector of another length, NaN or
+        inf, an entry beyond :data:`STATE_BOUND`, joint positions beyond
+        :data:`POSITION_BOUND`, velocities beyond :data:`VELOCITY_BOUND`, a step counter
+        that is not a whole number >= 0."""
         state = np.asarray(state, dtype=float)
         n_params = self._n_params
         size = mujoco.mj_stateSize(self.model, self._state_spec)
@@ -420,6 +443,16 @@ class BimanualTask(gym.Env):
                 f"state holds a value of magnitude {worst:.3g}, beyond {STATE_BOUND:g} (no "
                 "position [m], velocity [m/s, rad/s] or force of a real episode is); refused "
                 "before MuJoCo sees it")
+        parts = _physics_slices(self.model)
+        for part, bound, unit in (("qpos", POSITION_BOUND, "m or rad"),
+                                  ("qvel", VELOCITY_BOUND, "m/s or rad/s")):
+            values = state[n_params:n_params + size][parts[part]]
+            worst = float(np.abs(values).max(initial=0.0))
+            if worst > bound:
+                raise InvalidTargetError(
+                    f"state's joint {'positions' if part == 'qpos' else 'velocities'} "
+                    f"({part}) hold {worst:.3g} {unit}, beyond {bound:g}; refused before "
+                    "MuJoCo sees it")
         if state[-1] < 0 or state[-1] != int(state[-1]):
             raise InvalidTargetError(f"state's step counter must be a whole number >= 0, got "
                                      f"{state[-1]}")

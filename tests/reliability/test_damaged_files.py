@@ -6,7 +6,7 @@ import shutil
 
 import h5py
 import pytest
-from test_outputs_and_arguments import _snapshot, world  # noqa: F401 (the module fixture)
+from test_outputs_and_arguments import _snapshot
 
 from kinbi.cli import main
 from kinbi.viewer.server import free_port
@@ -55,7 +55,7 @@ DAMAGE = {"env_args not JSON": _bad_env_args, "env_args not an object": _other_e
 
 @pytest.mark.parametrize("damage", sorted(DAMAGE))
 @pytest.mark.parametrize("reader", sorted(READERS))
-def test_damaged_datasets_are_one_line_errors(world, tmp_path, capsys, damage, reader):  # noqa: F811
+def test_damaged_datasets_are_one_line_errors(world, tmp_path, capsys, damage, reader):
     dataset = tmp_path / "lift.hdf5"
     shutil.copy(world / "lift.hdf5", dataset)
     DAMAGE[damage](dataset)
@@ -153,7 +153,7 @@ EDITS = {"an action pose": (_edit_action_pose, "demo_1: action_poses differ"),
 
 
 @pytest.mark.parametrize("edit", sorted(EDITS))
-def test_verify_catches_edits_to_anything_a_consumer_reads(world, tmp_path, capsys, edit):  # noqa: F811
+def test_verify_catches_edits_to_anything_a_consumer_reads(world, tmp_path, capsys, edit):
     dataset = tmp_path / "lift.hdf5"
     shutil.copy(world / "lift.hdf5", dataset)
     change, message = EDITS[edit]
@@ -167,6 +167,6 @@ def test_verify_catches_edits_to_anything_a_consumer_reads(world, tmp_path, caps
     assert _snapshot(tmp_path) == before
 
 
-def test_verify_passes_an_untouched_dataset(world, capsys):  # noqa: F811
+def test_verify_passes_an_untouched_dataset(world, capsys):
     assert main(["dataset", "verify", str(world / "lift.hdf5")]) == 0
     assert "2 of 2 demos replay exactly" in capsys.readouterr().out

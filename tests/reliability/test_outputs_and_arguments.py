@@ -1,6 +1,7 @@
 """The bad-input battery, part one: output paths and argument ranges, as a careless user
-breaks them. Every case asserts the exit status, a one-line message on stderr, and that
-every file present before is byte-identical after (nothing lost, nothing half-written)."""
+breaks them (``world``: conftest.py). Every case asserts the exit status, a one-line
+message on stderr, and that every file present before is byte-identical after (nothing
+lost, nothing half-written)."""
 
 import hashlib
 import subprocess
@@ -10,24 +11,10 @@ from pathlib import Path
 import pytest
 
 from kinbi.cli import main
-from kinbi.data.collect import CollectConfig, collect
 from kinbi.learn.policies.base import PolicyConfig
 from kinbi.learn.train import TrainConfig, train
 
 NOWHERE = "/proc/self/kinbi-no-such-dir"  # not creatable, even for root
-
-
-@pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    """A tiny lift dataset, an fm checkpoint, a text file and an existing JSON."""
-    root = tmp_path_factory.mktemp("battery")
-    collect(CollectConfig("lift", 2, root / "lift.hdf5"), progress=False)
-    train(TrainConfig(root / "lift.hdf5", root / "fm", PolicyConfig(
-        kind="fm", d_emb=16, heads=2, layers=1, inference_steps=2), epochs=1, batch_size=32,
-        ema_decay=0.0), progress=False)
-    (root / "notes.txt").write_text("my notes, not a dataset\n")
-    (root / "result.json").write_text('{"precious": true}\n')
-    return root
 
 
 def _snapshot(root: Path) -> dict[str, str]:
