@@ -20,6 +20,7 @@ import h5py
 import numpy as np
 
 from kinbi.data.store import DatasetError, demo_names, env_args, reading
+from kinbi.errors import KinbiError
 from kinbi.tasks.base import BimanualTask
 
 TOLERANCE = 1e-12
@@ -143,6 +144,9 @@ def check_file(f: h5py.File) -> list[str]:
             absent = [n for n in named if n not in data]
             if absent:
                 problems.append(f"mask {key} names missing demos {', '.join(absent[:5])}")
+            twice = sorted({n for n in named if named.count(n) > 1})
+            if twice:  # a demo counted twice: its windows weigh double in training
+                problems.append(f"mask {key} names {', '.join(twice[:5])} more than once")
     return problems
 
 
@@ -166,8 +170,14 @@ def verify(path: str | Path, demos: list[str] | None = None) -> list[DemoCheck]:
                 raise DatasetError(f"{path}: no demo {name!r}")
             try:
                 out.append(check_demo(env, f["data"][name], name))
-            except (KeyError, ValueError, OSError) as exc:
-                raise DatasetError(f"{path}: demo {name} is damaged ({exc})") from None
+            except (KinbiError, KeyError, ValueError, OSError) as exc:
+                # this demo cannot be replayed at all (a missing or short array, NaN, a
+                # state of another task): said for it, and the other demos still checked
+                reason = " ".join(str(exc).split()) or type(exc).__name__
+                prefix = f"{name}: "
+                reason = reason[len(prefix):] if reason.startswith(prefix) else reason
+                out.append(DemoCheck(name, 0, 0.0, 0.0,
+                                     (f"cannot be replayed ({reason})",)))
         return out
 
 

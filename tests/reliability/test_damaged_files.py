@@ -143,13 +143,49 @@ def _wrong_num_samples(f):
     f["data"]["demo_1"].attrs["num_samples"] = 3
 
 
+def _drop_an_observation(f):
+    obs = f["data"]["demo_0"]["obs"]
+    del obs[sorted(obs)[0]]
+
+
+def _shorten_actions(f):
+    group = f["data"]["demo_0"]
+    actions = group["actions"][()]
+    del group["actions"]
+    group.create_dataset("actions", data=actions[:-3])
+
+
+def _nan_action(f):
+    f["data"]["demo_0"]["actions"][2, 2] = float("nan")
+
+
+def _mask_names_a_demo_twice(f):
+    del f["mask"]["train"]
+    f["mask"].create_dataset("train", data=[b"demo_0", b"demo_0"])
+
+
+def _env_args_of_another_task(f):
+    args = json.loads(f["data"].attrs["env_args"])
+    f["data"].attrs["env_args"] = json.dumps(args | {"task": "place_ball"})
+
+
 EDITS = {"an action pose": (_edit_action_pose, "demo_1: action_poses differ"),
          "a seed attribute": (_edit_seed, "does not give the first state"),
          "a deleted demo group": (_delete_demo, "missing demo_0"),
          "a wrong total": (_wrong_total, "total says"),
          "a mask naming a missing demo": (_mask_names_ghost, "names missing demos demo_99"),
          "a reward": (_edit_reward, "rewards differ"),
-         "num_samples": (_wrong_num_samples, "num_samples 3")}
+         "num_samples": (_wrong_num_samples, "num_samples 3"),
+         # a demo that cannot be replayed at all is reported, and the others still checked
+         "a dropped observation": (_drop_an_observation, "demo_0: cannot be replayed "
+                                                         "(stored observation keys"),
+         "shortened actions": (_shorten_actions, "demo_0: cannot be replayed (states, "
+                                                 "actions and observations differ"),
+         "a NaN action": (_nan_action, "demo_0: cannot be replayed (delta action contains"),
+         "a mask naming a demo twice": (_mask_names_a_demo_twice,
+                                        "mask train names demo_0 more than once"),
+         "env_args of another task": (_env_args_of_another_task,
+                                      "demo_1: cannot be replayed")}
 
 
 @pytest.mark.parametrize("edit", sorted(EDITS))
@@ -164,6 +200,7 @@ def test_verify_catches_edits_to_anything_a_consumer_reads(world, tmp_path, caps
     assert main(["dataset", "verify", str(dataset)]) == 1
     out = capsys.readouterr().out
     assert message in out, out
+    assert out.strip().splitlines()[-1].count("demos replay exactly") == 1, out  # all seen
     assert _snapshot(tmp_path) == before
 
 

@@ -148,14 +148,15 @@ def test_a_full_disk_during_collection_is_one_line_and_keeps_the_episodes(tmp_pa
         assert len(f["data"]) == 2
 
 
-def test_a_full_disk_during_training_keeps_the_last_epoch(tmp_path, capsys, monkeypatch):
+def test_a_full_disk_during_training_keeps_the_last_epoch(world, tmp_path, capsys,
+                                                          monkeypatch):
     import json
+    import shutil
 
     from kinbi.cli import main
-    from kinbi.data.collect import CollectConfig, collect
     from kinbi.learn import checkpoint
 
-    collect(CollectConfig("lift", 2, tmp_path / "lift.hdf5"), progress=False)
+    shutil.copy(world / "lift.hdf5", tmp_path / "lift.hdf5")
     out = tmp_path / "run"
     argv = ["train", "--dataset", str(tmp_path / "lift.hdf5"), "--out", str(out),
             "--batch-size", "32", "--quiet", "--policy", "fm"]
@@ -172,11 +173,13 @@ def test_a_full_disk_during_training_keeps_the_last_epoch(tmp_path, capsys, monk
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_interrupted_training_ends_in_one_line_with_its_checkpoint(tmp_path, sig, code):
-    from kinbi.data.collect import CollectConfig, collect
+def test_interrupted_training_ends_in_one_line_with_its_checkpoint(world, tmp_path, sig,
+                                                                   code):
+    import shutil
+
     from kinbi.learn.checkpoint import load_policy
 
-    collect(CollectConfig("lift", 2, tmp_path / "lift.hdf5"), progress=False)
+    shutil.copy(world / "lift.hdf5", tmp_path / "lift.hdf5")
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, "-m", "kinbi.cli", "train", "--dataset", str(tmp_path / "lift.hdf5"),
