@@ -156,9 +156,12 @@ def _truncate(name, n=None):
 
 
 def _no_ema(cut):
+    """``cut``, in a checkpoint made without EMA weights (else the intact EMA weights are
+    loaded; an EMA file that policy.json records and that is gone is itself an error)."""
     def edit(d):
         cut(d)
-        (d / "ema.safetensors").unlink()  # else the (intact) EMA weights are loaded
+        (d / "ema.safetensors").unlink()
+        _json(d, lambda m: m["sha256"].pop("ema.safetensors"))
     return edit
 
 
@@ -182,7 +185,9 @@ CORRUPTIONS = {
                              "policy.json: corrupt"),
     "no weights": (lambda d: [(d / n).unlink() for n in ("model.safetensors",
                                                          "ema.safetensors")],
-                   "no model.safetensors"),
+                   "no ema.safetensors \\(the weights are missing\\)"),
+    "no model weights, no EMA": (_no_ema(lambda d: (d / "model.safetensors").unlink()),
+                                 "no model.safetensors"),
     "no policy.json": (lambda d: (d / "policy.json").unlink(), "no policy.json"),
 }
 
