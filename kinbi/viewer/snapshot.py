@@ -9,6 +9,7 @@ saves the page as PNG. The README's docs/img/viewer.png is made this way.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
@@ -20,7 +21,12 @@ from kinbi.viewer.browser import Browser, canvas_std
 def take_screenshot(viewer: Viewer, path: Path, after_steps: int = 60,
                     size: tuple[int, int] = (1280, 720), timeout: float = 120.0) -> float:
     """Save a screenshot of ``viewer`` at step ``after_steps`` of its episode to ``path``;
-    returns the canvas region's grey-level standard deviation (0–255)."""
+    returns the canvas region's grey-level standard deviation (0–255). ``after_steps`` in
+    [0, 10^6]; the PNG is written beside ``path`` and renamed (an existing file is replaced
+    whole or not at all)."""
+    from kinbi.limits import check_count
+
+    check_count("--screenshot-step", after_steps, 0, 1_000_000)
     path = Path(path)
     seed = viewer.seed
     viewer.set_playing(False)  # the episode starts once the browser shows the scene
@@ -45,7 +51,9 @@ def take_screenshot(viewer: Viewer, path: Path, after_steps: int = 60,
             time.sleep(0.5)
             image, png = browser.screenshot()
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(png)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(png)
+        os.replace(tmp, path)
         return canvas_std(image)
     finally:
         viewer.stop()

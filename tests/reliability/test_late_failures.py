@@ -259,3 +259,13 @@ def test_collect_still_continues_a_file_whose_first_seed_part_is_damaged(tmp_pat
     assert "damaged part" in capsys.readouterr().err
     with h5py.File(out) as f:
         assert sorted(int(f["data"][n].attrs["seed"]) for n in f["data"]) == [0, 1, 2]
+
+
+def test_a_negative_screenshot_step_is_refused(world, capsys):
+    """Was a two-minute wait for a step the episode never reaches."""
+    from kinbi.viewer.server import free_port
+
+    _fails(world, capsys, ["view", "--task", "lift", "--port", str(free_port()),
+                           "--screenshot", "{w}/shot.png", "--screenshot-step", "-5"],
+           "--screenshot-step must be an integer in [0, 1000000]")
+    assert not (world / "shot.png").exists()
