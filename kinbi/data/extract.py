@@ -70,6 +70,10 @@ def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview
         raise UnknownNameError("observation view", view, VIEWS)
     if dst.resolve() == src.resolve():
         raise DatasetError(f"{dst}: the output must be a new file, not the source")
+    if view == "images":  # before OpenGL is asked for a 0-pixel canvas and blamed
+        from kinbi.limits import check_count
+
+        check_count("--size", size, 1, 4096)
     check_output(dst, overwrite, "extraction output")
     compute: Callable[[BimanualTask], dict[str, np.ndarray]]
     images = ImageView(camera, size, size) if view == "images" else None

@@ -182,6 +182,16 @@ VELOCITY_BOUND = 1e4
 """Largest magnitude of a joint velocity (``qvel``: m/s, rad/s) it accepts."""
 
 
+def _float_array(value, what: str) -> np.ndarray:
+    """``value`` as a float64 array, else InvalidTargetError (a string, None, a ragged
+    list: numpy's own ValueError / TypeError would not say what was wrong)."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidTargetError(f"{what} must be an array of numbers, got "
+                                 f"{type(value).__name__} ({exc})") from None
+
+
 def _physics_slices(model) -> dict[str, slice]:
     """Where ``qpos`` and ``qvel`` lie in an ``mjSTATE_INTEGRATION`` vector (MuJoCo writes
     the parts in the order of their bits: time, qpos, qvel, ...)."""
@@ -335,11 +345,11 @@ class BimanualTask(gym.Env):
     def _targets(self, action) -> tuple[PoseTargets, int]:
         if self.config.action_mode == "pose":
             if not isinstance(action, PoseTargets):
-                action = PoseTargets.from_array(np.asarray(action, dtype=float))
+                action = PoseTargets.from_array(_float_array(action, "pose action"))
             if self.config.pose_limits == "thesis":
                 return limit_targets(action, self.tcp_poses())
             return action, 0
-        a = np.asarray(action, dtype=float)
+        a = _float_array(action, "delta action")
         if not self.task.grippers:
             if a.shape != (self.action_dim,):
                 raise InvalidTargetError(
@@ -428,7 +438,7 @@ class BimanualTask(gym.Env):
         inf, an entry beyond :data:`STATE_BOUND`, joint positions beyond
         :data:`POSITION_BOUND`, velocities beyond :data:`VELOCITY_BOUND`, a step counter
         that is not a whole number >= 0."""
-        state = np.asarray(state, dtype=float)
+        state = _float_array(state, "state")
         n_params = self._n_params
         size = mujoco.mj_stateSize(self.model, self._state_spec)
         n_tracker = len(self.tracker.get_state())

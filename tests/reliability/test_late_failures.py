@@ -269,3 +269,43 @@ def test_a_negative_screenshot_step_is_refused(world, capsys):
                            "--screenshot", "{w}/shot.png", "--screenshot-step", "-5"],
            "--screenshot-step must be an integer in [0, 1000000]")
     assert not (world / "shot.png").exists()
+
+
+def _bad_step(env):
+    env.step("go")
+
+
+def _bad_state(env):
+    env.set_state("x")
+
+
+@pytest.mark.parametrize("call", [_bad_step, _bad_state])
+def test_api_input_that_is_not_numbers_is_a_kinbi_error(call):
+    from kinbi.errors import InvalidTargetError
+    from kinbi.tasks import make_task
+
+    env = make_task("lift")
+    env.reset(seed=0)
+    with pytest.raises(InvalidTargetError, match="must be an array of numbers") as err:
+        call(env)
+    assert isinstance(err.value, ValueError)
+
+
+@pytest.mark.parametrize("field, value", [("heads", 0), ("layers", 0), ("d_emb", 0),
+                                          ("dropout", 1.0), ("train_steps", 0)])
+def test_policy_config_refuses_sizes_that_build_no_network(field, value):
+    from kinbi.errors import ConfigError
+    from kinbi.learn.policies.base import PolicyConfig
+
+    with pytest.raises(ConfigError, match="must be >= 1 and dropout"):
+        PolicyConfig(kind="fm", **{field: value})
+
+
+def test_extract_refuses_a_zero_image_size_through_the_api(world, tmp_path):
+    """The command checked --size; the function behind it now does too (it blamed OSMesa)."""
+    from kinbi.data.extract import extract
+    from kinbi.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--size must be an integer in"):
+        extract(world / "lift.hdf5", tmp_path / "images.hdf5", "images", size=0)
+    assert not list(tmp_path.iterdir())

@@ -75,6 +75,11 @@ class PolicyConfig:
         if self.action_horizon > self.pred_horizon:
             raise ConfigError(f"action_horizon T_a = {self.action_horizon} exceeds "
                               f"pred_horizon T_p = {self.pred_horizon}")
+        if min(self.d_emb, self.heads, self.layers, self.train_steps) < 1 \
+                or not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f"d_emb, heads, layers and train_steps must be >= 1 and dropout "
+                              f"in [0, 1); got {self.d_emb}, {self.heads}, {self.layers}, "
+                              f"{self.train_steps}, {self.dropout}")
         if self.d_emb % self.heads:
             raise ConfigError(f"d_emb ({self.d_emb}) must be divisible by heads ({self.heads})")
         if not 1 <= self.inference_steps <= self.train_steps:
