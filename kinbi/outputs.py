@@ -29,11 +29,8 @@ def os_reason(exc: BaseException) -> str:
     """One line saying why an OS-level operation failed: the text of its ``errno`` (HDF5
     puts its multi-line messages in ``strerror``, and sometimes the errno only inside them,
     as ``errno = N`` or ``[Errno N]``), else the first line of its message."""
-    code = getattr(exc, "errno", None)
+    code = _errno(exc)
     text = str(getattr(exc, "strerror", None) or exc)
-    if code is None:
-        found = re.search(r"errno = (\d+)|\[Errno (\d+)\]", text)
-        code = int(found.group(1) or found.group(2)) if found else None
     if code is not None:
         return os.strerror(code)
     return text.splitlines()[0] if text.strip() else type(exc).__name__
@@ -48,13 +45,16 @@ that an input is damaged."""
 def is_write_failure(exc: BaseException) -> bool:
     """Whether ``exc`` is an OSError of :data:`WRITE_ERRNOS` (its ``errno``, or the
     ``errno = N`` / ``[Errno N]`` inside an HDF5 message)."""
-    if not isinstance(exc, OSError):
-        return False
-    code = exc.errno
+    return isinstance(exc, OSError) and _errno(exc) in WRITE_ERRNOS
+
+
+def _errno(exc: BaseException) -> int | None:
+    """The errno of ``exc``: its attribute, else one written inside its message."""
+    code = getattr(exc, "errno", None)
     if code is None:
         found = re.search(r"errno = (\d+)|\[Errno (\d+)\]", str(exc))
         code = int(found.group(1) or found.group(2)) if found else None
-    return code in WRITE_ERRNOS
+    return code
 
 
 def check_writable_dir(directory: str | Path) -> None:
