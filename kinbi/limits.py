@@ -35,6 +35,21 @@ def check_positive(name: str, value: float, high: float = math.inf) -> float:
     return float(value)
 
 
+TRANSFORM_BOUND = 100.0
+"""Largest translation [m] of a global scene transform (the studies move the scene by
+under 1 m; beyond this the arms reach nothing and float precision suffers)."""
+
+
+def check_transform(text: str, values: tuple[float, ...]) -> tuple[float, ...]:
+    """``values`` (x, y, z [m], yaw [deg]) if finite with |x|, |y|, |z| <= TRANSFORM_BOUND,
+    else ConfigError quoting ``text`` (NaN reached the first rollout step before)."""
+    if not all(math.isfinite(v) for v in values) or \
+            max(abs(v) for v in values[:3]) > TRANSFORM_BOUND:
+        raise ConfigError(f"--transform {text!r}: x y z must be finite and within "
+                          f"{TRANSFORM_BOUND:g} m, yaw finite")
+    return values
+
+
 def max_threads() -> int:
     """Threads worth asking for on this machine: its cores (more only oversubscribe)."""
     return os.cpu_count() or 1

@@ -47,6 +47,9 @@ class EvalSetup:
             values = ()
         if len(values) != 4:
             raise ConfigError(f"--transform must be 'x y z yaw_deg', got {text!r}")
+        from kinbi.limits import check_transform
+
+        check_transform(text, values)
         return cls(label="T(" + " ".join(f"{v:g}" for v in values) + ")", transform=values)
 
     def with_episodes(self, episodes: int | None) -> EvalSetup:

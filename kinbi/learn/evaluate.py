@@ -53,7 +53,10 @@ def parse_transform(text: str | None) -> pin.SE3:
         x, y, z, yaw = (float(v) for v in text.split())
     except ValueError:
         raise ConfigError(f"--transform must be 'x y z yaw_deg', got {text!r}") from None
+    from kinbi.limits import check_transform
     from kinbi.robots.rig import yaw_pose
+
+    check_transform(text, (x, y, z, yaw))
 
     return yaw_pose(x, y, z, np.deg2rad(yaw))
 
