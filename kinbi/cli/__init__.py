@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import sys
 import warnings
+from collections.abc import Sequence
 
 import tyro
 
@@ -55,6 +56,9 @@ from kinbi.cli.checks import check_arguments, check_outputs
 from kinbi.cli.commands import command_class, group_usage, resolve, usage
 from kinbi.errors import KinbiError
 from kinbi.scripts import run_script  # noqa: F401 (kinbi.cli.run_script, as before kinbi.scripts)
+
+RESUMABLE = ("collect", "train")
+"""Commands whose interrupted run the same command continues (experiment says so itself)."""
 
 _on_sigterm = on_sigterm  # the name tests and callers used before the package
 
@@ -77,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     default_offscreen_gl()  # headless: render offscreen through OSMesa (videos, images)
     if threading_main():
         signal.signal(signal.SIGTERM, on_sigterm)
+    words: Sequence[str] = ()
     try:
         words, rest = resolve(argv)
         command = tyro.cli(command_class(words), args=rest, prog=f"kinbi {' '.join(words)}")
@@ -84,13 +89,14 @@ def main(argv: list[str] | None = None) -> int:
         check_outputs(command)
         return command.run()
     except KinbiError as exc:
-        print(f"kinbi: error: {exc}", file=sys.stderr)
+        print(f"kinbi: error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line
         return EXIT_USAGE
     except KeyboardInterrupt as exc:
         code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        again = ("; run the same command again to continue" if words and words[0] in RESUMABLE
+                 else "")  # collect and train continue; the others start over
         print(f"kinbi: {'terminated' if code == EXIT_TERMINATED else 'interrupted'}: "
-              "files written so far are complete; run the same command again to continue",
-              file=sys.stderr)
+              f"files written so far are complete{again}", file=sys.stderr)
         return code
     except BrokenPipeError:  # `kinbi ... | head`: the reader left; say nothing more
         import os

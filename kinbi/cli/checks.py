@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from kinbi.errors import ConfigError
+from kinbi.limits import MAX_COUNT
 from kinbi.outputs import OutputError, check_output, check_writable_dir
 
 FILE_OUTPUT_FIELDS = ("json", "video", "stats", "screenshot")
@@ -32,9 +33,7 @@ def check_outputs(command) -> None:
         check_writable_dir(path.parent)
 
 
-MAX_COUNT = 10_000_000
-"""Upper bound of episode, epoch and repeat counts (far beyond any study; catches typos
-such as 1e20 before a run that would never end)."""
+
 WORKER_MEMORY_MB = 200
 """Resident memory of one collection / evaluation worker (measured: about 170 MB)."""
 

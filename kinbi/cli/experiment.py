@@ -10,6 +10,7 @@ import tyro
 
 from kinbi.cli.base import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
 from kinbi.errors import ConfigError, KinbiError
+from kinbi.outputs import os_reason
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ class ExperimentReport:
             tmp.write_text(update_document(text, tables))
             os.replace(tmp, self.doc)
         except OSError as exc:
-            raise KinbiError(f"{self.doc}: cannot rewrite ({exc.strerror})") from None
+            raise KinbiError(f"{self.doc}: cannot rewrite ({os_reason(exc)})") from None
         print(f"{self.doc}: {len(tables)} tables from {self.results}"
               + (f" ({sum(missing.values())} cells not run yet)" if missing else ""))
         return 0

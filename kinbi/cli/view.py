@@ -56,8 +56,6 @@ class View(VIEWER_FLAGS):
             from kinbi.viewer.server import new_token
 
             token = new_token()
-            print(f"kinbi view: warning: listening on {self.host}: whoever has the URL with "
-                  "its token can drive episodes and write files here", file=sys.stderr)
         # a --dataset can go with another source (then it is one choice of the GUI's)
         chosen = [n for n, on in (("--expert", self.expert), ("--teleop", self.teleop),
                                   ("--checkpoint", self.checkpoint is not None)) if on]
@@ -66,6 +64,9 @@ class View(VIEWER_FLAGS):
         source = ("teleop" if self.teleop else "expert" if self.expert
                   else "policy" if self.checkpoint else "dataset" if self.dataset else "expert")
         viewer = Viewer(build(self, ViewerConfig, source=source, token=token))
+        if token is not None:  # once the port is bound (a bad --host is its one-line error)
+            print(f"kinbi view: warning: listening on {self.host}: whoever has the URL with "
+                  "its token can drive episodes and write files here", file=sys.stderr)
         if self.screenshot is not None:
             from kinbi.viewer.snapshot import take_screenshot
 

@@ -110,6 +110,8 @@ CASES = {
                                "add --expose"),
     "view on a LAN address": (["view", "--task", "lift", "--host", "192.168.1.5"],
                               "add --expose"),
+    "view exposed on a host that does not resolve": (
+        ["view", "--task", "lift", "--host", "nonsense.invalid", "--expose"], "cannot listen"),
     "view stats exists": (["view", "--task", "lift", "--stats", "{w}/result.json"],
                           "exists"),
     "bench policy json exists": (["bench", "policy", "--json", "{w}/result.json"], "exists"),
