@@ -19,3 +19,4 @@ def world(tmp_path_factory):
     (root / "notes.txt").write_text("my notes, not a dataset\n")
     (root / "result.json").write_text('{"precious": true}\n')
     return root
+

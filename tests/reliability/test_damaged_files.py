@@ -6,6 +6,7 @@ import shutil
 
 import h5py
 import pytest
+from collection_faults import interrupt_collection
 from test_outputs_and_arguments import _snapshot
 
 from kinbi.cli import main
@@ -79,25 +80,13 @@ def test_collect_resume_skips_a_damaged_part_and_reruns_its_seed(tmp_path, capsy
     demonstrations as an undamaged run (bit for bit)."""
     import numpy as np
 
-    from kinbi.data import collect as collect_module
     from kinbi.data.collect import CollectConfig, collect
     from kinbi.data.store import parts_dir
 
     reference = tmp_path / "ref.hdf5"
     collect(CollectConfig("lift", 3, reference), progress=False)
     out = tmp_path / "lift.hdf5"
-    run_episode, calls = collect_module.run_episode, {"n": 0}
-
-    def interrupted(task, backend, arm, seed):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return run_episode(task, backend, arm, seed)
-
-    monkeypatch.setattr(collect_module, "run_episode", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        collect(CollectConfig("lift", 3, out), progress=False)
-    monkeypatch.setattr(collect_module, "run_episode", run_episode)
+    interrupt_collection(monkeypatch, out)
     parts = parts_dir(out)
     victim = sorted(parts.glob("seed_*.hdf5"))[-1]
     if damage == "missing":

@@ -11,6 +11,7 @@ import shutil
 import h5py
 import numpy as np
 import pytest
+from collection_faults import interrupt_collection
 from test_outputs_and_arguments import NOWHERE, _fails, _snapshot
 
 from kinbi.cli import main
@@ -236,23 +237,10 @@ def test_collect_still_continues_a_file_whose_first_seed_part_is_damaged(tmp_pat
                                                                          monkeypatch):
     """The seed check counts a damaged part's seed: a file begun at seed 0 whose seed-0
     part is gone still continues with --seed 0 (and runs that seed again)."""
-    from kinbi.data import collect as collect_module
-    from kinbi.data.collect import CollectConfig, collect
     from kinbi.data.store import parts_dir
 
     out = tmp_path / "lift.hdf5"
-    run_episode, calls = collect_module.run_episode, {"n": 0}
-
-    def interrupted(task, backend, arm, seed):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return run_episode(task, backend, arm, seed)
-
-    monkeypatch.setattr(collect_module, "run_episode", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        collect(CollectConfig("lift", 3, out), progress=False)
-    monkeypatch.setattr(collect_module, "run_episode", run_episode)
+    interrupt_collection(monkeypatch, out)
     (parts_dir(out) / "seed_00000000.hdf5").unlink()
     assert main(["collect", "--task", "lift", "--episodes", "3", "--out", str(out),
                  "--quiet"]) == 0
