@@ -127,10 +127,14 @@ def run_episode(task: str, backend: str, arm: str, seed: int
 
 
 def first_seed(writer: DatasetWriter) -> int | None:
-    """The seed a resumed file's collection began at: the lowest it tried, its damaged
-    parts' seeds included (None for a new file). A collection from seed S tries S, S + 1,
-    ... in order, so a file whose lowest seed is not ``--seed`` was begun by another
-    command; continuing it would give a dataset neither command describes."""
+    """The seed a resumed file's collection began at (None for a new file): the one the
+    file records, else (a file from before kinbi recorded it) the lowest seed it tried,
+    its damaged parts' seeds included. A file begun at another seed than ``--seed`` was
+    made by another command; continuing it would give a dataset neither command
+    describes. (The lowest seed tried is only a guess: W workers finish out of order, so a
+    collection killed while its first seed ran holds later seeds but not the first.)"""
+    if writer.begun_at is not None:
+        return writer.begun_at
     seeds = set(writer.tried)
     for part in writer.damaged:
         found = re.search(r"seed_(\d+)\.hdf5", part)
@@ -165,6 +169,7 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
             raise DatasetError(f"{config.out}: holds a collection begun at seed {first}, not "
                                f"--seed {config.seed}; pass --seed {first} to continue it, "
                                "or choose another --out; nothing changed")
+        writer.begun_at = config.seed  # recorded with the first episode written
         limit = len(tried) + MAX_TRIES_FACTOR * (target - len(writer.kept)) + 10
 
         def seeds():

@@ -140,6 +140,9 @@ class DatasetWriter:
         """The file holds its episodes itself (no parts): a finished collection."""
         self.damaged: list[str] = []
         """Part files found damaged or missing on resume (their seeds run again)."""
+        self.begun_at: int | None = None
+        """The seed the file's collection began at (``data.attrs["first_seed"]``; None for
+        a new file, a teleoperated one, or one written before kinbi recorded it)."""
 
     # -------------------------------------------------------------- lifecycle
     def __enter__(self) -> DatasetWriter:
@@ -181,6 +184,8 @@ class DatasetWriter:
                     f"{self.path}: holds other data ({_describe(args)}), not "
                     f"{_describe(self.args)}; choose another --out file")
             data = f["data"]
+            if "first_seed" in data.attrs:
+                self.begun_at = int(data.attrs["first_seed"])
             self.failed = {int(s): r for s, r in json.loads(
                 data.attrs.get("failed", "{}")).items()}
             consolidated = not any(isinstance(data.get(k, getlink=True), h5py.ExternalLink)
@@ -253,6 +258,8 @@ class DatasetWriter:
         data.attrs["kinbi"] = FORMAT
         data.attrs["env_args"] = json.dumps(self.args, sort_keys=True)
         data.attrs["total"] = sum(self.steps[s] for s in seeds)
+        if self.begun_at is not None:
+            data.attrs["first_seed"] = self.begun_at
         failed = self.failed
         data.attrs["failed"] = json.dumps({str(s): r for s, r in sorted(failed.items())})
         reasons: dict[str, int] = {}

@@ -15,6 +15,8 @@ from collection_faults import interrupt_collection
 from test_outputs_and_arguments import NOWHERE, _fails, _snapshot
 
 from kinbi.cli import main
+from kinbi.data.collect import CollectConfig, collect
+from kinbi.data.store import DatasetError
 
 CASES = {
     "bench policy 0 threads": (["bench", "policy", "--threads", "0"], "--threads must be"),
@@ -247,6 +249,25 @@ def test_collect_still_continues_a_file_whose_first_seed_part_is_damaged(tmp_pat
     assert "damaged part" in capsys.readouterr().err
     with h5py.File(out) as f:
         assert sorted(int(f["data"][n].attrs["seed"]) for n in f["data"]) == [0, 1, 2]
+
+
+def test_collect_continues_a_file_whose_first_seed_never_finished(tmp_path):
+    """W workers finish out of order: a parallel collection from seed 0 killed while seed 0
+    still ran holds seed 1 but not seed 0. The file records the seed it began at, so the
+    same command continues it (it was refused as "begun at seed 1": a flaky CI failure)."""
+    from kinbi.data.collect import run_episode
+    from kinbi.data.store import DatasetWriter
+
+    out = tmp_path / "lift.hdf5"
+    with DatasetWriter(out, CollectConfig("lift", 3, out).env_args()) as writer:
+        writer.begun_at = 0  # what collect() sets before its first episode
+        writer.add(run_episode("lift", "osc", "panda", 1))
+    collect(CollectConfig("lift", 3, out), progress=False)
+    with h5py.File(out) as f:
+        assert sorted(int(f["data"][n].attrs["seed"]) for n in f["data"]) == [0, 1, 2]
+        assert int(f["data"].attrs["first_seed"]) == 0
+    with pytest.raises(DatasetError, match="begun at seed 0, not --seed 1"):
+        collect(CollectConfig("lift", 4, out, seed=1), progress=False)
 
 
 def test_a_negative_screenshot_step_is_refused(world, capsys):
