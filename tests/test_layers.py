@@ -26,8 +26,8 @@ applies first."""
 
 FLOORS: list[tuple[str, ...]] = [
     ("ground",),
-    ("sim",),
     ("robots",),
+    ("sim",),
     ("ik",),
     ("tasks",),
     ("data",),
@@ -36,7 +36,11 @@ FLOORS: list[tuple[str, ...]] = [
     ("bench",),
     ("cli",),
 ]
-"""Bottom to top; a module imports only from its own floor or a lower rank."""
+"""Bottom to top, in DESIGN.md's order (errors -> robots -> sim -> ik -> tasks -> data ->
+learn -> exec -> experiments / viewer -> bench -> cli), but for ``exec``, which is on the
+ground floor: collection (data) and evaluation (learn) run their shards through it, and it
+imports nothing of kinbi but errors and workers. A module imports only from its own floor
+or a lower rank."""
 
 KNOWN_CYCLES: list[frozenset[str]] = []
 """Import cycles that exist and are to be removed; any other cycle fails."""

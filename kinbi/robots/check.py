@@ -24,13 +24,21 @@ from kinbi.limits import check_count
 from kinbi.robots.binding import RigBinding
 from kinbi.robots.rig import SIDES, ArmMount, BimanualRig
 from kinbi.robots.spec import ArmSpec
-from kinbi.sim.lie import random_pose
 
 FK_TOL = 1e-9
 JACOBIAN_TOL = 1e-6
 GRAVITY_TOL = 1e-6
 MASS_TOL = 1e-9
 
+
+
+def random_placement(rng: np.random.Generator) -> pin.SE3:
+    """A placement for the checks: rotation uniform on SO(3) (a normalised Gaussian wxyz
+    quaternion), translation uniform in [-1, 1]^3 m. (Drawn here, not by
+    :func:`kinbi.sim.lie.random_pose`, whose floor is above robots.)"""
+    w, x, y, z = rng.normal(size=4)
+    rotation = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
+    return pin.SE3(rotation, rng.uniform(-1.0, 1.0, size=3))
 
 @dataclass(frozen=True)
 class CheckReport:
@@ -102,8 +110,8 @@ def check_arm(spec: ArmSpec, base_poses: int = 4, configurations: int = 10,
     fk = jac_fd = jac_mj = grav = mass = 0.0
     links = 0
     for _ in range(base_poses):
-        rig = BimanualRig(ArmMount(spec, random_pose(rng)), ArmMount(spec, random_pose(rng)),
-                          random_pose(rng))
+        rig = BimanualRig(ArmMount(spec, random_placement(rng)),
+                          ArmMount(spec, random_placement(rng)), random_placement(rng))
         scene = mujoco.MjSpec()
         scene.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         rig.attach_to(scene)
