@@ -60,12 +60,16 @@ class TrainConfig:
         dataset: the HDF5 demonstrations.
         out: checkpoint directory (resumed if it holds a run with the same config).
         policy: the policy's configuration (kind, horizons, sizes).
-        epochs, batch_size, lr, warmup_epochs: optimisation.
+        epochs: passes over the training windows.
+        batch_size: windows per optimiser step.
+        lr: peak learning rate (AdamW; cosine decay after the warm-up).
+        warmup_epochs: epochs of linear learning-rate warm-up.
         demos: train on the first ``demos`` demonstrations (``None``: all).
         seed: data order, noise and initial weights.
         ema_decay: decay of the weight average (0: no EMA).
-        eval_every, eval_episodes: rollouts every ``eval_every`` epochs (0: never); the
-            best success rate's weights are kept in ``out/best``.
+        eval_every: roll the policy out every ``eval_every`` epochs (0: never); the best
+            success rate's weights are kept in ``out/best``.
+        eval_episodes: rollouts per periodic evaluation.
         device: where to train (:func:`~kinbi.learn.devices.resolve_device`: ``auto``,
             ``cpu``, ``cuda[:N]``, ``mps``); a run may resume on another device.
         precision: ``fp32``, or ``bf16`` (bfloat16 autocast, float32 master weights).

@@ -35,7 +35,8 @@ class ViewerConfig:
         seed: the first episode seed.
         backend: PoseTracker backend (default: the dataset's / checkpoint's, else ``osc``).
         arm: arm type of both arms (a dataset's own arm always wins).
-        host, port: where the viser server listens (loopback by default).
+        host: where the viser server listens (loopback by default).
+        port: the viser server's TCP port.
         token: websockets must carry ``?token=`` this (None: no check; ``kinbi view``
             sets one beyond loopback, see :mod:`kinbi.viewer.server`).
         speed: simulated seconds per wall second (``math.inf``: as fast as possible).

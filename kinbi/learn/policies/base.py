@@ -39,8 +39,12 @@ class PolicyConfig:
 
     Attributes:
         kind: one of :data:`KINDS`.
-        obs_horizon, pred_horizon, action_horizon: T_o, T_p, T_a (T_a <= T_p).
-        d_emb, heads, layers: transformer width, attention heads, blocks.
+        obs_horizon: T_o, observation steps the policy sees.
+        pred_horizon: T_p, actions predicted per chunk.
+        action_horizon: T_a, actions executed per chunk (T_a <= T_p).
+        d_emb: transformer width.
+        heads: attention heads.
+        layers: transformer blocks.
         dropout: in the transformer layers.
         train_steps: diffusion steps / flow training grid (100).
         inference_steps: DDIM steps (Diffusion Policy) or Euler steps of the exponential
