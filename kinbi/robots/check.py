@@ -31,7 +31,6 @@ GRAVITY_TOL = 1e-6
 MASS_TOL = 1e-9
 
 
-
 def random_placement(rng: np.random.Generator) -> pin.SE3:
     """A placement for the checks: rotation uniform on SO(3) (a normalised Gaussian wxyz
     quaternion), translation uniform in [-1, 1]^3 m. (Drawn here, not by
@@ -39,6 +38,7 @@ def random_placement(rng: np.random.Generator) -> pin.SE3:
     w, x, y, z = rng.normal(size=4)
     rotation = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
     return pin.SE3(rotation, rng.uniform(-1.0, 1.0, size=3))
+
 
 @dataclass(frozen=True)
 class CheckReport:
