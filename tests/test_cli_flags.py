@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from kinbi.cli.commands import COMMANDS, command_class, summary
-from kinbi.cli.flags import build, field_docs, flags_of
+from kinbi.cli.flags import build, field_docs, flags_of, tidy_help
 from kinbi.errors import ConfigError
 
 
@@ -112,3 +112,40 @@ def test_bench_policy_times_every_variant_the_benchmark_knows():
     from kinbi.bench.policy import POLICIES
 
     assert command_class(("bench", "policy"))().policies == POLICIES
+
+
+@dataclasses.dataclass(frozen=True)
+class _Ragged:
+    width: int = 3
+    """how wide the thing is, a sentence that runs on
+    over a second, indented source line"""
+    given: int = dataclasses.field(default=1, metadata={"help": "kept as it is"})
+    """not this"""
+
+
+def test_tidy_help_puts_each_attribute_docstring_on_one_line():
+    import tyro
+
+    tidy_help(_Ragged)
+    tidy_help(_Ragged)  # a second call changes nothing
+    helps = {f.name: f.metadata.get("help") for f in dataclasses.fields(_Ragged)}
+    assert helps == {"width": "how wide the thing is, a sentence that runs on over a second, "
+                              "indented source line", "given": "kept as it is"}
+    text = " ".join(tyro.extras.get_parser(_Ragged).format_help().split())
+    assert "runs on over a second" in text
+
+
+def test_every_command_flag_with_a_docstring_has_one_line_of_help():
+    import docstring_parser
+
+    documented = 0
+    for words in COMMANDS:
+        command = tidy_help(command_class(words))
+        docs = {p.arg_name for cls in command.__mro__ if dataclasses.is_dataclass(cls)
+                for p in docstring_parser.parse_from_object(cls).params if p.description}
+        for f in dataclasses.fields(command):
+            if f.name in docs:
+                documented += 1
+                text = f.metadata.get("help")
+                assert text and "\n" not in text and "  " not in text, (words, f.name, text)
+    assert documented > 50  # the commands' own flags, beside those made by flags_of

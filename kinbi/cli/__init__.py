@@ -54,6 +54,7 @@ from kinbi.cli.base import (
 )
 from kinbi.cli.checks import check_arguments, check_outputs
 from kinbi.cli.commands import command_class, group_usage, resolve, usage
+from kinbi.cli.flags import tidy_help
 from kinbi.errors import KinbiError
 from kinbi.scripts import run_script  # noqa: F401 (kinbi.cli.run_script, as before kinbi.scripts)
 
@@ -84,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     words: Sequence[str] = ()
     try:
         words, rest = resolve(argv)
-        command = tyro.cli(command_class(words), args=rest, prog=f"kinbi {' '.join(words)}")
+        command = tyro.cli(tidy_help(command_class(words)), args=rest,
+                           prog=f"kinbi {' '.join(words)}")
         check_arguments(command)
         check_outputs(command)
         return command.run()

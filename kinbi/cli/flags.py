@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import types
 import typing
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 _CONFIG = "__kinbi_config__"
 _FLAG_OF_FIELD = "__kinbi_flag_of_field__"
+_TIDY = "__kinbi_tidy_help__"
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -123,6 +125,31 @@ def flags_of(config: type, *, rename: Mapping[str, str] | None = None,
     setattr(flags, _CONFIG, config)
     setattr(flags, _FLAG_OF_FIELD, flag_of_field)
     return flags
+
+
+def tidy_help(command: type) -> type:
+    """``command`` with every field's attribute docstring as its help text on one line.
+
+    tyro starts a new help line at each source line that does not begin with a letter,
+    which an indented continuation line never does, so a two-line docstring printed as two
+    ragged lines; the text given as field metadata (as :func:`flags_of` does) is wrapped
+    to the terminal instead. Fields that already have help text keep it. Returns
+    ``command`` (changed in place, once)."""
+    import docstring_parser
+
+    if command.__dict__.get(_TIDY):
+        return command
+    docs = {}
+    for cls in reversed(command.__mro__):
+        if dataclasses.is_dataclass(cls) and cls.__module__ != "builtins":
+            docs.update({p.arg_name: p.description for p in
+                         docstring_parser.parse_from_object(cls).params if p.description})
+    for f in dataclasses.fields(command):
+        if "help" not in f.metadata and f.name in docs:
+            f.metadata = types.MappingProxyType({**f.metadata,
+                                                 "help": _plain(" ".join(docs[f.name].split()))})
+    setattr(command, _TIDY, True)
+    return command
 
 
 def build(command: Any, config: type, **fields: Any) -> Any:
