@@ -12,6 +12,10 @@
 # (default 2). KINBI_SRC: a checkout to run (default: this one); it is brought to the commit
 # of KINBI_REV (if set) before each part, so that a long run picks up committed fixes.
 set -u
+# Under the kernel's autogroup scheduling (a session started by setsid or a terminal is its
+# own group) `nice` only ranks processes within their group; lower the group too, so that
+# the run yields the CPU to interactive work (Linux; ignored where not allowed).
+echo 19 2>/dev/null > /proc/self/autogroup || true
 out=${1:?usage: table_runs.sh OUT [STUDY:TASK[,TASK...][:POLICY,...] ...]}
 shift
 parts=("$@")
