@@ -23,7 +23,8 @@ def test_committed_tables_match_the_committed_jsons():
 
 
 def test_report_merges_parts_and_fails_on_missing_cells(tmp_path, capsys):
-    shutil.copy(DOCS / "results" / "sanity-cpu-handover_simple.json", tmp_path)
+    old = DOCS / "results" / "superseded" / "sanity-cpu-handover_simple-xeon-2026-12-14.json"
+    shutil.copy(old, tmp_path / "sanity-cpu-handover_simple.json")
     assert main(["experiment", "report", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "cells without a JSON" in err and err.count("\n") == 1
