@@ -75,7 +75,6 @@ def _refused(tmp_path, capsys, argv, match):
 def test_a_checkpoint_that_lost_its_ema_weights_is_refused(world, tmp_path, capsys):
     """policy.json records EMA weights; with them gone, evaluation would silently use the
     raw weights (other results): refused instead."""
-    from kinbi.data.collect import CollectConfig, collect
     from kinbi.learn.policies.base import PolicyConfig
     from kinbi.learn.train import TrainConfig, train
 
