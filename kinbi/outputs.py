@@ -4,7 +4,9 @@
 output is refused unless ``overwrite`` (and is then replaced atomically by the writer:
 written beside, renamed), a missing directory is created, and an unwritable or impossible
 location is an :class:`OutputError` naming it. :func:`write_json_atomic` is the atomic
-writer of JSON results.
+writer of JSON results. :func:`check_mp4` tells an mp4 that ffmpeg finished from one it
+cut short (imageio-ffmpeg does not check ffmpeg's exit status: on a full disk it leaves a
+truncated file and no error).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ def os_reason(exc: BaseException) -> str:
     """One line saying why an OS-level operation failed: the text of its ``errno`` (HDF5
     puts its multi-line messages in ``strerror``, and sometimes the errno only inside them,
     as ``errno = N`` or ``[Errno N]``), else the first line of its message."""
-    code = _errno(exc)
+    code = errno_of(exc)
     text = str(getattr(exc, "strerror", None) or exc)
     if code is not None:
         return os.strerror(code)
@@ -45,10 +47,10 @@ that an input is damaged."""
 def is_write_failure(exc: BaseException) -> bool:
     """Whether ``exc`` is an OSError of :data:`WRITE_ERRNOS` (its ``errno``, or the
     ``errno = N`` / ``[Errno N]`` inside an HDF5 message)."""
-    return isinstance(exc, OSError) and _errno(exc) in WRITE_ERRNOS
+    return isinstance(exc, OSError) and errno_of(exc) in WRITE_ERRNOS
 
 
-def _errno(exc: BaseException) -> int | None:
+def errno_of(exc: BaseException) -> int | None:
     """The errno of ``exc``: its attribute, else one written inside its message."""
     code = getattr(exc, "errno", None)
     if code is None:
@@ -137,3 +139,38 @@ def _save_elsewhere(path: Path, text: str) -> Path | None:
             other.unlink()
         return None
     return other
+
+
+LOW_SPACE = 1 << 20
+"""Free bytes [B] below which a directory's disk counts as full (:func:`disk_nearly_full`)."""
+
+
+def disk_nearly_full(directory: str | Path) -> bool:
+    """Whether the disk holding ``directory`` has less than :data:`LOW_SPACE` free (a
+    writer that only reports a broken pipe, as ffmpeg does, then most likely ran out)."""
+    import shutil
+
+    try:
+        return shutil.disk_usage(directory).free < LOW_SPACE
+    except OSError:
+        return False
+
+
+def check_mp4(path: str | Path, frames: int) -> None:
+    """Raise an ``OSError`` unless the mp4 at ``path`` holds ``frames`` frames as ffmpeg
+    reads it back: ``ENOSPC`` where the disk is (nearly) full, else ``EIO`` naming what
+    was found. Costs one ``ffmpeg -c copy`` pass over the file (~0.2 s for 150 frames at
+    640 x 480)."""
+    import imageio_ffmpeg
+
+    path = Path(path)
+    try:
+        found = imageio_ffmpeg.count_frames_and_secs(str(path))[0]
+    except (RuntimeError, OSError, ValueError):  # unreadable: cut short before its index
+        found = None
+    if found == frames:
+        return
+    if disk_nearly_full(path.parent):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    raise OSError(errno.EIO, f"ffmpeg wrote {'an unreadable file' if found is None else found}"
+                             f" for {frames} frames", str(path))

@@ -9,6 +9,7 @@ from kinbi.cli.base import write_json
 from kinbi.cli.flags import build, flags_of
 from kinbi.learn.evaluate import EvalConfig
 from kinbi.learn.inference import SamplerOptions
+from kinbi.learn.video import VideoWriteError
 
 EVAL_FLAGS = flags_of(EvalConfig, exclude=("options", "journal"),
                       defaults={"episodes": 50, "device": "auto"})
@@ -39,6 +40,9 @@ class Eval(SAMPLER_FLAGS, EVAL_FLAGS):  # the fields: EVAL_FLAGS first
         print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
               f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s "
               f"({r['sampler']} sampler on {r['device']}, batch {r['batch']})"
-              + (f"; video of seed {self.seed}: {self.video}" if self.video else ""))
+              + (f"; video of seed {self.seed}: {self.video}" if r["video"] else ""))
         write_json(self.json, r)
+        if r["video_error"]:  # the evaluation itself is complete and reported above
+            raise VideoWriteError(f"{r['video_error']}; the evaluation finished and is "
+                                  "reported above" + (f" and in {self.json}" if self.json else ""))
         return 0

@@ -11,6 +11,7 @@ the writer's choice: LeRobot's reader finds every file through the episodes' ind
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 from pathlib import Path
@@ -21,6 +22,7 @@ import pyarrow.parquet as pq
 
 from kinbi.data import lerobot_format as fmt
 from kinbi.data.store import DatasetError
+from kinbi.outputs import disk_nearly_full
 
 MIB = 1024 * 1024
 
@@ -113,6 +115,10 @@ class RollingVideo:
                 writer.append_data(frame)
         finally:
             writer.close()
+        # imageio-ffmpeg does not check ffmpeg's exit status: on a full disk the segment
+        # is cut short without an error (reading it back would cost ~40 % of the export)
+        if disk_nearly_full(segment.parent):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(segment))
         size = segment.stat().st_size
         if self._segments and self._size + size >= self.limit:
             self._finish()

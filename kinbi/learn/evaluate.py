@@ -14,7 +14,8 @@ invariance studies: a policy that only sees world-frame observations must genera
 it, an equivariant one (ActionFlow's sampler: its chunk moves with the scene) does so by
 construction. ``video``: the first episode (seed
 ``seed``) is recorded as an mp4 (:mod:`kinbi.learn.video`; with several workers by the one
-that runs that seed).
+that runs that seed); a video that cannot be written (a full disk) is dropped and the
+rollouts go on: the result's ``video`` is then None and ``video_error`` says why.
 """
 
 from __future__ import annotations
@@ -145,11 +146,26 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
         digests[slot] = hashlib.sha256()
         live[slot] = (seed, time.perf_counter())
 
+    def record(finish: bool = False) -> None:  # the video only: a failed write drops it
+        nonlocal recorder
+        from kinbi.learn.video import VideoWriteError
+
+        try:
+            if finish:
+                recorder.close()
+            else:
+                recorder.frame(envs[0])
+        except VideoWriteError as exc:
+            timing["video_error"] = str(exc)
+            recorder = None
+        if finish:
+            recorder = None
+
     try:
         for slot in range(n):
             start(slot)
         if recorder is not None:
-            recorder.frame(envs[0])
+            record()
         while live:
             slots = sorted(live)
             for i in slots:
@@ -167,7 +183,7 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
                 _, _, terminated, truncated, info = envs[i].step(action)
                 timing["control_steps"] += 1
                 if recorder is not None and i == 0:
-                    recorder.frame(envs[0])
+                    record()
                 if terminated or truncated:
                     seed, began = live.pop(i)
                     success = bool(info["success"])
@@ -178,8 +194,7 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
                                 "sampler": sampler.name, "device": str(device),
                                 "actions_sha256": digests[i].hexdigest()})
                     if recorder is not None and i == 0:
-                        recorder.close()
-                        recorder = None
+                        record(finish=True)
                     if pending:
                         start(i)
             timing["sim_s"] += time.perf_counter() - t0
@@ -313,6 +328,7 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
     wins = sum(r["success"] for r in results)
     lo, hi = wilson_interval(wins, len(results))
     steps = sum(t["control_steps"] for t in timings)
+    video_error = next((t["video_error"] for t in timings if t.get("video_error")), None)
     return {"checkpoint": str(checkpoint), "task": task, "arm": arm,
             "episodes": len(results),
             "action_horizon": action_horizon,
@@ -320,7 +336,8 @@ def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | N
             "seeds": [r["seed"] for r in results], "success": [r["success"] for r in results],
             "lengths": [r["length"] for r in results],
             "failures": [r["failure"] for r in results], "pose_limits": pose_limits,
-            "actions_sha256": [r["actions_sha256"] for r in results], "video": video,
+            "actions_sha256": [r["actions_sha256"] for r in results],
+            "video": None if video_error else video, "video_error": video_error,
             "sampler": ",".join(sorted({r["sampler"] for r in results})),
             "device": device, "executor": executor, "shards": n,
             "retried": len(ex.retried),

@@ -4,7 +4,10 @@
 task objects) once after ``reset`` and once after every control step, so an episode of
 ``n`` steps gives ``n + 1`` frames, played at the control rate (20 frames/s: real time).
 Frames are streamed to ffmpeg (an episode is never held in memory) under a temporary name
-that is renamed at the end; a failed episode leaves no partial file.
+that is renamed at the end; a failed episode leaves no partial file. A write that fails (a
+full disk: ffmpeg stops and its pipe breaks, or it finishes a file cut short, which
+:func:`kinbi.outputs.check_mp4` finds) raises :class:`VideoWriteError` with one line saying
+why, the partial file removed; ffmpeg itself prints nothing.
 
 On a machine without a display MuJoCo renders through OSMesa (``MUJOCO_GL=osmesa``, set
 before ``mujoco`` is imported); :func:`kinbi.sim.render.default_offscreen_gl` chooses it when
@@ -16,11 +19,29 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from kinbi.errors import ConfigError
+from kinbi.errors import ConfigError, KinbiError
 from kinbi.sim.render import CAMERA, OffscreenRenderer
 
 DEFAULT_SIZE = (640, 480)
 """Frame width and height [px]."""
+
+class VideoWriteError(KinbiError):
+    """The mp4 could not be written (a full disk, ffmpeg stopped); nothing is left of it."""
+
+
+def write_failure_reason(exc: OSError, directory: Path) -> str:
+    """Why a video write failed, on one line. ffmpeg, silenced, only breaks its pipe
+    (EPIPE) when it cannot write; then the free space of ``directory`` says whether the
+    disk was full."""
+    import errno
+
+    from kinbi.outputs import disk_nearly_full, errno_of, os_reason
+
+    if errno_of(exc) == errno.EPIPE:
+        if disk_nearly_full(directory):
+            return os.strerror(errno.ENOSPC)
+        return "the ffmpeg writer stopped (broken pipe)"
+    return os_reason(exc)
 
 
 class EpisodeVideo:
@@ -59,24 +80,43 @@ class EpisodeVideo:
         self._tmp = self.path.with_name(self.path.stem + ".part.mp4")
         self._writer = imageio.get_writer(self._tmp, format="FFMPEG", mode="I", fps=self.fps,
                                           codec="libx264", macro_block_size=1,
-                                          ffmpeg_log_level="error")
+                                          ffmpeg_log_level="quiet")
         self.frames = 0
 
     def frame(self, env) -> None:
-        """Render the current state of ``env`` and append it."""
-        self._writer.append_data(self._renderer.render(env.model, env.data))
+        """Render the current state of ``env`` and append it; a failed write discards the
+        video and raises :class:`VideoWriteError`."""
+        image = self._renderer.render(env.model, env.data)
+        try:
+            self._writer.append_data(image)
+        except OSError as exc:
+            self._fail(exc)
         self.frames += 1
+
+    def _fail(self, exc: OSError):
+        reason = write_failure_reason(exc, self.path.parent)
+        try:
+            self.discard()
+        except OSError:  # ffmpeg already gone: closing its pipe fails the same way
+            self._tmp.unlink(missing_ok=True)
+        raise VideoWriteError(f"--video {self.path}: not written ({reason})") from None
 
     def _release(self) -> None:
         self._renderer.close()
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.close()
 
     def close(self) -> Path:
-        """Finish the file; returns its path."""
-        self._release()
-        os.replace(self._tmp, self.path)
+        """Finish the file; returns its path (a failed write: :class:`VideoWriteError`)."""
+        from kinbi.outputs import check_mp4
+
+        try:
+            self._release()
+            check_mp4(self._tmp, self.frames)  # ffmpeg may have cut it short silently
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            self._fail(exc)
         return self.path
 
     def discard(self) -> None:

@@ -64,6 +64,14 @@ class VideoRecorder:
         if self._started:
             self._queue.put(None)
             self._thread.join(timeout)
+            if self.error is None and not self._thread.is_alive():
+                from kinbi.outputs import check_mp4, os_reason
+
+                try:  # ffmpeg cuts the file short on a full disk without an error
+                    check_mp4(self.path, self.frames)
+                except OSError as exc:
+                    self.error = os_reason(exc)
+                    self.path.unlink(missing_ok=True)
         if self.error is not None:
             raise VideoError(f"{self.path}: recording failed ({self.error})")
         return self.path

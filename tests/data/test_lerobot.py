@@ -19,6 +19,7 @@ from kinbi.data.collect import CollectConfig, collect
 from kinbi.data.lerobot import export
 from kinbi.data.lerobot_format import LeRobotFormatError, prompt
 from kinbi.data.lerobot_import import import_lerobot
+from kinbi.data.store import DatasetError
 from kinbi.errors import UnknownNameError
 from kinbi.outputs import OutputError
 
@@ -293,6 +294,21 @@ def test_every_camera_gets_its_own_video(world, tmp_path):
         assert len(decoded[cam]) == info["total_frames"]
     assert np.abs(decoded["wrist"] - (255 - decoded["overview"])).mean() < 12
     assert not (tmp_path / "lr/.segments").exists()
+
+
+def test_a_video_cut_short_by_a_full_disk_fails_the_export(world, tmp_path, monkeypatch):
+    """ffmpeg finishes a file cut short on a full disk without an error (imageio-ffmpeg
+    does not check its exit status): the export is refused, and nothing is left of it."""
+    reason = offscreen_rendering_available()
+    if reason:
+        pytest.skip(reason)
+    from kinbi.data import lerobot_files
+
+    monkeypatch.setattr(lerobot_files, "disk_nearly_full", lambda directory: True)
+    with pytest.raises(DatasetError, match=r"cannot write the export \(No space left on "
+                                           r"device\); nothing was written"):
+        export(world / "lift.hdf5", tmp_path / "lr", images=True, size=32)
+    assert not (tmp_path / "lr").exists()
 
 
 def test_bad_requests_are_typed_one_line_errors(world, tmp_path, capsys):

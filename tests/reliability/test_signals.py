@@ -172,6 +172,53 @@ def test_a_full_disk_during_training_keeps_the_last_epoch(world, tmp_path, capsy
     assert json.loads((out / "train_state.json").read_text())["epoch"] == 1
 
 
+def test_a_full_disk_during_an_eval_video_keeps_the_evaluation(world, tmp_path, capsys,
+                                                              monkeypatch):
+    """ffmpeg, out of space, stops and breaks its pipe: the video is dropped (no partial
+    file), the rollouts go on, the JSON is written and the error is one line (it was a
+    traceback that lost the evaluation)."""
+    import json
+    import shutil
+    from collections import namedtuple
+
+    from kinbi.cli import main
+    from kinbi.learn import video
+
+    made = video.EpisodeVideo.__init__
+
+    class Filling:
+        def __init__(self, writer):
+            self.writer, self.frames = writer, 0
+
+        def append_data(self, image):
+            self.frames += 1
+            if self.frames == 4:
+                raise OSError("[Errno 32] Broken pipe\n\nFFMPEG COMMAND: ...")
+            self.writer.append_data(image)
+
+        def close(self):
+            self.writer.close()
+
+    def filling(self, *args, **kwargs):
+        made(self, *args, **kwargs)
+        self._writer = Filling(self._writer)
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(video.EpisodeVideo, "__init__", filling)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**9, 10**9, 4096))
+    out, result = tmp_path / "first.mp4", tmp_path / "eval.json"
+    assert main(["eval", "--checkpoint", str(world / "fm"), "--episodes", "3", "--horizon",
+                 "8", "--video", str(out), "--json", str(result), "--device", "cpu"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err.count("\n") == 0 and "not written (No space left on device)" in err, err
+    assert "the evaluation finished" in err and "success" in captured.out
+    r = json.loads(result.read_text())
+    assert r["episodes"] == 3 and len(r["lengths"]) == 3 and r["video"] is None
+    assert "No space left on device" in r["video_error"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["eval.json"]
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_interrupted_training_ends_in_one_line_with_its_checkpoint(world, tmp_path, sig,
                                                                    code):

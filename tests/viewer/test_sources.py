@@ -142,3 +142,34 @@ def test_record_to_mp4(tmp_path):
         assert n == 6 and video.frames == 6 and path.suffix == ".mp4"
     finally:
         v.close()
+
+
+def test_a_recording_cut_short_is_an_error_not_a_file(tmp_path, monkeypatch):
+    """ffmpeg leaves a file cut short on a full disk without an error; the recorder reads
+    it back, so that the viewer reports the failure and keeps no broken file."""
+    reason = _offscreen_reason()
+    if reason:
+        pytest.skip(reason)
+    import errno
+
+    from kinbi import outputs
+    from kinbi.tasks import make_task
+    from kinbi.viewer.video import VideoError, VideoRecorder
+
+    env = make_task("lift")
+    env.reset(seed=0)
+    good = VideoRecorder(tmp_path / "good.mp4", 64, 64)
+    for _ in range(3):
+        good.add(env.model, env.data)
+    assert good.close(timeout=60).is_file()  # read back: 3 frames
+
+    def full(path, frames):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(outputs, "check_mp4", full)
+    cut = VideoRecorder(tmp_path / "cut.mp4", 64, 64)
+    for _ in range(3):
+        cut.add(env.model, env.data)
+    with pytest.raises(VideoError, match=r"recording failed \(No space left on device\)"):
+        cut.close(timeout=60)
+    assert not (tmp_path / "cut.mp4").exists()
