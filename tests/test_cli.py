@@ -109,3 +109,29 @@ def test_expert_and_bench_tasks_reject_unknown_tasks(capsys):
     err = capsys.readouterr().err
     assert "unknown task 'juggle'" in err and "quad_insert" in err and "lift" in err
     assert main(["bench", "tasks", "--task", "juggle"]) == 2
+
+
+def test_a_tyro_error_box_reads_as_one_line_in_both_of_its_drawings():
+    """tyro draws its error box with box-drawing characters on a terminal and as plain
+    lines elsewhere (CI, pipes under pytest); both give the same one line."""
+    from kinbi.cli.base import usage_error_line
+
+    terminal = (
+        "╭─ Unrecognized options ────────────────────────╮\n"
+        "│ Unrecognized options: --episdes, 3            │\n"
+        "│ ───────────────────────────────────────────── │\n"
+        "│ Perhaps you meant:                            │\n"
+        "│     --episodes INT                            │\n"
+        "│         rollouts, with seeds seed, seed + 1.  │\n"
+        "│ ───────────────────────────────────────────── │\n"
+        "│ For full helptext, run kinbi eval --help      │\n"
+        "╰───────────────────────────────────────────────╯\n")
+    plain = ("Unrecognized options\n-----\nUnrecognized options: --episdes, 3\n-----\n"
+             "Perhaps you meant:\n    --episodes INT\n        rollouts, with seeds seed.\n"
+             "-----\nFor full helptext, run kinbi eval --help\n")
+    want = ("Unrecognized options: --episdes, 3; perhaps you meant --episodes; "
+            "see kinbi eval --help")
+    assert usage_error_line(terminal, "kinbi eval") == want
+    assert usage_error_line(plain, "kinbi eval") == want
+    assert usage_error_line("", "kinbi eval") == \
+        "cannot parse the arguments; see kinbi eval --help"

@@ -42,8 +42,6 @@ import sys
 import warnings
 from collections.abc import Sequence
 
-import tyro
-
 from kinbi.cli.base import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -51,6 +49,7 @@ from kinbi.cli.base import (
     EXIT_USAGE,
     Terminated,
     on_sigterm,
+    parse_flags,
 )
 from kinbi.cli.checks import check_arguments, check_outputs
 from kinbi.cli.commands import command_class, group_usage, resolve, usage
@@ -85,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     words: Sequence[str] = ()
     try:
         words, rest = resolve(argv)
-        command = tyro.cli(tidy_help(command_class(words)), args=rest,
-                           prog=f"kinbi {' '.join(words)}")
+        command = parse_flags(tidy_help(command_class(words)), rest,
+                              f"kinbi {' '.join(words)}")
         check_arguments(command)
         check_outputs(command)
         return command.run()

@@ -49,6 +49,16 @@ CASES = {
                               "--data-file-size-mb", "nan"], "must be finite"),
     "export file size inf": (["dataset", "export", "{w}/lift.hdf5", "--out", "{w}/lr",
                               "--video-file-size-mb", "inf"], "must be finite"),
+    "eval flag misspelt": (["eval", "--checkpoint", "{w}/fm", "--episdes", "3"],
+                           "Unrecognized options: --episdes, 3; perhaps you meant --episodes; "
+                           "see kinbi eval --help"),
+    "eval episodes not a number": (["eval", "--checkpoint", "{w}/fm", "--episodes", "abc"],
+                                   "Error parsing --episodes: invalid literal for int()"),
+    "eval without its checkpoint": (["eval"], "Missing from kinbi eval: --checkpoint PATH"),
+    "collect flag without its value": (["collect", "--task", "lift", "--episodes", "2",
+                                        "--out", "{w}/new.hdf5", "--backend"],
+                                       "Missing value for argument '--backend'. Expected 1 "
+                                       "values; see kinbi collect --help"),
     "collect continues from another seed": (["collect", "--task", "lift", "--episodes", "3",
                                              "--out", "{w}/lift.hdf5", "--seed", "5"],
                                             "begun at seed 0, not --seed 5"),
