@@ -217,12 +217,30 @@ def _grouped(reasons):
     out: Counter = Counter()
     for why, n in reasons.items():
         value = re.search(r"(-?\d+(?:\.\d+)?) cm of (\d+)", why)
+        distance = re.search(r"(\d+(?:\.\d+)?) mm", why)
         if value and abs(float(value.group(1))) < 0.5:
             why = why[:value.start()] + "0 cm (not lifted)"
         elif value:
             why = why[:value.start()] + f"< {value.group(2)} cm"
+        elif distance:
+            why = why[:distance.start()] + _mm_bucket(float(distance.group(1))) \
+                + why[distance.end():]
         out[why] += n
     return out
+
+
+MM_BUCKETS = (10, 50, 100, 200, 500)
+"""Bounds [mm] of the distance buckets of failure reasons (``pins 238.7 mm off their
+holes`` counts as ``pins 200-500 mm off their holes``)."""
+
+
+def _mm_bucket(mm: float) -> str:
+    lower = 0
+    for upper in MM_BUCKETS:
+        if mm < upper:
+            return f"< {upper} mm" if lower == 0 else f"{lower}-{upper} mm"
+        lower = upper
+    return f">= {MM_BUCKETS[-1]} mm"
 
 
 TABLES = {"sanity": sanity_table, "sample_efficiency": sample_efficiency_table,

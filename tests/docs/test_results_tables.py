@@ -69,3 +69,21 @@ def test_figures_and_the_evidence_of_cells_below_the_thesis(tmp_path):
         below = r["thesis"] is not None and r["wilson95"][1] < r["thesis"]["min"]
         name = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "AF"}[r["policy"]]
         assert (f"| `{r['task']}` | {name} |" in table) == below, (r["task"], name)
+
+
+def test_failure_reasons_are_bucketed_by_their_numbers():
+    from collections import Counter
+
+    from kinbi.experiments.report import _grouped
+
+    grouped = _grouped(Counter({"pins 238.7 mm off their holes": 2,
+                                "pins 201.0 mm off their holes": 1,
+                                "pins 50.4 mm off their holes": 1, "pins 4.0 mm off": 1,
+                                "pins 629.0 mm off their holes": 1,
+                                "cup raised 0.0 cm of 10": 3, "cup raised 5.5 cm of 10": 1,
+                                "ball not in the box": 2}))
+    assert grouped == {"pins 200-500 mm off their holes": 3,
+                       "pins 50-100 mm off their holes": 1, "pins < 10 mm off": 1,
+                       "pins >= 500 mm off their holes": 1,
+                       "cup raised 0 cm (not lifted)": 3, "cup raised < 10 cm": 1,
+                       "ball not in the box": 2}
