@@ -2,7 +2,9 @@
 types, defaults and docstrings, build the config they came from, and every command's
 summary line is its class docstring's first paragraph."""
 
+import contextlib
 import dataclasses
+import io
 import typing
 from pathlib import Path
 
@@ -131,7 +133,10 @@ def test_tidy_help_puts_each_attribute_docstring_on_one_line():
     helps = {f.name: f.metadata.get("help") for f in dataclasses.fields(_Ragged)}
     assert helps == {"width": "how wide the thing is, a sentence that runs on over a second, "
                               "indented source line", "given": "kept as it is"}
-    text = " ".join(tyro.extras.get_parser(_Ragged).format_help().split())
+    shown = io.StringIO()
+    with pytest.raises(SystemExit), contextlib.redirect_stdout(shown):
+        tyro.cli(_Ragged, args=["--help"])
+    text = " ".join(shown.getvalue().replace("│", " ").split())
     assert "runs on over a second" in text
 
 
