@@ -114,7 +114,7 @@ def test_expert_and_bench_tasks_reject_unknown_tasks(capsys):
 def test_a_tyro_error_box_reads_as_one_line_in_both_of_its_drawings():
     """tyro draws its error box with box-drawing characters on a terminal and as plain
     lines elsewhere (CI, pipes under pytest); both give the same one line."""
-    from kinbi.cli.base import usage_error_line
+    from kinbi.scripts import usage_error_line
 
     terminal = (
         "╭─ Unrecognized options ────────────────────────╮\n"

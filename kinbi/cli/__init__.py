@@ -49,13 +49,15 @@ from kinbi.cli.base import (
     EXIT_USAGE,
     Terminated,
     on_sigterm,
-    parse_flags,
 )
 from kinbi.cli.checks import check_arguments, check_outputs
 from kinbi.cli.commands import command_class, group_usage, resolve, usage
 from kinbi.cli.flags import tidy_help
 from kinbi.errors import KinbiError
-from kinbi.scripts import run_script  # noqa: F401 (kinbi.cli.run_script, as before kinbi.scripts)
+from kinbi.scripts import (
+    parse_flags,
+    run_script,  # noqa: F401 (kinbi.cli.run_script, as before kinbi.scripts)
+)
 
 RESUMABLE = ("collect", "train")
 """Commands whose interrupted run the same command continues (experiment says so itself)."""
