@@ -81,32 +81,53 @@ class GripperSpec:
 
 @dataclass(frozen=True)
 class GripperMount:
-    """A gripper bolted to an arm: ``gripper.root_link`` at ``(pos, quat)`` in ``flange``.
+    """A gripper bolted to an arm: ``gripper.root_link`` at ``(pos, quat)`` in ``flange``,
+    optionally on a cylindrical spacer.
 
     Attributes:
         gripper: the gripper.
         flange: the arm's URDF link the gripper is bolted to; every link the arm's URDF
             hangs below it is removed (the gripper replaces it).
-        pos: root link position in the flange frame [m].
-        quat: root link orientation in the flange frame (wxyz).
+        pos: position of the mount (the spacer's base, or the root link) in the flange
+            frame [m].
+        quat: its orientation in the flange frame (wxyz).
+        spacer: length of a solid aluminium cylinder between the mount and the root link,
+            along the mount's +z [m]; 0 for none. It is a link of its own (a collision
+            cylinder, mass and inertia of 2700 kg/m³), so both engines carry it.
+        spacer_radius: the cylinder's radius [m] (default: an ISO 9409-1-50 flange's 31.5
+            mm).
     """
 
     gripper: GripperSpec
     flange: str
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    spacer: float = 0.0
+    spacer_radius: float = 0.0315
 
     def __post_init__(self) -> None:
         q = np.asarray(self.quat, dtype=float)
         if q.shape != (4,) or abs(np.linalg.norm(q) - 1.0) > 1e-9:
             raise ConfigError(f"mount of {self.gripper.name!r}: quat must be a unit wxyz "
                               "quaternion")
+        if not (np.isfinite(self.spacer) and 0.0 <= self.spacer <= 0.5):
+            raise ConfigError(f"mount of {self.gripper.name!r}: spacer must be 0-0.5 m, got "
+                              f"{self.spacer}")
+        if not (np.isfinite(self.spacer_radius) and 0.0 < self.spacer_radius <= 0.2):
+            raise ConfigError(f"mount of {self.gripper.name!r}: spacer_radius must be in "
+                              f"(0, 0.2] m, got {self.spacer_radius}")
 
     @property
-    def T_flange_root(self) -> pin.SE3:
+    def T_flange_mount(self) -> pin.SE3:
+        """Pose of the mount (spacer base or root link) in the flange frame."""
         w, x, y, z = self.quat
         return pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(),
                        np.asarray(self.pos, dtype=float))
+
+    @property
+    def T_flange_root(self) -> pin.SE3:
+        """Pose of the gripper's root link in the flange frame: T_flange_mount · Tz(spacer)."""
+        return self.T_flange_mount * pin.SE3(np.eye(3), np.array([0.0, 0.0, self.spacer]))
 
 
 PANDA_HAND = GripperSpec(
@@ -201,15 +222,19 @@ def _compose_cached(arm_path: Path, mount: GripperMount) -> PreparedUrdf:
         if joint_name not in {j.get("name") for j in joints}:
             raise UnknownNameError(f"joint of gripper {gripper.name!r}", joint_name,
                                    [j.get("name") for j in joints])
-    T = mount.T_flange_root
-    rpy = pin.rpy.matrixToRpy(T.rotation)
-    bolt = ET.Element("joint", name=mount_joint, type="fixed")
-    ET.SubElement(bolt, "parent", link=mount.flange)
-    ET.SubElement(bolt, "child", link=gripper.root_link)
-    ET.SubElement(bolt, "origin", xyz=" ".join(repr(float(v)) for v in T.translation),
-                  rpy=" ".join(repr(float(v)) for v in rpy))
+    added: list[ET.Element] = []
+    parent, T = mount.flange, mount.T_flange_root
+    if mount.spacer > 0:
+        spacer = f"{gripper.name}_spacer"
+        if spacer in taken:
+            raise ConfigError(f"cannot mount gripper {gripper.name!r} on {arm_path.name}: the "
+                              f"arm already has a link named {spacer}")
+        added += [_spacer_link(spacer, mount.spacer, mount.spacer_radius),
+                  _fixed_joint(f"{spacer}_mount", parent, spacer, mount.T_flange_mount)]
+        parent, T = spacer, pin.SE3(np.eye(3), np.array([0.0, 0.0, mount.spacer]))
+    added.append(_fixed_joint(mount_joint, parent, gripper.root_link, T))
     at = list(arm).index(arm.find("mujoco"))
-    for element in (*links, bolt, *joints):
+    for element in (*links, *added, *joints):
         arm.insert(at, element)
         at += 1
     arm.set("name", f"{arm.get('name', arm_path.stem)}_{gripper.name}")
@@ -219,3 +244,46 @@ def _compose_cached(arm_path: Path, mount: GripperMount) -> PreparedUrdf:
         link_names=tuple(link.get("name", "") for link in arm.findall("link")),
         joint_names=tuple(joint.get("name", "") for joint in arm.findall("joint")),
     )
+
+
+SPACER_DENSITY = 2700.0
+"""Density of the spacer cylinder [kg/m³] (aluminium)."""
+
+
+def _fixed_joint(name: str, parent: str, child: str, T_parent_child: pin.SE3) -> ET.Element:
+    joint = ET.Element("joint", name=name, type="fixed")
+    ET.SubElement(joint, "parent", link=parent)
+    ET.SubElement(joint, "child", link=child)
+    ET.SubElement(joint, "origin", xyz=_xyz(T_parent_child.translation),
+                  rpy=_xyz(pin.rpy.matrixToRpy(T_parent_child.rotation)))
+    return joint
+
+
+def _spacer_link(name: str, length: float, radius: float) -> ET.Element:
+    """A solid cylinder from z = 0 to z = ``length`` of its own frame.
+
+    Mass m = ρ π r² L, inertia about its centre Ixx = Iyy = m (3r² + L²) / 12, Izz = m r² / 2.
+    The collision cylinder stops 0.5 mm short of each end face, so that it does not touch
+    the flange's link or the gripper's root (MuJoCo filters contacts of parent and child
+    bodies only, and the flange link is the spacer's grandparent where the flange is a
+    frame without geometry, e.g. the UR5's ``tool0``)."""
+    mass = SPACER_DENSITY * np.pi * radius ** 2 * length
+    ixx = mass * (3 * radius ** 2 + length ** 2) / 12
+    izz = mass * radius ** 2 / 2
+    link = ET.Element("link", name=name)
+    inertial = ET.SubElement(link, "inertial")
+    ET.SubElement(inertial, "origin", xyz=_xyz((0.0, 0.0, length / 2)), rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=repr(float(mass)))
+    ET.SubElement(inertial, "inertia", ixx=repr(float(ixx)), ixy="0", ixz="0",
+                  iyy=repr(float(ixx)), iyz="0", izz=repr(float(izz)))
+    cut = min(0.0005, length / 4)
+    collision = ET.SubElement(link, "collision")  # drawn too, as every prepared link's
+    ET.SubElement(collision, "origin", xyz=_xyz((0.0, 0.0, length / 2)), rpy="0 0 0")
+    geometry = ET.SubElement(collision, "geometry")
+    ET.SubElement(geometry, "cylinder", radius=repr(float(radius)),
+                  length=repr(float(length - 2 * cut)))
+    return link
+
+
+def _xyz(values) -> str:
+    return " ".join(repr(float(v)) for v in values)

@@ -109,15 +109,17 @@ class ArmSpec:
     def with_gripper(self, gripper: str | GripperSpec, flange: str | None = None,
                      pos: tuple[float, float, float] = (0.0, 0.0, 0.0),
                      quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0),
-                     name: str | None = None, home: tuple[float, ...] | None = None,
+                     spacer: float = 0.0, name: str | None = None,
+                     home: tuple[float, ...] | None = None,
                      base_offset: tuple[float, float, float] | None = None,
                      description: str | None = None) -> ArmSpec:
         """This arm with ``gripper`` bolted to ``flange`` (default: this arm's ``ee_parent``)
-        at ``(pos, quat)``; the TCP becomes the gripper's and the gripper joints, limits and
+        at ``(pos, quat)``, on a ``spacer`` [m] long cylinder if > 0 (:class:`GripperMount`);
+        the TCP becomes the gripper's and the gripper joints, limits and
         gains come from the :class:`GripperSpec`. Whatever the URDF hangs below the flange
         (and any gripper this spec had) is replaced."""
         grip = get_gripper(gripper)
-        mount = GripperMount(grip, flange or self.ee_parent, tuple(pos), tuple(quat))
+        mount = GripperMount(grip, flange or self.ee_parent, tuple(pos), tuple(quat), spacer)
         return replace(
             self, name=name or f"{self.name}_{grip.name}", ee_parent=grip.tcp_link,
             tcp_pos=grip.tcp_pos, tcp_quat=grip.tcp_quat, gripper_joints=grip.joints,
@@ -209,7 +211,15 @@ Z1_FLANGE = replace(
     tcp_quat=(1.0, 0.0, 0.0, 0.0), gripper_joints=(), gripper_open=0.0, gripper_closed=0.0,
     gripper_armature=0.0, gripper_kv=10.0, description="Unitree Z1, 6 DoF")
 
-UR5 = UR5_FLANGE.with_gripper("panda_hand", name="ur5")
+UR5 = UR5_FLANGE.with_gripper(
+    "panda_hand", name="ur5",
+    # From the Panda's base pose the hand-over's presenting pose (a horizontal approach across
+    # the UR5's reach plane) puts wrist_2 at -3.0, 0.14 rad from its singularity, and the
+    # OSC's path crosses it (docs/benchmarks.md). Standing 40 cm to the side (its own +y)
+    # and 10 cm nearer the workspace turns the reach plane off that approach; a 3 cm spacer
+    # keeps the hand clear of the forearm there.
+    spacer=0.03, base_offset=(0.10, 0.40, 0.0),
+    home=(-1.3383, -1.575, 1.0739, -1.0697, -1.5708, -2.9091))
 XARM7 = XARM7_FLANGE.with_gripper("panda_hand", name="xarm7")
 Z1_HAND = Z1_FLANGE.with_gripper(
     "panda_hand", flange="link06", pos=(0.051, 0.0, 0.0),

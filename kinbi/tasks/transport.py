@@ -80,8 +80,39 @@ class TransportSpec:
 
 SPEC = TransportSpec()
 LAYOUT = {"hammer_box": (0.02, -0.25), "rear_box": (-0.16, 0.24), "front_box": (0.22, 0.24),
-          "lid_aside": (-0.33, -0.33)}
-"""Nominal positions [m] in the task frame; each object is drawn within ±5 mm of its own."""
+          "lid_aside": (-0.33, -0.33), "lid_aside_front": (0.34, -0.33)}
+"""Nominal positions [m] in the task frame; each object is drawn within ±5 mm of its own.
+``lid_aside`` and ``lid_aside_front`` are where the expert may set the lid down, behind and
+in front of the hammer box (:func:`lid_aside_spots`); the front one leaves 1.5 cm to the box
+wall and 5 mm to the table's edge."""
+
+ASIDE_MARGIN = 0.05
+"""How much farther [m] from the right arm's base the front lid spot must be to be tried
+first (:func:`lid_aside_spots`)."""
+
+
+def lid_aside_spots(env: BimanualTask) -> list[np.ndarray]:
+    """Where the expert may set the lid down, world positions (3,) on the table, preferred
+    first: ``LAYOUT["lid_aside"]`` behind the hammer box (−x), and ``"lid_aside_front"`` in
+    front of it (+x).
+
+    The front spot comes first when its horizontal distance from the right arm's base is
+    more than :data:`ASIDE_MARGIN` larger: an arm standing to the −x side of the standard
+    base pose (the UR5) would otherwise carry the lid into its own shoulder. For arms on the
+    standard base line (Panda, xArm7, Z1) the two differ by 1 cm, so the spot behind stays
+    first and their demonstrations are unchanged. The lid's final place is not part of the
+    task's success."""
+    T = env.rig.T_world_rig
+    behind, front = (np.r_[LAYOUT[name], 0.0] for name in ("lid_aside", "lid_aside_front"))
+    base = T.actInv(env.rig.base_pose("right").translation)
+
+    def clearance(p: np.ndarray) -> float:
+        return float(np.linalg.norm((p - base)[:2]))
+
+    spots = [behind, front]
+    if clearance(front) > clearance(behind) + ASIDE_MARGIN:
+        spots.reverse()
+    return [T.act(p) for p in spots]
 
 
 class TransportTask(TaskDef):
@@ -188,16 +219,21 @@ class TransportTask(TaskDef):
 
     def plans(self, env: BimanualTask) -> list[list[Waypoint]]:
         """Alternatives: the hammer end nearer to the right arm first; the lid handle gripped
-        the way that leaves the wrist more headroom first (each also the other way)."""
-        return [self.plan_for(env, end, flip) for flip in (False, True)
-                for end in ends_nearest_first(env, self.hammer)]
+        the way that leaves the wrist more headroom first (each also the other way); the
+        preferred lid spot first (:func:`lid_aside_spots`), then the other."""
+        return [self.plan_for(env, end, flip, aside) for aside in lid_aside_spots(env)
+                for flip in (False, True) for end in ends_nearest_first(env, self.hammer)]
 
-    def plan_for(self, env: BimanualTask, end: str, flip_lid: bool = False) -> list[Waypoint]:
-        clear = self.clear_waypoints(env, flip_lid)
+    def plan_for(self, env: BimanualTask, end: str, flip_lid: bool = False,
+                 aside: np.ndarray | None = None) -> list[Waypoint]:
+        """One plan; ``aside``: where the lid goes (world, (3,); default the preferred spot
+        of :func:`lid_aside_spots`)."""
+        clear = self.clear_waypoints(env, flip_lid, aside)
         rear = mocap_pose(env.model, env.data, "rear_box")
         return clear + pick_hand_over_and_lay(env, self.hammer, end, rear, clear[-1].left)
 
-    def clear_waypoints(self, env: BimanualTask, flip_lid: bool = False) -> list[Waypoint]:
+    def clear_waypoints(self, env: BimanualTask, flip_lid: bool = False,
+                        aside: np.ndarray | None = None) -> list[Waypoint]:
         """Both arms at once: the right lifts the lid off and sets it down beside the box;
         the left moves the cube from the rear box to the front box. ``flip_lid``: grip the
         lid handle the way that leaves the wrist less headroom (:func:`wrist_headroom`)."""
@@ -212,7 +248,7 @@ class TransportTask(TaskDef):
         cube_drop = pin.SE3(R_cube, front.translation + np.array([0, 0, s.cube / 2 + 0.012]))
 
         handle = self._handle(model, data)
-        aside = env.rig.T_world_rig.act(np.r_[LAYOUT["lid_aside"], 0.0])
+        aside = lid_aside_spots(env)[0] if aside is None else aside
         R_lid = grasp_rotation(handle.rotation[:, 0], tcp["right"].rotation)
         options = [R_lid, pin.utils.rotate("z", np.pi) @ R_lid]
         options.sort(key=lambda R: -wrist_headroom(env, "right", R, aside))

@@ -14,8 +14,6 @@ PAIRS = [(task, arm) for arm in ARMS for task in list_tasks()]
 
 UNSOLVED = {
     # (task, arm): why the expert solves no seed there (docs/benchmarks.md, "Other arms")
-    ("handover_simple", "ur5"): "the presenting pose puts the UR5's wrist near its singularity",
-    ("handover_simple", "panda+ur5"): "as on ur5 (the UR5 presents)",
     ("handover", "z1"): "the hand-over poses are beyond the Z1 carrying the Panda hand",
     ("handover_simple", "z1"): "as handover",
     ("quad_insert", "z1"): "the handle grasps are beyond the Z1's reach",
