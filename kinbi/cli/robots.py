@@ -24,6 +24,8 @@ class RobotsList:
             mount = spec.gripper_mount
             where = (f"{mount.gripper.name} on {mount.flange}" if mount is not None
                      else f"tcp on {spec.ee_parent}")
+            if mount is not None and mount.spacer:
+                where += f" (a {1000 * mount.spacer:.0f} mm spacer)"
             print(f"{name:8s} {len(spec.arm_joints)} joints, {where}: {spec.description}")
         for name in list_grippers():
             print(f"gripper {name}: {get_gripper(name).description} "
@@ -44,6 +46,8 @@ class RobotsCheck:
     to)"""
     gripper: str | None = None
     """mount this registered gripper (e.g. panda_hand) on --ee of --urdf"""
+    spacer: float = 0.0
+    """with --gripper: a cylindrical spacer this long [m] between flange and gripper"""
     all: bool = False
     """check every registered arm (composites with mounted grippers included)"""
     base_poses: int = 4
@@ -66,6 +70,8 @@ class RobotsCheck:
                              "(or --all)")
         if self.gripper is not None and self.urdf is None:
             raise KinbiError("--gripper goes with --urdf PATH --ee FLANGE")
+        if self.spacer and self.gripper is None:
+            raise KinbiError("--spacer goes with --gripper")
         if self.base_poses < 1 or self.configurations < 1:
             raise KinbiError("--base-poses and --configurations must be >= 1")
         if self.urdf is not None:
@@ -73,7 +79,7 @@ class RobotsCheck:
                 raise KinbiError("--urdf needs --ee FRAME (the end-effector frame)")
             spec = spec_from_urdf(self.urdf, self.ee)
             if self.gripper is not None:
-                spec = spec.with_gripper(get_gripper(self.gripper))
+                spec = spec.with_gripper(get_gripper(self.gripper), spacer=self.spacer)
             specs = [spec]
         else:
             specs = [get_arm(n) for n in (list_arms() if self.all else [self.name])]

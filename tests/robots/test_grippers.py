@@ -154,6 +154,42 @@ def test_mount_errors_name_the_problem():
         GripperMount(hand, "tool0", quat=(1.0, 1.0, 0.0, 0.0))
 
 
+def test_a_spacer_is_a_link_of_its_own_in_both_engines():
+    """The hand sits ``spacer`` further along the flange's z; the cylinder's mass is in both
+    engines, so they still agree."""
+    from kinbi.robots.gripper import SPACER_DENSITY
+    from kinbi.robots.spec import UR5_FLANGE
+
+    plain = UR5_FLANGE.with_gripper("panda_hand", name="ur5_plain")
+    spaced = UR5_FLANGE.with_gripper("panda_hand", name="ur5_spaced", spacer=0.05)
+    assert spaced.gripper_mount.spacer == 0.05
+    q = get_arm("ur5").home
+    shift = home_tcp(plain, q).actInv(home_tcp(spaced, q))  # in the TCP frame, +z approach
+    assert np.allclose(shift.translation, [0.0, 0.0, 0.05], atol=1e-12)
+    assert np.allclose(shift.rotation, np.eye(3), atol=1e-12)
+    radius = spaced.gripper_mount.spacer_radius
+    mass = SPACER_DENSITY * np.pi * radius ** 2 * 0.05
+    model = build_arm_pinocchio(spaced)
+    assert model.existFrame("panda_hand_spacer")
+    import mujoco
+    mj = build_arm_mjspec(spaced).compile()
+    body = mj.body("panda_hand_spacer")
+    assert body.mass[0] == pytest.approx(mass, rel=1e-12)
+    geoms = [g for g in range(mj.ngeom) if mj.geom_bodyid[g] == body.id]
+    assert [mj.geom_type[g] for g in geoms] == [mujoco.mjtGeom.mjGEOM_CYLINDER]
+    assert np.allclose(mj.geom_size[geoms[0]][:2], [radius, 0.0245])  # 0.5 mm clear each end
+    total = lambda m: sum(i.mass for i in m.inertias)  # noqa: E731
+    assert total(model) - total(build_arm_pinocchio(plain)) == pytest.approx(mass, rel=1e-9)
+    report = check_arm(spaced, base_poses=2, configurations=4, seed=1)
+    assert report.ok and report.fk_error <= 1e-9 and report.mass_matrix_error <= 1e-9
+
+
+@pytest.mark.parametrize("spacer", [-0.01, float("nan"), 0.6])
+def test_impossible_spacers_are_refused(spacer):
+    with pytest.raises(ConfigError, match="spacer"):
+        GripperMount(get_gripper("panda_hand"), "tool0", spacer=spacer)
+
+
 def test_cli_checks_a_user_arm_with_the_hand(capsys):
     urdf = robots_dir() / "ur_description/urdf/ur5_robot.urdf"
     assert main(["robots", "check", "--urdf", str(urdf), "--ee", "tool0", "--gripper",
@@ -162,3 +198,10 @@ def test_cli_checks_a_user_arm_with_the_hand(capsys):
     assert "ur5_robot_panda_hand" in out and "OK" in out
     assert main(["robots", "check", "ur5", "--gripper", "panda_hand"]) == 2
     assert "--gripper goes with --urdf" in capsys.readouterr().err
+    assert main(["robots", "check", "--urdf", str(urdf), "--ee", "tool0", "--gripper",
+                 "panda_hand", "--spacer", "0.03", "--base-poses", "1",
+                 "--configurations", "2"]) == 0
+    assert "OK" in capsys.readouterr().out
+    assert main(["robots", "check", "--urdf", str(urdf), "--ee", "tool0", "--spacer",
+                 "0.03"]) == 2
+    assert "--spacer goes with --gripper" in capsys.readouterr().err

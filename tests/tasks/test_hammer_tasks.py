@@ -145,6 +145,34 @@ def test_transport_randomisation_is_small_and_the_lid_covers_the_hammer():
     assert max(np.abs(yaws)) <= 0.3 * np.pi + 1e-9 and np.ptp(yaws) > 0.4 * np.pi  # ±54°
 
 
+def test_transport_sets_the_lid_down_away_from_the_right_arms_shoulder():
+    """Behind the hammer box for arms on the standard base line; in front of it for the UR5,
+    which stands 40 cm to that side; where the lid ends up, off the box, on the table."""
+    from kinbi.tasks.transport import LAYOUT, lid_aside_spots
+
+    behind, front = (np.r_[LAYOUT[k], 0.0] for k in ("lid_aside", "lid_aside_front"))
+    for arm, first in (("panda", behind), ("xarm7", behind), ("ur5", front),
+                       ("panda+ur5", front)):
+        env = make_task("transport", arm=arm)
+        env.reset(seed=0)
+        spots = lid_aside_spots(env)
+        assert np.allclose(spots[0], first) and len(spots) == 2, arm
+        plans = env.task.plans(env)
+        assert len(plans) == 8  # 2 hammer ends x 2 lid grips x 2 spots
+        drop = plans[0][5].right.T_world_tcp.translation  # "lower cube and lid"
+        assert np.allclose(drop[:2], first[:2])
+    # the whole rig moved: the same choice, moved with it
+    T = pin.SE3(pin.utils.rotate("z", 0.7), np.array([0.3, -0.2, 0.1]))
+    env = make_task("transport", arm="ur5", global_transform=T)
+    env.reset(seed=0)
+    assert np.allclose(lid_aside_spots(env)[0], T.act(front), atol=1e-12)
+    # the front spot clears the hammer box's wall and keeps the lid on the table
+    s = env.task.spec
+    box_x = LAYOUT["hammer_box"][0] + s.hammer_box.inner[0] / 2 + s.hammer_box.wall
+    assert front[0] - s.lid[0] - box_x >= 0.01
+    assert front[0] + s.lid[0] <= env.task.table.size[0] / 2
+
+
 @pytest.mark.parametrize("backend", ["osc", "ik"])
 @pytest.mark.parametrize("name,seed", [("handover", 0), ("pick_place", 1), ("transport", 2)])
 def test_hammer_task_experts_succeed(name, seed, backend):
