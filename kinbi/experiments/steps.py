@@ -175,6 +175,7 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
     another arm type or tracker than the training data's (named in the key only when set,
     so the keys of evaluations on the training rig are those of before)."""
     from kinbi.learn.evaluate import evaluate, parse_transform
+    from kinbi.tasks.base import JOINT_NOISE_DRAWS
 
     task = setup.task or train_task
     backend = setup.backend or backend
@@ -187,6 +188,9 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
     if setup.arm is not None:
         inputs["arm"] = setup.arm
         inputs["arm_spec"] = arm_fingerprint(setup.arm)
+        # arms of fewer than 7 joints took fewer joint-noise draws before, so their scenes
+        # differed from the Panda's for the same seed (kinbi.tasks.base.JOINT_NOISE_DRAWS)
+        inputs["joint_noise_draws"] = JOINT_NOISE_DRAWS
 
     def work(where: Path) -> dict:
         r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,

@@ -49,6 +49,12 @@ from kinbi.sim.scene import FrictionModel, TableSpec, build_scene
 from kinbi.sim.timing import CONTROL_DT  # noqa: F401 (the control period of every task)
 
 ACTION_MODES = ("delta", "pose")
+JOINT_NOISE_DRAWS = 7
+"""Normal draws per arm for its initial joint noise, at least (the Panda's joint count): an
+arm with fewer joints uses the first of them, so it takes as many numbers from the episode's
+random stream as the Panda does, and the objects the task draws next are the same for the
+same seed on every arm type of up to seven joints (a paired comparison across arms; an arm
+with more joints draws one per joint)."""
 GRIPPER_ENTRIES = [6, 13]
 """Indices of the gripper values in a 14-value delta action."""
 
@@ -300,7 +306,9 @@ class BimanualTask(gym.Env):
         for arm in kin.arms.values():
             if not self.task.grippers:
                 q[arm.gripper_q] = arm.spec.gripper_closed
-            q[arm.arm_q] += rng.normal(0.0, self.config.joint_noise, size=len(arm.arm_q))
+            n = len(arm.arm_q)
+            q[arm.arm_q] += rng.normal(0.0, self.config.joint_noise,
+                                       size=max(n, JOINT_NOISE_DRAWS))[:n]
             q[arm.arm_q] = np.clip(q[arm.arm_q], kin.model.lowerPositionLimit[arm.arm_q],
                                    kin.model.upperPositionLimit[arm.arm_q])
         self.binding.set_q(data, q)

@@ -18,7 +18,7 @@ UNSOLVED = {
     ("handover_simple", "z1"): "as handover",
     ("quad_insert", "z1"): "the handle grasps are beyond the Z1's reach",
 }
-SEED = {("hinged_bin", "z1"): 3}
+SEED = {("hinged_bin", "z1"): 1, ("pick_place", "z1"): 2, ("transport", "z1"): 1}
 """A seed the expert solves where seed 0 is out of reach (the plan check says so)."""
 
 
@@ -62,6 +62,22 @@ def test_expert_solves_seed_0(task, arm):
     episode = expert.rollout(SEED.get((task, arm), 0))
     assert episode.success, episode.reason
     assert_no_mujoco_warnings(expert.env.data)
+
+
+@pytest.mark.parametrize("task", ["lift", "transport", "quad_insert"])
+def test_the_same_seed_lays_out_the_same_scene_on_every_arm(task):
+    """Object poses are drawn after the arms' joint noise; 6-joint arms take as many draws
+    as the Panda's 7, so a seed means one scene on every rig (paired comparisons)."""
+    def objects(arm):
+        obs, _ = make_task(task, arm=arm).reset(seed=12345)
+        return {k: v for k, v in obs.items() if not k.startswith(("left_", "right_"))}
+
+    panda = objects("panda")
+    assert panda
+    for arm in ARMS:
+        got = objects(arm)
+        assert got.keys() == panda.keys()
+        assert all(np.array_equal(got[k], panda[k]) for k in panda), arm
 
 
 @pytest.mark.parametrize("arm", ARMS)
