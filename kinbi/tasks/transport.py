@@ -99,7 +99,7 @@ def lid_aside_spots(env: BimanualTask) -> list[np.ndarray]:
     The front spot comes first when its horizontal distance from the right arm's base is
     more than :data:`ASIDE_MARGIN` larger: an arm standing to the −x side of the standard
     base pose (the UR5) would otherwise carry the lid into its own shoulder. For arms on the
-    standard base line (Panda, xArm7, Z1) the two differ by 1 cm, so the spot behind stays
+    standard base line (Panda, xArm7, Z1) the two differ by 1-1.5 cm, so the spot behind stays
     first and their demonstrations are unchanged. The lid's final place is not part of the
     task's success."""
     T = env.rig.T_world_rig
