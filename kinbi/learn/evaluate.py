@@ -128,7 +128,7 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
                for env in envs]
     recorder = None
     if job.video is not None and seeds:
-        from kinbi.learn.video import DEFAULT_SIZE, EpisodeVideo
+        from kinbi.learn.video import DEFAULT_SIZE, EpisodeVideo, VideoWriteError
         from kinbi.tasks.base import CONTROL_DT
 
         recorder = EpisodeVideo(job.video, envs[0], 1.0 / CONTROL_DT,
@@ -148,8 +148,6 @@ def _rollouts(job: RolloutJob) -> tuple[list[dict], dict]:
 
     def record(finish: bool = False) -> None:  # the video only: a failed write drops it
         nonlocal recorder
-        from kinbi.learn.video import VideoWriteError
-
         try:
             if finish:
                 recorder.close()

@@ -25,6 +25,7 @@ from kinbi.sim.render import CAMERA, OffscreenRenderer
 DEFAULT_SIZE = (640, 480)
 """Frame width and height [px]."""
 
+
 class VideoWriteError(KinbiError):
     """The mp4 could not be written (a full disk, ffmpeg stopped); nothing is left of it."""
 

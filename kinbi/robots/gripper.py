@@ -79,6 +79,10 @@ class GripperSpec:
         return path if path.is_absolute() else robots_dir() / path
 
 
+SPACER_DENSITY = 2700.0
+"""Density of the spacer cylinder [kg/m³] (aluminium)."""
+
+
 @dataclass(frozen=True)
 class GripperMount:
     """A gripper bolted to an arm: ``gripper.root_link`` at ``(pos, quat)`` in ``flange``,
@@ -93,7 +97,7 @@ class GripperMount:
         quat: its orientation in the flange frame (wxyz).
         spacer: length of a solid aluminium cylinder between the mount and the root link,
             along the mount's +z [m]; 0 for none. It is a link of its own (a collision
-            cylinder, mass and inertia of 2700 kg/m³), so both engines carry it.
+            cylinder, mass and inertia of :data:`SPACER_DENSITY`), so both engines carry it.
         spacer_radius: the cylinder's radius [m] (default: an ISO 9409-1-50 flange's 31.5
             mm).
     """
@@ -244,10 +248,6 @@ def _compose_cached(arm_path: Path, mount: GripperMount) -> PreparedUrdf:
         link_names=tuple(link.get("name", "") for link in arm.findall("link")),
         joint_names=tuple(joint.get("name", "") for joint in arm.findall("joint")),
     )
-
-
-SPACER_DENSITY = 2700.0
-"""Density of the spacer cylinder [kg/m³] (aluminium)."""
 
 
 def _fixed_joint(name: str, parent: str, child: str, T_parent_child: pin.SE3) -> ET.Element:
