@@ -17,6 +17,17 @@ MAX_COUNT = 10_000_000
 """Upper bound of episode, epoch and repeat counts."""
 MAX_BATCH = 65_536
 """Upper bound of a batch of windows (train or chunk batch of a benchmark)."""
+MAX_WIDTH = 4_096
+"""Upper bound of a policy's transformer width d_emb (the thesis's is 64; at 4 096 and four
+layers a policy holds about 10^9 weights)."""
+MAX_LAYERS = 64
+"""Upper bound of a policy's transformer blocks (the thesis's: 4)."""
+MAX_POLICY_STEPS = 10_000
+"""Upper bound of a policy's diffusion / flow time grid, ``train_steps`` (the thesis's:
+100)."""
+MAX_HORIZON = 1_000
+"""Upper bound of a policy's observation and prediction horizons T_o, T_p [control steps]
+(the thesis's: 4 and 8; a task's episode is at most a few hundred steps)."""
 
 
 def check_count(name: str, value: int, low: int = 1, high: int = MAX_COUNT) -> int:

@@ -9,24 +9,21 @@ from kinbi.cli.flags import build, flags_of
 from kinbi.learn.policies.base import PolicyConfig
 from kinbi.learn.train import TrainConfig
 
-# No flags (yet) for the configs' fields whose ranges the configs do not check: the
-# warm-up, the EMA decay and the network sizes (``heads=0`` fails with ZeroDivisionError,
-# ``layers=0`` and ``dropout=1.5`` are accepted); the command line has never had them.
 RUN_FLAGS = flags_of(
-    TrainConfig, exclude=("policy", "warmup_epochs", "ema_decay"),
+    TrainConfig, exclude=("policy",),
     defaults={"out": None, "device": "auto"}, types={"out": Path | None},
     help={"out": "checkpoint directory (default: runs/<policy>-<dataset name>)",
           "device": "auto (CUDA when available, else CPU), cpu, cuda, cuda:N or mps"})
 """TrainConfig's flags; ``--out`` has a default here, ``--device`` is ``auto``."""
 POLICY_FLAGS = flags_of(
     PolicyConfig, rename={"kind": "policy"},
-    exclude=("d_emb", "heads", "layers", "dropout", "train_steps", "inference_steps"),
     help={"policy": "dp, fm, actionflow or noipa",
           "ipa": "actionflow's attention: thesis (section 8.4.4) or points (AlphaFold2's "
                  "point IPA)",
           "noise": "actionflow / noipa flow prior: tcp (around each TCP: equivariant) or "
                    "thesis (RANDN(R³, SO(3)): N(0, I) m in the world, uniform rotations)"})
-"""PolicyConfig's flags; its ``kind`` is ``--policy``."""
+"""PolicyConfig's flags (the network's sizes included, range-checked by the config); its
+``kind`` is ``--policy``."""
 
 
 @dataclass(frozen=True)

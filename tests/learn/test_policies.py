@@ -145,3 +145,27 @@ def test_config_fields_of_older_checkpoints_and_model_identity(lift2, tmp_path):
     bundle = load_policy(out)
     assert bundle.policy.config.ipa == "points"
     assert type(bundle.policy.encoder.blocks[0].attn).__name__ == "InvariantPointAttention"
+
+
+def test_network_sizes_from_the_command_line_reach_the_checkpoint(lift2, tmp_path):
+    """``kinbi train --d-emb --heads --layers --dropout --train-steps --inference-steps
+    --warmup-epochs --ema-decay``: the run's policy.json holds them, the network has that
+    shape, and the EMA decay given is the one in the training state."""
+    out = tmp_path / "sized"
+    assert main(["train", "--dataset", str(lift2), "--policy", "dp", "--out", str(out),
+                 "--epochs", "1", "--batch-size", "32", "--d-emb", "24", "--heads", "3",
+                 "--layers", "2", "--dropout", "0.1", "--train-steps", "50",
+                 "--inference-steps", "5", "--warmup-epochs", "0", "--ema-decay", "0.9",
+                 "--quiet"]) == 0
+    config = json.loads((out / "policy.json").read_text())["config"]
+    assert {k: config[k] for k in ("d_emb", "heads", "layers", "dropout", "train_steps",
+                                   "inference_steps")} == {
+        "d_emb": 24, "heads": 3, "layers": 2, "dropout": 0.1, "train_steps": 50,
+        "inference_steps": 5}
+    policy = load_policy(out).policy
+    blocks = [m for m in policy.modules() if isinstance(m, torch.nn.TransformerDecoderLayer)]
+    assert len(blocks) == 2
+    assert {(b.self_attn.embed_dim, b.self_attn.num_heads) for b in blocks} == {(24, 3)}
+    assert {b.dropout.p for b in blocks} == {0.1}
+    state = json.loads((out / "train_state.json").read_text())
+    assert state["config"]["ema_decay"] == 0.9 and state["config"]["warmup_epochs"] == 0

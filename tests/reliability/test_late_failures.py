@@ -309,13 +309,25 @@ def test_api_input_that_is_not_numbers_is_a_kinbi_error(call):
     assert isinstance(err.value, ValueError)
 
 
-@pytest.mark.parametrize("field, value", [("heads", 0), ("layers", 0), ("d_emb", 0),
-                                          ("dropout", 1.0), ("train_steps", 0)])
-def test_policy_config_refuses_sizes_that_build_no_network(field, value):
+@pytest.mark.parametrize("field, value, match", [
+    ("heads", 0, "heads must be an integer in \\[1, 4096\\], got 0"),
+    ("layers", 0, "layers must be an integer in \\[1, 64\\]"),
+    ("d_emb", 0, "d_emb must be an integer in"),
+    ("d_emb", 1_000_000, "d_emb must be an integer in \\[1, 4096\\], got 1000000"),
+    ("layers", 10_000, "layers must be an integer in \\[1, 64\\], got 10000"),
+    ("obs_horizon", 10**9, "obs_horizon must be an integer in \\[1, 1000\\]"),
+    ("train_steps", 0, "train_steps must be an integer in"),
+    ("train_steps", 10**8, "train_steps must be an integer in \\[1, 10000\\]"),
+    ("inference_steps", 2.5, "inference_steps must be in"),
+    ("dropout", 1.0, "dropout must be in \\[0, 1\\), got 1.0"),
+    ("dropout", float("nan"), "dropout must be in \\[0, 1\\), got nan")])
+def test_policy_config_refuses_sizes_that_build_no_network(field, value, match):
+    """Zero, fractional or NaN sizes build no network; absurd ones would exhaust memory
+    (a width of 10^6 is 10^13 weights) before the first step: both are one-line errors."""
     from kinbi.errors import ConfigError
     from kinbi.learn.policies.base import PolicyConfig
 
-    with pytest.raises(ConfigError, match="must be >= 1 and dropout"):
+    with pytest.raises(ConfigError, match=match):
         PolicyConfig(kind="fm", **{field: value})
 
 

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.learn.nets.ipa import IPA_VARIANTS
 from kinbi.learn.noise import Generators
+from kinbi.limits import MAX_HORIZON, MAX_LAYERS, MAX_POLICY_STEPS, MAX_WIDTH, check_count
 
 KINDS = ("dp", "fm", "actionflow", "noipa")
 """Diffusion Policy, Flow Matching, ActionFlow (IPA), ActionFlow with plain attention."""
@@ -45,8 +46,8 @@ class PolicyConfig:
         d_emb: transformer width.
         heads: attention heads.
         layers: transformer blocks.
-        dropout: in the transformer layers.
-        train_steps: diffusion steps / flow training grid (100).
+        dropout: dropout probability in the transformer layers, in [0, 1).
+        train_steps: diffusion steps / flow training grid (thesis: 100).
         inference_steps: DDIM steps (Diffusion Policy) or Euler steps of the exponential
             flow schedule (flow policies).
         ipa: ActionFlow's attention, :data:`IPA_VARIANTS` (``actionflow`` only; a
@@ -74,19 +75,20 @@ class PolicyConfig:
             raise UnknownNameError("IPA variant", self.ipa, IPA_VARIANTS)
         if self.noise not in NOISE_PRIORS:
             raise UnknownNameError("noise prior", self.noise, NOISE_PRIORS)
-        if min(self.obs_horizon, self.pred_horizon, self.action_horizon) < 1:
-            raise ConfigError("obs_horizon, pred_horizon and action_horizon must be >= 1")
+        for name in ("obs_horizon", "pred_horizon", "action_horizon"):
+            check_count(name, getattr(self, name), 1, MAX_HORIZON)
         if self.action_horizon > self.pred_horizon:
             raise ConfigError(f"action_horizon T_a = {self.action_horizon} exceeds "
                               f"pred_horizon T_p = {self.pred_horizon}")
-        if min(self.d_emb, self.heads, self.layers, self.train_steps) < 1 \
-                or not 0.0 <= self.dropout < 1.0:
-            raise ConfigError(f"d_emb, heads, layers and train_steps must be >= 1 and dropout "
-                              f"in [0, 1); got {self.d_emb}, {self.heads}, {self.layers}, "
-                              f"{self.train_steps}, {self.dropout}")
+        for name, high in (("d_emb", MAX_WIDTH), ("heads", MAX_WIDTH),
+                           ("layers", MAX_LAYERS), ("train_steps", MAX_POLICY_STEPS)):
+            check_count(name, getattr(self, name), 1, high)
+        if not 0.0 <= self.dropout < 1.0:  # NaN fails too
+            raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.d_emb % self.heads:
             raise ConfigError(f"d_emb ({self.d_emb}) must be divisible by heads ({self.heads})")
-        if not 1 <= self.inference_steps <= self.train_steps:
+        if not isinstance(self.inference_steps, int) \
+                or not 1 <= self.inference_steps <= self.train_steps:
             raise ConfigError(f"inference_steps must be in [1, train_steps = "
                               f"{self.train_steps}], got {self.inference_steps}")
 
