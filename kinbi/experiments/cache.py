@@ -11,7 +11,10 @@ not change a step's result. Each step owns the directory ``ROOT/steps/<kind>-<ke
                   (report, summary or success rates), its compute ``seconds``, the
                   ``machine`` it ran on and its ``outputs_sha256``
                   (:mod:`kinbi.experiments.provenance`)
-    elapsed.json  seconds spent by attempts that did not finish
+    elapsed.json  seconds spent by attempts that did not finish, and when the attempt now
+                  running began (an attempt killed outright, by SIGKILL or a lost machine,
+                  runs no clean-up: the next one counts it up to its last written output,
+                  :func:`killed_attempt_seconds`)
     ...           the artefact: ``demos.hdf5``, ``checkpoint/``, ``eval.json``
 
 A step with ``done.json`` is never run again; one without it is run again in place, and the
@@ -32,6 +35,34 @@ from pathlib import Path
 
 CACHE_VERSION = 1
 """Raised when a step's meaning changes, so that older artefacts are not reused."""
+
+
+def killed_attempt_seconds(where: Path, started: float) -> float:
+    """Seconds an attempt begun at ``started`` (Unix time) ran before it was killed outright,
+    counted to the last output it wrote: the newest modification time of any file of the
+    step but elapsed.json (training rewrites its checkpoint every epoch, collection its file
+    every episode, evaluation its journal every shard), so a lower bound."""
+    newest = started
+    for path in where.rglob("*"):
+        if path.name != "elapsed.json" and path.is_file():
+            try:
+                newest = max(newest, path.stat().st_mtime)
+            except OSError:  # removed meanwhile
+                pass
+    return newest - started
+
+
+def _earlier_seconds(where: Path, elapsed_path: Path) -> float:
+    """What the step's unfinished attempts cost: elapsed.json's seconds, plus the attempt it
+    says was running when it was killed outright (it records ``started``)."""
+    try:
+        state = json.loads(elapsed_path.read_text())
+        earlier = float(state["seconds"])
+    except (OSError, ValueError, KeyError, TypeError):  # none, or unreadable: none known
+        return 0.0
+    if "started" in state:
+        earlier += killed_attempt_seconds(where, float(state["started"]))
+    return earlier
 
 
 def canonical_json(payload: dict) -> str:
@@ -111,8 +142,8 @@ class StepCache:
         where.mkdir(parents=True, exist_ok=True)
         atomic_json(where / "inputs.json", {"kind": kind, "key": key, "inputs": inputs})
         elapsed_path = where / "elapsed.json"
-        earlier = json.loads(elapsed_path.read_text())["seconds"] \
-            if elapsed_path.is_file() else 0.0
+        earlier = _earlier_seconds(where, elapsed_path)
+        atomic_json(elapsed_path, {"seconds": earlier, "started": time.time()})
         start = time.perf_counter()
         finished = False
         try:

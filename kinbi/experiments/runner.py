@@ -28,7 +28,7 @@ from kinbi.experiments.plan import EvalSetup
 from kinbi.experiments.provenance import machine
 from kinbi.experiments.results import Measured, summarize
 from kinbi.experiments.schedule import run_plan, select_seeds  # noqa: F401 -- (re-exported)
-from kinbi.experiments.steps import loss_curve
+from kinbi.experiments.steps import loss_curve, training_seconds
 from kinbi.experiments.studies import get_study
 
 EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
@@ -89,7 +89,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     rows = summarize(plan.study, measured)
 
     steps = list(datasets.values()) + list(models.values()) + evals
-    compute = {kind: sum(s.record["seconds"] for s in steps if s.kind == kind)
+    compute = {kind: sum(training_seconds(s) if kind == "train" else s.record["seconds"]
+                         for s in steps if s.kind == kind)
                for kind in ("collect", "train", "eval")}
     payload = {
         "study": name, "section": study.section, "preset": preset,
@@ -103,7 +104,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                     "weights": models[c].record["weights"],
                     "weights_sha256": models[c].record.get("outputs_sha256"),
                     "best_periodic": models[c].record["best"], "evaluated": c in chosen,
-                    "loss_curve": loss_curve(models[c])}
+                    "loss_curve": loss_curve(models[c]),
+                    "train_seconds": training_seconds(models[c])}
                    for c in plan.cells],
         "episodes": episodes,
         "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"],

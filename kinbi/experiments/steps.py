@@ -145,6 +145,26 @@ def loss_curve(model: StepResult) -> list[list[float]]:
         return [[int(row["step"]), float(row["loss"])] for row in csv.DictReader(f)]
 
 
+def training_seconds(model: StepResult) -> float:
+    """What training ``model`` cost [s]: its record's seconds, or, where more, the time its
+    ``log.csv`` accounts for (per epoch: optimiser steps x batch / samples per second, every
+    attempt's epochs included). The log is the measure for runs whose killed attempts went
+    uncounted (steps recorded before the cache counted them,
+    :func:`~kinbi.experiments.cache.killed_attempt_seconds`); it leaves out checkpoint
+    writes, so it is a lower bound."""
+    import csv
+
+    log = model.path / model.record["checkpoint"] / "log.csv"
+    logged, previous = 0.0, 0
+    if log.is_file():
+        with log.open(newline="") as f:
+            for row in csv.DictReader(f):
+                step, rate = int(row["step"]), float(row["samples_per_s"])
+                logged += (step - previous) * model.record["batch_size"] / rate if rate else 0
+                previous = step
+    return max(float(model.record["seconds"]), logged)
+
+
 def arm_fingerprint(arm: str) -> str:
     """SHA-256 (16 hex digits) of the arm descriptions of rig ``arm`` (``ur5``,
     ``panda+ur5``): every field of each side's :class:`~kinbi.robots.spec.ArmSpec` (URDF,
