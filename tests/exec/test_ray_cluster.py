@@ -227,7 +227,7 @@ def test_a_study_on_ray_has_the_local_keys_and_results(cluster, tmp_path):
     for field in ("datasets", "results"):
         assert on_ray[field] == local[field]
     strip = ("epochs", "steps", "batch_size", "final_loss", "weights", "best_periodic",
-             "loss_curve")
+             "loss_curve", "train_seconds")
     assert [{k: v for k, v in m.items() if k not in strip} for m in on_ray["models"]] == \
         [{k: v for k, v in m.items() if k not in strip} for m in local["models"]]
     assert [(e["key"], e["outputs_sha256"]) for e in on_ray["episodes"]] == \
