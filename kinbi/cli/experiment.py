@@ -44,6 +44,10 @@ class Experiment:
     --out on storage every node reads); the cache keys and results do not depend on it"""
     ray_address: str | None = None
     """Ray cluster: HOST:PORT of its head, or auto (default: a private Ray on 127.0.0.1)"""
+    dry_run: bool = False
+    """run and write nothing: list every step with where it stands (cached, begun with the
+    time spent and its last output's age, or to run) and count the steps still waiting on
+    them; safe beside a run of the same study"""
     quiet: bool = False
 
     def run(self) -> int:
@@ -59,11 +63,16 @@ class Experiment:
             r = run_study(self.name, self.preset, out, workers=self.workers,
                           transforms=self.transform, say=say, tasks=self.tasks,
                           policies=self.policies, device=self.device,
-                          executor=self.executor, ray_address=self.ray_address)
+                          executor=self.executor, ray_address=self.ray_address,
+                          dry_run=self.dry_run)
         except KeyboardInterrupt as exc:
             print(f"kinbi: interrupted: {out} keeps every finished step; run the same command "
                   "again to continue", file=sys.stderr)
             return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        if self.dry_run:
+            print(f"{out}: {self.name} ({self.preset}): {r['done']} of {r['steps']} steps "
+                  f"done, {len(r['pending'])} to run or begun, {r['waiting']} waiting on them")
+            return 0
         for row in r["results"]:
             ref = row["thesis"]
             lo, hi = row["wilson95"]

@@ -65,6 +65,11 @@ def _earlier_seconds(where: Path, elapsed_path: Path) -> float:
     return earlier
 
 
+def is_pending(result: StepResult) -> bool:
+    """A step a dry cache did not run (:attr:`StepCache.dry`)."""
+    return bool(result.record.get("pending"))
+
+
 def canonical_json(payload: dict) -> str:
     return json.dumps(payload, sort_keys=True, separators=(",", ":"))
 
@@ -97,13 +102,19 @@ class StepResult:
 @dataclass
 class StepCache:
     """Steps under ``root`` (see the module docstring); ``executed`` lists this object's
-    runs in order, ``cached`` the steps it found finished."""
+    runs in order, ``cached`` the steps it found finished. ``dry``: run nothing: a step not
+    finished is reported (:meth:`progress`) and comes back as a record ``{"pending":
+    True}`` (:func:`is_pending`), and nothing is written."""
 
     root: Path
     say: Callable[[str], None] | None = None
     """Progress lines (``None``: silent)."""
     executed: list[tuple[str, str]] = field(default_factory=list)
     cached: list[tuple[str, str]] = field(default_factory=list)
+    dry: bool = False
+    pending: list[tuple[str, str]] = field(default_factory=list)
+    """(Filled by :func:`~kinbi.experiments.schedule.run_plan`.) The steps a dry run found
+    unfinished."""
 
     def __post_init__(self) -> None:
         self.root = Path(self.root)
@@ -120,6 +131,30 @@ class StepCache:
             return json.loads(marker.read_text())
         except ValueError:  # never written half (atomic); unreadable: run it again
             return None
+
+    def progress(self, kind: str, key: str) -> str:
+        """Where an unfinished step stands: ``to run`` (never begun), or ``begun`` with the
+        seconds its attempts have cost and how long ago it last wrote an output (a step
+        running now wrote one recently: a training every epoch, a collection every
+        episode)."""
+        where = self.path(kind, key)
+        elapsed_path = where / "elapsed.json"
+        if not where.is_dir():
+            return "to run"
+        try:
+            state = json.loads(elapsed_path.read_text())
+            spent = float(state["seconds"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return "begun"
+        newest = None
+        if "started" in state:  # an attempt is running, or was killed outright
+            ran = killed_attempt_seconds(where, float(state["started"]))
+            spent += ran
+            newest = float(state["started"]) + ran
+        text = f"begun, {spent / 60:.1f} min spent"
+        if newest is not None:
+            text += f", last output {max(0.0, time.time() - newest) / 60:.1f} min ago"
+        return text
 
     def _say(self, text: str) -> None:
         if self.say is not None:
@@ -138,6 +173,9 @@ class StepCache:
             self.cached.append((kind, key))
             self._say(f"{name}: cached")
             return StepResult(kind, key, where, record, executed=False)
+        if self.dry:
+            self._say(f"{name}: {self.progress(kind, key)}")
+            return StepResult(kind, key, where, {"pending": True}, executed=False)
         self._say(f"{name}: running")
         where.mkdir(parents=True, exist_ok=True)
         atomic_json(where / "inputs.json", {"kind": kind, "key": key, "inputs": inputs})

@@ -189,6 +189,16 @@ class Plan:
             raise ConfigError("keep_seeds selects seeds by their periodic evaluation; set "
                               "periodic_eval_episodes > 0")
 
+    def step_count(self) -> int:
+        """Its steps: the collections, the models and the evaluations of the cells it
+        evaluates (with ``keep_seeds``: that many seeds of each (task, policy, K))."""
+        groups: dict[tuple, int] = {}
+        for c in self.cells:
+            groups[(c.task, c.name, c.demos)] = groups.get((c.task, c.name, c.demos), 0) + 1
+        evaluated = len(self.cells) if self.keep_seeds is None else \
+            sum(min(self.keep_seeds, n) for n in groups.values())
+        return len(self.collect) + len(self.cells) + evaluated * len(self.evals)
+
     def limits(self, cell: Cell) -> str:
         """The pose limits ``cell`` is evaluated with (vector policies: ``none``, their delta
         actions are limited either way)."""

@@ -24,7 +24,7 @@ from pathlib import Path
 import kinbi
 from kinbi.errors import ConfigError
 from kinbi.experiments.cache import StepCache, atomic_json
-from kinbi.experiments.plan import EvalSetup
+from kinbi.experiments.plan import EvalSetup, Plan
 from kinbi.experiments.provenance import machine
 from kinbi.experiments.results import Measured, summarize
 from kinbi.experiments.schedule import run_plan, select_seeds  # noqa: F401 -- (re-exported)
@@ -36,11 +36,22 @@ EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
 task's reason per failed episode; None for evaluations recorded before reasons were)."""
 
 
+def dry_run_summary(plan: Plan, cache: StepCache) -> dict:
+    """A dry run's counts: ``steps`` in the plan, ``done`` (finished), ``pending`` (whose
+    inputs are finished, begun or not: ``[kind, key]`` each) and ``waiting`` (on a pending
+    step; their keys are not known yet)."""
+    total = plan.step_count()
+    done, pending = len(cache.cached), len(cache.pending)
+    return {"study": plan.study, "preset": plan.preset, "dry_run": True, "steps": total,
+            "done": done, "pending": [list(p) for p in cache.pending],
+            "waiting": total - done - pending}
+
+
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
               say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
               policies: tuple[str, ...] = (), device: str = "cpu", executor: str = "local",
-              ray_address: str | None = None) -> dict:
+              ray_address: str | None = None, dry_run: bool = False) -> dict:
     """Run study ``name`` at ``preset`` under ``out`` (see the module docstring) and return
     what ``out/<study>.json`` holds. ``transforms``: ``"x y z yaw_deg"`` texts replacing the
     study's extra evaluation transforms (studies without transforms refuse them).
@@ -49,7 +60,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     run (steps off the CPU have their own cache keys). ``executor``: where the steps run
     (:mod:`kinbi.experiments.schedule`: ``local`` processes, or Ray tasks on the cluster at
     ``ray_address``, ``out`` then on storage every node reads); keys and results do not
-    depend on it."""
+    depend on it. ``dry_run``: run and write nothing; say where every step stands and
+    return :func:`dry_run_summary`'s counts."""
     from kinbi.exec import check_executor
     from kinbi.learn.devices import resolve_device
     from kinbi.outputs import check_writable_dir
@@ -66,14 +78,17 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms)) \
         .subset(tuple(tasks), tuple(policies))
     out = Path(out)
-    check_writable_dir(out)  # a file there, or no way to write: one line, before any step
-    cache = StepCache(out, say=say)
+    if not dry_run:
+        check_writable_dir(out)  # a file there, no way to write: one line, before any step
+    cache = StepCache(out, say=say, dry=dry_run)
     start = time.perf_counter()
     if say:
         say(f"{name} ({preset}): {plan.description}")
 
     datasets, models, chosen, done = run_plan(plan, cache, workers, executor, ray_address,
                                               device, say)
+    if dry_run:
+        return dry_run_summary(plan, cache)
     measured, evals, episodes = [], [], []
     for cell in chosen:
         for setup in plan.evals:

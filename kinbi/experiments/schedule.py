@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from kinbi.experiments.cache import StepCache, StepResult
+from kinbi.experiments.cache import StepCache, StepResult, is_pending
 from kinbi.experiments.plan import Cell, Plan
 from kinbi.experiments.steps import collect_step, eval_step, train_step
 
@@ -50,16 +50,17 @@ def _best(plan: Plan, cells: list[Cell], models: dict[Cell, StepResult]) -> list
     return ranked[:plan.keep_seeds]
 
 
-def run_step(kind: str, root: str, say: Callable[[str], None] | bool, args: dict
-             ) -> StepResult:
+def run_step(kind: str, root: str, say: Callable[[str], None] | bool, args: dict,
+             dry: bool = False) -> StepResult:
     """(A shard.) Step ``kind`` (``collect``, ``train``, ``eval``) with ``args`` (the step
     function's arguments after the cache) through the step cache at ``root``. ``say``:
-    progress lines (a callable in the driver's own process, ``True`` to print them).
+    progress lines (a callable in the driver's own process, ``True`` to print them);
+    ``dry``: run nothing (:attr:`~kinbi.experiments.cache.StepCache.dry`).
     Train and evaluate steps run on one torch thread, so that a model is the same bits
     wherever it trained (the thread count changes the order of floating-point sums)."""
     if say is True:
         say = lambda text: print(text, flush=True)  # noqa: E731
-    cache = StepCache(Path(root), say=say or None)
+    cache = StepCache(Path(root), say=say or None, dry=dry)
     if kind == "collect":
         return collect_step(cache, **args)
     import torch
@@ -80,9 +81,15 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
                         dict[tuple[Cell, str], StepResult]]:
     """Every step of ``plan`` (module doc): the datasets per task, the models per cell, the
     cells evaluated and the evaluations per (cell, setup label). ``cache.executed`` and
-    ``cache.cached`` list the steps in the order they finished."""
+    ``cache.cached`` list the steps in the order they finished. A dry ``cache``
+    (:attr:`~kinbi.experiments.cache.StepCache.dry`) runs nothing: every step whose inputs
+    are finished is reported, an unfinished one is listed in ``cache.pending`` and the
+    steps that need it are not reached (their keys depend on its output)."""
     from kinbi.exec import CPU, Resources, make_executor
 
+    dry = cache.dry
+    if dry:  # nothing runs: no processes, no cluster
+        executor, workers, ray_address = "local", 1, None
     ex = make_executor(executor, workers, ray_address, context="spawn")
     root = str(cache.root)
     talk = say if ex.inline else say is not None
@@ -94,7 +101,8 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
     groups = _groups(plan)
 
     def submit(kind: str, tag, args: dict, resources=CPU) -> None:
-        ex.submit(run_step, (kind, root, talk, args), tag=(kind, tag), resources=resources)
+        ex.submit(run_step, (kind, root, talk, args, dry), tag=(kind, tag),
+                  resources=resources)
 
     def evaluate(cell: Cell) -> None:
         for setup in plan.evals:
@@ -111,6 +119,9 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
                                      "workers": inner, "executor": executor,
                                      "ray_address": ray_address})
         for (kind, tag), result in ex.as_completed():
+            if is_pending(result):  # a dry run: nothing that needs it can be keyed yet
+                cache.pending.append((kind, result.key))
+                continue
             (cache.executed if result.executed else cache.cached).append((kind, result.key))
             if kind == "collect":
                 datasets[tag] = result
@@ -129,4 +140,5 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
                         evaluate(cell)
             else:
                 evals[tag] = result
-    return datasets, models, select_seeds(plan, models), evals
+    chosen = select_seeds(plan, models) if not cache.pending else []
+    return datasets, models, chosen, evals

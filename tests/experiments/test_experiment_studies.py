@@ -122,6 +122,54 @@ def test_interrupted_training_resumes_from_its_last_epoch(tmp_path, monkeypatch)
     assert r["compute"]["seconds"]["train"] > 0
 
 
+def _files(root: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in root.rglob("*") if p.is_file()}
+
+
+def test_a_dry_run_says_where_every_step_stands_and_writes_nothing(tmp_path, monkeypatch,
+                                                                  capsys):
+    """``kinbi experiment ... --dry-run``: before any step, the collection is to run and
+    the rest waits on it; after a training stopped half-way, the training is begun (its
+    time counted), its evaluation waits; once all ran, every step is done. Nothing is
+    written, and the output directory is not even created."""
+    import dataclasses
+
+    import kinbi.learn.train as trainer
+    from kinbi.cli import main
+
+    new = tmp_path / "new"
+    d = run_study("sanity", "ci", new, policies=("fm",), dry_run=True)
+    assert d["done"] == 0 and [k for k, _ in d["pending"]] == ["collect"]
+    assert d["steps"] == 3 and d["waiting"] == 2 and not new.exists()
+
+    out = tmp_path / "run"
+    real = trainer.train
+
+    def stopped_after_one_epoch(config, progress=True):
+        real(dataclasses.replace(config, epochs=1), progress)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "train", stopped_after_one_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        run_study("sanity", "ci", out, policies=("fm",))
+    monkeypatch.setattr(trainer, "train", real)
+    before = _files(out)
+    capsys.readouterr()
+    assert main(["experiment", "sanity", "--preset", "ci", "--out", str(out), "--policies",
+                 "fm", "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "collect lift x2" in text and ": cached" in text
+    assert ": begun, " in text and " min spent" in text  # the stopped training
+    assert f"{out}: sanity (ci): 1 of 3 steps done, 1 to run or begun, 1 waiting" in text
+    assert _files(out) == before  # not a byte, not a timestamp
+
+    r = run_study("sanity", "ci", out, policies=("fm",))
+    d = run_study("sanity", "ci", out, policies=("fm",), dry_run=True)
+    assert (d["done"], d["pending"], d["waiting"]) == (3, [], 0)
+    assert r["compute"]["steps_executed"] == 2  # the training finished, then its rollouts
+
+
 def test_two_workers_train_the_same_models_as_one(tmp_path):
     """--workers 2 trains the ci sanity study's two models in two processes: the same keys,
     the same weights to the bit and the same results as one worker; a rerun is cached."""
