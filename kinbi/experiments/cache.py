@@ -52,17 +52,21 @@ def killed_attempt_seconds(where: Path, started: float) -> float:
     return newest - started
 
 
-def _earlier_seconds(where: Path, elapsed_path: Path) -> float:
-    """What the step's unfinished attempts cost: elapsed.json's seconds, plus the attempt it
-    says was running when it was killed outright (it records ``started``)."""
+def _attempts(where: Path) -> tuple[float, float | None] | None:
+    """What the unfinished attempts of the step in ``where`` cost [s], the one elapsed.json
+    says is running (or was, until killed outright) counted up to its last output, and
+    when that output was written (Unix time; ``None`` where no attempt is marked running);
+    ``None`` where elapsed.json is missing or unreadable."""
     try:
-        state = json.loads(elapsed_path.read_text())
-        earlier = float(state["seconds"])
-    except (OSError, ValueError, KeyError, TypeError):  # none, or unreadable: none known
-        return 0.0
-    if "started" in state:
-        earlier += killed_attempt_seconds(where, float(state["started"]))
-    return earlier
+        state = json.loads((where / "elapsed.json").read_text())
+        spent = float(state["seconds"])
+        started = None if "started" not in state else float(state["started"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if started is None:
+        return spent, None
+    ran = killed_attempt_seconds(where, started)
+    return spent + ran, started + ran
 
 
 def is_pending(result: StepResult) -> bool:
@@ -134,26 +138,19 @@ class StepCache:
 
     def progress(self, kind: str, key: str) -> str:
         """Where an unfinished step stands: ``to run`` (never begun), or ``begun`` with the
-        seconds its attempts have cost and how long ago it last wrote an output (a step
+        time its attempts have cost and how long ago it last wrote an output (a step
         running now wrote one recently: a training every epoch, a collection every
         episode)."""
         where = self.path(kind, key)
-        elapsed_path = where / "elapsed.json"
         if not where.is_dir():
             return "to run"
-        try:
-            state = json.loads(elapsed_path.read_text())
-            spent = float(state["seconds"])
-        except (OSError, ValueError, KeyError, TypeError):
+        attempts = _attempts(where)
+        if attempts is None:
             return "begun"
-        newest = None
-        if "started" in state:  # an attempt is running, or was killed outright
-            ran = killed_attempt_seconds(where, float(state["started"]))
-            spent += ran
-            newest = float(state["started"]) + ran
+        spent, last_output = attempts
         text = f"begun, {spent / 60:.1f} min spent"
-        if newest is not None:
-            text += f", last output {max(0.0, time.time() - newest) / 60:.1f} min ago"
+        if last_output is not None:
+            text += f", last output {max(0.0, time.time() - last_output) / 60:.1f} min ago"
         return text
 
     def _say(self, text: str) -> None:
@@ -180,7 +177,7 @@ class StepCache:
         where.mkdir(parents=True, exist_ok=True)
         atomic_json(where / "inputs.json", {"kind": kind, "key": key, "inputs": inputs})
         elapsed_path = where / "elapsed.json"
-        earlier = _earlier_seconds(where, elapsed_path)
+        earlier = (_attempts(where) or (0.0, None))[0]
         atomic_json(elapsed_path, {"seconds": earlier, "started": time.time()})
         start = time.perf_counter()
         finished = False
