@@ -3,6 +3,7 @@ a rerun takes every step from the cache; an interrupted study resumes where it s
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -84,13 +85,33 @@ def test_sanity_ci_interrupted_and_resumed(tmp_path, monkeypatch):
     assert r["compute"]["steps_cached"] == 4 and r["compute"]["steps_executed"] == 1
 
 
+@contextlib.contextmanager
+def stopped_after_one_epoch(monkeypatch):
+    """Within: every training stops with Ctrl-C after its first epoch (its checkpoint
+    written, as a user's Ctrl-C between epochs leaves it)."""
+    import dataclasses
+
+    import kinbi.learn.train as trainer
+
+    real = trainer.train
+
+    def stopped(config, progress=True):
+        real(dataclasses.replace(config, epochs=1), progress)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "train", stopped)
+    try:
+        yield
+    finally:
+        monkeypatch.setattr(trainer, "train", real)
+
+
 def test_interrupted_training_resumes_from_its_last_epoch(tmp_path, monkeypatch):
     """Ctrl-C after the first of two epochs: the rerun continues the same checkpoint
     directory from epoch 1 (the trainer's bit-exact resume), not from scratch."""
     import csv
     import dataclasses
 
-    import kinbi.learn.train as trainer
     from kinbi.experiments import studies
 
     base = studies.STUDIES["sanity"]
@@ -101,17 +122,9 @@ def test_interrupted_training_resumes_from_its_last_epoch(tmp_path, monkeypatch)
                                                                     epochs=2),))
 
     monkeypatch.setitem(studies.STUDIES, "sanity", dataclasses.replace(base, plan=two_epochs_fm))
-    real = trainer.train
-
-    def killed_after_one_epoch(config, progress=True):
-        real(dataclasses.replace(config, epochs=1), progress)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(trainer, "train", killed_after_one_epoch)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt), stopped_after_one_epoch(monkeypatch):
         run_study("sanity", "ci", tmp_path)
     assert [s["kind"] for s in executed(tmp_path)] == ["collect"]
-    monkeypatch.setattr(trainer, "train", real)
     r = run_study("sanity", "ci", tmp_path)
     assert [s["kind"] for s in executed(tmp_path)] == ["collect", "train", "eval"]
     (model,) = r["models"]
@@ -133,9 +146,7 @@ def test_a_dry_run_says_where_every_step_stands_and_writes_nothing(tmp_path, mon
     the rest waits on it; after a training stopped half-way, the training is begun (its
     time counted), its evaluation waits; once all ran, every step is done. Nothing is
     written, and the output directory is not even created."""
-    import dataclasses
 
-    import kinbi.learn.train as trainer
     from kinbi.cli import main
 
     new = tmp_path / "new"
@@ -144,16 +155,8 @@ def test_a_dry_run_says_where_every_step_stands_and_writes_nothing(tmp_path, mon
     assert d["steps"] == 3 and d["waiting"] == 2 and not new.exists()
 
     out = tmp_path / "run"
-    real = trainer.train
-
-    def stopped_after_one_epoch(config, progress=True):
-        real(dataclasses.replace(config, epochs=1), progress)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(trainer, "train", stopped_after_one_epoch)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt), stopped_after_one_epoch(monkeypatch):
         run_study("sanity", "ci", out, policies=("fm",))
-    monkeypatch.setattr(trainer, "train", real)
     before = _files(out)
     capsys.readouterr()
     assert main(["experiment", "sanity", "--preset", "ci", "--out", str(out), "--policies",
