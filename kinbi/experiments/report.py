@@ -68,8 +68,18 @@ def sanity_table(payload: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+NOT_IN_PRESET = "not in preset"
+"""A cell the preset does not run (the cpu preset's K = 1, 256, 1 000): no JSON is missing."""
+
+
 def sample_efficiency_table(payload: dict | None = None) -> str:
+    """Table C.2: every K the thesis reports (and any kinbi measured); kinbi's cells that
+    the payload's preset (default ``cpu``) does not plan read :data:`NOT_IN_PRESET`."""
+    from kinbi.experiments.studies import get_study
+
     index = _index(payload)
+    preset = (payload or {}).get("preset", "cpu")
+    planned = {c.demos for c in get_study("sample_efficiency").plan(preset, ()).cells}
     ks = sorted(set(thesis.SAMPLE_EFFICIENCY_DEMOS) | {k for (_, _, k, _) in index})
     lines = ["| task | policy | | " + " | ".join(f"K = {k}" for k in ks) + " |",
              "|---|---|---|" + "---:|" * len(ks)]
@@ -78,8 +88,10 @@ def sample_efficiency_table(payload: dict | None = None) -> str:
             ref = thesis.SAMPLE_EFFICIENCY[task][p]
             lines.append(f"| `{task}` | {NAMES[p]} | thesis | "
                          + " | ".join(fmt_thesis(ref.get(k)) for k in ks) + " |")
+            row = {k: _find(index, task, p, "train_task", k) for k in ks}
             lines.append("| | | kinbi | " + " | ".join(
-                fmt_kinbi(_find(index, task, p, "train_task", k)) for k in ks) + " |")
+                NOT_IN_PRESET if row[k] is None and k not in planned else fmt_kinbi(row[k])
+                for k in ks) + " |")
     return "\n".join(lines)
 
 

@@ -86,6 +86,7 @@ def test_figures_of_complete_studies(tmp_path):
 
 def test_report_tables(invariance_run):
     from kinbi.experiments.report import (
+        NOT_IN_PRESET,
         NOT_RUN,
         invariance_table,
         sample_efficiency_table,
@@ -93,7 +94,11 @@ def test_report_tables(invariance_run):
     )
 
     assert sanity_table().count(NOT_RUN) == 7 * 4
-    assert sample_efficiency_table().count(NOT_RUN) == 3 * 4 * 6
+    # the cpu preset runs K = 4, 16, 64 of the thesis's six columns; the thesis preset all
+    assert sample_efficiency_table().count(NOT_RUN) == 3 * 4 * 3
+    assert sample_efficiency_table().count(NOT_IN_PRESET) == 3 * 4 * 3
+    thesis_preset = sample_efficiency_table({"preset": "thesis", "results": []})
+    assert thesis_preset.count(NOT_RUN) == 3 * 4 * 6 and NOT_IN_PRESET not in thesis_preset
     assert "0.99 [0.98-1.00]" in invariance_table()  # AF on lift_rotated
     table = invariance_table(invariance_run)
     af = next(line for line in table.splitlines() if line.startswith("| AF"))
