@@ -64,7 +64,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     return :func:`dry_run_summary`'s counts."""
     from kinbi.exec import check_executor
     from kinbi.learn.devices import resolve_device
-    from kinbi.outputs import check_writable_dir
+    from kinbi.outputs import OutputError, check_writable_dir
 
     check_executor(executor, ray_address)
     if executor == "local":  # on Ray, the nodes that run the steps have the devices
@@ -80,6 +80,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     out = Path(out)
     if not dry_run:
         check_writable_dir(out)  # a file there, no way to write: one line, before any step
+    elif out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a directory (not a study's --out)")
     cache = StepCache(out, say=say, dry=dry_run)
     start = time.perf_counter()
     if say:

@@ -153,6 +153,10 @@ def test_a_dry_run_says_where_every_step_stands_and_writes_nothing(tmp_path, mon
     d = run_study("sanity", "ci", new, policies=("fm",), dry_run=True)
     assert d["done"] == 0 and [k for k, _ in d["pending"]] == ["collect"]
     assert d["steps"] == 3 and d["waiting"] == 2 and not new.exists()
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main(["experiment", "sanity", "--preset", "ci", "--out", str(tmp_path / "notes.txt"),
+                 "--dry-run"]) == 2
+    assert "notes.txt: exists and is not a directory" in capsys.readouterr().err
 
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt), stopped_after_one_epoch(monkeypatch):
