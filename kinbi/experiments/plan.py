@@ -189,14 +189,19 @@ class Plan:
             raise ConfigError("keep_seeds selects seeds by their periodic evaluation; set "
                               "periodic_eval_episodes > 0")
 
+    def seed_groups(self) -> dict[tuple, list[Cell]]:
+        """Its cells by (task, policy name, K): the seeds of one model, among which
+        ``keep_seeds`` chooses."""
+        groups: dict[tuple, list[Cell]] = {}
+        for cell in self.cells:
+            groups.setdefault((cell.task, cell.name, cell.demos), []).append(cell)
+        return groups
+
     def step_count(self) -> int:
         """Its steps: the collections, the models and the evaluations of the cells it
         evaluates (with ``keep_seeds``: that many seeds of each (task, policy, K))."""
-        groups: dict[tuple, int] = {}
-        for c in self.cells:
-            groups[(c.task, c.name, c.demos)] = groups.get((c.task, c.name, c.demos), 0) + 1
         evaluated = len(self.cells) if self.keep_seeds is None else \
-            sum(min(self.keep_seeds, n) for n in groups.values())
+            sum(min(self.keep_seeds, len(g)) for g in self.seed_groups().values())
         return len(self.collect) + len(self.cells) + evaluated * len(self.evals)
 
     def limits(self, cell: Cell) -> str:

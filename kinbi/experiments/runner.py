@@ -105,10 +105,10 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                                      int(r.record["episodes"])))
     rows = summarize(plan.study, measured)
 
-    steps = list(datasets.values()) + list(models.values()) + evals
-    compute = {kind: sum(training_seconds(s) if kind == "train" else s.record["seconds"]
-                         for s in steps if s.kind == kind)
-               for kind in ("collect", "train", "eval")}
+    trained = {c: training_seconds(m) for c, m in models.items()}
+    compute = {"collect": sum(d.record["seconds"] for d in datasets.values()),
+               "train": sum(trained.values()),
+               "eval": sum(e.record["seconds"] for e in evals)}
     payload = {
         "study": name, "section": study.section, "preset": preset,
         "description": plan.description, "kinbi_version": kinbi.__version__,
@@ -122,7 +122,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                     "weights_sha256": models[c].record.get("outputs_sha256"),
                     "best_periodic": models[c].record["best"], "evaluated": c in chosen,
                     "loss_curve": loss_curve(models[c]),
-                    "train_seconds": training_seconds(models[c])}
+                    "train_seconds": trained[c]}
                    for c in plan.cells],
         "episodes": episodes,
         "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"],

@@ -33,16 +33,9 @@ def select_seeds(plan: Plan, models: dict[Cell, StepResult]) -> list[Cell]:
     if plan.keep_seeds is None:
         return list(plan.cells)
     keep = set()
-    for cells in _groups(plan).values():
+    for cells in plan.seed_groups().values():
         keep.update(_best(plan, cells, models))
     return [c for c in plan.cells if c in keep]
-
-
-def _groups(plan: Plan) -> dict[tuple, list[Cell]]:
-    groups: dict[tuple, list[Cell]] = {}
-    for cell in plan.cells:
-        groups.setdefault((cell.task, cell.name, cell.demos), []).append(cell)
-    return groups
 
 
 def _best(plan: Plan, cells: list[Cell], models: dict[Cell, StepResult]) -> list[Cell]:
@@ -98,7 +91,7 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
     datasets: dict[str, StepResult] = {}
     models: dict[Cell, StepResult] = {}
     evals: dict[tuple[Cell, str], StepResult] = {}
-    groups = _groups(plan)
+    groups = plan.seed_groups()
 
     def submit(kind: str, tag, args: dict, resources=CPU) -> None:
         ex.submit(run_step, (kind, root, talk, args, dry), tag=(kind, tag),

@@ -133,16 +133,22 @@ def checkpoint_dir(model: StepResult) -> Path:
     return base / "best" if model.record["weights"] == "best" else base
 
 
-def loss_curve(model: StepResult) -> list[list[float]]:
-    """``[[optimiser step, epoch-mean training loss], ...]`` of a trained model, from its
-    checkpoint's ``log.csv`` (empty where the log is missing)."""
+def training_log(model: StepResult) -> list[dict[str, str]]:
+    """The rows of a trained model's ``log.csv`` (one per epoch, every attempt's; empty
+    where the log is missing)."""
     import csv
 
     log = model.path / model.record["checkpoint"] / "log.csv"
     if not log.is_file():
         return []
     with log.open(newline="") as f:
-        return [[int(row["step"]), float(row["loss"])] for row in csv.DictReader(f)]
+        return list(csv.DictReader(f))
+
+
+def loss_curve(model: StepResult) -> list[list[float]]:
+    """``[[optimiser step, epoch-mean training loss], ...]`` of a trained model, from its
+    :func:`training_log`."""
+    return [[int(row["step"]), float(row["loss"])] for row in training_log(model)]
 
 
 def training_seconds(model: StepResult) -> float:
@@ -152,16 +158,11 @@ def training_seconds(model: StepResult) -> float:
     uncounted (steps recorded before the cache counted them,
     :func:`~kinbi.experiments.cache.killed_attempt_seconds`); it leaves out checkpoint
     writes, so it is a lower bound."""
-    import csv
-
-    log = model.path / model.record["checkpoint"] / "log.csv"
     logged, previous = 0.0, 0
-    if log.is_file():
-        with log.open(newline="") as f:
-            for row in csv.DictReader(f):
-                step, rate = int(row["step"]), float(row["samples_per_s"])
-                logged += (step - previous) * model.record["batch_size"] / rate if rate else 0
-                previous = step
+    for row in training_log(model):
+        step, rate = int(row["step"]), float(row["samples_per_s"])
+        logged += (step - previous) * model.record["batch_size"] / rate if rate else 0.0
+        previous = step
     return max(float(model.record["seconds"]), logged)
 
 
