@@ -19,8 +19,8 @@ class Experiment:
     cached."""
 
     name: tyro.conf.Positional[str]
-    """sanity (9.1), sample_efficiency (9.2), invariance (9.3) or transfer (across arms and
-    controllers)"""
+    """sanity (9.1), sample_efficiency (9.2), invariance (9.3), transfer (across arms and
+    controllers) or recipe (training settings at a fixed CPU budget)"""
     preset: str
     """ci (seconds), cpu (hours on 2 cores) or thesis (the thesis's protocol)"""
     out: Path | None = None

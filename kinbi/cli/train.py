@@ -47,7 +47,13 @@ class Train(POLICY_FLAGS, RUN_FLAGS):  # the fields: RUN_FLAGS first
         r = train(config, progress=not self.quiet, allow_other_dataset=self.allow_other_dataset)
         if r["rank"] != 0:  # under torchrun: rank 0 reports
             return 0
+        if r["final_loss"] is None:  # the run there was finished: nothing to train
+            print(f"{out}: already trained ({r['steps']} steps); nothing to do")
+            return 0
+        ema = r["final_ema_loss"]
         print(f"{out}: {r['steps']} steps, final loss {r['final_loss']:.4f}"
+              + (f" (fixed windows: evaluated weights {ema:.4f}, raw "
+                 f"{r['final_monitor_loss']:.4f})" if ema is not None else "")
               + (f", best eval {r['best']['success_rate']:.2f} at epoch {r['best']['epoch']}"
                  if r["best"]["epoch"] else ""))
         return 0

@@ -193,3 +193,37 @@ def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
     fig.legend(handles=handles, fontsize=8, ncol=len(handles), loc="lower center",
                bbox_to_anchor=(0.5, -0.08), frameon=False)
     return _save(fig, path)
+
+
+def recipe_figure(rows: list[dict], path: Path, title: str) -> Path:
+    """The recipe comparison: per (task, policy) a panel of each recipe's success rate on
+    the evaluation seeds (solid) and on the validation seeds (hollow), with the evaluation's
+    Wilson 95 % interval."""
+    panels = sorted({(r["task"], r["policy"].split("[")[0]) for r in rows})
+    fig = Figure(figsize=(4.5 * max(1, len(panels)), 3.6))
+    for i, (task, policy) in enumerate(panels):
+        ax = fig.add_subplot(1, max(1, len(panels)), i + 1)
+        mine = [r for r in rows if r["task"] == task and r["policy"].split("[")[0] == policy]
+        names = list(dict.fromkeys(r["policy"] for r in mine))
+        x = np.arange(len(names))
+        for setup, style in (("train_task", {"color": COLORS.get(policy, "grey")}),
+                             ("validation", {"facecolor": "none", "edgecolor": "black"})):
+            by = {r["policy"]: r for r in mine if r["setup"] == setup}
+            heights = [by[n]["mean"] if n in by else 0.0 for n in names]
+            offset = -0.2 if setup == "train_task" else 0.2
+            ax.bar(x + offset, heights, 0.38, **style,
+                   label="evaluation seeds" if setup == "train_task" else "validation seeds")
+            if setup == "train_task":
+                lo = [by[n]["mean"] - by[n]["wilson95"][0] if n in by else 0 for n in names]
+                hi = [by[n]["wilson95"][1] - by[n]["mean"] if n in by else 0 for n in names]
+                ax.errorbar(x + offset, heights, yerr=[lo, hi], fmt="none", ecolor="black",
+                            capsize=2, linewidth=0.8)
+        short = [n.split("[", 1)[1].rstrip("]") if "[" in n else "base" for n in names]
+        ax.set_xticks(x, short, rotation=60, ha="right", fontsize=7)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(f"{task}: {LABELS.get(policy, policy)}", fontsize=9)
+        if i == 0:
+            ax.set_ylabel("success rate")
+            ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle(title, fontsize=9)
+    return _save(fig, path)

@@ -29,6 +29,9 @@ class EvalSetup:
         arm: the rig's arm type(s) (``ur5``, ``panda+ur5``; ``None``: the training
             data's).
         backend: the tracker backend (``osc``, ``ik``; ``None``: the plan's).
+        seed: first rollout seed (``None``: the plan's ``eval_seed``), e.g. the validation
+            seeds 200 000, ... on which a study chooses its settings, apart from the
+            evaluation seeds 100 000, ... it reports.
     """
 
     label: str
@@ -37,6 +40,7 @@ class EvalSetup:
     episodes: int | None = None
     arm: str | None = None
     backend: str | None = None
+    seed: int | None = None
 
     @classmethod
     def from_text(cls, text: str) -> EvalSetup:
@@ -75,6 +79,9 @@ class TrainSettings:
         periodic_evals: periodic evaluations per training run (every ``epochs / n``).
         policy: :class:`~kinbi.learn.policies.base.PolicyConfig` fields other than
             ``kind`` (empty: the thesis's appendix B defaults).
+        ema_power: the EMA's warm-up power (:mod:`kinbi.learn.ema`; 0: constant decay,
+            what the ``cpu`` preset's models were trained with).
+        compile: train with the loss compiled (``torch.compile``; not in the cache key).
     """
 
     batch_size: int = 128
@@ -83,6 +90,8 @@ class TrainSettings:
     periodic_eval_episodes: int = 0
     periodic_evals: int = 10
     policy: tuple[tuple[str, int | float], ...] = ()
+    ema_power: float = 0.75
+    compile: bool = False
 
     def warmup(self, epochs: int) -> int:
         """Warm-up epochs of a run of ``epochs`` (see ``warmup_epochs``)."""
@@ -95,6 +104,10 @@ class TrainSettings:
         if self.periodic_eval_episodes <= 0:
             return 0
         return max(1, epochs // max(1, self.periodic_evals))
+
+
+CELL_TRAIN_FIELDS = frozenset({"batch_size", "lr", "warmup_epochs", "ema_power"})
+"""The :class:`TrainSettings` fields one cell may set apart from its plan."""
 
 
 @dataclass(frozen=True)
@@ -110,9 +123,11 @@ class Cell:
             make about ``step_budget`` optimiser steps on this K (at least one).
         step_budget: see ``epochs``.
         variant: :class:`~kinbi.learn.policies.base.PolicyConfig` fields that differ from
-            the plan's (e.g. ``(("noise", "thesis"),)``), for comparisons of one policy's
-            variants.
+            the plan's (e.g. ``(("noise", "thesis"),)``, ``(("action_horizon", 8),)``), for
+            comparisons of one policy's variants.
         pose_limits: this cell's evaluation limits on pose targets (None: the plan's).
+        train: :class:`TrainSettings` fields that differ from the plan's (e.g.
+            ``(("batch_size", 32), ("lr", 1e-3))``), for comparisons of training recipes.
     """
 
     task: str
@@ -121,20 +136,29 @@ class Cell:
     seed: int
     epochs: int | None = None
     step_budget: int | None = None
-    variant: tuple[tuple[str, str], ...] = ()
+    variant: tuple[tuple[str, str | int], ...] = ()
     pose_limits: str | None = None
+    train: tuple[tuple[str, int | float], ...] = ()
 
     def __post_init__(self) -> None:
         if (self.epochs is None) == (self.step_budget is None):
             raise ConfigError(f"{self}: give exactly one of epochs and step_budget")
         if self.demos < 1 or (self.epochs or self.step_budget or 0) < 1:
             raise ConfigError(f"{self}: demos, epochs and step_budget must be >= 1")
+        unknown = sorted({k for k, _ in self.train} - CELL_TRAIN_FIELDS)
+        if unknown:
+            raise ConfigError(f"{self}: a cell may set the training fields "
+                              f"{sorted(CELL_TRAIN_FIELDS)}, not {unknown}")
+
+    def settings(self, plan_settings: TrainSettings) -> TrainSettings:
+        """The plan's training settings with this cell's ``train`` fields."""
+        return replace(plan_settings, **dict(self.train)) if self.train else plan_settings
 
     @property
     def name(self) -> str:
         """The policy as results name it: ``actionflow``, or with its variant and limits,
         ``actionflow[ipa=points,pose_limits=none]``."""
-        extra = [f"{k}={v}" for k, v in self.variant]
+        extra = [f"{k}={v}" for k, v in self.variant + self.train]
         if self.pose_limits is not None:
             extra.append(f"pose_limits={self.pose_limits}")
         return f"{self.policy}[{','.join(extra)}]" if extra else self.policy

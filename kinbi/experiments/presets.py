@@ -25,7 +25,10 @@ CI_POLICY = (("d_emb", 16), ("heads", 2), ("layers", 1), ("inference_steps", 2),
 executed per prediction (T_a = T_p) so that a rollout predicts 20 times, not 150."""
 
 CI_TRAIN = TrainSettings(batch_size=16, lr=1e-3, warmup_epochs=0, policy=CI_POLICY)
-CPU_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5)
+CPU_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5, ema_power=0.0)
+"""The ``cpu`` preset as its results in docs/results.md were measured: with the EMA's
+constant decay 0.999 from the first step (no warm-up), which leaves 8-22 % of the random
+initialisation in the evaluated weights of its 1 500-2 500-step runs."""
 THESIS_TRAIN = TrainSettings(batch_size=128, lr=1e-4, warmup_epochs=5,
                              periodic_eval_episodes=10, periodic_evals=10)
 

@@ -82,6 +82,7 @@ def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path,
     from kinbi.learn.policies.base import PolicyConfig
     from kinbi.learn.train import TrainConfig
 
+    settings = cell.settings(settings)
     windows = dataset_windows(dataset, cell.demos)
     batch = max(1, min(settings.batch_size, windows))
     epochs = cell.epochs
@@ -91,8 +92,8 @@ def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path,
     return TrainConfig(dataset, out, policy,
                        epochs=epochs, batch_size=batch, lr=settings.lr,
                        warmup_epochs=settings.warmup(epochs),
-                       demos=cell.demos, seed=cell.seed,
-                       eval_every=settings.eval_every(epochs),
+                       demos=cell.demos, seed=cell.seed, ema_power=settings.ema_power,
+                       compile=settings.compile, eval_every=settings.eval_every(epochs),
                        eval_episodes=max(1, settings.periodic_eval_episodes), device=device)
 
 
@@ -104,9 +105,12 @@ def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
 
     path = dataset.path / dataset.record["file"]
     probe = train_config(cell, settings, path, Path("checkpoint"), device)
+    # keys as before these fields where they hold what every run then did (fp32, the
+    # EMA without warm-up); compiling changes rounding only, and a run may resume either way
     config_key = {k: v for k, v in probe.to_json().items()
-                  if k not in ("dataset", "out", "device")
-                  and not (k == "precision" and v == "fp32")}  # keys as before these fields
+                  if k not in ("dataset", "out", "device", "compile")
+                  and not (k == "precision" and v == "fp32")
+                  and not (k == "ema_power" and v == 0.0)}
     config_key["policy"] = probe.policy.model_fields()
     inputs = {"dataset": dataset.key, "config": config_key} | device_key(device)
 
@@ -119,6 +123,7 @@ def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
         sums = json.loads((evaluated / "policy.json").read_text()).get("sha256", {})
         return {"checkpoint": "checkpoint", "epochs": summary["epochs"],
                 "steps": summary["steps"], "final_loss": summary["final_loss"],
+                "final_ema_loss": summary["final_ema_loss"],
                 "best": best, "batch_size": config.batch_size, "weights": weights,
                 "outputs_sha256": sums.get("ema.safetensors", sums.get("model.safetensors"))}
 

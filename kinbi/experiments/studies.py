@@ -1,5 +1,5 @@
 """The study registry: ``sanity``, ``sample_efficiency``, ``invariance``, ``transfer``,
-``transfer_ik``.
+``transfer_ik``, ``recipe``.
 
 A :class:`Study` pairs a plan builder (preset -> :class:`~kinbi.experiments.plan.Plan`) with
 its figure. Adding a study is one module with a ``plan`` function and one entry here.
@@ -13,6 +13,7 @@ from pathlib import Path
 
 import kinbi.experiments.figures as figures
 import kinbi.experiments.invariance as invariance
+import kinbi.experiments.recipe as recipe
 import kinbi.experiments.sample_efficiency as sample_efficiency
 import kinbi.experiments.sanity as sanity
 import kinbi.experiments.transfer as transfer
@@ -40,6 +41,7 @@ STUDIES: dict[str, Study] = {
                         transforms=True),
     "transfer": Study("transfer", "", transfer.plan, figures.transfer_figure),
     "transfer_ik": Study("transfer_ik", "", transfer.plan_ik, figures.transfer_figure),
+    "recipe": Study("recipe", "", recipe.plan, figures.recipe_figure),
 }
 
 

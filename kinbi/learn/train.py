@@ -24,6 +24,7 @@ A run with ``KINBI_RANK_DIGEST=PATH`` set writes the SHA-256 of each rank's fina
 
 from __future__ import annotations
 
+import copy
 import csv
 import hashlib
 import json
@@ -48,6 +49,7 @@ from kinbi.learn.checkpoint import (
 )
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.devices import autocast, check_precision, resolve_device
+from kinbi.learn.ema import EMA_POWER, WeightEMA
 from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.policies.registry import data_form
 
@@ -66,13 +68,19 @@ class TrainConfig:
         warmup_epochs: epochs of linear learning-rate warm-up.
         demos: train on the first ``demos`` demonstrations (``None``: all).
         seed: data order, noise and initial weights.
-        ema_decay: decay of the weight average (0: no EMA).
+        ema_decay: largest decay β_max of the weight average (0: no EMA).
+        ema_power: warm-up power of the EMA's decay schedule (:mod:`kinbi.learn.ema`;
+            0: the constant decay ``ema_decay`` from the first step, kinbi's EMA before the
+            warm-up, which leaves a share ``ema_decay^steps`` of the initialisation).
         eval_every: roll the policy out every ``eval_every`` epochs (0: never); the best
             success rate's weights are kept in ``out/best``.
         eval_episodes: rollouts per periodic evaluation.
         device: where to train (:func:`~kinbi.learn.devices.resolve_device`: ``auto``,
             ``cpu``, ``cuda[:N]``, ``mps``); a run may resume on another device.
         precision: ``fp32``, or ``bf16`` (bfloat16 autocast, float32 master weights).
+        compile: run the loss and its gradient through ``torch.compile`` (Inductor; the
+            first step compiles for ~20 s, then each step is 1.1-1.3x faster on CPU; the
+            same losses to float32 rounding, not bit for bit).
     """
 
     dataset: Path
@@ -85,10 +93,12 @@ class TrainConfig:
     demos: int | None = None
     seed: int = 0
     ema_decay: float = 0.999
+    ema_power: float = EMA_POWER
     eval_every: int = 0
     eval_episodes: int = 10
     device: str = "cpu"
     precision: str = "fp32"
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -96,6 +106,9 @@ class TrainConfig:
         check_precision(self.precision)
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+        if not 0.0 <= self.ema_power <= 10.0:  # NaN fails too
+            raise ConfigError(f"ema_power must be in [0, 10] (0: constant decay), got "
+                              f"{self.ema_power}")
         if self.eval_every < 0 or self.eval_episodes < 1 or self.warmup_epochs < 0:
             raise ConfigError(f"eval_every must be >= 0 (0: never), eval_episodes >= 1 and "
                               f"warmup_epochs >= 0; got {self.eval_every}, "
@@ -158,7 +171,7 @@ def resident_windows(data: WindowDataset, device: torch.device,
     return ResidentWindows({k: torch.cat([p[k] for p in parts]).to(device) for k in first})
 
 
-def _param_groups(policy, config: TrainConfig) -> list[dict]:
+def _param_groups(policy, config: TrainConfig | None = None) -> list[dict]:
     if policy.config.kind != "dp":
         return [{"params": list(policy.parameters()), "weight_decay": 1e-4}]
     encoder = {id(p) for p in policy.net.obs_in.parameters()}
@@ -310,19 +323,24 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
     # initialised on the CPU: the same weights on any device
     policy, sizes, keys = policy_for_dataset(pc, data, config.seed)
     policy.to(device)
-    opt = torch.optim.AdamW(_param_groups(policy, config), lr=config.lr, betas=(0.9, 0.95))
+    opt = make_optimizer(policy, config.lr, device)
     steps_per_epoch = len(data) // config.batch_size
     total = steps_per_epoch * config.epochs
     warmup = steps_per_epoch * config.warmup_epochs
-    ema = {k: v.detach().clone() for k, v in policy.state_dict().items()} \
+    ema_state = {k: v.detach().clone() for k, v in policy.state_dict().items()} \
         if config.ema_decay > 0 else None
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     start_epoch, best = 0, {"success_rate": -1.0, "epoch": None}
     state_json = out / "train_state.json"
     if state_json.is_file():  # resume
-        start_epoch, best, ema = _resume(out, config, policy, ema, opt,
-                                         None if allow_other_dataset else data.content_sha256)
+        start_epoch, best, ema_state = _resume(
+            out, config, policy, ema_state, opt,
+            None if allow_other_dataset else data.content_sha256)
+    ema = WeightEMA(policy, config.ema_decay, config.ema_power, ema_state) \
+        if ema_state is not None else None
+    monitor = MonitorBatches(data, config.batch_size, policy, device) if rank == 0 else None
+    loss_of = torch.compile(policy.training_loss) if config.compile else policy.training_loss
     bundle = PolicyBundle(policy, data.normalizer, data.env_args, keys)
     lead = rank == 0  # the one rank that writes files and shows progress
     model = policy
@@ -332,11 +350,13 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
     resident = resident_windows(data, device) if device.type != "cpu" else None
     log_path = out / "log.csv"
     new_log = not log_path.exists() or start_epoch == 0
+    columns = LOG_COLUMNS if new_log else _log_header(log_path)  # an older run's: its own
     log = open(log_path, "w" if new_log else "a", newline="") if lead else None
-    writer = csv.writer(log) if lead else None
+    writer = csv.DictWriter(log, columns, extrasaction="ignore") if lead else None
     if new_log and lead:
-        writer.writerow(["epoch", "step", "loss", "lr", "samples_per_s", "eval_success"])
+        writer.writeheader()
     losses: list[float] = []
+    monitored: dict[str, float] = {}
     bar = tqdm(total=total, initial=start_epoch * steps_per_epoch, unit="step",
                desc=f"{pc.kind} on {Path(config.dataset).name}", disable=not progress or not lead)
     step = start_epoch * steps_per_epoch
@@ -358,7 +378,10 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                 for group in opt.param_groups:
                     group["lr"] = config.lr * _lr_factor(step, warmup, total)
                 with autocast(device, config.precision):
-                    loss = model(batch, noise)  # through DDP: synced gradients
+                    if world > 1:
+                        loss = model(batch, noise)  # through DDP: synced gradients
+                    else:  # = policy(batch, noise), the loss maybe compiled
+                        loss = loss_of(policy.training_inputs(batch, noise))
                 value = loss.item()  # the step's one host sync: checked, then logged
                 if not math.isfinite(value):
                     kept = f"the checkpoint of epoch {epoch}" if epoch else "no checkpoint"
@@ -374,12 +397,7 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                     loss /= world
                     value = loss.item()
                 if ema is not None:
-                    with torch.no_grad():
-                        for k, v in policy.state_dict().items():
-                            if v.dtype.is_floating_point:
-                                ema[k].mul_(config.ema_decay).add_(v, alpha=1 - config.ema_decay)
-                            else:
-                                ema[k].copy_(v)
+                    ema.update(step)
                 step += 1
                 epoch_losses.append(value)
                 bar.update(1)
@@ -389,7 +407,9 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
             if not lead:
                 continue
             success = ""
-            _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device,
+            monitored = monitor.losses(policy, ema, config.precision)
+            ema_tensors = None if ema is None else ema.state
+            _save(out, bundle, sizes, ema_tensors, opt, config, epoch + 1, best, device,
                   data.content_sha256)
             if config.eval_every and (epoch + 1) % config.eval_every == 0:
                 from kinbi.learn.evaluate import evaluate
@@ -399,10 +419,13 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
                 if r["success_rate"] > best["success_rate"]:
                     best = {"success_rate": r["success_rate"], "epoch": epoch + 1}
                     _copy_best(out)
-                _save(out, bundle, sizes, ema, opt, config, epoch + 1, best, device,
+                _save(out, bundle, sizes, ema_tensors, opt, config, epoch + 1, best, device,
                       data.content_sha256)
-            writer.writerow([epoch + 1, step, f"{sum(epoch_losses) / len(epoch_losses):.6f}",
-                             f"{opt.param_groups[0]['lr']:.3e}", f"{rate:.1f}", success])
+            writer.writerow({"epoch": epoch + 1, "step": step,
+                             "loss": f"{sum(epoch_losses) / len(epoch_losses):.6f}",
+                             "lr": f"{opt.param_groups[0]['lr']:.3e}",
+                             "samples_per_s": f"{rate:.1f}", "eval_success": success,
+                             **{k: f"{v:.6f}" for k, v in monitored.items()}})
             log.flush()
     finally:
         bar.close()
@@ -413,8 +436,83 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
     if os.environ.get("KINBI_RANK_DIGEST"):
         Path(f"{os.environ['KINBI_RANK_DIGEST']}.{rank}").write_text(_weights_digest(policy))
     return {"epochs": config.epochs, "steps": step, "losses": losses,
-            "final_loss": losses[-1] if losses else None, "best": best, "out": str(out),
-            "rank": rank, "world_size": world}
+            "final_loss": losses[-1] if losses else None,
+            "final_monitor_loss": monitored.get("monitor_loss"),
+            "final_ema_loss": monitored.get("ema_monitor_loss"),
+            "best": best, "out": str(out), "rank": rank, "world_size": world}
+
+
+LOG_COLUMNS = ("epoch", "step", "loss", "lr", "samples_per_s", "eval_success",
+               "monitor_loss", "ema_monitor_loss")
+"""``log.csv``'s columns, one row per epoch: the epoch's mean training loss (raw weights,
+each step's own batch), the learning rate at its end, samples/s, the periodic success rate
+(if evaluated), and the loss of the raw and of the evaluated (EMA) weights on the same
+fixed windows and noise (:class:`MonitorBatches`), comparable from epoch to epoch and run to
+run. Runs begun before the last two columns existed keep their header when resumed."""
+
+
+def _log_header(path: Path) -> tuple[str, ...]:
+    with path.open(newline="") as f:
+        return tuple(next(csv.reader(f), LOG_COLUMNS))
+
+
+def make_optimizer(policy: Policy, lr: float, device: torch.device) -> torch.optim.AdamW:
+    """AdamW with the thesis's β = (0.9, 0.95) and per-kind weight decay
+    (:func:`_param_groups`), as one fused kernel on the CPU and CUDA (elementwise, so
+    the same update as the per-tensor loop to float32 rounding, in one call)."""
+    fused = device.type in ("cpu", "cuda")
+    return torch.optim.AdamW(_param_groups(policy, None), lr=lr, betas=(0.9, 0.95),
+                             fused=fused or None)
+
+
+MONITOR_BATCHES = 4
+"""Batches of :class:`MonitorBatches` (at most; a smaller dataset gives fewer)."""
+
+MONITOR_SEED = 20_011
+"""Seed of the monitored windows and their noise: the same for every run of a dataset."""
+
+
+class MonitorBatches:
+    """A few fixed batches of training windows with fixed noise
+    (:meth:`~kinbi.learn.policies.base.Policy.training_inputs`, drawn once), on which a
+    trainer measures the loss of its raw and of its evaluated (EMA) weights after every
+    epoch: the same windows and noise whatever the run's seed, epoch or length, so the two
+    curves compare across epochs and runs, which the epoch-mean loss (other batches, other
+    noise every step) does only roughly."""
+
+    def __init__(self, data: WindowDataset, batch_size: int, policy: Policy,
+                 device: torch.device):
+        g = torch.Generator().manual_seed(MONITOR_SEED)
+        count = max(1, min(MONITOR_BATCHES, len(data) // batch_size))
+        order = torch.randperm(len(data), generator=g)[:count * batch_size].tolist()
+        self.inputs = []
+        for i in range(count):
+            rows = [data[j] for j in order[i * batch_size:(i + 1) * batch_size]]
+            batch = _to(_normalise(torch.utils.data.default_collate(rows), data), device)
+            self.inputs.append(policy.training_inputs(batch, g))
+        self._shadow: Policy | None = None
+
+    @torch.no_grad()
+    def losses(self, policy: Policy, ema: WeightEMA | None, precision: str = "fp32"
+               ) -> dict[str, float]:
+        """``monitor_loss`` (the raw weights) and ``ema_monitor_loss`` (the evaluated ones:
+        the EMA, or the raw weights without one), means over the batches, dropout off."""
+        if ema is not None and self._shadow is None:  # a copy that holds the EMA weights
+            self._shadow = copy.deepcopy(policy)
+        was_training = policy.training
+        policy.eval()
+        device = next(policy.parameters()).device
+        try:
+            with autocast(device, precision):
+                raw = [float(policy.training_loss(i)) for i in self.inputs]
+                avg = raw
+                if ema is not None:
+                    self._shadow.load_state_dict(ema.state)
+                    self._shadow.eval()
+                    avg = [float(self._shadow.training_loss(i)) for i in self.inputs]
+        finally:
+            policy.train(was_training)
+        return {"monitor_loss": sum(raw) / len(raw), "ema_monitor_loss": sum(avg) / len(avg)}
 
 
 RUN_FILES = frozenset({"model.safetensors", "ema.safetensors", "policy.json", "log.csv",
@@ -463,9 +561,11 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
     runs written before the hash was recorded are not checked either)."""
     try:
         meta = json.loads((out / "train_state.json").read_text())
-        held = {"device": config.device, "precision": "fp32", **meta["config"]}  # older runs
+        # fields older runs lack: what they were trained with (the EMA without warm-up)
+        held = {"device": config.device, "precision": "fp32", "ema_power": 0.0,
+                "compile": False, **meta["config"]}
         held["policy"] = PolicyConfig.from_dict(held["policy"]).to_dict()  # older fields
-        same = {k: held[k] for k in ("epochs", "out", "device")}  # may differ on resume
+        same = {k: held[k] for k in ("epochs", "out", "device", "compile")}  # may differ
         if meta.get("dataset_sha256") is not None:  # the content decides, not its spelling
             same["dataset"] = held["dataset"]  # (w/x.hdf5, ./w/x.hdf5, a moved copy)
     except (OSError, ValueError, KeyError, TypeError) as exc:

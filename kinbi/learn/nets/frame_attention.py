@@ -21,8 +21,8 @@ unchanged: FrameAttention(s, T_δ T) = FrameAttention(s, T).
 The parameters are those of multi-head attention (``to_in`` D → 3 D, ``to_out`` D → D);
 autograd differentiates it (every operation is a standard one). The transforms run on the
 coordinate planes of all chunks at once (:func:`rotate`), the attention in
-``scaled_dot_product_attention``: a training step's attention costs about 1.2x plain
-multi-head attention's on CPU. kinbi's other IPA, the
+:func:`~kinbi.learn.nets.attention.attend` (batched products; faster than the fused kernels
+for these short sequences). kinbi's other IPA, the
 point attention of AlphaFold2 (:class:`~kinbi.learn.nets.ipa.InvariantPointAttention`),
 is ``ipa="points"``.
 """
@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
+from kinbi.learn.nets.attention import attend
 from kinbi.learn.nets.checks import check_inputs
 
 CHUNK = 4
@@ -107,7 +108,7 @@ class FrameAttention(nn.Module):
         kv = torch.stack([Ry[i] + y[3] * p[..., i, None] for i in range(3)] + [y[3]], -1)
         k, v = kv.view(B, N, 2, H, C).permute(2, 0, 3, 1, 4)  # (B, H, N, C) each
         keep = None if mask is None else ~mask[:, None, None, :]
-        o = F.scaled_dot_product_attention(q, k, v, attn_mask=keep)  # softmax(q kᵀ / √C) v
+        o = attend(q, k, v, keep)  # softmax(q kᵀ / √C) v
         # s = T⁻¹ s' = (Rᵀ (s⃗' − s'_w p), s'_w)
         o = o.transpose(1, 2).reshape(B, Nq, D4, CHUNK).unbind(-1)
         d = [o[i] - o[3] * p_q[..., i, None] for i in range(3)]

@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError, UnknownNameError
+from kinbi.learn.nets.attention import multi_head
 from kinbi.learn.nets.checks import check_heads as _check_heads
 from kinbi.learn.nets.checks import check_inputs as _check_inputs
 from kinbi.learn.nets.frame_attention import FrameAttention
@@ -479,6 +480,13 @@ class MHABlock(nn.Module):
                 queries: int | None = None) -> Tensor:
         _check_inputs(s, R, p, mask, self.d_emb)
         q = s if queries is None else s[:, :queries]
-        a, _ = self.attn(q, s, s, key_padding_mask=mask, need_weights=False)
+        if self.training and self.attn.dropout > 0:  # torch's layer draws the dropout
+            a, _ = self.attn(q, s, s, key_padding_mask=mask, need_weights=False)
+        else:  # the same attention on its weights, without its per-call overhead
+            D, W, b = self.d_emb, self.attn.in_proj_weight, self.attn.in_proj_bias
+            k, v = F.linear(s, W[D:], b[D:]).split(D, dim=-1)
+            keep = None if mask is None else ~mask[:, None, None, :]
+            a = self.attn.out_proj(multi_head(F.linear(q, W[:D], b[:D]), k, v,
+                                              self.attn.num_heads, keep))
         x = self.norm1(q + self.drop(a))
         return self.norm2(x + self.drop(self.mlp(x)))

@@ -17,6 +17,7 @@ import torch
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError
+from kinbi.learn.nets.attention import multi_head, softmax
 
 
 class SinusoidalEmbedding(nn.Module):
@@ -82,7 +83,12 @@ class ConditionalTransformer(nn.Module):
         part of :meth:`forward` that changes from one sampler step to the next."""
         cond = torch.cat([t_emb[:, None, :], obs_emb], dim=1) + self.cond_pos
         x = self.action_in(a_t) + self.action_pos
-        x = self.decoder(x, cond, tgt_mask=self.causal_mask.to(x.dtype))
+        mask = self.causal_mask.to(x.dtype)
+        if self.training and self.decoder.layers[0].dropout.p > 0:  # torch's layers draw it
+            x = self.decoder(x, cond, tgt_mask=mask)
+        else:
+            for layer in self.decoder.layers:
+                x = _decoder_layer(layer, x, cond, mask)
         return self.head(self.norm(x))
 
     def encode_per_scene(self, obs: Tensor) -> Tensor:
@@ -135,6 +141,28 @@ class ConditionalTransformer(nn.Module):
         return per_scene_linear(self.norm(x), self.head)
 
 
+def _decoder_layer(layer: nn.TransformerDecoderLayer, x: Tensor, cond: Tensor,
+                   mask: Tensor) -> Tensor:
+    """``layer(x, cond, tgt_mask=mask)`` of a pre-norm, GELU, dropout-free decoder layer,
+    written out on its own weights with :func:`~kinbi.learn.nets.attention.multi_head`
+    (the same function to float32 rounding, half the CPU time of torch's layer in training,
+    and no host sync, so ``torch.compile`` and ``torch.func`` take it whole):
+
+        x += SelfAttn(LN₁(x), mask);  x += CrossAttn(LN₂(x), cond);  x += FF(LN₃(x)).
+    """
+    D = x.shape[-1]
+    attn = layer.self_attn
+    q, k, v = nn.functional.linear(layer.norm1(x), attn.in_proj_weight,
+                                   attn.in_proj_bias).split(D, dim=-1)
+    x = x + attn.out_proj(multi_head(q, k, v, attn.num_heads, mask))
+    attn = layer.multihead_attn
+    W, b = attn.in_proj_weight, attn.in_proj_bias
+    q = nn.functional.linear(layer.norm2(x), W[:D], b[:D])
+    k, v = nn.functional.linear(cond, W[D:], b[D:]).split(D, dim=-1)
+    x = x + attn.out_proj(multi_head(q, k, v, attn.num_heads))
+    return x + layer.linear2(nn.functional.gelu(layer.linear1(layer.norm3(x))))
+
+
 def per_scene_linear(x: Tensor, linear: nn.Linear) -> Tensor:
     """``linear(x)`` for x (B, T, K) as B products (T, K) @ (K, N) in one ``torch.baddbmm``
     (the bias added in the product's epilogue)."""
@@ -142,14 +170,6 @@ def per_scene_linear(x: Tensor, linear: nn.Linear) -> Tensor:
     if linear.bias is None:
         return torch.bmm(x, weight)
     return torch.baddbmm(linear.bias, x, weight)
-
-
-def _softmax(x: Tensor) -> Tensor:
-    """softmax over the last axis, exp(x − max) / Σ exp(x − max), from whole-tensor kernels:
-    6x faster than ``torch.softmax`` on CPU for rows of 5-8 entries (its per-row
-    overhead), the same to 1e-7."""
-    e = torch.exp(x - x.amax(dim=-1, keepdim=True))
-    return e / e.sum(dim=-1, keepdim=True)
 
 
 def _per_scene_attention(q: Tensor, kv: Tensor, attn: nn.MultiheadAttention,
@@ -169,5 +189,5 @@ def _per_scene_attention(q: Tensor, kv: Tensor, attn: nn.MultiheadAttention,
     logits = torch.matmul(q, k.transpose(-1, -2).contiguous()) * (1.0 / math.sqrt(D // H))
     if mask is not None:
         logits = logits + mask
-    out = torch.matmul(_softmax(logits), v)
+    out = torch.matmul(softmax(logits), v)
     return per_scene_linear(out.transpose(1, 2).reshape(B, T, D), attn.out_proj)

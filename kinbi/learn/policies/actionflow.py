@@ -321,19 +321,30 @@ class ActionFlowPolicy(Policy):
         """
         return self.pose_in(torch.cat([p, R.flatten(-2)], dim=-1))
 
-    def encode_observations(self, obs_poses: Tensor, obs_features: Tensor) -> ObsTokens:
-        """Observation tokens of (B, T_o, N, 7) poses and (B, T_o, N, F) features."""
-        B = obs_poses.shape[0]
+    def observation_frames(self, obs_poses: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The weight-free part of the observation tokens of (B, T_o, N, 7) poses: their
+        frames R (B, T_o·N, 3, 3), p (B, T_o·N, 3) (scaled by LENGTH_SCALE) and the (left,
+        right) TCPs' tcp_R (B, 2, 3, 3), tcp_p (B, 2, 3) [m] at the last step."""
         R = quat_to_matrix(obs_poses[..., 3:])  # (B, T_o, N, 3, 3)
         p = obs_poses[..., :3]
         left, right = int(self.tcp_index[0]), int(self.tcp_index[1])
         tcp_R, tcp_p = R[:, -1, [left, right]], p[:, -1, [left, right]]
-        R, p = R.flatten(1, 2), LENGTH_SCALE * p.flatten(1, 2)
-        s = self.obs_pos.to(obs_poses.dtype).expand(B, -1, -1)
+        return R.flatten(1, 2), LENGTH_SCALE * p.flatten(1, 2), tcp_R, tcp_p
+
+    def observation_embeddings(self, R: Tensor, p: Tensor, features: Tensor) -> Tensor:
+        """The observation tokens' input embeddings s (B, T_o·N, D) (no time term) of their
+        frames R, p (:meth:`observation_frames`) and features (B, T_o·N, F)."""
+        s = self.obs_pos.to(R.dtype).expand(R.shape[0], -1, -1)
         if self.obs_in is not None:
-            s = s + self.obs_in(obs_features.flatten(1, 2))
+            s = s + self.obs_in(features)
         if self.pose_in is not None:
             s = s + self._pose_embedding(R, p)
+        return s
+
+    def encode_observations(self, obs_poses: Tensor, obs_features: Tensor) -> ObsTokens:
+        """Observation tokens of (B, T_o, N, 7) poses and (B, T_o, N, F) features."""
+        R, p, tcp_R, tcp_p = self.observation_frames(obs_poses)
+        s = self.observation_embeddings(R, p, obs_features.flatten(1, 2))
         return ObsTokens(s, R, p, tcp_R, tcp_p)
 
     def velocity(self, p: Tensor, R: Tensor, obs: ObsTokens, t: Tensor) -> Velocity:
@@ -402,21 +413,35 @@ class ActionFlowPolicy(Policy):
         self.tcp_index.copy_(torch.tensor(tcp_index_from_names(names)))
 
     # ------------------------------------------------------------------ policy
-    def forward(self, batch: dict[str, Tensor],
-                generator: torch.Generator | None = None) -> Tensor:
-        """Loss of eq. 8.14 (a scalar) on a batch of pose windows (algorithm 8.5)."""
+    def training_inputs(self, batch: dict[str, Tensor],
+                        generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """Algorithm 8.5 up to the network: the checked observations' frames and features,
+        t ~ Uniform(𝒯_train) (B,), the scene-attached noise poses, the interpolated poses
+        A_t (``p_t`` (B, T_p, 2, 3), ``R_t`` (B, T_p, 2, 3, 3)) and the targets of eq. 8.13
+        (``u_p``, ``u_r`` (B, T_p, 2, 3), ``grip`` (B, T_p, 2)); drawn in the order t, ε, ω."""
         obs_poses, obs_features = self._check_obs(batch)
         B = obs_poses.shape[0]
         action = self._check_actions(batch, B).to(obs_poses.dtype)
-        obs = self.encode_observations(obs_poses, obs_features)
+        R, p, tcp_R, tcp_p = self.observation_frames(obs_poses)
+        obs = ObsTokens(obs_poses.new_empty(0), R, p, tcp_R, tcp_p)  # no embeddings needed
         t = sample_flow_times((B,), generator, self.config.train_steps, obs_poses.dtype,
                               obs_poses.device)
         p0, R0 = self.initial_poses(obs, generator)
         p1, R1 = action[..., :3], quat_to_matrix(action[..., 3:7])
         t_b = t[:, None, None]  # (B, 1, 1) against the (B, T_p, 2) poses
         p_t, R_t, u_p, u_r = interpolate_with_target(p0, R0, p1, R1, t_b)
-        v = self.velocity(p_t, R_t, obs, t)
-        return pose_flow_loss(v.u_p, v.u_r, v.grip, u_p, u_r, action[..., 7]).total
+        return {"obs_R": R, "obs_p": p, "obs_features": obs_features.flatten(1, 2),
+                "t": t, "p_t": p_t, "R_t": R_t, "u_p": u_p, "u_r": u_r,
+                "grip": action[..., 7]}
+
+    def training_loss(self, inputs: dict[str, Tensor]) -> Tensor:
+        """Loss of eq. 8.14 (a scalar) of :meth:`training_inputs`."""
+        R, p = inputs["obs_R"], inputs["obs_p"]
+        s = self.observation_embeddings(R, p, inputs["obs_features"])
+        obs = ObsTokens(s, R, p, R.new_empty(0), p.new_empty(0))  # TCPs: not needed here
+        v = self.velocity(inputs["p_t"], inputs["R_t"], obs, inputs["t"])
+        return pose_flow_loss(v.u_p, v.u_r, v.grip, inputs["u_p"], inputs["u_r"],
+                              inputs["grip"]).total
 
     def step_module(self) -> nn.Module:
         return _Step(self)

@@ -145,9 +145,24 @@ class Policy(nn.Module, abc.ABC):
     form: str
     """The window form it trains on: ``vector`` or ``pose``."""
 
-    @abc.abstractmethod
     def forward(self, batch: dict[str, Tensor], generator: Generators = None) -> Tensor:
-        """Training loss of a batch of normalised windows (a scalar)."""
+        """Training loss of a batch of normalised windows (a scalar):
+        :meth:`training_loss` of :meth:`training_inputs`."""
+        return self.training_loss(self.training_inputs(batch, generator))
+
+    @abc.abstractmethod
+    def training_inputs(self, batch: dict[str, Tensor], generator: Generators = None
+                        ) -> dict[str, Tensor]:
+        """Everything the loss of ``batch`` needs that does not depend on the weights: the
+        checked inputs, the noise and flow times drawn from ``generator``, the noised
+        actions and the regression targets. Kept apart from :meth:`training_loss` so that a
+        trainer may draw them per seed and run the loss of several seeds' weights in one
+        call (:mod:`kinbi.learn.multiseed`) or compile it (no draw, no host sync inside)."""
+
+    @abc.abstractmethod
+    def training_loss(self, inputs: dict[str, Tensor]) -> Tensor:
+        """The training loss (a scalar) of :meth:`training_inputs`' tensors: a pure tensor
+        function of the weights (no random draw, no data-dependent branch, no host sync)."""
 
     @abc.abstractmethod
     def step_module(self) -> nn.Module:

@@ -72,18 +72,29 @@ class VectorPolicy(Policy):
             self.register_buffer("alpha_bar", cosine_alpha_bar(config.train_steps,
                                                                dtype=torch.float32))
 
-    def forward(self, batch: dict[str, Tensor], generator: Generators = None) -> Tensor:
+    def training_inputs(self, batch: dict[str, Tensor], generator: Generators = None
+                        ) -> dict[str, Tensor]:
+        """The loss's inputs that do not depend on the weights: the observations, the noised
+        chunk ``a_t`` (B, T_p, A), its time ``t`` (B,) and the regression ``target``
+        (ε for dp, a¹ − a⁰ for fm), drawn from ``generator`` in the order
+        :meth:`forward` always drew them (noise, then t)."""
         obs, action = batch["obs"], batch["action"]
         B = action.shape[0]
         noise = normal(B, tuple(action.shape[1:]), generator, action.dtype, action.device)
         if self.config.kind == "dp":
-            t = integers(1, self.config.train_steps + 1, B, generator, action.device)
-            a_t = diffuse(action, noise, self.alpha_bar[t][:, None, None])
-            return torch.mean((self.net(a_t, obs, t.to(action.dtype)) - noise) ** 2)
+            k = integers(1, self.config.train_steps + 1, B, generator, action.device)
+            a_t = diffuse(action, noise, self.alpha_bar[k][:, None, None])
+            return {"obs": obs, "a_t": a_t, "t": k.to(action.dtype), "target": noise}
         t = sample_flow_times((B,), generator, self.config.train_steps, action.dtype,
                               action.device)
         a_t = t[:, None, None] * action + (1.0 - t[:, None, None]) * noise
-        return torch.mean((self.net(a_t, obs, t) - (action - noise)) ** 2)
+        return {"obs": obs, "a_t": a_t, "t": t, "target": action - noise}
+
+    def training_loss(self, inputs: dict[str, Tensor]) -> Tensor:
+        """‖target − net(a_t, obs, t)‖² averaged (a scalar): a pure function of the weights
+        and the tensors of :meth:`training_inputs` (no host sync, no draw)."""
+        pred = self.net(inputs["a_t"], inputs["obs"], inputs["t"])
+        return torch.mean((pred - inputs["target"]) ** 2)
 
     def step_module(self) -> nn.Module:
         return _DenoiseStep(self.net)

@@ -1,0 +1,153 @@
+"""Training recipes at a fixed CPU budget: which settings buy the most success per core-hour.
+
+Every model of a comparison gets the same CPU time, not the same step count: its optimiser
+steps are ``budget / step cost`` with the step cost of its policy, batch and T_p measured
+on one thread (:data:`STEP_SECONDS`), so a recipe with 4x cheaper steps trains 4x more of
+them. Variants (:data:`VARIANTS`), each against the ``base`` recipe (the ``cpu`` preset's
+batch 128 and lr 5e-4, with the EMA's warm-up):
+
+* ``ema0``: the EMA's constant decay (the ``cpu`` preset's models): what the warm-up buys;
+* ``b32`` / ``b64``: batch 32 / 64 at the same lr (4x / 2x more steps);
+* ``b32_lr2.5e-4``: batch 32 at lr × √(32/128);
+* ``lr1e-3``: batch 128 at twice the lr;
+* ``nowarmup``: no learning-rate warm-up;
+* ``ta4``: T_a = 4 of the T_p = 8 predicted actions executed per prediction (the thesis: 1);
+* ``ta8``: T_a = 8 of T_p = 16 (Diffusion Policy's setting).
+
+Each model is rolled out on validation seeds (200 000, ...), on which the recipe is chosen,
+and on the evaluation seeds (100 000, ...), which are reported.
+
+Presets:
+
+* ``ci``: ``lift``, ``fm`` and ``actionflow``, 2 demos, one epoch of the tiny network, the
+  ``base`` and ``b32`` variants (batch 16 and 8), 2 episodes on each seed range.
+* ``cpu``: ``lift``, ``handover_simple`` and ``transport`` (the long task), ``dp`` and
+  ``actionflow``, 100 demos, 10 core-minutes per model, 30 validation and 50 evaluation
+  episodes. Per task about 16 x 10 min of training and ~1 h of rollouts: ~2 h on 2 cores.
+* ``thesis``: the same variants at 2 core-hours per model on 1 000 demos (500 for
+  ``transport``), 100 episodes on each seed range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import kinbi.experiments.thesis_results as thesis
+from kinbi.errors import ConfigError
+from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
+from kinbi.experiments.presets import CI_DEMOS, CI_EPISODES, CI_TRAIN, check_preset
+
+NAME = "recipe"
+TASKS = ("lift", "handover_simple", "transport")
+POLICIES = ("dp", "actionflow")
+CPU_DEMOS = 100
+CPU_BUDGET_SECONDS = 600.0
+THESIS_BUDGET_SECONDS = 7200.0
+VALIDATION_SEED = 200_000
+CPU_VALIDATION_EPISODES = 30
+CPU_EPISODES = 50
+
+BASE_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5)
+"""The ``cpu`` preset's optimisation with the EMA's warm-up: every variant's starting point."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One recipe: :class:`~kinbi.experiments.plan.TrainSettings` fields (``train``) and
+    :class:`~kinbi.learn.policies.base.PolicyConfig` fields (``policy``) that differ from
+    ``base``."""
+
+    name: str
+    train: tuple[tuple[str, int | float], ...] = ()
+    policy: tuple[tuple[str, int], ...] = ()
+
+    def batch(self, base: TrainSettings) -> int:
+        return int(dict(self.train).get("batch_size", base.batch_size))
+
+    def pred_horizon(self) -> int:
+        return int(dict(self.policy).get("pred_horizon", 8))
+
+
+VARIANTS = (
+    Variant("base"),
+    Variant("ema0", train=(("ema_power", 0.0),)),
+    Variant("b32", train=(("batch_size", 32),)),
+    Variant("b64", train=(("batch_size", 64),)),
+    Variant("b32_lr2.5e-4", train=(("batch_size", 32), ("lr", 2.5e-4))),
+    Variant("lr1e-3", train=(("lr", 1e-3),)),
+    Variant("nowarmup", train=(("warmup_epochs", 0),)),
+    Variant("ta4", policy=(("action_horizon", 4),)),
+    Variant("ta8", policy=(("action_horizon", 8), ("pred_horizon", 16))),
+)
+
+STEP_SECONDS = {
+    ("dp", 8, 32): 0.00908, ("dp", 8, 64): 0.01595, ("dp", 8, 128): 0.02932,
+    ("dp", 16, 32): 0.01536, ("dp", 16, 64): 0.02808, ("dp", 16, 128): 0.05161,
+    ("fm", 8, 32): 0.00889, ("fm", 8, 64): 0.01547, ("fm", 8, 128): 0.02988,
+    ("fm", 16, 32): 0.01702, ("fm", 16, 64): 0.02975, ("fm", 16, 128): 0.05516,
+    ("actionflow", 8, 32): 0.03359, ("actionflow", 8, 64): 0.06005,
+    ("actionflow", 8, 128): 0.11593, ("actionflow", 16, 32): 0.05114,
+    ("actionflow", 16, 64): 0.09841, ("actionflow", 16, 128): 0.19014,
+    ("noipa", 8, 32): 0.02633, ("noipa", 8, 64): 0.04688, ("noipa", 8, 128): 0.09400,
+    ("noipa", 16, 32): 0.03944,
+}
+"""CPU seconds of one optimiser step at one torch thread, (policy, T_p, batch) -> s, measured
+with the lift task's shapes (AMD EPYC Zen 5 at 2.6 GHz, AVX-512, torch 2.13, fused AdamW;
+``kinbi bench train`` measures them anew). Fixed here, so that a plan's step counts, and
+its cache keys, do not depend on the machine's load when it is made."""
+
+
+def budget_steps(policy: str, pred_horizon: int, batch: int, seconds: float) -> int:
+    """Optimiser steps that ``seconds`` of one core buy (:data:`STEP_SECONDS`)."""
+    try:
+        cost = STEP_SECONDS[(policy, pred_horizon, batch)]
+    except KeyError:
+        raise ConfigError(f"no measured step cost for {policy} at T_p = {pred_horizon}, "
+                          f"batch {batch}; measure it with kinbi bench train") from None
+    return max(1, int(seconds / cost))
+
+
+def cells_for(tasks, policies, variants, demos: dict[str, int], seconds: float,
+              base: TrainSettings, seed: int = 0) -> tuple[Cell, ...]:
+    """One cell per (task, policy, variant) at ``seconds`` of CPU per model."""
+    cells = []
+    for task in tasks:
+        for policy in policies:
+            for v in variants:
+                steps = budget_steps(policy, v.pred_horizon(), v.batch(base), seconds)
+                cells.append(Cell(task, policy, demos[task], seed, step_budget=steps,
+                                  variant=v.policy, train=v.train))
+    return tuple(cells)
+
+
+def evals(validation: int, evaluation: int) -> tuple[EvalSetup, ...]:
+    """Validation rollouts (seeds 200 000, ...; where recipes are chosen) and evaluation
+    rollouts (the plan's seeds 100 000, ...; what is reported)."""
+    return (EvalSetup("validation", episodes=validation, seed=VALIDATION_SEED),
+            EvalSetup("train_task", episodes=evaluation))
+
+
+def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
+    """The recipe comparison at ``preset`` (``transforms`` are not used by this study)."""
+    check_preset(preset)
+    if preset == "ci":
+        policies = ("fm", "actionflow")
+        cells = tuple(Cell("lift", p, CI_DEMOS, 0, epochs=1, train=t)
+                      for p in policies for t in ((), (("batch_size", 8),)))
+        return Plan(NAME, preset, "lift, fm and actionflow, batch 16 and 8, 2 demos, 1 epoch",
+                    {"lift": CI_DEMOS}, cells, evals(CI_EPISODES, CI_EPISODES), CI_EPISODES,
+                    train=CI_TRAIN)
+    if preset == "cpu":
+        demos = dict.fromkeys(TASKS, CPU_DEMOS)
+        cells = cells_for(TASKS, POLICIES, VARIANTS, demos, CPU_BUDGET_SECONDS, BASE_TRAIN)
+        return Plan(NAME, preset, f"{len(VARIANTS)} recipes x {', '.join(POLICIES)} x "
+                    f"{', '.join(TASKS)}, {CPU_DEMOS} demos, {CPU_BUDGET_SECONDS / 60:.0f} "
+                    f"core-minutes per model, {CPU_VALIDATION_EPISODES} validation and "
+                    f"{CPU_EPISODES} evaluation episodes (about 2 h per task on 2 cores)",
+                    demos, cells, evals(CPU_VALIDATION_EPISODES, CPU_EPISODES), CPU_EPISODES,
+                    train=BASE_TRAIN)
+    demos = {t: thesis.TRAIN_DEMOS_SANITY[t] for t in TASKS}
+    cells = cells_for(TASKS, POLICIES, VARIANTS, demos, THESIS_BUDGET_SECONDS, BASE_TRAIN)
+    return Plan(NAME, preset, f"{len(VARIANTS)} recipes at 2 core-hours per model on the "
+                "thesis's demos, 100 validation and 100 evaluation episodes", demos, cells,
+                evals(100, 100), 100, train=BASE_TRAIN)
