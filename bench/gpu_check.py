@@ -5,7 +5,8 @@ Run it on a machine with a GPU and kinbi installed against a CUDA build of torch
     python bench/gpu_check.py --json gpu_check.json [--device cuda:0] [--episodes 50]
 
 It runs ``kinbi bench policy --device cuda`` at train batches 128 and 1024 and chunk
-batches 1 and 256, then ``kinbi bench eval --device cuda`` for every policy at lockstep
+batches 1 and 256, ``kinbi bench train --device cuda`` (eager and compiled, batches 128 and
+1024; from which the thesis preset's GPU-hours follow), then ``kinbi bench eval --device cuda`` for every policy at lockstep
 batches 1, 32 and 100, and writes everything with the device's name, torch and CUDA
 versions. A few minutes on an H100 with the defaults. Without CUDA it stops with one line.
 """
@@ -24,6 +25,7 @@ import tyro
 
 from kinbi.bench.policy import POLICIES, bench_policies
 from kinbi.bench.rollouts import bench_eval
+from kinbi.bench.train import bench_train
 from kinbi.learn.policies.base import KINDS
 
 
@@ -36,6 +38,21 @@ class Args:
     horizon: int = 40
     batches: tuple[int, ...] = (1, 32, 100)
     repeats: int = 10
+
+
+def thesis_gpu_hours(train: list[dict]) -> dict[str, float]:
+    """Hours of optimiser steps the thesis preset's trainings take at batch 128 with each
+    policy's fastest measured step (eager or compiled), per policy and in all
+    (:func:`kinbi.experiments.compute.thesis_steps`)."""
+    from kinbi.experiments.compute import thesis_steps
+
+    best: dict[str, float] = {}
+    for r in train:
+        if r["batch"] == 128:
+            best[r["policy"]] = min(best.get(r["policy"], float("inf")), r["step_ms"] / 1e3)
+    steps = thesis_steps()
+    hours = {k: steps[k] * s / 3600 for k, s in best.items() if k in steps}
+    return hours | {"total": sum(hours.values())}
 
 
 def main(args: Args) -> int:
@@ -54,6 +71,18 @@ def main(args: Args) -> int:
                                             train_batch, chunk_batch)
         print(key, {k: (round(v["train_step_ms"], 2), round(v["chunk_latency_ms"], 2))
                     for k, v in out["policy"][key].items()}, flush=True)
+    out["train"] = []  # the trainer's step, eager and compiled: the thesis preset's GPU-hours
+    for kind in KINDS:
+        for batch in (128, 1024):
+            for compiled in (False, True):
+                r = bench_train(kind, batch, args.repeats, 1, compiled, args.device)
+                out["train"].append(r)
+                print(f"train {kind} batch {batch}{' compiled' if compiled else ''}: "
+                      f"{r['step_ms']:.2f} ms/step, {r['samples_per_s']:.0f} samples/s",
+                      flush=True)
+    out["thesis_gpu_hours"] = thesis_gpu_hours(out["train"])
+    print("thesis preset on this card (best step per policy, batch 128):",
+          {k: round(v, 1) for k, v in out["thesis_gpu_hours"].items()}, flush=True)
     for kind in KINDS:
         out["eval"][kind] = bench_eval(kind, args.episodes, args.batches, args.device,
                                        args.horizon, say=lambda row: print(row, flush=True))

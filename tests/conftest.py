@@ -21,3 +21,13 @@ torch.set_num_threads(1)  # small models: one thread is fastest and never oversu
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def lift2(tmp_path_factory):
+    """Two expert `lift` demonstrations (read-only: tests that edit data edit a copy)."""
+    from kinbi.data.collect import CollectConfig, collect
+
+    path = tmp_path_factory.mktemp("lift2") / "lift.hdf5"
+    collect(CollectConfig("lift", 2, path), progress=False)
+    return path

@@ -171,6 +171,52 @@ class BenchPolicy:
 
 
 @dataclass(frozen=True)
+class BenchTrain:
+    """Training speed per policy: samples/s, FLOPs per sample, share of the fp32 peak."""
+
+    policies: tuple[str, ...] = ("dp", "fm", "actionflow", "noipa")
+    """kinds, or variants as the studies name them (actionflow[ipa=points])"""
+    batch: tuple[int, ...] = (128,)
+    """train batches to time"""
+    repeats: int = 10
+    threads: int = 1
+    compile: bool = False
+    """also time each step with the loss compiled by torch.compile"""
+    device: str = "cpu"
+    """auto, cpu, cuda, cuda:N or mps"""
+    json: Path | None = None
+    overwrite: bool = False
+    """replace existing output files (atomically) instead of refusing them"""
+
+    def run(self) -> int:
+        from kinbi.bench.train import bench_train
+        from kinbi.learn.policies.base import config_from_name
+
+        for kind in self.policies:  # every name checked before the first is timed
+            config_from_name(kind)
+        results = []
+        for kind in self.policies:
+            for batch in self.batch:
+                for compiled in (False, True) if self.compile else (False,):
+                    r = bench_train(kind, batch, self.repeats, self.threads, compiled,
+                                    self.device)
+                    results.append(r)
+                    share = "" if r["peak_share"] is None else \
+                        f", {100 * r['peak_share']:.0f} % of peak"
+                    print(f"{kind:22s} batch {batch:4d}{' compiled' if compiled else ''}: "
+                          f"{r['step_ms']:7.1f} ms/step, {r['samples_per_s']:7.0f} samples/s, "
+                          f"{r['mflop_per_sample']:.1f} MFLOP/sample, "
+                          f"{r['achieved_gflops']:.1f} GFLOP/s{share}", flush=True)
+        if results and results[0]["peak"].get("peak_gflops"):
+            peak = results[0]["peak"]
+            print(f"peak: {peak['clock_ghz']:.2f} GHz x {peak['flops_per_cycle']} FLOP/cycle "
+                  f"({peak['isa']}) = {peak['peak_gflops']:.1f} GFLOP/s per core; measured "
+                  f"GEMM {results[0]['gemm_gflops']:.1f} GFLOP/s")
+        write_json(self.json, {"runs": results})
+        return 0
+
+
+@dataclass(frozen=True)
 class BenchEval:
     """Batched rollouts: episodes/min, policy and simulation ms per control step per batch."""
 

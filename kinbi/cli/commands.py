@@ -34,6 +34,7 @@ COMMANDS: dict[tuple[str, ...], str] = {
     ("bench", "tasks"): "bench.BenchTasks",
     ("bench", "collect"): "bench.BenchCollect",
     ("bench", "policy"): "bench.BenchPolicy",
+    ("bench", "train"): "bench.BenchTrain",
     ("bench", "eval"): "bench.BenchEval",
 }
 """Command words → ``module.Class`` under :mod:`kinbi.cli`."""

@@ -13,7 +13,11 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
+
+SHORT = 16
+"""Up to this many keys the batched products are faster; beyond, torch's fused kernel."""
 
 
 def softmax(x: Tensor) -> Tensor:
@@ -28,6 +32,8 @@ def attend(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None = None) -> Tenso
     """softmax(q kᵀ / √C + mask) v for q (..., T, C), k, v (..., S, C); ``mask``: additive
     (float, broadcastable to (..., T, S)), or bool with True where a key may be attended
     (``scaled_dot_product_attention``'s convention), or None."""
+    if k.shape[-2] > SHORT:
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
     logits = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1]))
     if mask is not None:
         logits = logits.masked_fill(~mask, float("-inf")) if mask.dtype == torch.bool \

@@ -1,0 +1,66 @@
+"""The recipe study: cells that differ in their training settings, at a fixed CPU budget,
+rolled out on validation seeds apart from the reported evaluation seeds."""
+
+from __future__ import annotations
+
+import pytest
+from test_experiment_studies import check_outputs
+
+from kinbi.errors import ConfigError
+from kinbi.experiments import run_study
+from kinbi.experiments.plan import Cell, TrainSettings
+from kinbi.experiments.recipe import (
+    BASE_TRAIN,
+    STEP_SECONDS,
+    VALIDATION_SEED,
+    VARIANTS,
+    budget_steps,
+    plan,
+)
+from kinbi.experiments.steps import train_config
+
+
+def test_ci_recipe_end_to_end(ci_out):
+    r = run_study("recipe", "ci", ci_out)
+    check_outputs(ci_out, r, "recipe")
+    names = {m["policy"]: m["batch_size"] for m in r["models"]}
+    assert names == {"fm": 16, "fm[batch_size=8]": 8, "actionflow": 16,
+                     "actionflow[batch_size=8]": 8}
+    # the smaller batch takes more steps over the same epoch
+    steps = {m["policy"]: m["steps"] for m in r["models"]}
+    assert steps["fm[batch_size=8]"] >= 2 * steps["fm"] - 1
+    seeds = {(e["policy"], e["setup"]): e["seeds"] for e in r["episodes"]}
+    assert seeds[("fm", "validation")] == [VALIDATION_SEED, VALIDATION_SEED + 1]
+    assert seeds[("fm", "train_task")] == [100_000, 100_001]
+
+
+def test_every_model_gets_the_same_cpu_time():
+    p = plan("cpu")
+    assert len(p.cells) == 3 * 2 * len(VARIANTS)
+    for cell in p.cells:
+        settings = cell.settings(p.train)
+        t_p = dict(cell.variant).get("pred_horizon", 8)
+        seconds = cell.step_budget * STEP_SECONDS[(cell.policy, t_p, settings.batch_size)]
+        assert 599 < seconds <= 600, cell
+    by_name = {c.name: c.step_budget for c in p.cells if c.task == "lift"}
+    assert by_name["dp[batch_size=32]"] > 3 * by_name["dp"]
+    assert by_name["dp[ema_power=0.0]"] == by_name["dp"]
+    assert [e.seed for e in p.evals] == [VALIDATION_SEED, None]
+
+
+def test_cell_training_fields_reach_the_run(tmp_path, lift2):
+    cell = Cell("lift", "dp", 2, 0, epochs=1, train=(("batch_size", 8), ("lr", 3e-4),
+                                                     ("ema_power", 0.0)))
+    config = train_config(cell, TrainSettings(batch_size=16, lr=1e-3), lift2, tmp_path)
+    assert (config.batch_size, config.lr, config.ema_power) == (8, 3e-4, 0.0)
+    assert cell.name == "dp[batch_size=8,lr=0.0003,ema_power=0.0]"
+    plain = train_config(Cell("lift", "dp", 2, 0, epochs=1), BASE_TRAIN, lift2, tmp_path)
+    assert plain.ema_power == 0.75 and plain.lr == 5e-4
+    with pytest.raises(ConfigError, match="may set the training fields"):
+        Cell("lift", "dp", 2, 0, epochs=1, train=(("epochs", 3),))
+
+
+def test_unmeasured_step_costs_are_refused():
+    assert budget_steps("dp", 8, 32, 60.0) == int(60.0 / STEP_SECONDS[("dp", 8, 32)])
+    with pytest.raises(ConfigError, match="kinbi bench train"):
+        budget_steps("dp", 8, 256, 60.0)
