@@ -3,9 +3,11 @@
 * ``ci``: the smallest run that goes through every step (one task, two demonstrations, one
   epoch of a tiny network with batch 16, two evaluation episodes); for tests, seconds.
 * ``cpu``: the largest version that finishes on the project's 2-core development machine in
-  a few hours per study (each study's docstring gives its estimate). Training budgets are
-  ~10x below the thesis's, so the learning rate is 5e-4 instead of 1e-4 (the best setting
-  measured on this machine for 100 ``lift`` demonstrations and 300 epochs).
+  a few hours per study (each study's docstring gives its estimate). Its models train
+  97-2 439x fewer optimiser steps than the thesis's (6-255x in section 9.2;
+  :mod:`kinbi.experiments.compute`), so the learning rate is 5e-4 instead of 1e-4 (the best
+  setting measured for 100 ``lift`` demonstrations and 300 epochs, on training seeds), and
+  the EMA keeps the constant decay its results were measured with (:data:`CPU_TRAIN`).
 * ``thesis``: the thesis's protocol (chapter 9, appendix B): 1 000 demonstrations (500 for
   ``transport``), 5 seeds of which the best 3 by periodic evaluation (10 rollouts, every
   tenth of the run) are evaluated with 100 rollouts (sections 9.1, 9.3), or 3 seeds

@@ -255,9 +255,55 @@ def _mm_bucket(mm: float) -> str:
     return f">= {MM_BUCKETS[-1]} mm"
 
 
+def compute_table(payload: dict | None = None) -> str:
+    """Per cell of a study (task, policy, K) kinbi's optimiser steps (mean over its seeds),
+    the thesis's for the same cell (:mod:`kinbi.experiments.compute`: epochs x windows /
+    128) and their ratio; kinbi's core-minutes per model where the JSON records them."""
+    from kinbi.experiments.compute import thesis_model_steps
+
+    models = (payload or {}).get("models", [])
+    cells: dict[tuple, list[dict]] = {}
+    for m in models:
+        cells.setdefault((m["task"], m["policy"], m["demos"]), []).append(m)
+    lines = ["| task | policy | K | kinbi steps | thesis steps | thesis / kinbi | "
+             "kinbi core-min per model |", "|---|---|---:|---:|---:|---:|---:|"]
+    order = {t: i for i, t in enumerate(thesis.SANITY_TASKS)}
+    kinds = {p: i for i, p in enumerate(thesis.POLICIES)}
+    for (task, policy, k), ms in sorted(cells.items(), key=lambda kv: (
+            order.get(kv[0][0], 99), kv[0][2], kinds.get(kv[0][1].split("[")[0], 9),
+            kv[0][1])):
+        steps = sum(m["steps"] for m in ms) / len(ms)
+        ref = thesis_model_steps(task, k if payload.get("study") != "sanity" else None)
+        minutes = [m["train_seconds"] / 60 for m in ms if m.get("train_seconds")]
+        lines.append(f"| `{task}` | {policy} | {k} | {steps:,.0f} | {ref:,} | "
+                     f"{ref / max(1.0, steps):,.0f}x | "
+                     + (f"{sum(minutes) / len(minutes):.0f}" if minutes else "—") + " |")
+    return "\n".join(lines)
+
+
+def recipe_table(payload: dict | None = None) -> str:
+    """The recipe comparison: per task and policy each recipe's steps, its validation rate
+    (seeds 200 000, ...: what a choice is made on) and its evaluation rate (100 000, ...:
+    what is reported), and the evaluation rate's difference to ``base``."""
+    index = _index(payload)
+    steps = {(m["task"], m["policy"]): m["steps"] for m in (payload or {}).get("models", [])}
+    lines = ["| task | policy | recipe | steps | validation | evaluation | vs base |",
+             "|---|---|---|---:|---:|---:|---:|"]
+    for (task, policy), n in steps.items():
+        kind, _, rest = policy.partition("[")
+        base = _find(index, task, kind, "train_task")
+        row = _find(index, task, policy, "train_task")
+        val = _find(index, task, policy, "validation")
+        delta = "—" if row is None or base is None or policy == kind else \
+            f"{row['mean'] - base['mean']:+.2f}"
+        lines.append(f"| `{task}` | {NAMES.get(kind, kind)} | {rest.rstrip(']') or 'base'} | "
+                     f"{n:,} | {fmt_kinbi(val)} | {fmt_kinbi(row)} | {delta} |")
+    return "\n".join(lines)
+
+
 TABLES = {"sanity": sanity_table, "sample_efficiency": sample_efficiency_table,
           "invariance": invariance_table, "transfer": transfer_table,
-          "transfer_ik": transfer_ik_table}
+          "transfer_ik": transfer_ik_table, "recipe": recipe_table}
 
 DOCUMENT_TABLES = {"sanity": ("sanity", sanity_table),
                    "sample_efficiency": ("sample_efficiency", sample_efficiency_table),
@@ -266,7 +312,10 @@ DOCUMENT_TABLES = {"sanity": ("sanity", sanity_table),
                    "transfer": ("transfer", transfer_table),
                    "transfer_ik": ("transfer_ik", transfer_ik_table),
                    "sanity_below": ("sanity", below_thesis_table),
-                   "sample_efficiency_below": ("sample_efficiency", below_thesis_table)}
+                   "sample_efficiency_below": ("sample_efficiency", below_thesis_table),
+                   "sanity_compute": ("sanity", compute_table),
+                   "sample_efficiency_compute": ("sample_efficiency", compute_table),
+                   "recipe": ("recipe", recipe_table)}
 """The tables of docs/results.md: marker name -> (study, table function)."""
 
 BEGIN, END = "<!-- kinbi-table: {} -->", "<!-- /kinbi-table -->"

@@ -13,13 +13,14 @@ from kinbi.experiments.report import NOT_RUN, tables_from, update_document
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 
-def test_committed_tables_match_the_committed_jsons():
-    text = (DOCS / "results.md").read_text()
+@pytest.mark.parametrize("doc", ["results.md", "policies.md"])
+def test_committed_tables_match_the_committed_jsons(doc):
+    text = (DOCS / doc).read_text()
     tables = tables_from(DOCS / "results")
-    assert text.count("<!-- kinbi-table: ") >= 3
+    assert text.count("<!-- kinbi-table: ") >= (3 if doc == "results.md" else 1)
     assert update_document(text, tables) == text, \
-        "docs/results.md is stale: run `kinbi experiment report docs/results --doc " \
-        "docs/results.md --partial`"
+        f"docs/{doc} is stale: run `kinbi experiment report docs/results --doc " \
+        f"docs/{doc} --partial`"
 
 
 def test_report_merges_parts_and_fails_on_missing_cells(tmp_path, capsys):
