@@ -22,7 +22,8 @@ class Experiment:
     """sanity (9.1), sample_efficiency (9.2), invariance (9.3), transfer (across arms and
     controllers) or recipe (training settings at a fixed CPU budget)"""
     preset: str
-    """ci (seconds), cpu (hours on 2 cores) or thesis (the thesis's protocol)"""
+    """ci (seconds), cpu (hours on 2 cores), budget (a fixed CPU time per model: about a
+    day on 2 cores) or thesis (the thesis's protocol)"""
     out: Path | None = None
     """step cache and results (default runs/experiments/<preset>; studies share it)"""
     workers: int = 1

@@ -9,8 +9,48 @@ step starts one window). ``lift``: 400 x ⌊78 467 / 128⌋ = 245 200 steps.
 from __future__ import annotations
 
 import kinbi.experiments.thesis_results as thesis
+from kinbi.errors import ConfigError
 
 THESIS_BATCH = 128
+
+STEP_SECONDS = {
+    ("dp", 8, 32): 0.00908, ("dp", 8, 64): 0.01595, ("dp", 8, 128): 0.02932,
+    ("dp", 16, 32): 0.01536, ("dp", 16, 64): 0.02808, ("dp", 16, 128): 0.05161,
+    ("fm", 8, 32): 0.00889, ("fm", 8, 64): 0.01547, ("fm", 8, 128): 0.02988,
+    ("fm", 16, 32): 0.01702, ("fm", 16, 64): 0.02975, ("fm", 16, 128): 0.05516,
+    ("actionflow", 8, 32): 0.03359, ("actionflow", 8, 64): 0.06005,
+    ("actionflow", 8, 128): 0.11593, ("actionflow", 16, 32): 0.05114,
+    ("actionflow", 16, 64): 0.09841, ("actionflow", 16, 128): 0.19014,
+    ("noipa", 8, 32): 0.02633, ("noipa", 8, 64): 0.04688, ("noipa", 8, 128): 0.09400,
+    ("noipa", 16, 32): 0.03944,
+}
+"""CPU seconds of one optimiser step at one torch thread, (policy, T_p, batch) -> s, measured
+with the lift task's shapes (AMD EPYC Zen 5 at 2.6 GHz, AVX-512, torch 2.13, fused AdamW;
+``kinbi bench train`` measures them anew). Fixed here, so that a plan's step counts, and
+its cache keys, do not depend on the machine's load when it is made."""
+
+
+COMPILED_STEP_SECONDS = {
+    ("dp", 8, 32): 0.0072, ("dp", 8, 128): 0.0244, ("fm", 8, 32): 0.0072,
+    ("fm", 8, 128): 0.0259, ("actionflow", 8, 32): 0.0250, ("actionflow", 8, 128): 0.0885,
+    ("noipa", 8, 32): 0.0247, ("noipa", 8, 128): 0.0911,
+}
+"""The same with the loss compiled (``--compile``; ``kinbi bench train --compile``, same
+machine and day)."""
+
+
+def budget_steps(policy: str, pred_horizon: int, batch: int, seconds: float,
+                 compiled: bool = False) -> int:
+    """Optimiser steps that ``seconds`` of one core buy (:data:`STEP_SECONDS`, or
+    :data:`COMPILED_STEP_SECONDS` for a compiled loss)."""
+    table = COMPILED_STEP_SECONDS if compiled else STEP_SECONDS
+    try:
+        cost = table[(policy, pred_horizon, batch)]
+    except KeyError:
+        raise ConfigError(f"no measured step cost for {policy} at T_p = {pred_horizon}, "
+                          f"batch {batch}{' (compiled)' if compiled else ''}; measure it "
+                          "with kinbi bench train") from None
+    return max(1, int(seconds / cost))
 
 
 def thesis_cell_steps(task: str, demos: int, epochs: int, batch: int = THESIS_BATCH) -> int:

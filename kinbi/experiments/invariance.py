@@ -86,6 +86,17 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
                     f"lift and lift_rotated, {CPU_EXTRA_EPISODES} per extra transform (about "
                     "2 h on 2 cores with --workers 2)", {TASK: CPU_DEMOS}, cells, evals,
                     CPU_EPISODES, train=CPU_TRAIN)
+    if preset == "budget":  # the budget sanity study's lift models, on every setup
+        from kinbi.experiments.sanity import plan as sanity_plan
+
+        sanity = sanity_plan("budget")
+        cells = tuple(c for c in sanity.cells if c.task == TASK)
+        evals = (LIFT, LIFT_ROTATED, *(t.with_episodes(t.episodes or sanity.eval_episodes)
+                                       for t in transforms))
+        return Plan(NAME, preset, f"the budget sanity study's lift models (4 policies x 3 "
+                    f"seeds, 30 core-min each), {sanity.eval_episodes} episodes per setup",
+                    {TASK: sanity.collect[TASK]}, cells, evals, sanity.eval_episodes,
+                    train=sanity.train)
     cells = tuple(Cell(TASK, p, 1000, s, epochs=thesis.EPOCHS_SANITY[TASK])
                   for p in POLICIES for s in range(5))
     return Plan(NAME, preset, "the thesis's protocol: 1000 lift demos, best 3 of 5 seeds, "

@@ -8,6 +8,11 @@
   :mod:`kinbi.experiments.compute`), so the learning rate is 5e-4 instead of 1e-4 (the best
   setting measured for 100 ``lift`` demonstrations and 300 epochs, on training seeds), and
   the EMA keeps the constant decay its results were measured with (:data:`CPU_TRAIN`).
+* ``budget``: what one laptop can do in about a day and a half of two cores: the thesis's
+  demonstrations, a fixed CPU time per model instead of a step count (its steps from the
+  measured step cost, :func:`~kinbi.experiments.compute.budget_steps`), the training recipe
+  chosen by the ``recipe`` study on validation seeds (:data:`BUDGET_TRAIN`), 50 evaluation
+  episodes. Each study's docstring gives its cells and cost.
 * ``thesis``: the thesis's protocol (chapter 9, appendix B): 1 000 demonstrations (500 for
   ``transport``), 5 seeds of which the best 3 by periodic evaluation (10 rollouts, every
   tenth of the run) are evaluated with 100 rollouts (sections 9.1, 9.3), or 3 seeds
@@ -19,7 +24,7 @@ from __future__ import annotations
 from kinbi.errors import UnknownNameError
 from kinbi.experiments.plan import EvalSetup, TrainSettings
 
-PRESETS = ("ci", "cpu", "thesis")
+PRESETS = ("ci", "cpu", "budget", "thesis")
 
 CI_POLICY = (("d_emb", 16), ("heads", 2), ("layers", 1), ("inference_steps", 2),
              ("action_horizon", 8))
@@ -31,6 +36,26 @@ CPU_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5, ema_power=0.
 """The ``cpu`` preset as its results in docs/results.md were measured: with the EMA's
 constant decay 0.999 from the first step (no warm-up), which leaves 8-22 % of the random
 initialisation in the evaluated weights of its 1 500-2 500-step runs."""
+BUDGET_TRAIN = TrainSettings(batch_size=32, lr=5e-4, warmup_epochs=5, compile=True)
+"""The ``budget`` preset's recipe: see docs/policies.md (the recipe comparison) for the
+measurements it was chosen on; the loss compiled (1.2-1.7x faster steps, not in the key)."""
+BUDGET_SHORT_SECONDS = 1800.0
+"""CPU seconds per model on ``lift``, ``handover_simple`` and ``place_ball`` (30 core-minutes)."""
+BUDGET_LONG_SECONDS = 7200.0
+"""CPU seconds per model on the four long tasks (2 core-hours)."""
+BUDGET_EPISODES = 50
+
+
+def budget_cell(task: str, policy: str, demos: int, seed: int, seconds: float,
+                settings: TrainSettings = BUDGET_TRAIN):
+    """A cell trained for ``seconds`` of one core with ``settings`` (T_p = 8)."""
+    from kinbi.experiments.compute import budget_steps
+    from kinbi.experiments.plan import Cell
+
+    steps = budget_steps(policy, 8, settings.batch_size, seconds, settings.compile)
+    return Cell(task, policy, demos, seed, step_budget=steps)
+
+
 THESIS_TRAIN = TrainSettings(batch_size=128, lr=1e-4, warmup_epochs=5,
                              periodic_eval_episodes=10, periodic_evals=10)
 

@@ -2,9 +2,9 @@
 
 Every model of a comparison gets the same CPU time, not the same step count: its optimiser
 steps are ``budget / step cost`` with the step cost of its policy, batch and T_p measured
-on one thread (:data:`STEP_SECONDS`), so a recipe with 4x cheaper steps trains 4x more of
-them. Variants (:data:`VARIANTS`), each against the ``base`` recipe (the ``cpu`` preset's
-batch 128 and lr 5e-4, with the EMA's warm-up):
+on one thread (:data:`~kinbi.experiments.compute.STEP_SECONDS`), so a recipe with 4x
+cheaper steps trains 4x more of them. Variants (:data:`VARIANTS`), each against the
+``base`` recipe (the ``cpu`` preset's batch 128 and lr 5e-4, with the EMA's warm-up):
 
 * ``ema0``: the EMA's constant decay (the ``cpu`` preset's models): what the warm-up buys;
 * ``b32`` / ``b64``: batch 32 / 64 at the same lr (4x / 2x more steps);
@@ -24,6 +24,7 @@ Presets:
 * ``cpu``: ``lift``, ``handover_simple`` and ``transport`` (the long task), ``dp`` and
   ``actionflow``, 100 demos, 10 core-minutes per model, 30 validation and 50 evaluation
   episodes. Per task about 16 x 10 min of training and ~1 h of rollouts: ~2 h on 2 cores.
+* ``budget``: the ``cpu`` preset's comparison (its cells and keys).
 * ``thesis``: the same variants at 2 core-hours per model on 1 000 demos (500 for
   ``transport``), 100 episodes on each seed range.
 """
@@ -33,7 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import kinbi.experiments.thesis_results as thesis
-from kinbi.errors import ConfigError
+from kinbi.experiments.compute import budget_steps
 from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.presets import CI_DEMOS, CI_EPISODES, CI_TRAIN, check_preset
 
@@ -80,33 +81,6 @@ VARIANTS = (
     Variant("ta8", policy=(("action_horizon", 8), ("pred_horizon", 16))),
 )
 
-STEP_SECONDS = {
-    ("dp", 8, 32): 0.00908, ("dp", 8, 64): 0.01595, ("dp", 8, 128): 0.02932,
-    ("dp", 16, 32): 0.01536, ("dp", 16, 64): 0.02808, ("dp", 16, 128): 0.05161,
-    ("fm", 8, 32): 0.00889, ("fm", 8, 64): 0.01547, ("fm", 8, 128): 0.02988,
-    ("fm", 16, 32): 0.01702, ("fm", 16, 64): 0.02975, ("fm", 16, 128): 0.05516,
-    ("actionflow", 8, 32): 0.03359, ("actionflow", 8, 64): 0.06005,
-    ("actionflow", 8, 128): 0.11593, ("actionflow", 16, 32): 0.05114,
-    ("actionflow", 16, 64): 0.09841, ("actionflow", 16, 128): 0.19014,
-    ("noipa", 8, 32): 0.02633, ("noipa", 8, 64): 0.04688, ("noipa", 8, 128): 0.09400,
-    ("noipa", 16, 32): 0.03944,
-}
-"""CPU seconds of one optimiser step at one torch thread, (policy, T_p, batch) -> s, measured
-with the lift task's shapes (AMD EPYC Zen 5 at 2.6 GHz, AVX-512, torch 2.13, fused AdamW;
-``kinbi bench train`` measures them anew). Fixed here, so that a plan's step counts, and
-its cache keys, do not depend on the machine's load when it is made."""
-
-
-def budget_steps(policy: str, pred_horizon: int, batch: int, seconds: float) -> int:
-    """Optimiser steps that ``seconds`` of one core buy (:data:`STEP_SECONDS`)."""
-    try:
-        cost = STEP_SECONDS[(policy, pred_horizon, batch)]
-    except KeyError:
-        raise ConfigError(f"no measured step cost for {policy} at T_p = {pred_horizon}, "
-                          f"batch {batch}; measure it with kinbi bench train") from None
-    return max(1, int(seconds / cost))
-
-
 def cells_for(tasks, policies, variants, demos: dict[str, int], seconds: float,
               base: TrainSettings, seed: int = 0) -> tuple[Cell, ...]:
     """One cell per (task, policy, variant) at ``seconds`` of CPU per model."""
@@ -137,7 +111,7 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
         return Plan(NAME, preset, "lift, fm and actionflow, batch 16 and 8, 2 demos, 1 epoch",
                     {"lift": CI_DEMOS}, cells, evals(CI_EPISODES, CI_EPISODES), CI_EPISODES,
                     train=CI_TRAIN)
-    if preset == "cpu":
+    if preset in ("cpu", "budget"):
         demos = dict.fromkeys(TASKS, CPU_DEMOS)
         cells = cells_for(TASKS, POLICIES, VARIANTS, demos, CPU_BUDGET_SECONDS, BASE_TRAIN)
         return Plan(NAME, preset, f"{len(VARIANTS)} recipes x {', '.join(POLICIES)} x "

@@ -99,9 +99,10 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
 
     def evaluate(cell: Cell) -> None:
         for setup in plan.evals:
+            seed = plan.eval_seed if setup.seed is None else setup.seed
             submit("eval", (cell, setup.label), {
                 "model": models[cell], "train_task": cell.task, "setup": setup,
-                "episodes": setup.episodes or plan.eval_episodes, "seed": plan.eval_seed if setup.seed is None else setup.seed,
+                "episodes": setup.episodes or plan.eval_episodes, "seed": seed,
                 "backend": plan.backend, "workers": 1, "device": device,
                 "label": f"{cell.name} {cell.task} K={cell.demos} seed {cell.seed}",
                 "pose_limits": plan.limits(cell)}, gpu)

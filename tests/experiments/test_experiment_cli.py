@@ -25,7 +25,7 @@ def test_cli_adds_a_transform_and_reuses_everything_else(invariance_run, ci_out,
 
 @pytest.mark.parametrize("argv, message", [
     (["experiment", "robustness", "--preset", "ci"], "unknown study 'robustness'"),
-    (["experiment", "sanity", "--preset", "gpu"], "unknown preset 'gpu'; valid: ci, cpu"),
+    (["experiment", "sanity", "--preset", "gpu"], "unknown preset 'gpu'; valid: budget, ci, cpu"),
     (["experiment", "invariance", "--preset", "ci", "--transform", "1 2 3"], "x y z yaw_deg"),
     (["experiment", "sanity", "--preset", "ci", "--transform", "0 0 0 90"],
      "--transform applies to: invariance"),

@@ -71,9 +71,10 @@ def test_bad_transform(text):
 
 
 def test_unknown_names():
-    with pytest.raises(UnknownNameError, match="valid: invariance, recipe, sample_efficiency, sanity"):
+    with pytest.raises(UnknownNameError,
+                       match="valid: invariance, recipe, sample_efficiency, sanity"):
         get_study("robustness")
-    with pytest.raises(UnknownNameError, match="valid: ci, cpu, thesis"):
+    with pytest.raises(UnknownNameError, match="valid: budget, ci, cpu, thesis"):
         get_study("sanity").plan("gpu", ())
 
 

@@ -8,15 +8,9 @@ from test_experiment_studies import check_outputs
 
 from kinbi.errors import ConfigError
 from kinbi.experiments import run_study
+from kinbi.experiments.compute import STEP_SECONDS, budget_steps
 from kinbi.experiments.plan import Cell, TrainSettings
-from kinbi.experiments.recipe import (
-    BASE_TRAIN,
-    STEP_SECONDS,
-    VALIDATION_SEED,
-    VARIANTS,
-    budget_steps,
-    plan,
-)
+from kinbi.experiments.recipe import BASE_TRAIN, VALIDATION_SEED, VARIANTS, plan
 from kinbi.experiments.steps import train_config
 
 

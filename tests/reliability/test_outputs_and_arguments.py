@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from kinbi.cli import main
 from kinbi.learn.policies.base import PolicyConfig
@@ -221,14 +222,16 @@ def test_a_diverging_loss_stops_with_the_last_good_checkpoint(world, tmp_path, m
     steps_per_epoch = len(__import__("kinbi.learn.data", fromlist=["x"]).WindowDataset(
         world / "lift.hdf5")) // 32
     calls = {"n": 0}
-    forward = VectorPolicy.forward
+    loss_of = VectorPolicy.training_loss
 
-    def poisoned(self, batch, generator=None):
+    def poisoned(self, inputs):
+        loss = loss_of(self, inputs)
+        if not torch.is_grad_enabled():  # the per-epoch monitor losses, not a step
+            return loss
         calls["n"] += 1
-        loss = forward(self, batch, generator)
         return loss * float("nan") if calls["n"] > steps_per_epoch + 1 else loss
 
-    monkeypatch.setattr(VectorPolicy, "forward", poisoned)
+    monkeypatch.setattr(VectorPolicy, "training_loss", poisoned)
     with pytest.raises(TrainingDivergedError,
                        match=rf"non-finite loss \(nan\) at step {steps_per_epoch + 2} "
                              r"\(epoch 2\); .* keeps the checkpoint of epoch 1"):

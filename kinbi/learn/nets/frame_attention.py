@@ -34,7 +34,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
-from kinbi.learn.nets.attention import attend
 from kinbi.learn.nets.checks import check_inputs
 
 CHUNK = 4

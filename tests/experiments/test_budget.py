@@ -1,0 +1,76 @@
+"""The budget preset: a fixed CPU time per model, the thesis's demonstrations, the chosen
+recipe; and a ci-sized run of exactly that path, end to end."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+import kinbi.experiments.thesis_results as thesis
+from kinbi.experiments import get_study
+from kinbi.experiments.cache import StepCache
+from kinbi.experiments.compute import COMPILED_STEP_SECONDS
+from kinbi.experiments.plan import Plan
+from kinbi.experiments.presets import (
+    BUDGET_LONG_SECONDS,
+    BUDGET_SHORT_SECONDS,
+    BUDGET_TRAIN,
+    CI_POLICY,
+    SAME_TASK,
+    budget_cell,
+)
+from kinbi.experiments.schedule import run_plan
+from kinbi.experiments.steps import train_config
+
+
+def _seconds(cell, settings=BUDGET_TRAIN) -> float:
+    return cell.step_budget * COMPILED_STEP_SECONDS[(cell.policy, 8, settings.batch_size)]
+
+
+def test_budget_sanity_cells_and_their_cpu_time():
+    plan = get_study("sanity").plan("budget", ())
+    short = [c for c in plan.cells if c.task in ("lift", "handover_simple", "place_ball")]
+    long = [c for c in plan.cells if c not in short]
+    assert len(short) == 3 * 4 * 3 and {c.seed for c in short} == {0, 1, 2}
+    assert len(long) == 4 * 2 and {c.policy for c in long} == {"actionflow", "noipa"}
+    assert all(BUDGET_SHORT_SECONDS - 1 < _seconds(c) <= BUDGET_SHORT_SECONDS for c in short)
+    assert all(BUDGET_LONG_SECONDS - 1 < _seconds(c) <= BUDGET_LONG_SECONDS for c in long)
+    assert plan.collect == dict(thesis.TRAIN_DEMOS_SANITY)
+    assert plan.eval_episodes == 50 and plan.eval_seed == 100_000 and plan.train.compile
+    assert plan.train.ema_power > 0  # the fixed EMA
+    # the invariance study evaluates the same lift models (shared through the cache)
+    inv = get_study("invariance").plan("budget", ())
+    assert set(inv.cells) == {c for c in plan.cells if c.task == "lift"}
+    assert [e.label for e in inv.evals][:2] == ["lift", "lift_rotated"]
+
+
+def test_budget_sample_efficiency_is_pick_place_at_three_ks():
+    plan = get_study("sample_efficiency").plan("budget", ())
+    assert {(c.task, c.policy, c.demos) for c in plan.cells} == {
+        ("pick_place", p, k) for p in ("actionflow", "noipa") for k in (16, 64, 100)}
+
+
+def test_ci_sized_budget_run_end_to_end(tmp_path, lift2):
+    """The budget path at ci size: a cell from a CPU time, the budget recipe (compiled
+    loss, EMA warm-up) on a tiny network, collected, trained, evaluated through the cache."""
+    settings = replace(BUDGET_TRAIN, batch_size=32, policy=CI_POLICY)
+    cell = budget_cell("lift", "fm", 2, 0, 0.2, settings)
+    assert cell.step_budget == int(0.2 / COMPILED_STEP_SECONDS[("fm", 8, 32)])
+    plan = Plan("sanity", "budget", "ci-sized budget smoke run", {"lift": 2}, (cell,),
+                (SAME_TASK,), 2, train=settings)
+    config = train_config(cell, settings, lift2, tmp_path / "probe")
+    assert config.compile and config.ema_power == 0.75 and config.batch_size == 32
+    datasets, models, chosen, evals = run_plan(plan, StepCache(tmp_path / "out"))
+    record = models[cell].record
+    assert record["steps"] >= cell.step_budget and record["final_ema_loss"] > 0
+    result = evals[(cell, "train_task")].record
+    assert result["episodes"] == 2 and len(result["success"]) == 2
+
+
+@pytest.mark.parametrize("study", ["sanity", "sample_efficiency", "invariance", "recipe"])
+def test_budget_plans_are_sized_for_a_laptop(study):
+    plan = get_study(study).plan("budget", ())
+    hours = sum(_seconds(c) if c.step_budget and study != "recipe" else 0
+                for c in plan.cells) / 3600
+    assert hours <= 36 and plan.description
