@@ -8,7 +8,8 @@ It runs ``kinbi bench policy --device cuda`` at train batches 128 and 1024 and c
 batches 1 and 256, ``kinbi bench train --device cuda`` (eager and compiled, batches 128
 and 1024; from which the thesis preset's GPU-hours follow), then ``kinbi bench eval
 --device cuda`` for every policy at lockstep batches 1, 32 and 100, and writes
-everything with the device's name, torch and CUDA versions. A few minutes on an H100 with the defaults. Without CUDA it stops with one line.
+everything with the device's name, torch and CUDA versions. A few minutes on an H100 with
+the defaults. Without CUDA it stops with one line.
 """
 
 from __future__ import annotations
