@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import json
 import os
 import re
@@ -98,20 +99,114 @@ def check_output(path: str | Path | None, overwrite: bool = False, what: str = "
     return path
 
 
+TMP_SUFFIX = ".tmp"
+"""Every temporary file kinbi writes ends so (readers of a directory skip them)."""
+
+
+def temporary_beside(path: Path) -> Path:
+    """A new, empty file with a unique name in ``path``'s directory
+    (``.<name>.<random>.tmp``): no user's file of any name is touched, and two writers of
+    one target never share a temporary."""
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
+    os.close(fd)
+    return Path(name)
+
+
+def temporaries_of(path: Path) -> list[Path]:
+    """The temporaries :func:`temporary_beside` made for ``path`` (an interrupted write's)."""
+    return sorted(path.parent.glob(f".{glob.escape(path.name)}.*{TMP_SUFFIX}"))
+
+
+def fsync_dir(directory: Path) -> None:
+    """Flush a directory's entries (a rename in it survives a power cut); best effort."""
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, fsync: bool = True):
+    """The one atomic writer: yields a unique temporary path beside ``path``
+    (:func:`temporary_beside`) for the caller to write; when the block ends normally the
+    file is flushed to disk and renamed onto ``path`` in one step (readers see the old file
+    or the new one, never a part), and on any exception the temporary is removed and
+    ``path`` is untouched."""
+    path = Path(path)
+    tmp = temporary_beside(path)
+    try:
+        yield tmp
+        if fsync:
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    if fsync:
+        fsync_dir(path.parent)
+
+
+class OutputBusyError(OutputError):
+    """Another kinbi process is writing the same output."""
+
+
+class OutputLock:
+    """One writer per output: an exclusive, non-blocking ``flock`` on ``.<name>.lock``
+    beside ``target`` (a file or a directory), held for the ``with`` block; a second writer
+    gets :class:`OutputBusyError` at once, naming ``what`` (the lock dies with its process,
+    so a killed writer blocks no one; its file is removed on a clean exit)."""
+
+    def __init__(self, target: str | Path, what: str = "output"):
+        self.target = Path(target)
+        self.path = self.target.with_name(f".{self.target.name}.lock")
+        self.what = what
+        self._file = None
+
+    def __enter__(self) -> OutputLock:
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "a")
+        try:
+            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._file.close()
+            self._file = None
+            raise OutputBusyError(f"{self.target}: another kinbi process is writing this "
+                                  f"{self.what}; wait for it or choose another output") from None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import fcntl
+
+        if self._file is not None:
+            with contextlib.suppress(OSError):
+                self.path.unlink()
+            fcntl.flock(self._file, fcntl.LOCK_UN)
+            self._file.close()
+            self._file = None
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """``text`` at ``path`` through :func:`atomic_path`."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
 def write_json_atomic(path: Path, payload: dict) -> None:
     """``payload`` as indented JSON at ``path``: written beside it and renamed, so an
     existing file is never left half-written. Where that fails late (a disk that filled
     during the run), the result is not lost: it goes to :func:`fallback_path` and the
     OutputError says where (or, failing that too, that nothing could be saved)."""
     text = json.dumps(payload, indent=2) + "\n"
-    tmp = path.with_name(path.name + ".tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_text_atomic(path, text)
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
         saved = _save_elsewhere(path, text)
         raise OutputError(f"{path}: cannot write ({os_reason(exc)}); "
                           + (f"the result is saved in {saved} instead" if saved else

@@ -10,7 +10,7 @@ import tyro
 
 from kinbi.cli.base import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
 from kinbi.errors import ConfigError, KinbiError
-from kinbi.outputs import os_reason
+from kinbi.outputs import os_reason, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,6 @@ class ExperimentReport:
     """also draw every study's figure and its training-loss curves into this directory"""
 
     def run(self) -> int:
-        import os
 
         from kinbi.experiments.presets import check_preset
         from kinbi.experiments.report import (
@@ -127,9 +126,7 @@ class ExperimentReport:
             return 0
         try:
             text = self.doc.read_text()
-            tmp = self.doc.with_name(self.doc.name + ".tmp")
-            tmp.write_text(update_document(text, tables))
-            os.replace(tmp, self.doc)
+            write_text_atomic(self.doc, update_document(text, tables))
         except OSError as exc:
             raise KinbiError(f"{self.doc}: cannot rewrite ({os_reason(exc)})") from None
         print(f"{self.doc}: {len(tables)} tables from {self.results}"

@@ -212,7 +212,7 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
     """Write the LeRobot v3.0 export ``root`` of kinbi ``task`` data as the kinbi dataset
     ``out`` (module doc). ``backend`` and ``arm`` go into ``env_args`` when the export has
     no ``meta/kinbi.json`` (then its observations must be the task's)."""
-    from kinbi.outputs import check_output
+    from kinbi.outputs import check_output, temporary_beside
 
     root, out = Path(root), Path(out)
     check_output(out, overwrite, "import output")
@@ -223,7 +223,7 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
     episodes = _episodes(root, info)
     n, dim = len(episodes["length"]), int(info["features"]["action"]["shape"][0])
     seeds = (meta or {}).get("seeds") or []
-    tmp = out.with_name(out.name + ".tmp")
+    tmp = temporary_beside(out)  # a unique name: no user's file, no other writer's
     try:
         with h5py.File(tmp, "w") as f:
             data = f.create_group("data")

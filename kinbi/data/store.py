@@ -37,7 +37,7 @@ import numpy as np
 
 from kinbi.data.records import EpisodeRecord, FailedEpisode
 from kinbi.errors import KinbiError
-from kinbi.outputs import is_write_failure, os_reason
+from kinbi.outputs import TMP_SUFFIX, atomic_path, is_write_failure, os_reason, temporaries_of
 
 FORMAT = 1
 """kinbi dataset format version (attribute ``data.attrs['kinbi']``)."""
@@ -55,8 +55,7 @@ def parts_dir(path: Path) -> Path:
 
 def _write_episode(path: Path, record: EpisodeRecord) -> None:
     """One episode as a complete HDF5 file at ``path`` (via a temporary name)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         g = f.create_group("demo")
         g.attrs["num_samples"] = record.num_samples
         g.attrs["seed"] = record.seed
@@ -71,18 +70,12 @@ def _write_episode(path: Path, record: EpisodeRecord) -> None:
         obs = g.create_group("obs")
         for key, value in record.obs.items():
             obs.create_dataset(key, data=value)
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _replace_atomically(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
-        write(f)
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            write(f)
 
 
 def open_dataset(path: str | Path) -> h5py.File:
@@ -172,9 +165,11 @@ class DatasetWriter:
             self._lock = None
 
     def _resume(self) -> None:
-        for stale in self.parts.glob("*.tmp") if self.parts.is_dir() else []:
+        # an interrupted write's temporaries (this writer holds the lock: none is live)
+        for stale in self.parts.glob(f"*{TMP_SUFFIX}") if self.parts.is_dir() else []:
             stale.unlink()
-        self.path.with_name(self.path.name + ".tmp").unlink(missing_ok=True)
+        for stale in temporaries_of(self.path):
+            stale.unlink(missing_ok=True)
         if not self.path.exists():
             return
         with reading(self.path) as f:

@@ -27,11 +27,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from kinbi.outputs import write_text_atomic
 
 CACHE_VERSION = 1
 """Raised when a step's meaning changes, so that older artefacts are not reused."""
@@ -86,9 +87,7 @@ def step_key(kind: str, inputs: dict) -> str:
 
 def atomic_json(path: Path, payload: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(payload, indent=1) + "\n")
 
 
 @dataclass(frozen=True)

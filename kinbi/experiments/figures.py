@@ -15,6 +15,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 import kinbi.experiments.thesis_results as thesis
+from kinbi.outputs import atomic_path
 
 COLORS = {"dp": "#1f77b4", "fm": "#ff7f0e", "noipa": "#2ca02c", "actionflow": "#d62728"}
 LABELS = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "ActionFlow"}
@@ -44,9 +45,8 @@ def _legend(ax, policies: list[str], with_thesis: bool) -> None:
 def _save(fig: Figure, path: Path) -> Path:
     FigureCanvasAgg(fig)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=150, bbox_inches="tight")
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=150, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
     return path
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +26,7 @@ from kinbi.errors import KinbiError
 from kinbi.learn.data import OBS_LAYOUT, Normalizer
 from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.policies.registry import build_policy
+from kinbi.outputs import atomic_path, write_text_atomic
 
 FORMAT = 1
 
@@ -46,15 +47,12 @@ class PolicyBundle:
 
 
 def _atomic_json(path: Path, payload: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=1))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(payload, indent=1))
 
 
 def _atomic_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
 
 
 def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
@@ -68,24 +66,37 @@ def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
+def policy_writers(bundle: PolicyBundle, sizes: dict[str, int],
+                   ema: dict[str, torch.Tensor] | None = None, extra: dict | None = None
+                   ) -> dict[str, Callable[[Path], None]]:
+    """The files of a checkpoint (module doc) as ``name -> write(path)``, weights first;
+    ``policy.json`` carries the SHA-256 of each weights file's tensors (``sha256``), checked
+    by :func:`load_policy`. For :func:`save_policy`, or a trainer that commits them with
+    its own state as one unit (:mod:`kinbi.learn.commit`)."""
+    state = {k: v.detach().contiguous().cpu() for k, v in bundle.policy.state_dict().items()}
+    tensors = {"model.safetensors": state}
+    if ema is not None:
+        tensors["ema.safetensors"] = {k: v.detach().contiguous().cpu() for k, v in ema.items()}
+    sums = {name: tensors_sha256(t) for name, t in tensors.items()}
+    meta = {"sha256": sums, "format": FORMAT, "kind": bundle.policy.config.kind,
+            "config": bundle.policy.config.to_dict(), "sizes": sizes,
+            "obs_keys": list(bundle.obs_keys), "obs_layout": OBS_LAYOUT,
+            "normalizer": bundle.normalizer.to_json(),
+            "env_args": bundle.env_args, **(extra or {})}
+    writers: dict[str, Callable[[Path], None]] = {
+        name: (lambda path, t=t: save_file(t, str(path))) for name, t in tensors.items()}
+    writers["policy.json"] = lambda path: path.write_text(json.dumps(meta, indent=1))
+    return writers
+
+
 def save_policy(directory: Path, bundle: PolicyBundle, sizes: dict[str, int],
                 ema: dict[str, torch.Tensor] | None = None, extra: dict | None = None) -> None:
-    """Write a checkpoint (module doc); ``policy.json`` carries the SHA-256 of each weights
-    file's tensors (``sha256``), checked by :func:`load_policy`. The weights are written
+    """Write a checkpoint (:func:`policy_writers`), each file atomically, the weights
     before the JSON that vouches for them."""
     directory.mkdir(parents=True, exist_ok=True)
-    state = bundle.policy.state_dict()
-    sums = {"model.safetensors": tensors_sha256(state)}
-    _atomic_tensors(directory / "model.safetensors", state)
-    if ema is not None:
-        _atomic_tensors(directory / "ema.safetensors", ema)
-        sums["ema.safetensors"] = tensors_sha256(ema)
-    _atomic_json(directory / "policy.json", {"sha256": sums,
-        "format": FORMAT, "kind": bundle.policy.config.kind,
-        "config": bundle.policy.config.to_dict(), "sizes": sizes,
-        "obs_keys": list(bundle.obs_keys), "obs_layout": OBS_LAYOUT,
-        "normalizer": bundle.normalizer.to_json(),
-        "env_args": bundle.env_args, **(extra or {})})
+    for name, write in policy_writers(bundle, sizes, ema, extra).items():
+        with atomic_path(directory / name) as tmp:
+            write(tmp)
 
 
 def read_policy_json(directory: Path) -> dict:
@@ -118,6 +129,10 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     Every way a checkpoint can be missing, corrupt or inconsistent raises CheckpointError.
     """
     directory = Path(directory)
+    if (directory / "commit.json").is_file():  # kinbi.learn.commit's journal
+        raise CheckpointError(f"{directory}: a checkpoint write there was cut short (its "
+                              "files are of two epochs); run its training command again to "
+                              "finish it")
     meta = read_policy_json(directory)
     path = directory / "policy.json"
     if kind is not None and meta["kind"] != kind:
@@ -133,6 +148,9 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     except (KinbiError, KeyError, TypeError, ValueError, AttributeError) as exc:
         raise CheckpointError(f"{path}: corrupt or from another kinbi "
                               f"({type(exc).__name__}: {exc})") from None
+    if not normalizer.is_finite():
+        raise CheckpointError(f"{path}: corrupt (its normaliser holds NaN or infinite "
+                              "statistics; a policy would act NaN)")
     if config.kind != meta["kind"]:
         raise CheckpointError(f"{path}: corrupt (kind {meta['kind']!r}, config of a "
                               f"{config.kind!r} policy)")

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from kinbi.data.replay import env_for
 from kinbi.data.store import DatasetError, demo_names, env_args, reading
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.learn.forms import FORMS, DataForm, get_form
+from kinbi.outputs import write_text_atomic
 
 OBS_LAYOUT = "rot6d-1"
 """Version of :func:`observation_vector`'s layout, stored with statistics and checkpoints."""
@@ -107,6 +107,15 @@ class Normalizer:
             return x * torch.as_tensor(half, dtype=x.dtype) + torch.as_tensor(mid,
                                                                                dtype=x.dtype)
         return x * half + mid
+
+    def is_finite(self) -> bool:
+        """Whether every statistic (and ``eps``) is a finite number."""
+        try:
+            values = [np.asarray(v, dtype=float) for v in (*self.lo.values(),
+                                                           *self.hi.values())]
+        except (TypeError, ValueError):
+            return False
+        return bool(np.isfinite(self.eps)) and all(bool(np.isfinite(v).all()) for v in values)
 
     def to_json(self) -> dict:
         return {"lo": {k: v.tolist() for k, v in self.lo.items()},
@@ -230,13 +239,8 @@ class WindowDataset(torch.utils.data.Dataset):
         keys = self.form.stat_keys
         stats = Normalizer.fit({k: np.concatenate([e[k] for e in self.episodes])
                                 for k in keys})
-        tmp = sidecar.with_name(sidecar.name + ".tmp")
-        try:
-            tmp.write_text(json.dumps({"stamp": stamp, "stats": stats.to_json()}))
-            os.replace(tmp, sidecar)
-        except OSError:  # no cache this time; the statistics are the same
-            with contextlib.suppress(OSError):
-                tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # else no cache this time; the same statistics
+            write_text_atomic(sidecar, json.dumps({"stamp": stamp, "stats": stats.to_json()}))
         return stats
 
     # --------------------------------------------------------------- samples

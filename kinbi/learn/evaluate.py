@@ -230,13 +230,12 @@ def _journaled(journal: Path | None, job: RolloutJob) -> list[tuple[list[dict], 
 
 def _journal(journal: Path, job: RolloutJob, rows: list[dict], timing: dict) -> None:
     """One finished shard, written atomically: a rerun of the evaluation keeps it."""
-    import os
+    from kinbi.outputs import write_text_atomic
 
     journal.mkdir(parents=True, exist_ok=True)
     name = f"shard-{rows[0]['seed']:012d}-{len(rows)}.json"
-    tmp = journal / (name + ".tmp")
-    tmp.write_text(json.dumps({"job": _job_json(job), "rows": rows, "timing": timing}))
-    os.replace(tmp, journal / name)
+    write_text_atomic(journal / name,
+                      json.dumps({"job": _job_json(job), "rows": rows, "timing": timing}))
 
 
 def evaluate(checkpoint: str | Path, episodes: int, seed: int = 0, task: str | None = None,

@@ -24,6 +24,7 @@ A run with ``KINBI_RANK_DIGEST=PATH`` set writes the SHA-256 of each rank's fina
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import hashlib
@@ -36,22 +37,21 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file
+from safetensors.torch import load_file, save_file
 
 from kinbi.errors import ConfigError
 from kinbi.learn.checkpoint import (
     CheckpointError,
     PolicyBundle,
-    _atomic_json,
-    _atomic_tensors,
     build_policy,
-    save_policy,
+    policy_writers,
 )
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.devices import autocast, check_precision, resolve_device
 from kinbi.learn.ema import EMA_POWER, WeightEMA
 from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.policies.registry import data_form
+from kinbi.outputs import OutputLock
 
 
 @dataclass(frozen=True)
@@ -308,13 +308,28 @@ def policy_for_dataset(config: PolicyConfig, data: WindowDataset, seed: int
 
 def _train(config: TrainConfig, progress: bool, rank: int, world: int,
            device: torch.device, allow_other_dataset: bool = False) -> dict:
-    from tqdm import tqdm
-
     pc = config.policy
     if config.batch_size % world:
         raise ConfigError(f"batch_size {config.batch_size} is not divisible by the world size "
                           f"{world} (the global batch is split evenly across ranks)")
     check_run_directory(Path(config.out), pc.kind)  # before anything is read or written
+    lock = OutputLock(Path(config.out), "training run") if rank == 0 \
+        else contextlib.nullcontext()
+    with lock:
+        return _train_locked(config, progress, rank, world, device, allow_other_dataset)
+
+
+def _train_locked(config: TrainConfig, progress: bool, rank: int, world: int,
+                  device: torch.device, allow_other_dataset: bool = False) -> dict:
+    from tqdm import tqdm
+
+    from kinbi.learn.commit import recover
+
+    pc = config.policy
+    if rank == 0:  # a commit a kill cut short: finished (journal written) or undone
+        for directory in (Path(config.out), Path(config.out) / "best"):
+            if directory.is_dir():
+                recover(directory)
     data = WindowDataset(config.dataset, WindowConfig(pc.obs_horizon, pc.pred_horizon,
                                                       data_form(pc.kind).name, config.demos))
     if len(data) < config.batch_size:
@@ -516,8 +531,9 @@ class MonitorBatches:
 
 
 RUN_FILES = frozenset({"model.safetensors", "ema.safetensors", "policy.json", "log.csv",
-                       "train_state.json", "train_state.safetensors", "best"})
-"""What a run directory holds (``*.tmp`` files of an interrupted write aside)."""
+                       "train_state.json", "train_state.safetensors", "best", "commit.json"})
+"""What a run directory holds (``*.tmp`` and ``*.next`` files of an interrupted write
+aside)."""
 
 
 def check_run_directory(out: Path, kind: str) -> None:
@@ -529,7 +545,7 @@ def check_run_directory(out: Path, kind: str) -> None:
     or a checkpoint of another kind, which a fresh run would overwrite."""
     if not out.is_dir():
         return
-    entries = {p.name for p in out.iterdir() if not p.name.endswith(".tmp")}
+    entries = {p.name for p in out.iterdir() if not p.name.endswith((".tmp", ".next"))}
     if not entries or "train_state.json" in entries:
         return
     others = sorted(entries - RUN_FILES)
@@ -575,6 +591,13 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
         diff = _config_diff(held, config.to_json() | same)
         raise CheckpointError(f"{out}: holds a run with another configuration ("
                               f"{'; '.join(diff)}); choose another --out")
+    from kinbi.learn.commit import CommitError, verify
+
+    try:  # the files of one epoch, as committed (runs from before the manifest: unchecked)
+        verify(out, meta.get("files", {}))
+    except CommitError as exc:
+        raise CheckpointError(f"{out}: cannot resume: {exc}; the run's files are not one "
+                              "epoch's; delete the directory or choose another --out") from None
     began_on = meta.get("dataset_sha256")
     if dataset_sha256 is not None and began_on is not None and began_on != dataset_sha256:
         raise CheckpointError(f"{out}: this run began on other data than {config.dataset} "
@@ -594,38 +617,58 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
                               "another --out") from None
 
 
+COMMIT_HOOK = None
+"""Called at every point of a checkpoint's commit where a kill could land
+(:func:`kinbi.learn.commit.commit_files`); tests set it to interrupt one there."""
+
+STATE_FILES = ("model.safetensors", "ema.safetensors", "policy.json",
+               "train_state.safetensors")
+"""The files ``train_state.json`` vouches for (by SHA-256), every one of them committed
+with it as one unit."""
+
+
 def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainConfig,
           epoch: int, best: dict, device: torch.device, dataset_sha256: str) -> None:
-    """Write the checkpoint of ``epoch``. Tensors are written from the CPU (safetensors keep
-    no device): it loads anywhere; ``trained_on`` only records where it was made. Every file
-    is written beside and renamed, train_state.json last, so a failed write leaves the
-    previous epoch whole; SIGINT / SIGTERM take effect only once all are written."""
+    """Commit the checkpoint of ``epoch`` as one unit (:mod:`kinbi.learn.commit`): a kill
+    or a full disk at any point leaves the previous epoch's files whole, or this epoch's
+    once its journal is written; ``train_state.json`` holds the SHA-256 of every other file
+    (checked on resume). Tensors are written from the CPU (safetensors keep no device): it
+    loads anywhere; ``trained_on`` only records where it was made. SIGINT / SIGTERM take
+    effect only once the commit is done."""
+    from kinbi.learn.commit import NEXT, commit_files, file_sha256, recover
     from kinbi.outputs import os_reason
     from kinbi.workers import signals_deferred
 
+    writers = policy_writers(bundle, sizes, ema, extra={
+        "epoch": epoch, "trained_on": str(device), "precision": config.precision})
+    tensors, meta = _flat_optimizer(opt)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    writers["train_state.safetensors"] = lambda path: save_file(tensors, str(path))
+
+    def write_state(path: Path) -> None:  # last: the sums of the files staged before it
+        files = {name: file_sha256(out / (name + NEXT)) for name in writers
+                 if name != "train_state.json"}
+        path.write_text(json.dumps({"config": config.to_json(), "epoch": epoch,
+                                    "best": best, "optimizer": meta,
+                                    "dataset_sha256": dataset_sha256, "files": files},
+                                   indent=1))
+    writers["train_state.json"] = write_state
     try:
         with signals_deferred():
-            save_policy(out, bundle, sizes, ema, extra={
-                "epoch": epoch, "trained_on": str(device), "precision": config.precision})
-            tensors, meta = _flat_optimizer(opt)
-            _atomic_tensors(out / "train_state.safetensors", tensors)
-            _atomic_json(out / "train_state.json", {"config": config.to_json(), "epoch": epoch,
-                                                    "best": best, "optimizer": meta,
-                                                    "dataset_sha256": dataset_sha256})
+            commit_files(out, writers, COMMIT_HOOK)
     except (OSError, SafetensorError) as exc:
-        for tmp in out.glob("*.tmp"):
-            tmp.unlink(missing_ok=True)
+        held = epoch if recover(out) == "completed" else epoch - 1
         raise CheckpointError(f"{out}: cannot write the checkpoint of epoch {epoch} "
                               f"({os_reason(exc)}); the files there "
-                              f"hold epoch {epoch - 1}; free space and run the same command "
+                              f"hold epoch {held}; free space and run the same command "
                               "again to resume") from None
 
 
 def _copy_best(out: Path) -> None:
-    best = out / "best"
-    best.mkdir(exist_ok=True)
-    for name in ("model.safetensors", "ema.safetensors", "policy.json"):
-        if (out / name).is_file():
-            tmp = best / (name + ".tmp")
-            tmp.write_bytes((out / name).read_bytes())
-            os.replace(tmp, best / name)
+    """``out``'s weights and ``policy.json`` into ``out/best``, committed as one unit."""
+    from kinbi.learn.commit import commit_files
+
+    names = [n for n in ("model.safetensors", "ema.safetensors", "policy.json")
+             if (out / n).is_file()]
+    commit_files(out / "best", {
+        n: (lambda path, src=out / n: path.write_bytes(src.read_bytes())) for n in names})

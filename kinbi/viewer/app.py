@@ -28,6 +28,7 @@ from pathlib import Path
 
 from kinbi.errors import ConfigError, KinbiError, UnknownNameError
 from kinbi.ik.tracker import BACKENDS
+from kinbi.outputs import write_text_atomic
 from kinbi.sim.timing import CONTROL_DT
 from kinbi.tasks import list_tasks, make_task
 from kinbi.tasks.base import BimanualTask
@@ -481,7 +482,4 @@ class Viewer:
         path = self.config.stats
         if path is None:
             return
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(s, indent=1))
-        os.replace(tmp, path)
+        write_text_atomic(Path(path), json.dumps(s, indent=1))

@@ -9,11 +9,11 @@ saves the page as PNG. The README's docs/img/viewer.png is made this way.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from pathlib import Path
 
+from kinbi.outputs import atomic_path
 from kinbi.viewer.app import Viewer
 from kinbi.viewer.browser import Browser, canvas_std
 
@@ -51,9 +51,8 @@ def take_screenshot(viewer: Viewer, path: Path, after_steps: int = 60,
             time.sleep(0.5)
             image, png = browser.screenshot()
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_bytes(png)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(png)
         return canvas_std(image)
     finally:
         viewer.stop()
