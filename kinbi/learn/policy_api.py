@@ -40,7 +40,7 @@ import numpy as np
 import pinocchio as pin
 import torch
 
-from kinbi.errors import ConfigError
+from kinbi.errors import ConfigError, KinbiError
 from kinbi.learn.checkpoint import CheckpointError, PolicyBundle
 from kinbi.learn.checkpoint import load_policy as load_bundle
 from kinbi.learn.inference import Sampler, make_sampler
@@ -91,6 +91,25 @@ def _as_numpy(obs) -> tuple[dict[str, np.ndarray], bool]:
     return out, tensors
 
 
+MAX_OBSERVATION = 1e6
+"""Largest magnitude an observation entry may have (positions in metres, unit quaternions,
+gripper openings): beyond it the input is broken, and the policy would act on garbage."""
+
+MAX_SEED = 2 ** 63
+
+
+class InvalidObservationError(ConfigError):
+    """An observation the policy cannot act on: wrong shape, NaN / inf, absurd values."""
+
+
+def check_seed(seed) -> int:
+    """``seed`` as an int in [0, 2^63), else ConfigError (a generator's seed)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) \
+            or not 0 <= int(seed) < MAX_SEED:
+        raise ConfigError(f"seed must be an integer in [0, 2^63), got {seed!r}")
+    return int(seed)
+
+
 class KinbiPolicy:
     """A loaded checkpoint with LeRobot's inference methods (module doc)."""
 
@@ -102,6 +121,8 @@ class KinbiPolicy:
         self._horizon, self._seed = action_horizon, seed
         self._source: _ObservationSource | None = None
         self._runner: PolicyRunner | None = None
+        self._shapes: dict[str, tuple[int, ...]] | None = None
+        self._seed = check_seed(seed)
         if env is not None:
             self.bind(env)
 
@@ -170,9 +191,10 @@ class KinbiPolicy:
     # ------------------------------------------------------------ inference
     def reset(self, seed: int | None = None) -> None:
         """Forget the history and the queue (call at every episode start); ``seed``
-        reseeds the sampling generator (``kinbi eval`` uses the episode's seed)."""
+        reseeds the sampling generator (``kinbi eval`` uses the episode's seed; an integer
+        in [0, 2^63))."""
         if seed is not None:
-            self._seed = int(seed)
+            self._seed = check_seed(seed)
         if self._runner is not None:
             self._runner.reset(seed)
 
@@ -189,6 +211,7 @@ class KinbiPolicy:
         if missing:
             raise CheckpointError(f"the {self.kind} policy reads observation keys this "
                                   f"observation lacks: {', '.join(sorted(missing))}")
+        self._check_values(values)
         if self._runner is None:
             self._source = _ObservationSource(self.bundle.policy.action_dim,
                                               str(self.bundle.env_args.get("task", "?")))
@@ -197,6 +220,42 @@ class KinbiPolicy:
                                         self._horizon, self.sampler)
         self._source.obs = values
         return self._runner, tensors
+
+    def _expected_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Per observation key the shape the training task's env gives (empty where that
+        task is not registered here: only the keys and values are checked then)."""
+        if self._shapes is None:
+            from kinbi.tasks import make_task
+
+            args = self.bundle.env_args
+            try:
+                env = make_task(args["task"], arm=args.get("arm", "panda"))
+            except KinbiError:
+                self._shapes = {}
+            else:
+                self._shapes = {k: tuple(v.shape)
+                                for k, v in env.observation_space.spaces.items()}
+                env.close()
+        return self._shapes
+
+    def _check_values(self, values: dict[str, np.ndarray]) -> None:
+        """InvalidObservationError unless every key the policy reads has the training
+        env's shape (a leading batch dimension of 1 allowed) and finite values of a
+        physical size (|x| <= :data:`MAX_OBSERVATION`)."""
+        shapes = self._expected_shapes()
+        for key in self.bundle.obs_keys:
+            x = values[key]
+            want = shapes.get(key)
+            if want is not None and x.shape not in (want, (1, *want)):
+                raise InvalidObservationError(
+                    f"observation {key!r} has shape {x.shape}; the policy was trained on "
+                    f"{want} (one step, optionally with a batch dimension of 1)")
+            if not np.isfinite(x).all():
+                raise InvalidObservationError(f"observation {key!r} holds NaN or inf")
+            if np.abs(x).max(initial=0.0) > MAX_OBSERVATION:
+                raise InvalidObservationError(
+                    f"observation {key!r} holds {np.abs(x).max():g}, beyond any physical "
+                    f"observation (|x| <= {MAX_OBSERVATION:g})")
 
     @torch.no_grad()
     def select_action(self, obs) -> np.ndarray | torch.Tensor:

@@ -113,3 +113,47 @@ def test_the_own_loop_demo_drives_a_checkpoint(checkpoints):
     episode = re.search(r"seed 4: (success|failure) after (\d+) steps .* first chunk "
                         r"\(8, 14\)", done.stdout)
     assert episode and 0 < int(episode.group(2)) <= 150, done.stdout
+
+
+def test_observations_it_cannot_act_on_are_refused(checkpoints):
+    """Every key checked against the training env: shape, finiteness, physical size; the
+    seeds of reset and load_policy validated. Nothing is acted on."""
+    from kinbi.learn.policy_api import InvalidObservationError
+
+    policy = load_policy(checkpoints["fm"])
+    env = make_task("lift")
+    obs, _ = env.reset(seed=0)
+    good = policy.select_action(obs)
+    assert np.isfinite(good).all()
+    for key, value, match in [
+            ("cup_pos", np.array([0.1, 0.2]), r"'cup_pos' has shape \(2,\).*\(3,\)"),
+            ("left_gripper", np.array([0.0, 0.0]), r"'left_gripper' has shape"),
+            ("cup_pos", np.array([np.nan, 0.0, 0.0]), "NaN or inf"),
+            ("right_pos", np.array([np.inf, 0.0, 0.0]), "NaN or inf"),
+            ("cup_quat", np.array([1e30, 0.0, 0.0, 0.0]), "beyond any physical")]:
+        bad = dict(obs, **{key: value})
+        with pytest.raises(InvalidObservationError, match=match):
+            policy.select_action(bad)
+        with pytest.raises(InvalidObservationError, match=match):
+            policy.predict_action_chunk(bad)
+    # a batch dimension of 1 is fine
+    assert policy.predict_action_chunk({k: v[None] for k, v in obs.items()}).shape[0] > 0
+    for seed in (-1, "x", 2 ** 63, 1.5, True):
+        with pytest.raises(ConfigError, match="seed must be an integer"):
+            policy.reset(seed=seed)
+        with pytest.raises(ConfigError, match="seed must be an integer"):
+            load_policy(checkpoints["fm"], seed=seed)
+
+
+def test_a_nan_normaliser_is_refused_at_load(checkpoints, tmp_path):
+    import json
+    import shutil
+
+    copy = tmp_path / "nan"
+    shutil.copytree(checkpoints["fm"], copy)
+    meta = json.loads((copy / "policy.json").read_text())
+    key = next(iter(meta["normalizer"]["lo"]))
+    meta["normalizer"]["lo"][key][0] = float("nan")
+    (copy / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="normaliser holds NaN"):
+        load_policy(copy)
