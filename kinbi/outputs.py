@@ -78,6 +78,29 @@ def check_writable_dir(directory: str | Path) -> None:
         raise OutputError(f"{directory}: not writable ({os_reason(exc)})") from None
 
 
+def check_not_input(output: str | Path | None, inputs, what: str = "output") -> None:
+    """OutputError unless ``output`` is apart from every path of ``inputs`` (None entries
+    skipped), whatever ``--overwrite`` says: not the same file, not a directory holding an
+    input, not inside an input directory. Paths are compared resolved (symlinks followed,
+    ``.`` and ``..`` taken out)."""
+    if output is None:
+        return
+    out = Path(output).resolve()
+    for given in inputs:
+        if given is None:
+            continue
+        src = Path(given).resolve()
+        if out == src:
+            raise OutputError(f"{output}: the {what} is the input {given}; choose another path "
+                              "(kinbi never writes over what it reads)")
+        if out in src.parents:
+            raise OutputError(f"{output}: the {what} holds the input {given}; replacing it "
+                              "would destroy the input; choose another path")
+        if src.is_dir() and src in out.parents:
+            raise OutputError(f"{output}: the {what} lies inside the input {given}; choose a "
+                              "path outside it")
+
+
 def check_output(path: str | Path | None, overwrite: bool = False, what: str = "output",
                  directory: bool = False) -> Path | None:
     """``path`` if it can be written (see the module doc), else OutputError; None passes.

@@ -7,10 +7,13 @@ from pathlib import Path
 
 from kinbi.errors import ConfigError
 from kinbi.limits import MAX_COUNT
-from kinbi.outputs import OutputError, check_output, check_writable_dir
+from kinbi.outputs import OutputError, check_not_input, check_output, check_writable_dir
 
 FILE_OUTPUT_FIELDS = ("json", "video", "stats", "screenshot")
 """Fields that name a file a command writes; checked before the command does any work."""
+
+INPUT_FIELDS = ("file", "dataset", "checkpoint", "directory", "results", "urdf")
+"""Fields that name what a command reads: no output may be, hold or lie inside one."""
 
 
 def check_outputs(command) -> None:
@@ -20,6 +23,14 @@ def check_outputs(command) -> None:
     dataset or run that the same command continues) of the right kind, in a writable
     directory."""
     overwrite = bool(getattr(command, "overwrite", False))
+    inputs = [getattr(command, name, None) for name in INPUT_FIELDS]
+    inputs = [p for p in inputs if isinstance(p, (str, Path))]
+    outputs = (*FILE_OUTPUT_FIELDS, *getattr(type(command), "FILE_OUTPUTS", ()),
+               *(n for n, _ in getattr(type(command), "RESUMABLE", ())))
+    for name in dict.fromkeys(outputs):
+        value = getattr(command, name, None)
+        if isinstance(value, (str, Path)):
+            check_not_input(value, inputs, f"--{name.replace('_', '-')}")
     for name in (*FILE_OUTPUT_FIELDS, *getattr(type(command), "FILE_OUTPUTS", ())):
         check_output(getattr(command, name, None), overwrite, f"--{name.replace('_', '-')}")
     for name, is_dir in getattr(type(command), "RESUMABLE", ()):

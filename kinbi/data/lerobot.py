@@ -180,13 +180,23 @@ class StateRenderer:
         self.view.close()
 
 
+def is_lerobot_export(directory: Path) -> bool:
+    """Whether ``directory`` holds a LeRobot v3.0 dataset (``meta/info.json`` of that
+    codebase version): what ``--overwrite`` may replace."""
+    try:
+        info = json.loads((directory / fmt.INFO_PATH).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(info, dict) and info.get("codebase_version") == fmt.CODEBASE_VERSION
+
+
 def export_lerobot(src: str | Path, out: str | Path, images: bool = False,
                    camera: str = "overview", size: int = 84, overwrite: bool = False,
                    data_file_size_mb: float = fmt.DATA_FILES_SIZE_MB,
                    video_file_size_mb: float = fmt.VIDEO_FILES_SIZE_MB,
                    chunks_size: int = fmt.CHUNKS_SIZE) -> ExportReport:
     """Write the dataset ``src`` as a LeRobot v3.0 directory ``out`` (module doc)."""
-    from kinbi.outputs import check_output
+    from kinbi.outputs import OutputError, check_not_input, check_output
 
     start_time = time.perf_counter()
     src, out = Path(src), Path(out)
@@ -196,7 +206,12 @@ def export_lerobot(src: str | Path, out: str | Path, images: bool = False,
                           f"got {data_file_size_mb}, {video_file_size_mb}, {chunks_size}")
     if images and (size < 16 or size % 2):
         raise ConfigError(f"--size {size}: video frames need an even size >= 16 px (H.264)")
+    out = Path(os.path.abspath(out))  # "." and "dir/.." get a name
+    check_not_input(out, [src], "output directory")
     check_output(out, overwrite, "output directory", directory=True)
+    if out.exists() and any(out.iterdir()) and not is_lerobot_export(out):
+        raise OutputError(f"{out}: exists and is not a LeRobot dataset; --overwrite replaces "
+                          "only a dataset kinbi exported, never another folder")
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     render = None
@@ -262,6 +277,9 @@ def _write(f, names, root: Path, features, state, image_keys, cameras, render, a
         if T == 0:
             raise DatasetError(f"{src}: {name} has no steps; every episode needs one")
         for key, col in cols.items():
+            if np.issubdtype(col.dtype, np.floating) and not np.isfinite(col).all():
+                raise DatasetError(f"{src}: {name}'s {key} holds NaN or inf; kinbi exports "
+                                   "finite data only (verify the dataset)")
             if col.ndim > 1 and list(col.shape[1:]) != features[key]["shape"]:
                 raise DatasetError(f"{src}: {name} has {key} of {col.shape[1]} values, "
                                    f"{names[0]} of {features[key]['shape'][0]} (one "

@@ -193,12 +193,20 @@ def _write_demo(g: h5py.Group, table: pa.Table, e: int, start: int, T: int,
         raise LeRobotFormatError(f"{root}: episode {e}'s rows are not frames 0…{T - 1} at "
                                  f"index {start}… (the data files and meta/episodes disagree)")
     g.attrs["num_samples"] = T
-    g.create_dataset("actions", data=_array(table, "action", (dim,)).astype(np.float64))
-    g.create_dataset("action_poses",
-                     data=_array(table, "action.pose", (2, 8)).astype(np.float64))
-    g.create_dataset("rewards", data=_array(table, "next.reward", ()).astype(np.float64))
+    columns = {"action": _array(table, "action", (dim,)).astype(np.float64),
+               "action.pose": _array(table, "action.pose", (2, 8)).astype(np.float64),
+               "next.reward": _array(table, "next.reward", ()).astype(np.float64),
+               "observation.state": _array(table, "observation.state", (-1,))
+               .astype(np.float64)}
+    for name, values in columns.items():
+        if not np.isfinite(values).all():
+            raise LeRobotFormatError(f"{root}: episode {e}'s {name} holds NaN or inf; kinbi "
+                                     "imports finite data only")
+    g.create_dataset("actions", data=columns["action"])
+    g.create_dataset("action_poses", data=columns["action.pose"])
+    g.create_dataset("rewards", data=columns["next.reward"])
     g.create_dataset("dones", data=_array(table, "next.done", ()).astype(np.uint8))
-    state = _array(table, "observation.state", (-1,)).astype(np.float64)
+    state = columns["observation.state"]
     obs, at = g.create_group("obs"), 0
     for key, width in layout:
         n = 1 if width is None else width
@@ -212,11 +220,17 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
     """Write the LeRobot v3.0 export ``root`` of kinbi ``task`` data as the kinbi dataset
     ``out`` (module doc). ``backend`` and ``arm`` go into ``env_args`` when the export has
     no ``meta/kinbi.json`` (then its observations must be the task's)."""
-    from kinbi.outputs import check_output, temporary_beside
+    from kinbi.outputs import check_not_input, check_output, temporary_beside
 
     root, out = Path(root), Path(out)
+    info = fmt.read_info(root)  # first: is it a LeRobot dataset at all
+    check_not_input(out, [root], "import output")
     check_output(out, overwrite, "import output")
-    info = fmt.read_info(root)
+    fps = info["fps"]
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or fps != fmt.FPS:
+        raise LeRobotFormatError(f"{root / fmt.INFO_PATH}: fps {fps!r}; kinbi's control "
+                                 f"runs at {fmt.FPS} Hz and imports {fmt.FPS} fps data only "
+                                 "(resample the dataset to it first)")
     layout = _check_features(root, info)
     meta = fmt.read_json(root, fmt.KINBI_PATH) if (root / fmt.KINBI_PATH).is_file() else None
     args = _env_args(root, task, backend, arm, meta, layout)

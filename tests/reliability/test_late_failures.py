@@ -42,7 +42,7 @@ CASES = {
                                     "{w}/notes.txt"], "has no <!-- kinbi-table"),
     "train into a directory of other files": (["train", "--dataset", "{w}/lift.hdf5",
                                                "--out", "{w}", "--batch-size", "32"],
-                                              "holds files that are not a training run's"),
+                                              "the --out holds the input"),
     "train eval every -1": (["train", "--dataset", "{w}/lift.hdf5", "--out", "{w}/r2",
                              "--batch-size", "32", "--eval-every", "-1"], "eval_every must"),
     "export file size nan": (["dataset", "export", "{w}/lift.hdf5", "--out", "{w}/lr",
