@@ -69,17 +69,16 @@ def thesis_model_steps(task: str, demos: int | None = None) -> int:
 
 
 def thesis_steps() -> dict[str, int]:
-    """Optimiser steps of the whole thesis preset (sections 9.1-9.3: every seed of every
-    model, each trained once: 9.2's 1 000-demo models and 9.3's are 9.1's) per policy kind,
-    and ``total``."""
-    from kinbi.experiments.studies import get_study
-
-    cells = set()
-    for study in ("sanity", "sample_efficiency", "invariance"):
-        cells.update(get_study(study).plan("thesis", ()).cells)
-    per: dict[str, int] = {}
-    for c in cells:
-        per[c.policy] = per.get(c.policy, 0) + thesis_cell_steps(c.task, c.demos, c.epochs)
+    """Optimiser steps of the whole thesis preset per policy kind, and ``total``: 9.1's five
+    seeds per (task, policy), 9.2's three per K below 1 000 (its 1 000-demo models and
+    9.3's ``lift`` models are 9.1's)."""
+    per_kind = 0
+    for task in thesis.SANITY_TASKS:
+        per_kind += 5 * thesis_model_steps(task)
+    for task in thesis.SAMPLE_EFFICIENCY_TASKS:
+        per_kind += sum(3 * thesis_model_steps(task, k)
+                        for k in thesis.SAMPLE_EFFICIENCY_DEMOS if k < 1000)
+    per = dict.fromkeys(thesis.POLICIES, per_kind)
     return per | {"total": sum(per.values())}
 
 

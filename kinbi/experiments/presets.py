@@ -22,7 +22,8 @@
 from __future__ import annotations
 
 from kinbi.errors import UnknownNameError
-from kinbi.experiments.plan import EvalSetup, TrainSettings
+from kinbi.experiments.compute import budget_steps
+from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
 
 PRESETS = ("ci", "cpu", "budget", "thesis")
 
@@ -49,9 +50,6 @@ BUDGET_EPISODES = 50
 def budget_cell(task: str, policy: str, demos: int, seed: int, seconds: float,
                 settings: TrainSettings = BUDGET_TRAIN):
     """A cell trained for ``seconds`` of one core with ``settings`` (T_p = 8)."""
-    from kinbi.experiments.compute import budget_steps
-    from kinbi.experiments.plan import Cell
-
     steps = budget_steps(policy, 8, settings.batch_size, seconds, settings.compile)
     return Cell(task, policy, demos, seed, step_budget=steps)
 

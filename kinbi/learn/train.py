@@ -101,8 +101,9 @@ class TrainConfig:
     compile: bool = False
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
-            raise ConfigError("epochs and batch_size must be >= 1 and lr > 0")
+        if self.epochs < 1 or self.batch_size < 1 or not 0 < self.lr <= 1.0:  # NaN, inf too
+            raise ConfigError(f"epochs and batch_size must be >= 1 and lr in (0, 1], got "
+                              f"{self.epochs}, {self.batch_size}, {self.lr}")
         check_precision(self.precision)
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}")

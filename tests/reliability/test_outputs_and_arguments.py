@@ -41,6 +41,10 @@ CASES = {
     # output paths: existing outputs are refused, impossible ones named
     "extract over a text file": (["dataset", "extract", "{w}/lift.hdf5", "--out",
                                   "{w}/notes.txt"], "exists; pass --overwrite"),
+    "train lr inf": (["train", "--dataset", "{w}/lift.hdf5", "--out", "{w}/r-inf", "--lr",
+                      "inf"], "lr in (0, 1]"),
+    "train lr nan": (["train", "--dataset", "{w}/lift.hdf5", "--out", "{w}/r-nan", "--lr",
+                      "nan"], "lr in (0, 1]"),
     "extract over a dataset": (["dataset", "extract", "{w}/lift.hdf5", "--out",
                                 "{w}/lift.hdf5"], "is the input"),
     "extract over its input with --overwrite": (["dataset", "extract", "{w}/lift.hdf5",
