@@ -182,10 +182,14 @@ def verify(path: str | Path, demos: list[str] | None = None) -> list[DemoCheck]:
 
 
 def info(path: str | Path) -> dict:
-    """Summary of a dataset: episodes, steps, success counts, keys, env args."""
+    """Summary of a dataset: episodes, steps, success counts, keys, env args (a dataset
+    with a damaged object anywhere is refused: DatasetError)."""
+    from kinbi.data.store import open_every_member
+
     path = Path(path)
     with reading(path) as f:
         data = f["data"]
+        open_every_member(data)
         names = demo_names(f)
         lengths = [int(data[n].attrs["num_samples"]) for n in names]
         first = data[names[0]] if names else None

@@ -88,7 +88,12 @@ def open_dataset(path: str | Path) -> h5py.File:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise DatasetError(f"{path}: not a readable HDF5 file ({exc})") from None
-    if "data" not in f or "kinbi" not in f["data"].attrs or "env_args" not in f["data"].attrs:
+    try:
+        is_kinbi = "data" in f and "kinbi" in f["data"].attrs and "env_args" in f["data"].attrs
+    except (KeyError, RuntimeError, ValueError, TypeError, OSError) as exc:  # damaged headers
+        f.close()
+        raise _damaged(path, exc) from None
+    if not is_kinbi:
         f.close()
         raise DatasetError(f"{path}: not a kinbi dataset (no data group with env_args)")
     return f
@@ -190,6 +195,8 @@ class DatasetWriter:
                 try:
                     seed = int(data[name].attrs["seed"])
                     steps = int(data[name].attrs["num_samples"])
+                    if not isinstance(link, h5py.ExternalLink):
+                        open_every_member(data[name])  # damaged headers: refused now
                 except (OSError, KeyError, ValueError, RuntimeError) as exc:
                     if not isinstance(link, h5py.ExternalLink):
                         raise
@@ -300,13 +307,26 @@ class DatasetWriter:
             self._write_attrs(f, seeds)
             for i, seed in enumerate(seeds):
                 filename, group = self.kept[seed]
-                with h5py.File(self.path.parent / filename, "r") as part:
-                    part.copy(part[group], f["data"], name=f"demo_{i}")
+                try:
+                    with h5py.File(self.path.parent / filename, "r") as part:
+                        part.copy(part[group], f["data"], name=f"demo_{i}")
+                except (RuntimeError, KeyError, ValueError) as exc:  # damaged headers
+                    raise DatasetError(
+                        f"{self.path}: the episode of seed {seed} ({filename}) is damaged "
+                        f"({str(exc).splitlines()[0]}); every episode is kept as it was "
+                        "(`kinbi dataset verify` names the damaged ones); collect into a "
+                        "new file") from None
         from kinbi.workers import signals_deferred
 
         with signals_deferred():  # an interrupt lands after the copy, never inside HDF5
             _replace_atomically(self.path, write)
             shutil.rmtree(self.parts, ignore_errors=True)
+
+
+def open_every_member(group: h5py.Group) -> None:
+    """Open every object below ``group`` (the HDF5 library reads each one's header: a
+    damaged one raises here, before a writer changes anything)."""
+    group.visit(lambda name: group[name] and None)
 
 
 def _describe(args: dict) -> str:

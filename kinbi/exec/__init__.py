@@ -34,6 +34,36 @@ def check_executor(kind: str, address: str | None = None) -> None:
         from kinbi.exec.ray import import_ray
 
         import_ray()
+        if address is not None:
+            check_ray_address(address)
+
+
+RAY_PROBE_SECONDS = 3.0
+"""How long :func:`check_ray_address` waits for a cluster's head to accept a connection."""
+
+
+def check_ray_address(address: str) -> None:
+    """``address`` is ``auto``, or ``[ray://]HOST:PORT`` whose head accepts a TCP connection
+    within :data:`RAY_PROBE_SECONDS` (else ExecutorError in one line: Ray's own client
+    retries for minutes and logs at length first)."""
+    import socket
+
+    if address == "auto":
+        return
+    text = address.removeprefix("ray://")
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ConfigError(f"--ray-address {address!r}: expected HOST:PORT (or auto)")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)),
+                                      timeout=RAY_PROBE_SECONDS):
+            pass
+    except OSError as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else \
+            (exc.strerror or type(exc).__name__).lower()
+        raise ExecutorError(f"--ray-address {address}: no Ray cluster there ({reason}); "
+                            "start one with `ray start --head` or leave --ray-address out") \
+            from None
 
 
 def make_executor(kind: str = "local", workers: int = 1, address: str | None = None,

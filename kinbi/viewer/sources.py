@@ -214,12 +214,13 @@ class DatasetSource(Source):
         "backend": "a dataset replays with the backend it was recorded with"}
 
     def __init__(self, path: Path, episode: int = 0):
-        from kinbi.data.store import demo_names, env_args, reading
+        from kinbi.data.store import demo_names, env_args, open_every_member, reading
 
         self.path = Path(path)
         with reading(self.path) as f:
             self.env_args = env_args(f)
             self.names = demo_names(f)
+            open_every_member(f["data"])  # a damaged one is refused before serving
         self.episodes = len(self.names)
         self.task = self.env_args.get("task")
         self.load(episode)

@@ -50,8 +50,19 @@ def _truncated(path):
     path.write_bytes(data[:len(data) // 2])
 
 
+def _flipped_header(path, which):
+    """64 bytes of the object header of ``which`` (an HDF5 path) set to 0xFF."""
+    with h5py.File(path, "r") as f:
+        addr = h5py.h5o.get_info(f[which].id).addr
+    data = bytearray(path.read_bytes())
+    data[addr:addr + 64] = b"\xff" * 64
+    path.write_bytes(bytes(data))
+
+
 DAMAGE = {"env_args not JSON": _bad_env_args, "env_args not an object": _other_env_args,
-          "flipped metadata": _flipped_group_header, "truncated": _truncated}
+          "flipped metadata": _flipped_group_header, "truncated": _truncated,
+          "data group header": lambda p: _flipped_header(p, "data"),
+          "a dataset's header": lambda p: _flipped_header(p, "data/demo_0/actions")}
 
 
 @pytest.mark.parametrize("damage", sorted(DAMAGE))
@@ -65,10 +76,14 @@ def test_damaged_datasets_are_one_line_errors(world, tmp_path, capsys, damage, r
             .replace("{p}", str(free_port())) for a in READERS[reader]]
     capsys.readouterr()
     code = main(argv)
-    err = capsys.readouterr().err.strip()
+    captured = capsys.readouterr()
+    err = captured.err.strip()
     assert code in (1, 2), f"{reader} on {damage}: exit {code}"
-    assert err and err.count("\n") == 0 and "Traceback" not in err, f"{reader}: {err}"
-    assert str(dataset.name) in err, err
+    if reader == "verify" and code == 1 and not err:  # its report names the damaged demo
+        assert "cannot be replayed" in captured.out and "Traceback" not in captured.out
+    else:
+        assert err and err.count("\n") == 0 and "Traceback" not in err, f"{reader}: {err}"
+        assert str(dataset.name) in err, err
     assert _snapshot(tmp_path) == before, f"{reader} changed files on {damage}"
 
 
