@@ -65,6 +65,8 @@ class Shard:
     resources: Resources = CPU
     attempt: int = 0
     handle: Any = None
+    first: bool = False
+    """Queued ahead of every shard not so marked (:meth:`Executor.submit`)."""
 
 
 @dataclass(frozen=True)
@@ -136,10 +138,18 @@ class Executor(ABC):
 
     # ---------------------------------------------------------------- interface
     def submit(self, fn: Callable, args: tuple = (), tag: Hashable = None,
-               resources: Resources = CPU) -> None:
+               resources: Resources = CPU, first: bool = False) -> None:
         """Queue ``fn(*args)`` (a module-level function, picklable arguments); it starts
-        when fewer than ``workers`` shards run. ``tag`` comes back with its result."""
-        self._queue.append(Shard(tag, fn, tuple(args), resources))
+        when fewer than ``workers`` shards run. ``tag`` comes back with its result.
+        ``first``: ahead of the queued shards submitted without it (after those with it,
+        in their order), e.g. a study's evaluations ahead of its remaining trainings, so
+        that results land while the rest trains."""
+        shard = Shard(tag, fn, tuple(args), resources, first=first)
+        if not first:
+            self._queue.append(shard)
+            return
+        at = next((i for i, s in enumerate(self._queue) if not s.first), len(self._queue))
+        self._queue.insert(at, shard)
 
     @property
     def pending(self) -> int:

@@ -94,8 +94,9 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
     groups = plan.seed_groups()
 
     def submit(kind: str, tag, args: dict, resources=CPU) -> None:
+        # evaluations go ahead of queued trainings: a model's results land when it is done
         ex.submit(run_step, (kind, root, talk, args, dry), tag=(kind, tag),
-                  resources=resources)
+                  resources=resources, first=kind == "eval")
 
     def evaluate(cell: Cell) -> None:
         for setup in plan.evals:

@@ -55,6 +55,16 @@ def test_one_worker_runs_inline_in_order():
         assert ex.map(pid_of, [(0,), (1,)]) == [os.getpid()] * 2
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_shards_submitted_first_run_ahead_of_the_queue_in_their_order(workers):
+    with make_executor("local", workers) as ex:
+        for i, first in enumerate([False, False, False, True, True]):
+            ex.submit(square, (i,), tag=i, first=first)
+        assert [shard.tag for shard in ex._queue] == [3, 4, 0, 1, 2]  # nothing started yet
+        done = sorted(tag for tag, _ in ex.as_completed())
+    assert done == [0, 1, 2, 3, 4]
+
+
 def test_a_pool_maps_in_order_in_other_processes():
     with make_executor("local", 2, context="fork") as ex:
         assert ex.map(square, [(i,) for i in range(7)]) == [i * i for i in range(7)]

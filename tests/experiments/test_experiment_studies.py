@@ -72,7 +72,8 @@ def test_sanity_ci_interrupted_and_resumed(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         run_study("sanity", "ci", tmp_path)
     first = [s["kind"] for s in executed(tmp_path)]
-    assert first == ["collect", "train", "train", "eval"]
+    # a model's evaluation runs ahead of the trainings still queued
+    assert first == ["collect", "train", "eval", "train"]
     assert not (tmp_path / "sanity.json").exists()
 
     monkeypatch.setattr(runner, "eval_step", real)
