@@ -6,6 +6,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from kinbi.cli.base import Terminated
 from kinbi.cli.flags import build, flags_of
 from kinbi.errors import KinbiError
 from kinbi.viewer.app import Viewer, ViewerConfig  # (main set OSMesa up before mujoco)
@@ -78,10 +79,17 @@ class View(VIEWER_FLAGS):
                 viewer.close()
             print(f"{self.screenshot}: screenshot (canvas grey-level std {std:.1f})")
             return 0
-        signal.signal(signal.SIGTERM, lambda *_: viewer.stop())
+        terminated = []
+
+        def on_sigterm(*_) -> None:  # stop the loop; the port is freed, then exit 143
+            terminated.append(True)
+            viewer.stop()
+        signal.signal(signal.SIGTERM, on_sigterm)
         from kinbi.viewer.server import viewer_url
 
         print(f"kinbi view: {viewer.task} ({viewer.source.kind}, {viewer.backend}) at "
               f"{viewer_url(self.host, self.port, token)}  (Ctrl-C stops)", flush=True)
-        viewer.serve()
+        viewer.serve()  # Ctrl-C: KeyboardInterrupt after closing, the CLI's 130
+        if terminated:
+            raise Terminated()
         return 0

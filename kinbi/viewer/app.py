@@ -427,11 +427,10 @@ class Viewer:
         self._stop.set()
 
     def serve(self) -> None:
-        """:meth:`run` until Ctrl-C or :meth:`stop`, then :meth:`close` (the port is free)."""
+        """:meth:`run` until Ctrl-C or :meth:`stop`, then :meth:`close` (the port is free);
+        a Ctrl-C is raised again once the viewer is closed (the CLI's exit status 130)."""
         try:
             self.run()
-        except KeyboardInterrupt:
-            pass
         finally:
             self.close()
 

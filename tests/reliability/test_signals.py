@@ -290,3 +290,24 @@ def test_an_interrupted_pool_ends_its_running_workers_at_once():
         time.sleep(0.05)
     assert not any(w.is_alive() for w in workers)
     assert time.monotonic() - start < 35
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_the_viewer_stops_on_a_signal_with_the_documented_status(tmp_path, sig, code):
+    from kinbi.viewer.server import free_port
+
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinbi.cli", "view", "--expert", "--task", "lift", "--port", str(port)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    end = time.monotonic() + 90
+    while time.monotonic() < end:  # serving once the URL is printed
+        line = proc.stdout.readline()
+        if "kinbi view:" in line or proc.poll() is not None:
+            break
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
