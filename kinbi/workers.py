@@ -18,6 +18,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 
@@ -41,6 +42,25 @@ def die_with_parent(ignore_sigint: bool = False) -> None:
         return
     if os.getppid() == 1:  # the parent died before prctl took effect
         os._exit(1)
+
+
+WATCH_SECONDS = 0.5
+"""How often :func:`exit_without` looks for its process."""
+
+
+def exit_without(pid: int) -> None:
+    """This process exits (status 1, at once) within :data:`WATCH_SECONDS` of process
+    ``pid`` ending, killed outright included: a daemon thread watches it."""
+    def watch() -> None:
+        while True:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            except PermissionError:
+                pass  # alive, someone else's
+            time.sleep(WATCH_SECONDS)
+    threading.Thread(target=watch, daemon=True, name=f"exit-without-{pid}").start()
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:

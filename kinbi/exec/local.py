@@ -13,6 +13,7 @@ run again (:class:`~kinbi.exec.base.WorkerLost`). ``context``: how workers start
 from __future__ import annotations
 
 import multiprocessing
+import os
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -21,12 +22,13 @@ from dataclasses import dataclass, field
 from kinbi.exec.base import Executor, Shard, WorkerLost
 
 
-def _init_pool_worker(ignore_sigint: bool) -> None:
+def _init_pool_worker(ignore_sigint: bool, driver: int) -> None:
     import warnings
 
-    from kinbi.workers import die_with_parent
+    from kinbi.workers import die_with_parent, exit_without
 
     die_with_parent(ignore_sigint=ignore_sigint)
+    exit_without(driver)  # under forkserver the parent is the server, not the driver
     warnings.filterwarnings("ignore", module="qpsolvers")
 
 
@@ -51,9 +53,12 @@ class LocalExecutor(Executor):
     def start(self) -> None:
         if self.workers == 1 or self._pool is not None:
             return
+        context = multiprocessing.get_context(self.context)
+        if self.context == "forkserver":  # the server dies with the driver too
+            context.set_forkserver_preload(["__main__", "kinbi.exec.forkserver_guard"])
         self._pool = ProcessPoolExecutor(
-            self.workers, mp_context=multiprocessing.get_context(self.context),
-            initializer=_init_pool_worker, initargs=(self.ignore_sigint,))
+            self.workers, mp_context=context,
+            initializer=_init_pool_worker, initargs=(self.ignore_sigint, os.getpid()))
         # every worker started and ready now (fork: before the caller opens its files)
         for ready in [self._pool.submit(time.sleep, 0.05) for _ in range(self.workers)]:
             ready.result()

@@ -311,3 +311,33 @@ def test_the_viewer_stops_on_a_signal_with_the_documented_status(tmp_path, sig, 
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def _descendants(pid: int) -> set[int]:
+    found, todo = set(), [pid]
+    while todo:
+        for child in _children(todo.pop()):
+            if child not in found:
+                found.add(child)
+                todo.append(child)
+    return found
+
+
+def test_a_killed_evaluation_leaves_no_process_behind(world):
+    """``kinbi eval --workers 2`` SIGKILLed: its forkserver, the workers the server forked
+    and the resource tracker all end within seconds."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinbi.cli", "eval", "--checkpoint", str(world / "fm"),
+         "--episodes", "40", "--workers", "2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    end = time.monotonic() + 60
+    while time.monotonic() < end and len(_descendants(proc.pid)) < 4:  # server + 2 workers
+        time.sleep(0.2)
+    family = _descendants(proc.pid)
+    assert len(family) >= 4, family
+    proc.kill()
+    proc.wait(timeout=30)
+    end = time.monotonic() + 15
+    while _alive(family) and time.monotonic() < end:
+        time.sleep(0.2)
+    assert not _alive(family), "processes outlived a SIGKILLed evaluation"
