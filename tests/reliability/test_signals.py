@@ -298,7 +298,8 @@ def test_the_viewer_stops_on_a_signal_with_the_documented_status(tmp_path, sig, 
 
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "kinbi.cli", "view", "--expert", "--task", "lift", "--port", str(port)],
+        [sys.executable, "-m", "kinbi.cli", "view", "--expert", "--task", "lift", "--port",
+         str(port)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     end = time.monotonic() + 90
