@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +42,29 @@ class View(VIEWER_FLAGS):
     overwrite: bool = False
     """replace an existing --stats / --screenshot file instead of refusing it"""
 
+    def _check_where_it_writes(self) -> None:
+        """Before serving: ``--video-dir`` a directory that can be made and written, and a
+        ``--teleop`` ``--out`` that is absent or a kinbi dataset to append to (found when
+        used, a bad one would lose the recording)."""
+        from kinbi.outputs import OutputError, os_reason
+
+        video = Path(self.video_dir)
+        if video.exists() and not video.is_dir():
+            raise OutputError(f"{video}: --video-dir exists and is not a directory")
+        existing = next(p for p in (video, *video.parents) if p.exists())
+        try:  # what creating it would need, without creating it
+            os.rmdir(tempfile.mkdtemp(prefix=".kinbi-write-test-", dir=existing))
+        except OSError as exc:
+            raise OutputError(f"{video}: --video-dir cannot be created or written "
+                              f"({existing}: {os_reason(exc)})") from None
+        if self.teleop and self.out is not None and Path(self.out).exists():
+            from kinbi.data.store import reading
+
+            if Path(self.out).is_dir():
+                raise OutputError(f"{self.out}: --out is a directory, not a dataset file")
+            with reading(self.out):  # a damaged or foreign file: its one-line error now
+                pass
+
     def run(self) -> int:
         import ipaddress
         import signal
@@ -52,6 +77,7 @@ class View(VIEWER_FLAGS):
             raise KinbiError(f"--host {self.host} serves the viewer beyond this machine, with "
                              "its recording and teleoperation controls; add --expose to "
                              "mean it")
+        self._check_where_it_writes()
         token = None
         if not loopback:  # MP4 recording (and --teleop) write here: a token in the URL
             from kinbi.viewer.server import new_token
