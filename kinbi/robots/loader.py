@@ -16,7 +16,10 @@ and contact exclusions between the gripper's own moving bodies.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+import sys
 from pathlib import Path
 
 import mujoco
@@ -26,7 +29,7 @@ import pinocchio as pin
 from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
 from kinbi.robots.gripper import compose_urdf
 from kinbi.robots.spec import TCP_FRAME, ArmSpec
-from kinbi.robots.urdf import PreparedUrdf, prepare_urdf
+from kinbi.robots.urdf import PreparedUrdf, UrdfError, prepare_urdf
 
 GRIPPER_ACTUATOR = "gripper"
 
@@ -144,6 +147,26 @@ def _effort_limits(spec: ArmSpec) -> dict[str, float]:
     return out
 
 
+@contextlib.contextmanager
+def _stderr_captured():
+    """Within: what C++ code writes on file descriptor 2 goes to a temporary file; yields a
+    function that returns its lines (after the block)."""
+    import tempfile
+
+    lines: list[str] = []
+    with tempfile.TemporaryFile(mode="w+") as tmp:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lambda: lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            lines.extend(tmp.read().splitlines())
+
+
 def spec_from_urdf(urdf: str | Path, ee: str, name: str | None = None) -> ArmSpec:
     """Describe an arbitrary URDF: arm joints are the movable joints from the root to ``ee``.
 
@@ -151,11 +174,23 @@ def spec_from_urdf(urdf: str | Path, ee: str, name: str | None = None) -> ArmSpe
     Raises :class:`FrameNotFoundError` naming the URDF's frames if ``ee`` is absent.
     """
     prepared = prepare_urdf(urdf)
-    model = pin.buildModelFromXML(prepared.xml)
+    with _stderr_captured() as said:  # urdfdom prints its complaints on fd 2
+        try:
+            model = pin.buildModelFromXML(prepared.xml)
+        except (ValueError, RuntimeError):  # a joint's missing link, a cycle, ...
+            model = None
+    if model is None:
+        reason = next((line.strip() for line in said() if line.strip()), "no reason given")
+        raise UrdfError(f"{urdf}: not a URDF Pinocchio can build a tree from ({reason}); "
+                        "every joint needs an existing parent and child link, and the links "
+                        "must form a tree") from None
     if not model.existFrame(ee):
         raise FrameNotFoundError(ee, [f.name for f in model.frames if f.name != "universe"])
     joint_id = model.frames[frame_id(model, ee)].parentJoint
     chain = [j for j in model.supports[joint_id] if j != 0]
+    if not chain:
+        raise UrdfError(f"{urdf}: no movable joint between the root and {ee!r}; an arm needs "
+                        "at least one")
     names = tuple(model.names[j] for j in chain)
     home = []
     for j in chain:
