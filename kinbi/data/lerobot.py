@@ -196,7 +196,7 @@ def export_lerobot(src: str | Path, out: str | Path, images: bool = False,
                    video_file_size_mb: float = fmt.VIDEO_FILES_SIZE_MB,
                    chunks_size: int = fmt.CHUNKS_SIZE) -> ExportReport:
     """Write the dataset ``src`` as a LeRobot v3.0 directory ``out`` (module doc)."""
-    from kinbi.outputs import OutputError, check_not_input, check_output
+    from kinbi.outputs import OutputError, OutputLock, check_not_input, check_output
 
     start_time = time.perf_counter()
     src, out = Path(src), Path(out)
@@ -212,6 +212,14 @@ def export_lerobot(src: str | Path, out: str | Path, images: bool = False,
     if out.exists() and any(out.iterdir()) and not is_lerobot_export(out):
         raise OutputError(f"{out}: exists and is not a LeRobot dataset; --overwrite replaces "
                           "only a dataset kinbi exported, never another folder")
+    with OutputLock(out, "export"):  # one writer per output directory
+        return _export_locked(src, out, images, camera, size, data_file_size_mb,
+                              video_file_size_mb, chunks_size, start_time)
+
+
+def _export_locked(src: Path, out: Path, images: bool, camera: str, size: int,
+                   data_file_size_mb: float, video_file_size_mb: float, chunks_size: int,
+                   start_time: float) -> ExportReport:
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     render = None

@@ -220,7 +220,7 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
     """Write the LeRobot v3.0 export ``root`` of kinbi ``task`` data as the kinbi dataset
     ``out`` (module doc). ``backend`` and ``arm`` go into ``env_args`` when the export has
     no ``meta/kinbi.json`` (then its observations must be the task's)."""
-    from kinbi.outputs import check_not_input, check_output, temporary_beside
+    from kinbi.outputs import OutputLock, check_not_input, check_output
 
     root, out = Path(root), Path(out)
     info = fmt.read_info(root)  # first: is it a LeRobot dataset at all
@@ -237,6 +237,14 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
     episodes = _episodes(root, info)
     n, dim = len(episodes["length"]), int(info["features"]["action"]["shape"][0])
     seeds = (meta or {}).get("seeds") or []
+    with OutputLock(out, "import output"):  # one writer per output
+        return _import_locked(root, out, info, layout, args, episodes, n, dim, seeds, meta)
+
+
+def _import_locked(root: Path, out: Path, info: dict, layout, args: dict, episodes, n: int,
+                   dim: int, seeds: list, meta: dict | None) -> ImportReport:
+    from kinbi.outputs import temporary_beside
+
     tmp = temporary_beside(out)  # a unique name: no user's file, no other writer's
     try:
         with h5py.File(tmp, "w") as f:

@@ -364,3 +364,48 @@ def test_a_full_disk_names_the_output_and_leaves_nothing(world, tmp_path, monkey
     with pytest.raises(DatasetError, match=r"lr: cannot write the export \(No space left"):
         export(world / "lift.hdf5", tmp_path / "lr")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_one_writer_per_export_and_import_target(world, tmp_path):
+    from kinbi.outputs import OutputBusyError, OutputLock
+
+    out = tmp_path / "lr"
+    with OutputLock(out, "export"), pytest.raises(OutputBusyError, match="another kinbi"):
+        export(world / "lift.hdf5", out)
+    assert not out.exists()
+    target = tmp_path / "back.hdf5"
+    with OutputLock(target, "import output"), pytest.raises(OutputBusyError):
+        import_lerobot(world / "lr", "lift", target)
+    assert not target.exists() and not list(tmp_path.glob(".back.hdf5.*.tmp"))
+    assert import_lerobot(world / "lr", "lift", target).episodes == 2  # once it is free
+
+
+def test_import_refuses_another_fps_and_nan(world, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(world / "lr", bad)
+    info = json.loads((bad / "meta/info.json").read_text())
+    for fps in (30, 0, "fast", True):
+        (bad / "meta/info.json").write_text(json.dumps({**info, "fps": fps}))
+        with pytest.raises(LeRobotFormatError, match=f"fps {fps!r}"):
+            import_lerobot(bad, "lift", tmp_path / "x.hdf5")
+    (bad / "meta/info.json").write_text(json.dumps(info))
+    data = bad / "data/chunk-000/file-000.parquet"
+    table = pq.read_table(data)
+    actions = np.array(table["action"].to_pylist())
+    actions[3, 2] = np.nan
+    table = table.set_column(table.schema.get_field_index("action"), table.schema.field(
+        "action"), pa.array(actions.tolist(), type=table.schema.field("action").type))
+    pq.write_table(table, data)
+    with pytest.raises(LeRobotFormatError, match="action holds NaN or inf"):
+        import_lerobot(bad, "lift", tmp_path / "x.hdf5")
+    assert not (tmp_path / "x.hdf5").exists()
+
+
+def test_export_refuses_nan(world, tmp_path):
+    copy = tmp_path / "nan.hdf5"
+    shutil.copy(world / "lift.hdf5", copy)
+    with h5py.File(copy, "r+") as f:
+        f["data"]["demo_1"]["actions"][2, 0] = np.nan
+    with pytest.raises(DatasetError, match="demo_1's action holds NaN or inf"):
+        export(copy, tmp_path / "lr")
+    assert not (tmp_path / "lr").exists()
