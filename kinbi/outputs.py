@@ -126,12 +126,34 @@ TMP_SUFFIX = ".tmp"
 """Every temporary file kinbi writes ends so (readers of a directory skip them)."""
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+UMASK = _umask()
+"""The process's file-creation mask (read once: setting it is the only way to read it)."""
+
+
+def written_path(path: str | Path) -> Path:
+    """Where a write to ``path`` lands: a symbolic link's target (the link is kept and
+    still points at the new file), else ``path`` itself."""
+    path = Path(path)
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
 def temporary_beside(path: Path) -> Path:
     """A new, empty file with a unique name in ``path``'s directory
     (``.<name>.<random>.tmp``): no user's file of any name is touched, and two writers of
-    one target never share a temporary."""
+    one target never share a temporary. It gets the mode of the file it will replace, or
+    the mode a new file gets (0666 less the umask), not ``mkstemp``'s 0600."""
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    os.close(fd)
+    try:
+        mode = path.stat().st_mode & 0o7777 if path.is_file() else 0o666 & ~UMASK
+        os.fchmod(fd, mode)
+    finally:
+        os.close(fd)
     return Path(name)
 
 
@@ -157,7 +179,7 @@ def atomic_path(path: str | Path, fsync: bool = True):
     file is flushed to disk and renamed onto ``path`` in one step (readers see the old file
     or the new one, never a part), and on any exception the temporary is removed and
     ``path`` is untouched."""
-    path = Path(path)
+    path = written_path(path)
     tmp = temporary_beside(path)
     try:
         yield tmp

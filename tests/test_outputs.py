@@ -41,3 +41,44 @@ def test_check_mp4_accepts_a_whole_file_and_refuses_a_cut_one(tmp_path, monkeypa
 def test_disk_nearly_full_reads_the_free_space(tmp_path):
     assert not outputs.disk_nearly_full(tmp_path)  # the test machine has space left
     assert not outputs.disk_nearly_full(tmp_path / "missing" / "dir")  # unknown: not full
+
+
+def test_atomic_writes_keep_modes_and_links_and_leave_no_temporary(tmp_path):
+    import os
+
+    from kinbi.outputs import UMASK, atomic_path, temporaries_of, write_text_atomic
+
+    new = tmp_path / "new.txt"
+    write_text_atomic(new, "a")
+    assert new.stat().st_mode & 0o777 == 0o666 & ~UMASK  # not mkstemp's 0600
+    kept = tmp_path / "kept.txt"
+    kept.write_text("old")
+    kept.chmod(0o640)
+    write_text_atomic(kept, "new")
+    assert kept.read_text() == "new" and kept.stat().st_mode & 0o777 == 0o640
+    target, link = tmp_path / "real.txt", tmp_path / "link.txt"
+    target.write_text("x")
+    os.symlink(target.name, link)
+    write_text_atomic(link, "through")
+    assert link.is_symlink() and target.read_text() == "through"
+    with pytest.raises(RuntimeError), atomic_path(tmp_path / "fails.txt") as tmp:
+        tmp.write_text("half")
+        raise RuntimeError
+    assert not (tmp_path / "fails.txt").exists()
+    assert not temporaries_of(tmp_path / "fails.txt") and not list(tmp_path.glob("*.tmp"))
+    (tmp_path / "fails.txt.tmp").write_text("a user's own file of that name")
+    write_text_atomic(tmp_path / "fails.txt", "ok")
+    assert (tmp_path / "fails.txt.tmp").read_text() == "a user's own file of that name"
+
+
+def test_collect_writes_through_a_symbolic_link(tmp_path):
+    import os
+
+    from kinbi.cli import main
+
+    (tmp_path / "real").mkdir()
+    os.symlink("real/lift.hdf5", tmp_path / "link.hdf5")
+    assert main(["collect", "--task", "lift", "--episodes", "2", "--out",
+                 str(tmp_path / "link.hdf5"), "--quiet"]) == 0
+    assert (tmp_path / "link.hdf5").is_symlink()
+    assert main(["dataset", "info", str(tmp_path / "real" / "lift.hdf5")]) == 0

@@ -63,7 +63,13 @@ def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview
     number of demos written. ``dst`` is written to a temporary name and renamed at the end,
     so an interrupted extraction leaves no partial file; an existing ``dst`` is refused
     unless ``overwrite`` (and then replaced only once the new file is complete)."""
-    from kinbi.outputs import OutputError, check_output, os_reason, temporary_beside
+    from kinbi.outputs import (
+        OutputError,
+        check_output,
+        os_reason,
+        temporary_beside,
+        written_path,
+    )
 
     src, dst = Path(src), Path(dst)
     if view not in VIEWS:
@@ -78,6 +84,7 @@ def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview
     compute: Callable[[BimanualTask], dict[str, np.ndarray]]
     images = ImageView(camera, size, size) if view == "images" else None
     compute = images if images is not None else pose_view
+    dst = written_path(dst)  # through a symbolic link: its target
     tmp = temporary_beside(dst)  # a unique name: no user's file, no other writer's
     try:
         with reading(src) as f, h5py.File(tmp, "w") as out:

@@ -243,8 +243,9 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
 
 def _import_locked(root: Path, out: Path, info: dict, layout, args: dict, episodes, n: int,
                    dim: int, seeds: list, meta: dict | None) -> ImportReport:
-    from kinbi.outputs import temporary_beside
+    from kinbi.outputs import temporary_beside, written_path
 
+    out = written_path(out)  # through a symbolic link: its target
     tmp = temporary_beside(out)  # a unique name: no user's file, no other writer's
     try:
         with h5py.File(tmp, "w") as f:

@@ -37,7 +37,14 @@ import numpy as np
 
 from kinbi.data.records import EpisodeRecord, FailedEpisode
 from kinbi.errors import KinbiError
-from kinbi.outputs import TMP_SUFFIX, atomic_path, is_write_failure, os_reason, temporaries_of
+from kinbi.outputs import (
+    TMP_SUFFIX,
+    atomic_path,
+    is_write_failure,
+    os_reason,
+    temporaries_of,
+    written_path,
+)
 
 FORMAT = 1
 """kinbi dataset format version (attribute ``data.attrs['kinbi']``)."""
@@ -127,7 +134,7 @@ class DatasetWriter:
     """
 
     def __init__(self, path: str | Path, args: dict):
-        self.path = Path(path)
+        self.path = written_path(path)  # through a symbolic link: its target
         self.args = args
         self.parts = parts_dir(self.path)
         self._lock = None
