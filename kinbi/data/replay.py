@@ -90,6 +90,17 @@ def check_demo(env: BimanualTask, group: h5py.Group, name: str,
         if error > tol:
             problems.append(f"seed {int(group.attrs['seed'])} does not give the first state "
                             f"(difference {error:.3g})")
+        # the recorded scene and state layout must be the ones this seed builds
+        if "model_file" in group.attrs and group.attrs["model_file"] != env.model_xml():
+            problems.append("model_file is not the scene its seed builds (the MJCF was "
+                            "replaced or edited)")
+        if "state_layout" in group.attrs:
+            try:
+                layout = json.loads(group.attrs["state_layout"])
+            except (TypeError, ValueError):
+                layout = None
+            if layout != env.state_layout():
+                problems.append("state_layout is not the layout of the task's states")
     else:
         problems.append("no seed attribute")
     obs_error = state_error = pose_error = reward_error = 0.0

@@ -173,7 +173,23 @@ def _env_args_of_another_task(f):
     f["data"].attrs["env_args"] = json.dumps(args | {"task": "place_ball"})
 
 
+def _replace_model_file(f):
+    xml = f["data"]["demo_0"].attrs["model_file"]
+    f["data"]["demo_0"].attrs["model_file"] = xml.replace("<worldbody>",
+                                                          '<worldbody><light pos="0 0 3"/>', 1)
+
+
+def _edit_state_layout(f):
+    layout = json.loads(f["data"]["demo_1"].attrs["state_layout"])
+    key = sorted(layout)[0]
+    layout[key] = [v + 1 for v in layout[key]]
+    f["data"]["demo_1"].attrs["state_layout"] = json.dumps(layout)
+
+
 EDITS = {"an action pose": (_edit_action_pose, "demo_1: action_poses differ"),
+         "a replaced MJCF model_file": (_replace_model_file,
+                                        "model_file is not the scene its seed builds"),
+         "an edited state_layout": (_edit_state_layout, "state_layout is not the layout"),
          "a seed attribute": (_edit_seed, "does not give the first state"),
          "a deleted demo group": (_delete_demo, "missing demo_0"),
          "a wrong total": (_wrong_total, "total says"),
