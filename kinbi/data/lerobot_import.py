@@ -19,7 +19,6 @@ totals of ``info.json``. The file is written under a temporary name and renamed 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -243,35 +242,38 @@ def import_lerobot(root: str | Path, task: str, out: str | Path, overwrite: bool
 
 def _import_locked(root: Path, out: Path, info: dict, layout, args: dict, episodes, n: int,
                    dim: int, seeds: list, meta: dict | None) -> ImportReport:
-    from kinbi.outputs import temporary_beside, written_path
+    from kinbi.outputs import atomic_path
 
-    out = written_path(out)  # through a symbolic link: its target
-    tmp = temporary_beside(out)  # a unique name: no user's file, no other writer's
+    # built in memory (HDF5's core driver), then written as plain bytes by the atomic writer:
+    # a disk that fills is then an OSError of that write, never the HDF5 library failing
+    # (and crashing) half-way through a file
+    with h5py.File(f"{out.name}-import", "w", driver="core", backing_store=False) as f:
+        data = f.create_group("data")
+        for e, table in _frames(root, info, episodes):
+            g = data.create_group(f"demo_{e}")
+            _write_demo(g, table, e, int(episodes["dataset_from_index"][e]),
+                        int(episodes["length"][e]), layout, dim, root)
+            g.attrs["seed"] = int(seeds[e]) if e < len(seeds) else UNKNOWN_SEED
+        total = int(episodes["length"].sum())
+        data.attrs.update({"kinbi": FORMAT, "env_args": json.dumps(args, sort_keys=True),
+                           "total": total, "tried": n, "failures": 0, "failed": "{}",
+                           "failure_reasons": "{}",
+                           "imported_from": json.dumps({"format": "lerobot",
+                                                        "codebase_version":
+                                                            info["codebase_version"],
+                                                        "directory": str(root)})})
+        names = [f"demo_{i}" for i in range(n)]
+        masks = (meta or {}).get("masks") or {
+            "train": [m for i, m in enumerate(names) if i % VALID_EVERY],
+            "valid": [m for i, m in enumerate(names) if not i % VALID_EVERY]}
+        for key, chosen in masks.items():
+            f.require_group("mask").create_dataset(key, data=np.array(chosen, dtype="S"))
+        f.flush()
+        image = f.id.get_file_image()
     try:
-        with h5py.File(tmp, "w") as f:
-            data = f.create_group("data")
-            for e, table in _frames(root, info, episodes):
-                g = data.create_group(f"demo_{e}")
-                _write_demo(g, table, e, int(episodes["dataset_from_index"][e]),
-                            int(episodes["length"][e]), layout, dim, root)
-                g.attrs["seed"] = int(seeds[e]) if e < len(seeds) else UNKNOWN_SEED
-            total = int(episodes["length"].sum())
-            data.attrs.update({"kinbi": FORMAT, "env_args": json.dumps(args, sort_keys=True),
-                               "total": total, "tried": n, "failures": 0, "failed": "{}",
-                               "failure_reasons": "{}",
-                               "imported_from": json.dumps({"format": "lerobot",
-                                                            "codebase_version":
-                                                                info["codebase_version"],
-                                                            "directory": str(root)})})
-            names = [f"demo_{i}" for i in range(n)]
-            masks = (meta or {}).get("masks") or {
-                "train": [m for i, m in enumerate(names) if i % VALID_EVERY],
-                "valid": [m for i, m in enumerate(names) if not i % VALID_EVERY]}
-            for key, chosen in masks.items():
-                f.require_group("mask").create_dataset(key, data=np.array(chosen, dtype="S"))
-        os.replace(tmp, out)
+        with atomic_path(out) as tmp:  # a unique temporary, through a link to its target
+            tmp.write_bytes(image)
     except OSError as exc:
-        raise LeRobotFormatError(f"{out}: cannot write ({os_reason(exc)})") from None
-    finally:
-        tmp.unlink(missing_ok=True)
+        raise LeRobotFormatError(f"{out}: cannot write ({os_reason(exc)}); nothing was "
+                                 "written there") from None
     return ImportReport(out, n, total)
