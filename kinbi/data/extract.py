@@ -62,7 +62,16 @@ def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview
     """Write ``dst``: the demos of ``src`` with the observations of ``view``; returns the
     number of demos written. ``dst`` is written to a temporary name and renamed at the end,
     so an interrupted extraction leaves no partial file; an existing ``dst`` is refused
-    unless ``overwrite`` (and then replaced only once the new file is complete)."""
+    unless ``overwrite`` (and then replaced only once the new file is complete); a second
+    extraction into the same ``dst`` while one runs is refused (OutputBusyError)."""
+    from kinbi.outputs import OutputLock
+
+    with OutputLock(Path(dst), "extraction output"):
+        return _extract(src, dst, view, camera, size, demos, overwrite)
+
+
+def _extract(src: str | Path, dst: str | Path, view: str, camera: str, size: int,
+             demos: list[str] | None, overwrite: bool) -> int:
     from kinbi.outputs import (
         OutputError,
         check_output,
