@@ -46,3 +46,24 @@ def test_cli_writes_the_json(tmp_path, capsys):
     assert [(r["policy"], r["batch"], r["compiled"]) for r in runs] == [("fm", 8, False)]
     assert "samples/s" in capsys.readouterr().out
     assert main(["bench", "train", "--policies", "transformer"]) == 2
+
+
+def test_gpu_check_turns_step_times_into_the_thesis_presets_hours():
+    import importlib.util
+    from pathlib import Path
+
+    from kinbi.experiments.compute import thesis_steps
+
+    path = Path(__file__).parents[2] / "bench" / "gpu_check.py"
+    spec = importlib.util.spec_from_file_location("gpu_check", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    rows = [{"policy": "dp", "batch": 128, "step_ms": 2.0},
+            {"policy": "dp", "batch": 128, "step_ms": 1.0},  # the compiled one: the faster
+            {"policy": "dp", "batch": 1024, "step_ms": 0.1},  # not the thesis's batch
+            {"policy": "actionflow", "batch": 128, "step_ms": 4.0}]
+    hours = module.thesis_gpu_hours(rows)
+    steps = thesis_steps()
+    assert hours["dp"] == pytest.approx(steps["dp"] * 1e-3 / 3600)
+    assert hours["actionflow"] == pytest.approx(steps["actionflow"] * 4e-3 / 3600)
+    assert hours["total"] == pytest.approx(hours["dp"] + hours["actionflow"])
