@@ -50,6 +50,7 @@ def test_cli_writes_the_json(tmp_path, capsys):
 
 def test_gpu_check_turns_step_times_into_the_thesis_presets_hours():
     import importlib.util
+    import sys
     from pathlib import Path
 
     from kinbi.experiments.compute import thesis_steps
@@ -57,7 +58,11 @@ def test_gpu_check_turns_step_times_into_the_thesis_presets_hours():
     path = Path(__file__).parents[2] / "bench" / "gpu_check.py"
     spec = importlib.util.spec_from_file_location("gpu_check", path)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    sys.modules["gpu_check"] = module  # (its dataclass looks itself up there)
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        del sys.modules["gpu_check"]
     rows = [{"policy": "dp", "batch": 128, "step_ms": 2.0},
             {"policy": "dp", "batch": 128, "step_ms": 1.0},  # the compiled one: the faster
             {"policy": "dp", "batch": 1024, "step_ms": 0.1},  # not the thesis's batch
