@@ -115,7 +115,8 @@ class View(VIEWER_FLAGS):
 
         print(f"kinbi view: {viewer.task} ({viewer.source.kind}, {viewer.backend}) at "
               f"{viewer_url(self.host, self.port, token)}  (Ctrl-C stops)", flush=True)
-        viewer.serve()  # Ctrl-C: KeyboardInterrupt after closing, the CLI's 130
+        if viewer.serve():  # Ctrl-C, once the server is closed: the CLI's 130
+            raise KeyboardInterrupt
         if terminated:
             raise Terminated()
         return 0

@@ -121,4 +121,4 @@ def verify(directory: Path, sums: dict[str, str]) -> None:
             raise CommitError(f"{path}: missing from its checkpoint")
         if file_sha256(path) != expected:
             raise CommitError(f"{path}: not the file its checkpoint was committed with "
-                              "(its content hash differs)")
+                              "(damaged, or another epoch's: its content hash differs)")

@@ -597,8 +597,9 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
     try:  # the files of one epoch, as committed (runs from before the manifest: unchecked)
         verify(out, meta.get("files", {}))
     except CommitError as exc:
-        raise CheckpointError(f"{out}: cannot resume: {exc}; the run's files are not one "
-                              "epoch's; delete the directory or choose another --out") from None
+        raise CheckpointError(f"{out}: cannot resume: {exc}; the files there are not one "
+                              "epoch's whole checkpoint; delete the directory or choose "
+                              "another --out") from None
     began_on = meta.get("dataset_sha256")
     if dataset_sha256 is not None and began_on is not None and began_on != dataset_sha256:
         raise CheckpointError(f"{out}: this run began on other data than {config.dataset} "

@@ -426,13 +426,16 @@ class Viewer:
         """Ask :meth:`run` to return (thread-safe)."""
         self._stop.set()
 
-    def serve(self) -> None:
+    def serve(self) -> bool:
         """:meth:`run` until Ctrl-C or :meth:`stop`, then :meth:`close` (the port is free);
-        a Ctrl-C is raised again once the viewer is closed (the CLI's exit status 130)."""
+        returns whether a Ctrl-C ended it (the CLI then exits 130)."""
         try:
             self.run()
+        except KeyboardInterrupt:
+            return True
         finally:
             self.close()
+        return False
 
     def close(self) -> None:
         """Stop the loop, finish a video, stop the server (its port is free afterwards)."""

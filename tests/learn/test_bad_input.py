@@ -213,7 +213,7 @@ def test_corrupt_checkpoint_on_the_command_line_and_on_resume(lift2, fm, tmp_pat
     d = tmp_path / "resume"
     shutil.copytree(fm, d)
     _truncate("train_state.safetensors")(d)
-    with pytest.raises(CheckpointError, match="cannot resume.*corrupt or incomplete"):
+    with pytest.raises(CheckpointError, match="cannot resume.*damaged, or another epoch's"):
         train(_config(lift2, d), progress=False)
     (d / "train_state.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="train_state.json: corrupt"):

@@ -116,7 +116,7 @@ def test_a_mix_of_epochs_is_refused_on_resume(world, tmp_path):
     first = (out / "model.safetensors").read_bytes()
     train(TrainConfig(**{**config.__dict__, "epochs": 2}), progress=False)
     (out / "model.safetensors").write_bytes(first)  # epoch 1's weights beside epoch 2's state
-    with pytest.raises(CheckpointError, match="not one epoch's"):
+    with pytest.raises(CheckpointError, match="not one epoch's whole checkpoint"):
         train(config, progress=False)
 
 

@@ -67,5 +67,5 @@ def test_scene_arrives_in_headless_chromium_and_the_port_is_freed(tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=90)  # a loaded 2-core machine is slow to shut down
-    assert proc.returncode == 0, out
+    assert proc.returncode == 130, out  # Ctrl-C: every command's documented status
     assert port_is_free("127.0.0.1", port)
