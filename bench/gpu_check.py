@@ -6,7 +6,8 @@ Run it on a machine with a GPU and kinbi installed against a CUDA build of torch
 
 It runs ``kinbi bench policy --device cuda`` at train batches 128 and 1024 and chunk
 batches 1 and 256, ``kinbi bench train --device cuda`` (eager and compiled, batches 128
-and 1024; from which the thesis preset's GPU-hours follow), then ``kinbi bench eval
+and 1024; from which the thesis preset's GPU-hours follow), five seeds trained together
+against one (``kinbi train --seeds``), then ``kinbi bench eval
 --device cuda`` for every policy at lockstep batches 1, 32 and 100, and writes
 everything with the device's name, torch and CUDA versions. A few minutes on an H100 with
 the defaults. Without CUDA it stops with one line.
@@ -26,7 +27,7 @@ import tyro
 
 from kinbi.bench.policy import POLICIES, bench_policies
 from kinbi.bench.rollouts import bench_eval
-from kinbi.bench.train import bench_train
+from kinbi.bench.train import bench_seeds, bench_train
 from kinbi.learn.policies.base import KINDS
 
 
@@ -81,6 +82,14 @@ def main(args: Args) -> int:
                 print(f"train {kind} batch {batch}{' compiled' if compiled else ''}: "
                       f"{r['step_ms']:.2f} ms/step, {r['samples_per_s']:.0f} samples/s",
                       flush=True)
+    out["seeds_together"] = []  # kinbi train --seeds: 5 seeds in one batched step
+    for kind in KINDS:
+        for compiled in (False, True):
+            r = bench_seeds(kind, 5, 128, args.repeats, compiled, args.device)
+            out["seeds_together"].append(r)
+            print(f"train {kind} 5 seeds together{' compiled' if compiled else ''}: "
+                  f"{r['samples_per_s']:.0f} samples/s, {r['speedup']:.2f}x one after the "
+                  "other", flush=True)
     out["thesis_gpu_hours"] = thesis_gpu_hours(out["train"])
     print("thesis preset on this card (best step per policy, batch 128):",
           {k: round(v, 1) for k, v in out["thesis_gpu_hours"].items()}, flush=True)

@@ -153,3 +153,73 @@ def bench_train(kind: str, batch_size: int = 128, repeats: int = 10, threads: in
             "gemm_gflops": gemm, "gemm_share": achieved / gemm if gemm else None,
             "parameters": sum(p.numel() for p in policy.parameters()),
             "clock": "thread_time" if cpu else "wall"}
+
+
+def bench_seeds(kind: str, seeds: int = 3, batch_size: int = 128, repeats: int = 5,
+                compile_step: bool = False, device: str = "cpu",
+                network: dict[str, int] | None = None) -> dict:
+    """The several-seeds step (:mod:`kinbi.learn.multiseed`: ``seeds`` stacked copies of
+    ``kind``, one vmapped gradient, one fused AdamW) against the single-seed step timed in
+    the same call: aggregate samples/s of each and their ratio (``speedup``: > 1 when
+    training the seeds together beats training them one after the other)."""
+    from torch.func import functional_call, grad_and_value, stack_module_state, vmap
+
+    from kinbi.learn.multiseed import MAX_SEEDS, _Loss
+
+    check_count("--seeds", seeds, 1, MAX_SEEDS)
+    single = bench_train(kind, batch_size, repeats, 1, compile_step, device, network)
+    dev = resolve_device(device)
+    config = config_from_name(kind, **(network or {}))
+    sizes = {"obs_dim": OBS_DIM, "action_dim": ACTION_DIM, "poses": POSES,
+             "features": FEATURES}
+    policies = []
+    for s in range(seeds):
+        torch.manual_seed(s)
+        policies.append(build_policy(config, sizes).to(dev))
+    params, _ = stack_module_state(policies)
+    params = {n: v.detach().clone() for n, v in params.items()}
+    fixed = {f"policy.{n}": b for n, b in policies[0].named_buffers()}
+    wrapper = _Loss(policies[0])
+
+    def loss_of(p, inputs):
+        return functional_call(wrapper, ({f"policy.{n}": v for n, v in p.items()}, fixed),
+                               (inputs,))
+    step_fn = vmap(grad_and_value(loss_of))
+    if compile_step:
+        step_fn = torch.compile(step_fn)
+    opt = torch.optim.AdamW(list(params.values()), lr=1e-4, fused=dev.type in ("cpu", "cuda")
+                            or None)
+    g = torch.Generator().manual_seed(0)
+    batches = [{k: v.to(dev) for k, v in _batch(config.kind, config, batch_size, g).items()}
+               for _ in range(seeds)]
+    cpu = dev.type == "cpu"
+    clock = time.thread_time if cpu else time.perf_counter
+
+    def sync() -> None:
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
+
+    def step() -> None:
+        inputs = [policies[0].training_inputs(b, g) for b in batches]
+        grads, _ = step_fn(params, {k: torch.stack([i[k] for i in inputs]) for k in inputs[0]})
+        for n, leaf in params.items():
+            leaf.grad = grads[n]
+        opt.step()
+
+    start = time.perf_counter()
+    step()
+    sync()
+    first = time.perf_counter() - start
+    step()
+    sync()
+    start = clock()
+    for _ in range(repeats):
+        step()
+    sync()
+    seconds = (clock() - start) / repeats
+    together = seeds * batch_size / seconds
+    return {"policy": kind, "seeds": seeds, "batch": batch_size, "device": str(dev),
+            "compiled": compile_step, "step_ms": seconds * 1e3, "first_step_s": first,
+            "samples_per_s": together, "single_step_ms": single["step_ms"],
+            "single_samples_per_s": single["samples_per_s"],
+            "speedup": together / single["samples_per_s"]}

@@ -182,6 +182,8 @@ class BenchTrain:
     threads: int = 1
     compile: bool = False
     """also time each step with the loss compiled by torch.compile"""
+    seeds: int = 1
+    """also time this many seeds trained together (kinbi train --seeds) against one"""
     device: str = "cpu"
     """auto, cpu, cuda, cuda:N or mps"""
     json: Path | None = None
@@ -189,7 +191,7 @@ class BenchTrain:
     """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
-        from kinbi.bench.train import bench_train
+        from kinbi.bench.train import bench_seeds, bench_train
         from kinbi.learn.policies.base import config_from_name
 
         for kind in self.policies:  # every name checked before the first is timed
@@ -207,12 +209,23 @@ class BenchTrain:
                           f"{r['step_ms']:7.1f} ms/step, {r['samples_per_s']:7.0f} samples/s, "
                           f"{r['mflop_per_sample']:.1f} MFLOP/sample, "
                           f"{r['achieved_gflops']:.1f} GFLOP/s{share}", flush=True)
+        together = []
+        for kind in self.policies if self.seeds > 1 else ():
+            for batch in self.batch:
+                for compiled in (False, True) if self.compile else (False,):
+                    r = bench_seeds(kind, self.seeds, batch, self.repeats, compiled,
+                                    self.device)
+                    together.append(r)
+                    print(f"{kind:22s} batch {batch:4d}{' compiled' if compiled else ''}, "
+                          f"{self.seeds} seeds together: {r['samples_per_s']:7.0f} samples/s "
+                          f"against {r['single_samples_per_s']:.0f} one after the other "
+                          f"({r['speedup']:.2f}x)", flush=True)
         if results and results[0]["peak"].get("peak_gflops"):
             peak = results[0]["peak"]
             print(f"peak: {peak['clock_ghz']:.2f} GHz x {peak['flops_per_cycle']} FLOP/cycle "
                   f"({peak['isa']}) = {peak['peak_gflops']:.1f} GFLOP/s per core; measured "
                   f"GEMM {results[0]['gemm_gflops']:.1f} GFLOP/s")
-        write_json(self.json, {"runs": results})
+        write_json(self.json, {"runs": results, "seeds_together": together})
         return 0
 
 

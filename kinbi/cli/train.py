@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kinbi.cli.flags import build, flags_of
+from kinbi.errors import ConfigError
 from kinbi.learn.policies.base import PolicyConfig
 from kinbi.learn.train import TrainConfig
 
@@ -36,6 +37,9 @@ class Train(POLICY_FLAGS, RUN_FLAGS):  # the fields: RUN_FLAGS first
 
     allow_other_dataset: bool = False
     """resume a run although the dataset's content changed since it began"""
+    seeds: tuple[int, ...] = ()
+    """train these seeds together in one process (stacked weights, one batched step), each
+    into --out/seed-N, instead of the one --seed"""
     quiet: bool = False
     RESUMABLE = (("out", True),)
 
@@ -44,6 +48,8 @@ class Train(POLICY_FLAGS, RUN_FLAGS):  # the fields: RUN_FLAGS first
 
         out = self.out or Path("runs") / f"{self.policy}-{self.dataset.stem}"
         config = build(self, TrainConfig, out=out, policy=build(self, PolicyConfig))
+        if self.seeds:
+            return self._run_seeds(config, out)
         r = train(config, progress=not self.quiet, allow_other_dataset=self.allow_other_dataset)
         if r["rank"] != 0:  # under torchrun: rank 0 reports
             return 0
@@ -56,4 +62,23 @@ class Train(POLICY_FLAGS, RUN_FLAGS):  # the fields: RUN_FLAGS first
                  f"{r['final_monitor_loss']:.4f})" if ema is not None else "")
               + (f", best eval {r['best']['success_rate']:.2f} at epoch {r['best']['epoch']}"
                  if r["best"]["epoch"] else ""))
+        return 0
+
+    def _run_seeds(self, config: TrainConfig, out: Path) -> int:
+        import dataclasses
+
+        from kinbi.cli.checks import check_arguments
+        from kinbi.learn.multiseed import train_seeds
+
+        for seed in self.seeds:  # the range every --seed has
+            check_arguments(dataclasses.replace(self, seed=seed, seeds=()))
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"{out}: --out exists and is not a directory")
+        configs = [dataclasses.replace(config, seed=s, out=out / f"seed-{s}")
+                   for s in self.seeds]
+        for r in train_seeds(configs, progress=not self.quiet):
+            print(f"{r['out']}: {r['steps']} steps, final loss "
+                  + ("(already trained)" if r["final_loss"] is None else
+                     f"{r['final_loss']:.4f} (fixed windows: evaluated weights "
+                     f"{r['final_ema_loss']:.4f})"))
         return 0

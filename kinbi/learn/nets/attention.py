@@ -28,11 +28,18 @@ def softmax(x: Tensor) -> Tensor:
     return e / e.sum(dim=-1, keepdim=True)
 
 
+def is_vmapped(x: Tensor) -> bool:
+    """Whether ``x`` is a tensor of a ``torch.func`` transform (``vmap`` over several seeds'
+    weights, :mod:`kinbi.learn.multiseed`, and the ``grad`` inside it), under which the
+    fused attention kernels have no batching rule and fall back to a loop."""
+    return bool(torch._C._functorch.is_functorch_wrapped_tensor(x))
+
+
 def attend(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None = None) -> Tensor:
     """softmax(q kᵀ / √C + mask) v for q (..., T, C), k, v (..., S, C); ``mask``: additive
     (float, broadcastable to (..., T, S)), or bool with True where a key may be attended
     (``scaled_dot_product_attention``'s convention), or None."""
-    if k.shape[-2] > SHORT:
+    if k.shape[-2] > SHORT and not is_vmapped(q):
         return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
     logits = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1]))
     if mask is not None:
