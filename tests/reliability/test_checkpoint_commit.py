@@ -92,8 +92,7 @@ def test_a_kill_at_any_point_of_a_commit_resumes_to_the_same_weights(world, tmp_
         assert not list(out.glob("*.next")) and not list(out.glob("*.tmp"))
 
 
-@pytest.mark.parametrize("at", ["write model.safetensors", "write policy.json",
-                                "write train_state.json", "commit"])
+@pytest.mark.parametrize("at", [f"write {name}" for name in FILES] + ["commit"])
 def test_a_full_disk_at_any_write_keeps_an_epoch_whole(world, tmp_path, reference, at):
     weights, _ = reference
     out = tmp_path / "full"
@@ -170,3 +169,17 @@ def test_recover_rolls_forward_after_the_journal_and_back_before(tmp_path):
     assert [(d / n).read_text() for n in "ab"] == ["2", "2"]
     assert sorted(p.name for p in d.iterdir()) == ["a", "b"]
     shutil.rmtree(d)
+
+
+def test_running_a_finished_trainings_command_again_says_so(world, tmp_path, capsys):
+    from kinbi.cli import main
+
+    argv = ["train", "--dataset", str(world / "lift.hdf5"), "--out", str(tmp_path / "done"),
+            "--policy", "fm", "--epochs", "1", "--batch-size", "16", "--d-emb", "16",
+            "--heads", "2", "--layers", "1", "--quiet"]
+    assert main(argv) == 0
+    before = (tmp_path / "done" / "model.safetensors").read_bytes()
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "already trained" in capsys.readouterr().out
+    assert (tmp_path / "done" / "model.safetensors").read_bytes() == before
