@@ -90,6 +90,27 @@ def step_flops(policy, batch: dict, generator: torch.Generator) -> int:
     return int(counter.get_total_flops())
 
 
+def time_step(step, repeats: int, device: torch.device) -> tuple[float, float]:
+    """(wall seconds of the first call, which compiles or warms up; seconds per call over
+    ``repeats`` after one more warm-up call): the process's CPU time on the CPU, wall time
+    with the device synchronised elsewhere."""
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+    clock = time.thread_time if device.type == "cpu" else time.perf_counter
+    start = time.perf_counter()
+    step()
+    sync()
+    first = time.perf_counter() - start
+    step()
+    sync()
+    start = clock()
+    for _ in range(repeats):
+        step()
+    sync()
+    return first, (clock() - start) / repeats
+
+
 def bench_train(kind: str, batch_size: int = 128, repeats: int = 10, threads: int = 1,
                 compile_step: bool = False, device: str = "cpu",
                 network: dict[str, int] | None = None) -> dict:
@@ -117,11 +138,6 @@ def bench_train(kind: str, batch_size: int = 128, repeats: int = 10, threads: in
     flops = step_flops(policy, batch, g)
     loss_of = torch.compile(policy.training_loss) if compile_step else policy.training_loss
     cpu = dev.type == "cpu"
-    clock = time.thread_time if cpu else time.perf_counter
-
-    def sync() -> None:
-        if dev.type == "cuda":
-            torch.cuda.synchronize(dev)
 
     def step() -> None:
         loss = loss_of(policy.training_inputs(batch, g))
@@ -129,17 +145,7 @@ def bench_train(kind: str, batch_size: int = 128, repeats: int = 10, threads: in
         loss.backward()
         opt.step()
 
-    start = time.perf_counter()
-    step()  # compiles, or warms the allocator
-    sync()
-    first = time.perf_counter() - start
-    step()
-    sync()
-    start = clock()
-    for _ in range(repeats):
-        step()
-    sync()
-    seconds = (clock() - start) / repeats
+    first, seconds = time_step(step, repeats, dev)
     achieved = flops / seconds / 1e9
     peak = cpu_peak_gflops() if cpu else {"peak_gflops": None}
     gemm = gemm_gflops() if cpu else None
@@ -192,12 +198,6 @@ def bench_seeds(kind: str, seeds: int = 3, batch_size: int = 128, repeats: int =
     g = torch.Generator().manual_seed(0)
     batches = [{k: v.to(dev) for k, v in _batch(config.kind, config, batch_size, g).items()}
                for _ in range(seeds)]
-    cpu = dev.type == "cpu"
-    clock = time.thread_time if cpu else time.perf_counter
-
-    def sync() -> None:
-        if dev.type == "cuda":
-            torch.cuda.synchronize(dev)
 
     def step() -> None:
         inputs = [policies[0].training_inputs(b, g) for b in batches]
@@ -206,17 +206,7 @@ def bench_seeds(kind: str, seeds: int = 3, batch_size: int = 128, repeats: int =
             leaf.grad = grads[n]
         opt.step()
 
-    start = time.perf_counter()
-    step()
-    sync()
-    first = time.perf_counter() - start
-    step()
-    sync()
-    start = clock()
-    for _ in range(repeats):
-        step()
-    sync()
-    seconds = (clock() - start) / repeats
+    first, seconds = time_step(step, repeats, dev)
     together = seeds * batch_size / seconds
     return {"policy": kind, "seeds": seeds, "batch": batch_size, "device": str(dev),
             "compiled": compile_step, "step_ms": seconds * 1e3, "first_step_s": first,
