@@ -42,7 +42,6 @@ from kinbi.learn.train import (
     RankBatches,
     TrainConfig,
     TrainingDivergedError,
-    _flat_optimizer,
     _log_header,
     _lr_factor,
     _resume,
@@ -279,4 +278,4 @@ def _load_moments(single: torch.optim.AdamW, multi: torch.optim.AdamW, s: int) -
                                    "exp_avg_sq": st["exp_avg_sq"][s].clone()}
 
 
-__all__ = ["MAX_SEEDS", "check_seed_configs", "train_seeds", "_flat_optimizer"]
+__all__ = ["MAX_SEEDS", "check_seed_configs", "train_seeds"]
