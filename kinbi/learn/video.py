@@ -17,6 +17,7 @@ nothing else is configured, and the ``kinbi`` command calls it first.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from kinbi.errors import ConfigError, KinbiError
@@ -78,7 +79,15 @@ class EpisodeVideo:
                                            "--video: offscreen rendering")
         self._renderer.ensure(env.model)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(self.path.stem + ".part.mp4")
+        # a unique name beside it (ffmpeg takes the container from the .mp4 suffix): no
+        # user's file of any name is touched, two recordings never share one
+        from kinbi.outputs import UMASK
+
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".part.mp4",
+                                   dir=self.path.parent)
+        os.fchmod(fd, 0o666 & ~UMASK)  # a new file's mode, not mkstemp's 0600
+        os.close(fd)
+        self._tmp = Path(tmp)
         self._writer = imageio.get_writer(self._tmp, format="FFMPEG", mode="I", fps=self.fps,
                                           codec="libx264", macro_block_size=1,
                                           ffmpeg_log_level="quiet")
