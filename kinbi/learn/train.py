@@ -79,8 +79,8 @@ class TrainConfig:
             ``cpu``, ``cuda[:N]``, ``mps``); a run may resume on another device.
         precision: ``fp32``, or ``bf16`` (bfloat16 autocast, float32 master weights).
         compile: run the loss and its gradient through ``torch.compile`` (Inductor; the
-            first step compiles for ~20 s, then each step is 1.1-1.3x faster on CPU; the
-            same losses to float32 rounding, not bit for bit).
+            first step compiles for ~20 s, then each step is 1.0-1.9x faster on CPU, see
+            docs/policies.md; the same losses to float32 rounding, not bit for bit).
     """
 
     dataset: Path
