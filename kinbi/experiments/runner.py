@@ -47,6 +47,34 @@ def dry_run_summary(plan: Plan, cache: StepCache) -> dict:
             "waiting": total - done - pending}
 
 
+def tensorboard_name(cell) -> str:
+    """A model's run name under ``OUT/tensorboard``: task, policy (with its variant), K
+    and seed."""
+    return f"{cell.task}-{cell.name}-K{cell.demos}-seed{cell.seed}"
+
+
+def link_tensorboard_runs(out: Path, models: dict) -> None:
+    """``OUT/tensorboard/<task>-<policy>-K<k>-seed<s>`` -> each trained model's event files
+    (relative symbolic links, each made atomically), so that ``tensorboard --logdir
+    OUT/tensorboard`` compares a study's runs by name."""
+    import os
+
+    root = out / "tensorboard"
+    for cell, model in models.items():
+        target = model.path / model.record["checkpoint"] / "tb"
+        if not target.is_dir():
+            continue  # trained before kinbi logged to TensorBoard, or with --log none
+        root.mkdir(parents=True, exist_ok=True)
+        link = root / tensorboard_name(cell)
+        relative = os.path.relpath(target, root)
+        if link.is_symlink() and os.readlink(link) == relative:
+            continue
+        tmp = root / f".{link.name}.{os.getpid()}.tmp"
+        tmp.unlink(missing_ok=True)
+        os.symlink(relative, tmp)
+        os.replace(tmp, link)
+
+
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
               say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
@@ -91,6 +119,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
                                               device, say)
     if dry_run:
         return dry_run_summary(plan, cache)
+    link_tensorboard_runs(out, models)
     measured, evals, episodes = [], [], []
     for cell in chosen:
         for setup in plan.evals:

@@ -108,7 +108,7 @@ def train_step(cache: StepCache, cell: Cell, settings: TrainSettings,
     # keys as before these fields where they hold what every run then did (fp32, the
     # EMA without warm-up); compiling changes rounding only, and a run may resume either way
     config_key = {k: v for k, v in probe.to_json().items()
-                  if k not in ("dataset", "out", "device", "compile")
+                  if k not in ("dataset", "out", "device", "compile", "log")
                   and not (k == "precision" and v == "fp32")
                   and not (k == "ema_power" and v == 0.0)}
     config_key["policy"] = probe.policy.model_fields()

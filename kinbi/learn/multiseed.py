@@ -36,6 +36,7 @@ from kinbi.learn.checkpoint import PolicyBundle
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.devices import resolve_device
 from kinbi.learn.policies.registry import data_form
+from kinbi.learn.tracking import RunLog
 from kinbi.learn.train import (
     LOG_COLUMNS,
     MonitorBatches,
@@ -188,6 +189,8 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
         logs.append(f)
         writers.append(w)
     bundles = [PolicyBundle(p, data.normalizer, data.env_args, keys) for p in policies]
+    tracked = [RunLog(Path(c.out), c.log, start_epoch * steps_per_epoch, c.to_json(),
+                      data.content_sha256) for c in configs]
     losses: list[list[float]] = [[] for _ in range(S)]
     monitored: list[dict] = [{} for _ in range(S)]
     step = start_epoch * steps_per_epoch
@@ -219,6 +222,8 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
                                                 f"the checkpoint of epoch {epoch}; lower --lr")
                 for n, leaf in params.items():
                     leaf.grad = grads[n]
+                norms = torch.stack([g.flatten(1).norm(dim=1) for g in grads.values()]) \
+                    .norm(dim=0).tolist() if tracked[0].active else [None] * S
                 opt.step()
                 if ema is not None:
                     beta = ema_decay(step, base.ema_decay, base.ema_power)
@@ -230,6 +235,8 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
                 step += 1
                 for s, v in enumerate(values):
                     epoch_losses[s].append(v)
+                    tracked[s].scalars(step, {"train/loss": v, "train/grad_norm": norms[s],
+                                              "train/lr": opt.param_groups[0]["lr"]})
                 bar.update(1)
             rate = len(epoch_losses[0]) * base.batch_size * S / (time.perf_counter() - t0)
             for s, c in enumerate(configs):
@@ -247,10 +254,17 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
                                      "samples_per_s": f"{rate / S:.1f}", "eval_success": "",
                                      **{k: f"{v:.6f}" for k, v in monitored[s].items()}})
                 logs[s].flush()
+                tracked[s].scalars(step, {"train/samples_per_s": rate / S,
+                                          "monitor/raw_loss": monitored[s].get("monitor_loss"),
+                                          "monitor/ema_loss":
+                                              monitored[s].get("ema_monitor_loss")})
+                tracked[s].flush()
     finally:
         bar.close()
         for f in logs:
             f.close()
+        for t in tracked:
+            t.close()
     return [{"epochs": base.epochs, "steps": step, "losses": losses[s],
              "final_loss": losses[s][-1] if losses[s] else None,
              "final_monitor_loss": monitored[s].get("monitor_loss"),

@@ -51,6 +51,7 @@ from kinbi.learn.devices import autocast, check_precision, resolve_device
 from kinbi.learn.ema import EMA_POWER, WeightEMA
 from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.policies.registry import data_form
+from kinbi.learn.tracking import RunLog, check_tracker
 from kinbi.outputs import OutputLock
 
 
@@ -81,6 +82,8 @@ class TrainConfig:
         compile: run the loss and its gradient through ``torch.compile`` (Inductor; the
             first step compiles for ~20 s, then each step is 1.0-1.9x faster on CPU, see
             docs/policies.md; the same losses to float32 rounding, not bit for bit).
+        log: experiment tracking beside ``log.csv``: ``tensorboard`` (event files in
+            ``out/tb``, :mod:`kinbi.learn.tracking`) or ``none``.
     """
 
     dataset: Path
@@ -99,12 +102,14 @@ class TrainConfig:
     device: str = "cpu"
     precision: str = "fp32"
     compile: bool = False
+    log: str = "tensorboard"
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not 0 < self.lr <= 1.0:  # NaN, inf too
             raise ConfigError(f"epochs and batch_size must be >= 1 and lr in (0, 1], got "
                               f"{self.epochs}, {self.batch_size}, {self.lr}")
         check_precision(self.precision)
+        check_tracker(self.log)
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if not 0.0 <= self.ema_power <= 10.0:  # NaN fails too
@@ -373,6 +378,8 @@ def _train_locked(config: TrainConfig, progress: bool, rank: int, world: int,
         writer.writeheader()
     losses: list[float] = []
     monitored: dict[str, float] = {}
+    tracked = RunLog(out, config.log if lead else "none", start_epoch * steps_per_epoch,
+                     config.to_json(), data.content_sha256)
     bar = tqdm(total=total, initial=start_epoch * steps_per_epoch, unit="step",
                desc=f"{pc.kind} on {Path(config.dataset).name}", disable=not progress or not lead)
     step = start_epoch * steps_per_epoch
@@ -406,6 +413,7 @@ def _train_locked(config: TrainConfig, progress: bool, rank: int, world: int,
                         f"{epoch + 1}); {out} keeps {kept}; lower --lr or check the data")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
+                grad_norm = _grad_norm(policy) if tracked.active else None
                 opt.step()
                 if world > 1:  # log the global batch's loss
                     loss = loss.detach().clone()
@@ -416,6 +424,8 @@ def _train_locked(config: TrainConfig, progress: bool, rank: int, world: int,
                     ema.update(step)
                 step += 1
                 epoch_losses.append(value)
+                tracked.scalars(step, {"train/loss": value, "train/grad_norm": grad_norm,
+                                       "train/lr": opt.param_groups[0]["lr"]})
                 bar.update(1)
                 bar.set_postfix(loss=f"{epoch_losses[-1]:.4f}")
             rate = len(epoch_losses) * config.batch_size / (time.perf_counter() - t0)
@@ -443,7 +453,13 @@ def _train_locked(config: TrainConfig, progress: bool, rank: int, world: int,
                              "samples_per_s": f"{rate:.1f}", "eval_success": success,
                              **{k: f"{v:.6f}" for k, v in monitored.items()}})
             log.flush()
+            tracked.scalars(step, {"train/samples_per_s": rate,
+                                   "monitor/raw_loss": monitored.get("monitor_loss"),
+                                   "monitor/ema_loss": monitored.get("ema_monitor_loss"),
+                                   "eval/success_rate": float(success) if success else None})
+            tracked.flush()
     finally:
+        tracked.close()
         bar.close()
         if log is not None:
             log.close()
@@ -465,6 +481,14 @@ each step's own batch), the learning rate at its end, samples/s, the periodic su
 (if evaluated), and the loss of the raw and of the evaluated (EMA) weights on the same
 fixed windows and noise (:class:`MonitorBatches`), comparable from epoch to epoch and run to
 run. Runs begun before the last two columns existed keep their header when resumed."""
+
+
+def _grad_norm(policy: Policy) -> float:
+    """Global L2 norm of the policy's gradient (over every parameter that has one)."""
+    grads = [p.grad for p in policy.parameters() if p.grad is not None]
+    if not grads:
+        return 0.0
+    return float(torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads))))
 
 
 def _log_header(path: Path) -> tuple[str, ...]:
@@ -532,7 +556,8 @@ class MonitorBatches:
 
 
 RUN_FILES = frozenset({"model.safetensors", "ema.safetensors", "policy.json", "log.csv",
-                       "train_state.json", "train_state.safetensors", "best", "commit.json"})
+                       "train_state.json", "train_state.safetensors", "best", "commit.json",
+                       "tb"})
 """What a run directory holds (``*.tmp`` and ``*.next`` files of an interrupted write
 aside)."""
 
@@ -580,9 +605,10 @@ def _resume(out: Path, config: TrainConfig, policy, ema, opt, dataset_sha256: st
         meta = json.loads((out / "train_state.json").read_text())
         # fields older runs lack: what they were trained with (the EMA without warm-up)
         held = {"device": config.device, "precision": "fp32", "ema_power": 0.0,
-                "compile": False, **meta["config"]}
+                "compile": False, "log": config.log, **meta["config"]}
         held["policy"] = PolicyConfig.from_dict(held["policy"]).to_dict()  # older fields
-        same = {k: held[k] for k in ("epochs", "out", "device", "compile")}  # may differ
+        same = {k: held[k] for k in ("epochs", "out", "device", "compile", "log")}  # may
+        # differ on resume
         if meta.get("dataset_sha256") is not None:  # the content decides, not its spelling
             same["dataset"] = held["dataset"]  # (w/x.hdf5, ./w/x.hdf5, a moved copy)
     except (OSError, ValueError, KeyError, TypeError) as exc:

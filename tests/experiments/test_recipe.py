@@ -58,3 +58,14 @@ def test_unmeasured_step_costs_are_refused():
     assert budget_steps("dp", 8, 32, 60.0) == int(60.0 / STEP_SECONDS[("dp", 8, 32)])
     with pytest.raises(ConfigError, match="kinbi bench train"):
         budget_steps("dp", 8, 256, 60.0)
+
+
+def test_a_study_links_its_runs_for_tensorboard(ci_out):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_study("recipe", "ci", ci_out)
+    links = sorted(p.name for p in (ci_out / "tensorboard").iterdir())
+    assert "lift-fm[batch_size=8]-K2-seed0" in links and "lift-actionflow-K2-seed0" in links
+    acc = EventAccumulator(str(ci_out / "tensorboard" / "lift-fm[batch_size=8]-K2-seed0"))
+    acc.Reload()
+    assert acc.Scalars("train/loss")

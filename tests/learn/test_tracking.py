@@ -1,0 +1,78 @@
+"""TensorBoard logging: the event files read back hold the scalars the trainer logged, and
+a resumed run continues the same curves without a gap or a repeated step."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from kinbi.errors import UnknownNameError
+from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.train import TrainConfig, train
+
+TINY = PolicyConfig(kind="fm", d_emb=16, heads=2, layers=1)
+
+
+def _events(out):
+    acc = EventAccumulator(str(out / "tb"))
+    acc.Reload()
+    return acc
+
+
+def test_the_event_files_hold_the_logged_scalars(lift2, tmp_path):
+    out = tmp_path / "run"
+    r = train(TrainConfig(lift2, out, TINY, epochs=2, batch_size=16), progress=False)
+    acc = _events(out)
+    tags = set(acc.Tags()["scalars"])
+    assert {"train/loss", "train/lr", "train/grad_norm", "train/samples_per_s",
+            "monitor/raw_loss", "monitor/ema_loss"} <= tags
+    loss = acc.Scalars("train/loss")
+    assert [e.step for e in loss] == list(range(1, r["steps"] + 1))
+    assert [e.value for e in loss] == pytest.approx(r["losses"], rel=1e-6)
+    assert all(e.value > 0 for e in acc.Scalars("train/grad_norm"))
+    ema = acc.Scalars("monitor/ema_loss")
+    assert len(ema) == 2 and ema[-1].value == pytest.approx(r["final_ema_loss"], rel=1e-6)
+    assert {"config/text_summary", "dataset_sha256/text_summary"} <= set(acc.Tags()["tensors"])
+    digest = acc.Tensors("dataset_sha256/text_summary")[0].tensor_proto.string_val[0].decode()
+    from kinbi.learn.data import WindowConfig, WindowDataset
+
+    assert digest == WindowDataset(lift2, WindowConfig(4, 8, "vector")).content_sha256
+
+
+def test_a_resumed_run_continues_the_same_curves(lift2, tmp_path):
+    full = tmp_path / "full"
+    ref = train(TrainConfig(lift2, full, TINY, epochs=3, batch_size=16), progress=False)
+    out = tmp_path / "resumed"
+    config = TrainConfig(lift2, out, TINY, epochs=3, batch_size=16)
+    import kinbi.learn.train as trainer
+
+    calls = {"n": 0}
+
+    def killed_in_epoch_3(point):  # a kill during the third epoch's commit, before its journal
+        if point == "write model.safetensors":
+            calls["n"] += 1
+        if calls["n"] == 3 and point == "commit":
+            raise KeyboardInterrupt
+    trainer.COMMIT_HOOK = killed_in_epoch_3
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            train(config, progress=False)
+    finally:
+        trainer.COMMIT_HOOK = None
+    r = train(config, progress=False)  # resumes at epoch 2: the third epoch's steps again
+    steps = [e.step for e in _events(out).Scalars("train/loss")]
+    assert steps == list(range(1, ref["steps"] + 1))  # no gap, no step twice
+    values = [e.value for e in _events(out).Scalars("train/loss")]
+    assert values == pytest.approx([e.value for e in _events(full).Scalars("train/loss")],
+                                   rel=1e-6)
+    assert r["steps"] == ref["steps"]
+
+
+def test_tracking_off_and_unknown_trackers(lift2, tmp_path):
+    out = tmp_path / "quiet"
+    train(TrainConfig(lift2, out, TINY, epochs=1, batch_size=16, log="none"), progress=False)
+    assert not (out / "tb").exists()
+    with pytest.raises(UnknownNameError, match="unknown tracker 'mlflow'"):
+        dataclasses.replace(TrainConfig(lift2, out, TINY), log="mlflow")
