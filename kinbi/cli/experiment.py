@@ -72,8 +72,8 @@ class Experiment:
             return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
         if self.dry_run:
             print(f"{out}: {self.name} ({self.preset}): {r['done']} of {r['steps']} steps "
-                  f"done, {len(r['pending'])} to run or begun, {r['waiting']} waiting on them")
-            return 0
+                  f"done, {len(r['pending'])} to run or begun, {r['waiting']} waiting on them"
+                  + ("; measured so far:" if r["results"] else ""))
         for row in r["results"]:
             ref = row["thesis"]
             lo, hi = row["wilson95"]

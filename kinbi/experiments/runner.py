@@ -36,15 +36,22 @@ EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
 task's reason per failed episode; None for evaluations recorded before reasons were)."""
 
 
-def dry_run_summary(plan: Plan, cache: StepCache) -> dict:
+def dry_run_summary(plan: Plan, cache: StepCache,
+                    evals: dict[tuple, StepResult] | None = None) -> dict:
     """A dry run's counts: ``steps`` in the plan, ``done`` (finished), ``pending`` (whose
     inputs are finished, begun or not: ``[kind, key]`` each) and ``waiting`` (on a pending
-    step; their keys are not known yet)."""
+    step; their keys are not known yet); and ``results``, the rates of the evaluations
+    already finished (rows as in the study's JSON, one per seed and setup), so that a
+    study that runs for hours shows what it has measured so far."""
     total = plan.step_count()
     done, pending = len(cache.cached), len(cache.pending)
+    measured = [Measured(cell.task, cell.name, cell.demos, cell.seed, label,
+                         int(sum(r.record["success"])), int(r.record["episodes"]))
+                for (cell, label), r in (evals or {}).items()]
     return {"study": plan.study, "preset": plan.preset, "dry_run": True, "steps": total,
             "done": done, "pending": [list(p) for p in cache.pending],
-            "waiting": total - done - pending}
+            "waiting": total - done - pending,
+            "results": summarize(plan.study, measured)}
 
 
 def tensorboard_name(cell) -> str:
@@ -118,7 +125,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     datasets, models, chosen, done = run_plan(plan, cache, workers, executor, ray_address,
                                               device, say)
     if dry_run:
-        return dry_run_summary(plan, cache)
+        return dry_run_summary(plan, cache, done)
     link_tensorboard_runs(out, models)
     measured, evals, episodes = [], [], []
     for cell in chosen:

@@ -153,6 +153,7 @@ def test_a_dry_run_says_where_every_step_stands_and_writes_nothing(tmp_path, mon
     new = tmp_path / "new"
     d = run_study("sanity", "ci", new, policies=("fm",), dry_run=True)
     assert d["done"] == 0 and [k for k, _ in d["pending"]] == ["collect"]
+    assert not d["results"]
     assert d["steps"] == 3 and d["waiting"] == 2 and not new.exists()
     (tmp_path / "notes.txt").write_text("mine")
     assert main(["experiment", "sanity", "--preset", "ci", "--out", str(tmp_path / "notes.txt"),
@@ -175,6 +176,9 @@ def test_a_dry_run_says_where_every_step_stands_and_writes_nothing(tmp_path, mon
     r = run_study("sanity", "ci", out, policies=("fm",))
     d = run_study("sanity", "ci", out, policies=("fm",), dry_run=True)
     assert (d["done"], d["pending"], d["waiting"]) == (3, [], 0)
+    # what it has measured so far: the rows of the study's own JSON
+    assert [(x["policy"], x["successes"], x["rollouts"]) for x in d["results"]] == [
+        (x["policy"], x["successes"], x["rollouts"]) for x in r["results"]]
     assert r["compute"]["steps_executed"] == 2  # the training finished, then its rollouts
 
 
