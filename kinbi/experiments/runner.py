@@ -23,7 +23,7 @@ from pathlib import Path
 
 import kinbi
 from kinbi.errors import ConfigError
-from kinbi.experiments.cache import StepCache, atomic_json
+from kinbi.experiments.cache import StepCache, StepResult, atomic_json
 from kinbi.experiments.plan import EvalSetup, Plan
 from kinbi.experiments.provenance import machine
 from kinbi.experiments.results import Measured, summarize
