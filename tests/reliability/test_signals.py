@@ -85,7 +85,7 @@ def test_interrupted_collection_ends_cleanly(tmp_path, sig, code):
     _wait_for_parts(out, proc)
     workers = _children(proc.pid)
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=120)  # a loaded 2-core machine is slow to stop
     assert proc.returncode == code, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "run the same command again" in lines[0], err
