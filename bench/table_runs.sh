@@ -1,14 +1,21 @@
 #!/usr/bin/env bash
-# Tables C.1 and C.2 at the cpu preset, one part at a time, at low priority, through the step
+# Study parts (tables C.1 and C.2 at the cpu preset by default), one part at a time, at low priority, through the step
 # cache under OUT (rerun the same command after any interruption: finished steps are kept).
-# Each part's JSON is copied to OUT/results/<study>-cpu-<name>.json as soon as it lands
+# Each part's JSON is copied to OUT/results/<study>-<preset>-<name>.json as soon as it lands
 # (`kinbi experiment report` merges the parts cell by cell).
 #
 #   nice -n 19 bench/table_runs.sh OUT                   # every task, all four policies
 #   nice -n 19 bench/table_runs.sh OUT sanity:lift,place_ball:actionflow sanity:transport
 #
-# A part is STUDY:TASK[,TASK...][:POLICY[,POLICY...]] (no policies: all four); its JSON is
-# named after its tasks, then its policies. KINBI_WORKERS: models trained at a time
+# A part is STUDY[@PRESET]:TASK[,TASK...][:POLICY[,POLICY...]] (no preset: cpu; no policies:
+# all four); its JSON is named after its study, preset, tasks, then its policies. The long
+# runs of the budget preset and the recipe study, one after the other:
+#
+#   nice -n 19 bench/table_runs.sh OUT recipe:lift recipe:handover_simple \
+#       sanity@budget:lift,handover_simple,place_ball \
+#       sanity@budget:pick_place,hinged_bin,quad_insert,transport \
+#       sample_efficiency@budget:pick_place recipe:transport
+# KINBI_WORKERS: models trained at a time
 # (default 2). KINBI_SRC: a checkout to run (default: this one); it is brought to the commit
 # of KINBI_REV (if set) before each part, so that a long run picks up committed fixes.
 set -u
@@ -30,14 +37,16 @@ python=${KINBI_PYTHON:-$src/.venv/bin/python}
 mkdir -p "$out/results"
 for part in "${parts[@]}"; do
   IFS=: read -r study tasks policies <<<"$part"
+  preset=cpu
+  if [[ $study == *@* ]]; then preset=${study#*@}; study=${study%@*}; fi
   if [ -n "${KINBI_REV:-}" ]; then git -C "$src" checkout -q --detach "$KINBI_REV"; fi
-  args=(experiment "$study" --preset cpu --out "$out" --workers "${KINBI_WORKERS:-2}"
+  args=(experiment "$study" --preset "$preset" --out "$out" --workers "${KINBI_WORKERS:-2}"
         --tasks ${tasks//,/ })
-  name=${tasks//,/-}
+  name=$preset-${tasks//,/-}
   if [ -n "$policies" ]; then args+=(--policies ${policies//,/ }); name+=-${policies//,/-}; fi
-  echo "== $(date -u +%FT%TZ) $study $tasks ${policies:-all}"
+  echo "== $(date -u +%FT%TZ) $study ($preset) $tasks ${policies:-all}"
   if PYTHONPATH="$src" "$python" -m kinbi.cli "${args[@]}"; then
-    cp "$out/$study.json" "$out/results/$study-cpu-$name.json"
+    cp "$out/$study.json" "$out/results/$study-$name.json"
   else
     echo "== $study $tasks failed (exit $?)"
   fi
