@@ -30,6 +30,8 @@ COMMANDS: dict[tuple[str, ...], str] = {
     ("experiment",): "experiment.Experiment",
     ("experiment", "report"): "experiment.ExperimentReport",
     ("view",): "view.View",
+    ("pretrained", "list"): "pretrained.PretrainedList",
+    ("pretrained", "build"): "pretrained.PretrainedBuild",
     ("bench", "control"): "bench.BenchControl",
     ("bench", "tasks"): "bench.BenchTasks",
     ("bench", "collect"): "bench.BenchCollect",

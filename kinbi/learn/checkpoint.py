@@ -100,8 +100,11 @@ def save_policy(directory: Path, bundle: PolicyBundle, sizes: dict[str, int],
 
 
 def read_policy_json(directory: Path) -> dict:
-    """``policy.json`` of a checkpoint directory; CheckpointError if missing or not one."""
-    path = Path(directory) / "policy.json"
+    """``policy.json`` of a checkpoint directory (or ``pretrained:<name>``); CheckpointError
+    if missing or not one."""
+    from kinbi.learn.pretrained import resolve_checkpoint
+
+    path = resolve_checkpoint(directory) / "policy.json"
     if not path.is_file():
         raise CheckpointError(f"{directory}: not a kinbi checkpoint (no policy.json)")
     try:
@@ -127,8 +130,12 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     only records where it was made).
 
     Every way a checkpoint can be missing, corrupt or inconsistent raises CheckpointError.
+    ``directory`` may name a policy that ships with kinbi: ``pretrained:<name>``
+    (:mod:`kinbi.learn.pretrained`).
     """
-    directory = Path(directory)
+    from kinbi.learn.pretrained import resolve_checkpoint
+
+    directory = resolve_checkpoint(directory)
     if (directory / "commit.json").is_file():  # kinbi.learn.commit's journal
         raise CheckpointError(f"{directory}: a checkpoint write there was cut short (its "
                               "files are of two epochs); run its training command again to "
