@@ -149,7 +149,9 @@ class PolicySource(Source):
         from kinbi.learn.inference import make_sampler
         from kinbi.learn.policies.registry import data_form
 
-        checkpoint = Path(checkpoint)
+        from kinbi.learn.pretrained import resolve_checkpoint
+
+        checkpoint = resolve_checkpoint(checkpoint)  # pretrained:NAME: the shipped one
         if not checkpoint.is_dir():
             raise CheckpointError(f"{checkpoint}: no such checkpoint directory")
         self.checkpoint = checkpoint

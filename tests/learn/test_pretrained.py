@@ -68,3 +68,10 @@ def test_the_policy_demo_shows_the_pose_policy_moving_with_the_scene():
     assert len(out) == 2 and "on lift:" in out[0] and "moved by T(0 -0.35 0 -90)" in out[1]
     rates = [line.split(": ")[1].split(" ")[0] for line in out]
     assert rates[0] == rates[1] == "3/3", out
+
+
+def test_the_viewer_takes_a_pretrained_name():
+    from kinbi.viewer.sources import PolicySource
+
+    source = PolicySource("pretrained:actionflow-lift")
+    assert source.task == "lift" and source.checkpoint == HERE / "actionflow-lift"
