@@ -148,7 +148,6 @@ class PolicySource(Source):
         from kinbi.learn.checkpoint import CheckpointError, load_policy
         from kinbi.learn.inference import make_sampler
         from kinbi.learn.policies.registry import data_form
-
         from kinbi.learn.pretrained import resolve_checkpoint
 
         checkpoint = resolve_checkpoint(checkpoint)  # pretrained:NAME: the shipped one
