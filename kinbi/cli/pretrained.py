@@ -35,7 +35,7 @@ class PretrainedBuild:
     """only these (default: every catalogued one)"""
 
     def run(self) -> int:
-        from kinbi.learn.pretrained import build
+        from kinbi.experiments.pretrained import build
 
         for path in build(self.source, self.names):
             print(f"{path}: written")

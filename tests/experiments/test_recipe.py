@@ -69,3 +69,20 @@ def test_a_study_links_its_runs_for_tensorboard(ci_out):
     acc = EventAccumulator(str(ci_out / "tensorboard" / "lift-fm[batch_size=8]-K2-seed0"))
     acc.Reload()
     assert acc.Scalars("train/loss")
+
+
+def test_pretrained_policies_are_copied_from_a_studys_cache(ci_out, tmp_path):
+    import json
+
+    from kinbi.errors import KinbiError
+    from kinbi.experiments.pretrained import build
+    from kinbi.learn.checkpoint import load_policy
+
+    run_study("recipe", "ci", ci_out)
+    cell = {"study": "recipe", "preset": "ci", "task": "lift", "policy": "fm", "seed": 0}
+    [path] = build(ci_out, catalogue={"fm-lift-ci": cell}, into=tmp_path)
+    record = json.loads((path / "provenance.json").read_text())
+    assert record["success"]["episodes"] == 2 and record["steps"] > 0
+    assert load_policy(path).policy.config.kind == "fm"
+    with pytest.raises(KinbiError, match="no finished noipa"):
+        build(ci_out, catalogue={"x": dict(cell, policy="noipa")}, into=tmp_path)
