@@ -168,9 +168,7 @@ def bench_seeds(kind: str, seeds: int = 3, batch_size: int = 128, repeats: int =
     ``kind``, one vmapped gradient, one fused AdamW) against the single-seed step timed in
     the same call: aggregate samples/s of each and their ratio (``speedup``: > 1 when
     training the seeds together beats training them one after the other)."""
-    from torch.func import functional_call, grad_and_value, stack_module_state, vmap
-
-    from kinbi.learn.multiseed import MAX_SEEDS, _Loss
+    from kinbi.learn.multiseed import MAX_SEEDS, stacked_step
 
     check_count("--seeds", seeds, 1, MAX_SEEDS)
     single = bench_train(kind, batch_size, repeats, 1, compile_step, device, network)
@@ -182,17 +180,7 @@ def bench_seeds(kind: str, seeds: int = 3, batch_size: int = 128, repeats: int =
     for s in range(seeds):
         torch.manual_seed(s)
         policies.append(build_policy(config, sizes).to(dev))
-    params, _ = stack_module_state(policies)
-    params = {n: v.detach().clone() for n, v in params.items()}
-    fixed = {f"policy.{n}": b for n, b in policies[0].named_buffers()}
-    wrapper = _Loss(policies[0])
-
-    def loss_of(p, inputs):
-        return functional_call(wrapper, ({f"policy.{n}": v for n, v in p.items()}, fixed),
-                               (inputs,))
-    step_fn = vmap(grad_and_value(loss_of))
-    if compile_step:
-        step_fn = torch.compile(step_fn)
+    params, step_fn = stacked_step(policies, compile_step)
     opt = torch.optim.AdamW(list(params.values()), lr=1e-4, fused=dev.type in ("cpu", "cuda")
                             or None)
     g = torch.Generator().manual_seed(0)

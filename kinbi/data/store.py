@@ -333,7 +333,9 @@ class DatasetWriter:
 def open_every_member(group: h5py.Group) -> None:
     """Open every object below ``group`` (the HDF5 library reads each one's header: a
     damaged one raises here, before a writer changes anything)."""
-    group.visit(lambda name: group[name] and None)
+    def open_one(name: str) -> None:
+        group[name]  # noqa: B018 (opening it reads its header)
+    group.visit(open_one)
 
 
 def _describe(args: dict) -> str:

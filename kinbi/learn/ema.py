@@ -42,6 +42,14 @@ def initialisation_share(updates: int, max_decay: float, power: float) -> float:
     return share
 
 
+@torch.no_grad()
+def ema_step(avg: list[Tensor], live: list[Tensor], beta: float) -> None:
+    """θ̄ ← β θ̄ + (1 − β) θ for every pair of ``avg`` and ``live`` tensors, in place, in two
+    multi-tensor calls (whatever the number of tensors)."""
+    torch._foreach_mul_(avg, beta)
+    torch._foreach_add_(avg, live, alpha=1.0 - beta)
+
+
 class WeightEMA:
     """The average of a module's ``state_dict`` (module docstring), updated in place with
     multi-tensor kernels (two calls per update, whatever the number of tensors).
@@ -71,8 +79,6 @@ class WeightEMA:
     def update(self, k: int) -> None:
         """Fold in the module's current weights as update ``k`` (0-based: the optimiser
         step just taken, counted over the whole run, resumed or not)."""
-        beta = ema_decay(k, self.max_decay, self.power)
-        torch._foreach_mul_(self._avg, beta)
-        torch._foreach_add_(self._avg, self._live, alpha=1.0 - beta)
+        ema_step(self._avg, self._live, ema_decay(k, self.max_decay, self.power))
         for avg, v in self._copied:
             avg.copy_(v)

@@ -91,6 +91,27 @@ class _Loss(torch.nn.Module):
         return self.policy.training_loss(inputs)
 
 
+def stacked_step(policies: list, compile_step: bool = False):
+    """The several-seeds gradient: (``params``, ``step``) with ``params`` the policies'
+    parameters stacked along a leading seed axis (leaf tensors, name -> (S, ...)) and
+    ``step(params, inputs) -> (grads, losses (S,))`` for training inputs stacked the same
+    way: one ``vmap`` of ``grad_and_value`` of ``training_loss`` (the policies share their
+    buffers), compiled with ``compile_step``."""
+    from torch.func import functional_call, grad_and_value, stack_module_state, vmap
+
+    names = [n for n, _ in policies[0].named_parameters()]
+    stacked, _ = stack_module_state(policies)
+    params = {n: stacked[n].detach().clone() for n in names}
+    fixed = {f"policy.{n}": b for n, b in policies[0].named_buffers()}
+    wrapper = _Loss(policies[0])
+
+    def loss_of(p: dict, inputs: dict) -> torch.Tensor:
+        return functional_call(wrapper, ({f"policy.{n}": v for n, v in p.items()}, fixed),
+                               (inputs,))
+    step = vmap(grad_and_value(loss_of))
+    return params, torch.compile(step) if compile_step else step
+
+
 def train_seeds(configs: list[TrainConfig], progress: bool = False) -> list[dict]:
     """Train (or resume) the runs ``configs`` together (module doc); one summary per seed,
     as :func:`~kinbi.learn.train.train` returns it (without periodic evaluation)."""
@@ -108,7 +129,6 @@ def train_seeds(configs: list[TrainConfig], progress: bool = False) -> list[dict
 
 def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.device
                  ) -> list[dict]:
-    from torch.func import functional_call, grad_and_value, stack_module_state, vmap
     from tqdm import tqdm
 
     from kinbi.learn.commit import recover
@@ -138,10 +158,7 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
         raise ConfigError(f"the runs stand at different epochs {starts}; resume them one by "
                           "one (kinbi train) or start them anew")
     start_epoch = starts[0]
-    names = [n for n, _ in policies[0].named_parameters()]
-    params, _ = stack_module_state(policies)
-    params = {n: params[n].detach().clone() for n in names}  # leaves of the optimiser
-    buffers = {n: b for n, b in policies[0].named_buffers()}  # the same for every seed
+    params, step_fn = stacked_step(policies, base.compile)
     by_id = {id(p): n for n, p in policies[0].named_parameters()}
     groups = [{**{k: v for k, v in g.items() if k != "params"},
                "params": [params[by_id[id(p)]] for p in g["params"]]}
@@ -159,19 +176,9 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
                                    "exp_avg_sq": torch.stack([st["exp_avg_sq"]
                                                               for st in states])}
     ema = None
-    if base.ema_decay > 0:
+    if base.ema_decay > 0:  # the stacked average; buffers stay as initialised (constant)
         ema = {k: torch.stack([e[k] for e in emas]) for k in emas[0]}
-        floats = [k for k in ema if ema[k].dtype.is_floating_point]
-        live = {k: params[k] if k in params else None for k in floats}
-    wrapper = _Loss(policies[0])
-    fixed = {f"policy.{n}": b for n, b in buffers.items()}
-
-    def loss_of(p: dict, inputs: dict) -> torch.Tensor:
-        return functional_call(wrapper, ({f"policy.{n}": v for n, v in p.items()}, fixed),
-                               (inputs,))
-    step_fn = vmap(grad_and_value(loss_of))
-    if base.compile:
-        step_fn = torch.compile(step_fn)
+        averaged = [n for n in params if ema[n].dtype.is_floating_point]
     resident = resident_windows(data, device, force=True)
     monitor = MonitorBatches(data, base.batch_size, policies[0], device)
     steps_per_epoch = len(data) // base.batch_size
@@ -196,7 +203,7 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
     step = start_epoch * steps_per_epoch
     bar = tqdm(total=total, initial=step, unit="step", disable=not progress,
                desc=f"{pc.kind} x{S} seeds on {Path(base.dataset).name}")
-    from kinbi.learn.ema import ema_decay
+    from kinbi.learn.ema import ema_decay, ema_step
 
     try:
         for epoch in range(start_epoch, base.epochs):
@@ -226,12 +233,8 @@ def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.devic
                     .norm(dim=0).tolist() if tracked[0].active else [None] * S
                 opt.step()
                 if ema is not None:
-                    beta = ema_decay(step, base.ema_decay, base.ema_power)
-                    with torch.no_grad():
-                        avg = [ema[k] for k in floats if live[k] is not None]
-                        cur = [live[k] for k in floats if live[k] is not None]
-                        torch._foreach_mul_(avg, beta)
-                        torch._foreach_add_(avg, cur, alpha=1.0 - beta)
+                    ema_step([ema[n] for n in averaged], [params[n] for n in averaged],
+                             ema_decay(step, base.ema_decay, base.ema_power))
                 step += 1
                 for s, v in enumerate(values):
                     epoch_losses[s].append(v)

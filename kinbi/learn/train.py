@@ -177,7 +177,7 @@ def resident_windows(data: WindowDataset, device: torch.device,
     return ResidentWindows({k: torch.cat([p[k] for p in parts]).to(device) for k in first})
 
 
-def _param_groups(policy, config: TrainConfig | None = None) -> list[dict]:
+def _param_groups(policy) -> list[dict]:
     if policy.config.kind != "dp":
         return [{"params": list(policy.parameters()), "weight_decay": 1e-4}]
     encoder = {id(p) for p in policy.net.obs_in.parameters()}
@@ -501,7 +501,7 @@ def make_optimizer(policy: Policy, lr: float, device: torch.device) -> torch.opt
     (:func:`_param_groups`), as one fused kernel on the CPU and CUDA (elementwise, so
     the same update as the per-tensor loop to float32 rounding, in one call)."""
     fused = device.type in ("cpu", "cuda")
-    return torch.optim.AdamW(_param_groups(policy, None), lr=lr, betas=(0.9, 0.95),
+    return torch.optim.AdamW(_param_groups(policy), lr=lr, betas=(0.9, 0.95),
                              fused=fused or None)
 
 

@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
-from kinbi.learn.nets.attention import attend, is_vmapped
+from kinbi.learn.nets.attention import attend
 from kinbi.learn.nets.checks import check_inputs
 
 CHUNK = 4
@@ -108,10 +108,7 @@ class FrameAttention(nn.Module):
         kv = torch.stack([Ry[i] + y[3] * p[..., i, None] for i in range(3)] + [y[3]], -1)
         k, v = kv.view(B, N, 2, H, C).permute(2, 0, 3, 1, 4)  # (B, H, N, C) each
         keep = None if mask is None else ~mask[:, None, None, :]
-        if is_vmapped(q):  # the fused kernel has no batching rule: two batched products
-            o = attend(q, k, v, keep)
-        else:
-            o = F.scaled_dot_product_attention(q, k, v, attn_mask=keep)  # softmax(q kᵀ/√C) v
+        o = attend(q, k, v, keep)  # softmax(q kᵀ / √C) v
         # s = T⁻¹ s' = (Rᵀ (s⃗' − s'_w p), s'_w)
         o = o.transpose(1, 2).reshape(B, Nq, D4, CHUNK).unbind(-1)
         d = [o[i] - o[3] * p_q[..., i, None] for i in range(3)]
