@@ -11,7 +11,8 @@ relative to the current TCP pose T = (p, R):
     p_target = p + Δp,   R_target = Exp(Δr) · R,
 
 so that Δr = Log(R_target Rᵀ) as in the waypoint expert (eq. 6.1). The layout of a bimanual
-delta action is ``[left (7), right (7)]``.
+delta action is ``[left (7), right (7)]``. The action modes an environment acts in (their
+layouts, checks, clipping and limits) are :mod:`kinbi.ik.actions`.
 """
 
 from __future__ import annotations
@@ -99,11 +100,15 @@ def delta_to_targets(action: np.ndarray, tcp: dict[str, pin.SE3]) -> PoseTargets
     out = []
     for i, side in enumerate(SIDES):
         ai = a[i * ARM_ACTION_DIM:(i + 1) * ARM_ACTION_DIM]
-        T = tcp[side]
-        T_target = pin.SE3(so3_exp(DELTA_ROT_SCALE * ai[3:6]) @ T.rotation,
-                           T.translation + DELTA_POS_SCALE * ai[:3])
-        out.append(ArmTarget(T_target, ai[6]))
+        out.append(ArmTarget(_stepped(tcp[side], ai), ai[6]))
     return PoseTargets(*out)
+
+
+def _stepped(T: pin.SE3, a: np.ndarray) -> pin.SE3:
+    """The pose one arm's delta ``a`` (its first 6 values Δp̃, Δr̃) leads to from ``T``:
+    (p + 0.05 m · Δp̃, Exp(0.5 rad · Δr̃) · R)."""
+    return pin.SE3(so3_exp(DELTA_ROT_SCALE * a[3:6]) @ T.rotation,
+                   T.translation + DELTA_POS_SCALE * a[:3])
 
 
 def targets_to_delta(targets: PoseTargets, tcp: dict[str, pin.SE3]) -> np.ndarray:
@@ -154,8 +159,5 @@ def limit_targets(targets: PoseTargets, tcp: dict[str, pin.SE3]) -> tuple[PoseTa
             largest = np.abs(a[part]).max()
             if largest > 1.0:
                 a[part] /= largest
-        T = tcp[side]
-        arms.append(ArmTarget(pin.SE3(so3_exp(DELTA_ROT_SCALE * a[3:6]) @ T.rotation,
-                                      T.translation + DELTA_POS_SCALE * a[:3]),
-                              targets[side].gripper))
+        arms.append(ArmTarget(_stepped(tcp[side], a), targets[side].gripper))
     return PoseTargets(*arms), clipped

@@ -25,7 +25,8 @@ import torch
 from kinbi.data.extract import pose_view
 from kinbi.data.store import DatasetError
 from kinbi.errors import UnknownNameError
-from kinbi.ik.targets import PoseTargets, delta_to_targets
+from kinbi.ik.actions import DeltaAction
+from kinbi.ik.targets import PoseTargets
 
 if TYPE_CHECKING:
     from kinbi.tasks.base import BimanualTask
@@ -217,14 +218,7 @@ class VectorForm(DataForm):
     def targets(self, chunk, context):
         """Delta actions chained from the TCPs at prediction time, each applied to the
         previous target (perfect tracking assumed)."""
-        tcp = context
-        out = []
-        for a in chunk:
-            full = a if len(a) == 14 else np.insert(a, [6, 12], 1.0)
-            targets = delta_to_targets(full, tcp)
-            out.append(targets)
-            tcp = {s: targets[s].T_world_tcp for s in ("left", "right")}
-        return out
+        return DeltaAction.of_width(chunk.shape[-1]).chained(chunk, context)
 
 
 class PoseForm(DataForm):

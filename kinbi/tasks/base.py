@@ -7,9 +7,10 @@ observations, state capture — the same way for every task.
 
 Timing: one ``step`` is one 20 Hz control step of 25 physics substeps at 500 Hz.
 
-Actions (``action_mode``):
-    ``delta``: the thesis's delta action, (14,) in [-1, 1] (left then right: Δp̃, Δr̃, g̃);
-        values outside are clipped and counted in ``info["action_clipped"]``.
+Actions (``action_mode``, one :mod:`kinbi.ik.actions` object each: ``env.actions``):
+    ``delta``: the thesis's delta action, (14,) in [-1, 1] (left then right: Δp̃, Δr̃, g̃;
+        (12,) for a task without grippers); values outside are clipped and counted in
+        ``info["action_clipped"]``.
     ``pose``: PoseTargets as a (2, 8) array (per arm position, wxyz quaternion, gripper) or a
         :class:`~kinbi.ik.targets.PoseTargets`; with ``pose_limits="thesis"`` a target
         beyond the delta action's range is moved onto it and counted likewise.
@@ -32,31 +33,24 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from kinbi.errors import ConfigError, InvalidTargetError, UnknownNameError
-from kinbi.ik.targets import (
-    ACTION_DIM,
-    POSE_LIMITS,
-    PoseTargets,
-    check_delta_action,
-    delta_to_targets,
-    limit_targets,
-)
+from kinbi.errors import ConfigError, UnknownNameError
+from kinbi.ik.actions import ACTION_MODES, DeltaAction, make_action_mode
+from kinbi.ik.targets import POSE_LIMITS, PoseTargets
 from kinbi.ik.tracker import BACKENDS, PoseTracker
 from kinbi.robots.rig import SIDES, BimanualRig, RigKinematics
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.sim.render import OffscreenRenderer
 from kinbi.sim.scene import FrictionModel, TableSpec, build_scene
 from kinbi.sim.timing import CONTROL_DT  # noqa: F401 (the control period of every task)
+from kinbi.tasks.state import check_state
+from kinbi.tasks.state import physics_slices as _physics_slices  # noqa: F401 (tests read it)
 
-ACTION_MODES = ("delta", "pose")
 JOINT_NOISE_DRAWS = 7
 """Normal draws per arm for its initial joint noise, at least (the Panda's joint count): an
 arm with fewer joints uses the first of them, so it takes as many numbers from the episode's
 random stream as the Panda does, and the objects the task draws next are the same for the
 same seed on every arm type of up to seven joints (a paired comparison across arms; an arm
 with more joints draws one per joint)."""
-GRIPPER_ENTRIES = [6, 13]
-"""Indices of the gripper values in a 14-value delta action."""
 
 
 class PoseFeature(NamedTuple):
@@ -178,39 +172,6 @@ class TaskDef(abc.ABC):
         return [self.plan(env)]
 
 
-STATE_BOUND = 1e6
-"""Largest magnitude :meth:`BimanualTask.set_state` accepts in any state entry (MuJoCo
-itself declares instability at 1e10 and resets the model; a real episode stays below 1e4)."""
-POSITION_BOUND = 1e3
-"""Largest magnitude of a joint position (``qpos``: metres of a free body, radians of a
-hinge, quaternion entries) :meth:`BimanualTask.set_state` accepts (the scene spans ~2 m)."""
-VELOCITY_BOUND = 1e4
-"""Largest magnitude of a joint velocity (``qvel``: m/s, rad/s) it accepts."""
-
-
-def _float_array(value, what: str) -> np.ndarray:
-    """``value`` as a float64 array, else InvalidTargetError (a string, None, a ragged
-    list: numpy's own ValueError / TypeError would not say what was wrong)."""
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidTargetError(f"{what} must be an array of numbers, got "
-                                 f"{type(value).__name__} ({exc})") from None
-
-
-def _physics_slices(model) -> dict[str, slice]:
-    """Where ``qpos`` and ``qvel`` lie in an ``mjSTATE_INTEGRATION`` vector (MuJoCo writes
-    the parts in the order of their bits: time, qpos, qvel, ...)."""
-    out, start = {}, 0
-    for name, bit in (("time", mujoco.mjtState.mjSTATE_TIME),
-                      ("qpos", mujoco.mjtState.mjSTATE_QPOS),
-                      ("qvel", mujoco.mjtState.mjSTATE_QVEL)):
-        n = mujoco.mj_stateSize(model, bit)
-        out[name] = slice(start, start + n)
-        start += n
-    return out
-
-
 class _Build(NamedTuple):
     """What an environment built when it was made: the geometry params, the compiled model
     and its spec, the task definition as its ``build`` left it (tasks derive sizes from
@@ -255,21 +216,21 @@ class BimanualTask(gym.Env):
         self.observation_space = gym.spaces.Dict({
             k: gym.spaces.Box(-np.inf, np.inf, shape=v.shape, dtype=np.float64)
             for k, v in sample.items()})
-        if config.action_mode == "delta":
-            self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.action_dim,),
-                                               dtype=np.float64)
-        else:
-            low = np.tile(np.r_[np.full(3, -2.0), np.full(4, -1.0), -1.0], (2, 1))
-            self.action_space = gym.spaces.Box(low, -low, dtype=np.float64)
+        self.delta = DeltaAction(task.grippers)
+        """The layout of this task's delta actions (whatever the action mode)."""
+        self.actions = make_action_mode(config.action_mode, grippers=task.grippers,
+                                        pose_limits=config.pose_limits)
+        """How this env reads an action (its :class:`~kinbi.ik.actions.ActionMode`)."""
+        self.action_space = gym.spaces.Box(*self.actions.bounds, dtype=np.float64)
 
     @property
     def action_dim(self) -> int:
         """Length of a delta action: 14, or 12 for a task without grippers."""
-        return ACTION_DIM if self.task.grippers else ACTION_DIM - 2
+        return self.delta.dim
 
     def delta_action(self, full: np.ndarray) -> np.ndarray:
         """This env's delta action from a 14-value one (drops the gripper entries if none)."""
-        return full if self.task.grippers else np.delete(full, GRIPPER_ENTRIES)
+        return self.delta.reduce(full)
 
     # ----------------------------------------------------------------- episode
     def replica(self) -> BimanualTask:
@@ -329,7 +290,7 @@ class BimanualTask(gym.Env):
         return self._observe(), {"success": self.task.success(self.model, self.data)}
 
     def step(self, action):
-        targets, clipped = self._targets(action)
+        targets, clipped = self.actions.targets(action, self.tcp_poses())
         self.last_targets = targets
         result = self.tracker.step(self.data, targets)
         # mj_step leaves positions and contacts of the state before its last integration;
@@ -349,23 +310,6 @@ class BimanualTask(gym.Env):
         if self.task.success(self.model, self.data):
             return None
         return self.task.failure(self.model, self.data)
-
-    def _targets(self, action) -> tuple[PoseTargets, int]:
-        if self.config.action_mode == "pose":
-            if not isinstance(action, PoseTargets):
-                action = PoseTargets.from_array(_float_array(action, "pose action"))
-            if self.config.pose_limits == "thesis":
-                return limit_targets(action, self.tcp_poses())
-            return action, 0
-        a = _float_array(action, "delta action")
-        if not self.task.grippers:
-            if a.shape != (self.action_dim,):
-                raise InvalidTargetError(
-                    f"delta action must have shape ({self.action_dim},), got {a.shape}")
-            a = np.insert(a, [6, 12], 1.0)  # fingers stay closed
-        a = check_delta_action(a)
-        clipped = int(np.count_nonzero(np.abs(a) > 1.0))
-        return delta_to_targets(np.clip(a, -1.0, 1.0), self.tcp_poses()), clipped
 
     # ------------------------------------------------------------ observation
     def tcp_poses(self) -> dict[str, pin.SE3]:
@@ -442,38 +386,13 @@ class BimanualTask(gym.Env):
     def set_state(self, state: np.ndarray) -> None:
         """Restore a state from :meth:`get_state`; observations then match exactly.
 
-        Refused (InvalidTargetError, nothing changed): a vector of another length, NaN or
-        inf, an entry beyond :data:`STATE_BOUND`, joint positions beyond
-        :data:`POSITION_BOUND`, velocities beyond :data:`VELOCITY_BOUND`, a step counter
-        that is not a whole number >= 0."""
-        state = _float_array(state, "state")
+        Refused (InvalidTargetError, nothing changed): what
+        :func:`~kinbi.tasks.state.check_state` refuses (a vector of another length, NaN or
+        inf, values beyond their bounds, a step counter that is not a whole number >= 0)."""
         n_params = self._n_params
         size = mujoco.mj_stateSize(self.model, self._state_spec)
         n_tracker = len(self.tracker.get_state())
-        expected = n_params + size + n_tracker + 1
-        if state.shape != (expected,) or not np.all(np.isfinite(state)):
-            raise InvalidTargetError(
-                f"state must be a finite vector of length {expected} for this task, got "
-                f"shape {state.shape}")
-        worst = float(np.abs(state).max(initial=0.0))
-        if worst > STATE_BOUND:
-            raise InvalidTargetError(
-                f"state holds a value of magnitude {worst:.3g}, beyond {STATE_BOUND:g} (no "
-                "position [m], velocity [m/s, rad/s] or force of a real episode is); refused "
-                "before MuJoCo sees it")
-        parts = _physics_slices(self.model)
-        for part, bound, unit in (("qpos", POSITION_BOUND, "m or rad"),
-                                  ("qvel", VELOCITY_BOUND, "m/s or rad/s")):
-            values = state[n_params:n_params + size][parts[part]]
-            worst = float(np.abs(values).max(initial=0.0))
-            if worst > bound:
-                raise InvalidTargetError(
-                    f"state's joint {'positions' if part == 'qpos' else 'velocities'} "
-                    f"({part}) hold {worst:.3g} {unit}, beyond {bound:g}; refused before "
-                    "MuJoCo sees it")
-        if state[-1] < 0 or state[-1] != int(state[-1]):
-            raise InvalidTargetError(f"state's step counter must be a whole number >= 0, got "
-                                     f"{state[-1]}")
+        state = check_state(state, self.model, n_params, n_tracker)
         params = tuple(float(p) for p in state[:n_params])
         if params != self.task.params:
             self._compile(params)

@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import KinbiError
+from kinbi.ik.actions import POSE_ENTRIES
 from kinbi.ik.targets import ArmTarget, PoseTargets, targets_to_delta
 from kinbi.robots.rig import SIDES
 from kinbi.sim.lie import pose_error
@@ -94,10 +95,9 @@ def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
     """
     action = np.clip(targets_to_delta(PoseTargets(waypoint.left, waypoint.right), tcp),
                      -1.0, 1.0)
-    pose = np.r_[0:6, 7:13]
-    largest = np.abs(action[pose]).max()
+    largest = np.abs(action[POSE_ENTRIES]).max()
     if largest > waypoint.speed:
-        action[pose] *= waypoint.speed / largest
+        action[POSE_ENTRIES] *= waypoint.speed / largest
     return action
 
 
