@@ -66,24 +66,6 @@ INDEX_FEATURES = {
 }
 """The columns every LeRobot dataset has (its ``DEFAULT_FEATURES``)."""
 
-PROMPTS = {
-    "lift": "Lift the cup by its two handles with both arms.",
-    "lift_rotated": "Lift the cup by its two handles with both arms.",
-    "peg_in_hole": "Push the peg held by one arm through the square hole of the plate held "
-                   "by the other.",
-    "quad_insert": "Carry the bracket with both arms and seat it on the four pins.",
-    "handover_simple": "Hand the hammer from the right gripper to the left gripper.",
-    "handover": "Pick the hammer up from the table with the right arm and hand it to the "
-                "left arm.",
-    "pick_place": "Pick up the hammer with the right arm, hand it to the left arm and place "
-                  "it in the box.",
-    "transport": "Take the lid off, put the cube in the front box and hand the hammer over "
-                 "into the rear box.",
-    "place_ball": "Squeeze the ball between both grippers and place it in the box.",
-    "hinged_bin": "Hold the bin's lid open with one arm and put the hammer in with the other.",
-}
-"""The natural-language task string (``meta/tasks.parquet``) of each kinbi task."""
-
 
 class LeRobotFormatError(DatasetError):
     """A directory is not a readable LeRobot v3.0 dataset (of kinbi data), or one of its
@@ -91,8 +73,12 @@ class LeRobotFormatError(DatasetError):
 
 
 def prompt(task: str) -> str:
-    """The task string of kinbi task ``task``."""
-    return PROMPTS.get(task, f"Perform the kinbi task {task!r} with both arms.")
+    """The task string (``meta/tasks.parquet``) of kinbi task ``task``: its class's
+    ``prompt`` (:attr:`kinbi.tasks.base.TaskDef.prompt`), else a generic one."""
+    from kinbi.tasks import list_tasks, task_prompt
+
+    known = task_prompt(task) if task in list_tasks() else None
+    return known or f"Perform the kinbi task {task!r} with both arms."
 
 
 def next_file(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:

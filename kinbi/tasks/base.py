@@ -108,6 +108,9 @@ class TaskDef(abc.ABC):
     """
 
     name: ClassVar[str]
+    """The task's registered name (:func:`~kinbi.tasks.registry.register_task` reads it)."""
+    prompt: ClassVar[str | None] = None
+    """The task as one instruction in words (a LeRobot export's task string)."""
     horizon: ClassVar[int] = 200
     layout: ClassVar[str] = "opposed"
     separation: ClassVar[float] = 1.1

@@ -7,11 +7,11 @@ import pytest
 
 from kinbi.sim.lie import matrix_to_quat, quat_to_matrix
 from kinbi.tasks import make_task
+from kinbi.tasks.contacts import gripper_joints
 from kinbi.tasks.containers import mocap_pose
 from kinbi.tasks.expert import WaypointExpert
 from kinbi.tasks.hammer import HEAD_LENGTH
 from kinbi.tasks.hammer_pick import hand_points, resting_in_box, top_grasp, wrist_headroom
-from kinbi.tasks.handover import gripper_joints
 from kinbi.tasks.objects import body_pose, set_free_pose, site_pose
 
 
@@ -148,7 +148,7 @@ def test_transport_randomisation_is_small_and_the_lid_covers_the_hammer():
 def test_transport_sets_the_lid_down_away_from_the_right_arms_shoulder():
     """Behind the hammer box for arms on the standard base line; in front of it for the UR5,
     which stands 40 cm to that side; where the lid ends up, off the box, on the table."""
-    from kinbi.tasks.transport import LAYOUT, lid_aside_spots
+    from kinbi.tasks.catalog.transport import LAYOUT, lid_aside_spots
 
     behind, front = (np.r_[LAYOUT[k], 0.0] for k in ("lid_aside", "lid_aside_front"))
     for arm, first in (("panda", behind), ("xarm7", behind), ("ur5", front),

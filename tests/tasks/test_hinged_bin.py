@@ -3,7 +3,6 @@ import numpy as np
 import pytest
 from support import assert_no_mujoco_warnings
 
-import kinbi.tasks.hinged_bin  # noqa: F401 (registers hinged_bin)
 from kinbi.sim.lie import matrix_to_quat, quat_to_matrix
 from kinbi.tasks import make_task
 from kinbi.tasks.expert import WaypointExpert

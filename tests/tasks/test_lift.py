@@ -3,7 +3,7 @@ import pinocchio as pin
 
 from kinbi.sim.lie import quat_to_matrix
 from kinbi.tasks import make_task
-from kinbi.tasks.lift import ROTATED_TRANSFORM
+from kinbi.tasks.catalog.lift import ROTATED_TRANSFORM
 
 
 def test_cup_randomisation_matches_appendix_a():

@@ -4,7 +4,6 @@ import pinocchio as pin
 import pytest
 from support import assert_no_mujoco_warnings
 
-import kinbi.tasks.place_ball  # noqa: F401 (registers place_ball)
 from kinbi.sim.lie import quat_to_matrix
 from kinbi.tasks import make_task
 from kinbi.tasks.containers import set_mocap_pose

@@ -96,6 +96,7 @@ class BracketServo:
 
 class QuadInsertTask(TaskDef):
     name = "quad_insert"
+    prompt = "Carry the bracket with both arms and seat it on the four pins."
     horizon = 300
     separation = 1.2
 
@@ -249,4 +250,4 @@ class QuadInsertTask(TaskDef):
         ]
 
 
-register_task("quad_insert", QuadInsertTask)
+register_task(QuadInsertTask)

@@ -18,6 +18,7 @@ from kinbi.robots.rig import yaw_pose
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.sim.scene import GRASP_FRICTION
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.contacts import touching
 from kinbi.tasks.containers import (
     OpenBoxSpec,
     box_floor_z,
@@ -34,7 +35,6 @@ from kinbi.tasks.hammer_pick import (
     pick_hand_over_and_lay,
     plans_by_end,
 )
-from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
 
@@ -47,6 +47,8 @@ BOX = OpenBoxSpec()
 """The target box: 36 × 15 cm inside, 5 cm walls."""
 class PickPlaceTask(TaskDef):
     name = "pick_place"
+    prompt = ("Pick up the hammer with the right arm, hand it to the left arm and place it in the "
+              "box.")
     horizon = 300
     hammer_sizes = HammerSizes(length=(0.22, 0.25))
     separation = 1.3
@@ -121,4 +123,4 @@ class PickPlaceTask(TaskDef):
                                                                          "box"), left)
 
 
-register_task("pick_place", PickPlaceTask)
+register_task(PickPlaceTask)

@@ -23,6 +23,7 @@ from kinbi.robots.spec import TCP_FRAME
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.sim.scene import GRASP_FRICTION
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.contacts import gripper_joints, touching
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
 from kinbi.tasks.hammer import HammerSizes, HammerSpec, build_hammer, hammer_geoms, side_grasp
 from kinbi.tasks.hammer_pick import hand_points, pick_waypoints, plans_by_end
@@ -38,32 +39,6 @@ WIDE_TILT, NARROW_TILT = np.deg2rad(20.0), np.deg2rad(40.0)
 """Lean of the receiving hand: 20° clears the giving hand 9 cm away, 40° one 5 cm away."""
 T_TCP_HAMMER_ROT = pin.utils.rotate("z", np.pi)
 """Hammer axes in the holding TCP's frame: handle (+x, toward the head) along −x_tcp."""
-
-
-def gripper_joints(model: mujoco.MjModel, side: str) -> list[int]:
-    """The actuated finger joint of ``side`` and the joints tied to it by an equality."""
-    act = model.actuator(f"{side}/gripper").id
-    first = int(model.actuator_trnid[act, 0])
-    joints = [first]
-    for e in range(model.neq):
-        if model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT and first in model.eq_obj1id[e:e + 1]:
-            joints.append(int(model.eq_obj2id[e]))
-        elif model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT and model.eq_obj2id[e] == first:
-            joints.append(int(model.eq_obj1id[e]))
-    return joints
-
-
-def touching(model: mujoco.MjModel, data: mujoco.MjData, geoms: set[int],
-             prefix: str) -> set[str]:
-    """Names of the bodies starting with ``prefix`` that touch any of ``geoms``."""
-    out = set()
-    for c in data.contact[:data.ncon]:
-        for a, b in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
-            if a in geoms:
-                name = model.body(model.geom_bodyid[b]).name
-                if name.startswith(prefix):
-                    out.add(name)
-    return out
 
 
 def hammer_observation(model, data) -> dict[str, np.ndarray]:
@@ -92,6 +67,7 @@ def handover_failure(model, data) -> str | None:
 
 class HandoverSimpleTask(TaskDef):
     name = "handover_simple"
+    prompt = "Hand the hammer from the right gripper to the left gripper."
     horizon = 150
     hammer_sizes = HammerSizes(length=(0.10, 0.25))
 
@@ -229,6 +205,7 @@ class HandoverTask(HandoverSimpleTask):
     """
 
     name = "handover"
+    prompt = "Pick the hammer up from the table with the right arm and hand it to the left arm."
     horizon = 200
     friction = GRASP_FRICTION
     region = ((-0.10, 0.10), (-0.17, -0.07))
@@ -262,5 +239,5 @@ class HandoverTask(HandoverSimpleTask):
                                              tilt=tilt, start=pick[-1].right.T_world_tcp)
 
 
-register_task("handover_simple", HandoverSimpleTask)
-register_task("handover", HandoverTask)
+register_task(HandoverSimpleTask)
+register_task(HandoverTask)

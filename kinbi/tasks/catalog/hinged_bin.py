@@ -39,7 +39,6 @@ and no body of either arm touches the hammer or the lid.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -49,7 +48,15 @@ from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.sim.scene import GRASP_FRICTION
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
-from kinbi.tasks.containers import OpenBoxSpec, build_open_box, inside, mocap_pose, set_mocap_pose
+from kinbi.tasks.contacts import touching
+from kinbi.tasks.containers import (
+    BinSpec,
+    LidSpec,
+    build_hinged_bin,
+    inside,
+    mocap_pose,
+    set_mocap_pose,
+)
 from kinbi.tasks.expert import ArmWaypoint, Follow, Parking, Retreat, Waypoint, stage
 from kinbi.tasks.hammer import (
     HEAD_LENGTH,
@@ -60,130 +67,16 @@ from kinbi.tasks.hammer import (
     hammer_geoms,
 )
 from kinbi.tasks.hammer_pick import PRE_GRASP, backed_off, lifted, top_grasp
-from kinbi.tasks.handover import touching
-from kinbi.tasks.objects import ContactSpec, add_box, body_pose, set_free_pose
+from kinbi.tasks.objects import body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
 
-STIFF = dict(solref=(0.004, 1.0), solimp=(0.95, 0.99, 0.001, 0.5, 2.0))
-"""Stiff contact (4 ms time constant, dmax 0.99): a gripper's squeeze barely sinks in."""
-
-
-@dataclass(frozen=True)
-class BinSpec:
-    """The bin [m]: an open box (mocap) whose back wall carries the lid's hinge.
-
-    Attributes:
-        inner: inner length (bin x, front to back) and width (bin y). The hammer, at most
-            19 cm long and 9 cm across its head, fits with 6 cm to spare along the bin and
-            2 cm on either side of the head.
-        height: wall height above the floor's top face: 1 cm more than the thickest
-            hammer, so a closed lid rests clear of the hammer.
-        wall: wall and floor thickness.
-        region: centre of the 10 × 10 cm square (rig frame x, y) of the floor centre.
-        half_range: half side of that square.
-        yaw: nominal yaw [rad] of the bin x axis (90°: the hinge toward the left arm).
-        yaw_range: the yaw is drawn in ``yaw ± yaw_range``.
-        contact: every bin geom: friction 1.0 with condim 4 so that a dropped hammer stops
-            where it lands, stiff like the hammer's handle.
-    """
-
-    inner: tuple[float, float] = (0.25, 0.13)
-    height: float = 0.05
-    wall: float = 0.01
-    region: tuple[float, float] = (0.19, 0.02)
-    half_range: float = 0.05
-    yaw: float = np.pi / 2
-    yaw_range: float = np.pi / 8
-    contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4, **STIFF)
-    rgba: tuple[float, float, float, float] = (0.3, 0.55, 0.35, 1.0)
-
-    @property
-    def box(self) -> OpenBoxSpec:
-        return OpenBoxSpec(inner=self.inner, height=self.height, wall=self.wall,
-                           contact=self.contact, rgba=self.rgba)
-
-    @property
-    def outer_half(self) -> tuple[float, float]:
-        return self.inner[0] / 2 + self.wall, self.inner[1] / 2 + self.wall
-
-
-@dataclass(frozen=True)
-class LidSpec:
-    """The hinged lid [m, rad] and its handle.
-
-    Attributes:
-        thickness: plate thickness; the plate covers the bin's outer top.
-        max_angle: upper end of the hinge range (0 = closed). Below 90° gravity always
-            turns the lid shut, so the lid does not stay open on its own.
-        damping: hinge damping [N m s/rad]. The lid (0.20 kg; 0.30 N m gravity torque when
-            closed; 6.1e-3 kg m² about the hinge) let go of at 65° swings shut in 0.7 s and
-            meets its limit at 2.4 rad/s (0.65 m/s at the free edge) instead of 4.8 rad/s
-            with 0.05 N m s/rad; the arm opening it feels < 0.6 N of it at the handle.
-        armature: hinge armature [kg m²] (a sixth of the lid's inertia): keeps the joint
-            well conditioned while a gripper holds the handle.
-        limit_solref: solref of the hinge limit (time constant [s], damping ratio): stiffer
-            than MuJoCo's 20 ms default, so the closed lid sags < 0.1° into its limit. Lid and
-            bin are parent and child bodies, which MuJoCo never collides; the closed lid
-            rests on its hinge limit, level with the wall tops.
-        closed_angle: the lid counts as closed below this angle.
-        handle_half: half-extents of the handle's stem, a block standing on the plate (lid
-            x: along the plate toward the hinge, 5 cm, so that the finger pads (1.8 cm)
-            may slide a little along it; lid y: the pinch dimension along the hinge axis;
-            lid z: height).
-        knob_half: half-extents of the knob on top of the stem, wider than the stem along
-            the pinch dimension (7 mm each side) and narrower than the gap between the
-            closed fingers above their pads: a hand pulling away from the lid catches its
-            finger pads under the knob instead of sliding off the stem.
-        handle_inset: distance from the free edge to the handle centre.
-        contact: plate contacts (hammer and fingers), density 500 kg/m³.
-        handle_contact: stem and knob: stiff (a 14 N squeeze sinks < 0.5 mm in) with
-            friction 1.2 and condim 4, like the hammer handle.
-    """
-
-    thickness: float = 0.008
-    max_angle: float = np.deg2rad(70.0)
-    damping: float = 0.12
-    armature: float = 0.001
-    limit_solref: tuple[float, float] = (0.005, 1.0)
-    closed_angle: float = np.deg2rad(3.0)
-    handle_half: tuple[float, float, float] = (0.025, 0.015, 0.02)
-    knob_half: tuple[float, float, float] = (0.025, 0.022, 0.003)
-    handle_inset: float = 0.03
-    contact: ContactSpec = ContactSpec(friction=(1.0, 0.005, 0.0001), condim=4, **STIFF,
-                                       density=500.0)
-    handle_contact: ContactSpec = ContactSpec(friction=(1.2, 0.01, 0.0001), condim=4,
-                                              **STIFF, density=500.0)
-    rgba: tuple[float, float, float, float] = (0.35, 0.45, 0.7, 1.0)
-
-
-def build_hinged_bin(spec: mujoco.MjSpec, name: str, bin_spec: BinSpec,
-                     lid: LidSpec) -> None:
-    """Mocap bin ``name`` (geoms as :func:`~kinbi.tasks.containers.build_open_box`) with
-    the lid body ``{name}_lid`` on hinge ``{name}_hinge``: plate ``{name}_lid``, handle stem
-    ``{name}_handle`` (site ``{name}_handle`` at its centre) and knob ``{name}_knob``."""
-    body = build_open_box(spec, name, bin_spec.box)
-    ox, oy = bin_spec.outer_half
-    lid_body = body.add_body(name=f"{name}_lid", pos=[ox, 0.0, bin_spec.height])
-    # the joint range is read in the compiler's angle unit (MjSpec's default: degrees)
-    unit = np.rad2deg(1.0) if spec.compiler.degree else 1.0
-    lid_body.add_joint(name=f"{name}_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
-                       range=[0.0, lid.max_angle * unit], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                       damping=lid.damping, armature=lid.armature,
-                       solref_limit=list(lid.limit_solref))
-    t = lid.thickness
-    add_box(lid_body, f"{name}_lid", (ox, oy, t / 2), (-ox, 0.0, t / 2), lid.contact, lid.rgba)
-    hx, hy, hz = lid.handle_half
-    centre = (-2 * ox + lid.handle_inset, 0.0, t + hz)
-    add_box(lid_body, f"{name}_handle", (hx, hy, hz), centre, lid.handle_contact,
-            (0.85, 0.75, 0.2, 1.0))
-    kx, ky, kz = lid.knob_half
-    add_box(lid_body, f"{name}_knob", (kx, ky, kz), (centre[0], 0.0, t + 2 * hz + kz),
-            lid.handle_contact, (0.85, 0.75, 0.2, 1.0))
-    lid_body.add_site(name=f"{name}_handle", pos=list(centre), size=[0.005] * 3, group=4)
+BIN, LID = BinSpec(), LidSpec()
+"""The bin and lid of the task (thesis A.8)."""
 
 
 class HingedBinTask(TaskDef):
     name = "hinged_bin"
+    prompt = "Hold the bin's lid open with one arm and put the hammer in with the other."
     horizon = 300
     hammer_sizes = HammerSizes(length=(0.10, 0.15))
     friction = GRASP_FRICTION
@@ -231,7 +124,7 @@ class HingedBinTask(TaskDef):
     knob (a hand tilted by 25° tips its pad corners by 3.7 mm) and the fingertips stay
     2 cm above the plate."""
 
-    def __init__(self, bin_spec: BinSpec = BinSpec(), lid: LidSpec = LidSpec()):
+    def __init__(self, bin_spec: BinSpec = BIN, lid: LidSpec = LID):
         self.bin_spec = bin_spec
         self.lid = lid
         self.hammer = HammerSpec()
@@ -496,4 +389,4 @@ class HammerPlacer:
         return done
 
 
-register_task("hinged_bin", HingedBinTask)
+register_task(HingedBinTask)

@@ -40,6 +40,7 @@ class CupSpec:
 
 class LiftTask(TaskDef):
     name = "lift"
+    prompt = "Lift the cup by its two handles with both arms."
     horizon = 150
 
     def __init__(self, cup: CupSpec = CupSpec()):
@@ -117,5 +118,5 @@ class LiftTask(TaskDef):
         ]
 
 
-register_task("lift", LiftTask)
-register_task("lift_rotated", LiftTask, transform=ROTATED_TRANSFORM)
+register_task(LiftTask)
+register_task(LiftTask, name="lift_rotated", transform=ROTATED_TRANSFORM)

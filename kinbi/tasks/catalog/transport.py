@@ -26,6 +26,7 @@ from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.sim.scene import GRASP_FRICTION, TableSpec
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.contacts import touching
 from kinbi.tasks.containers import (
     OpenBoxSpec,
     box_floor_z,
@@ -45,7 +46,6 @@ from kinbi.tasks.hammer_pick import (
     pick_hand_over_and_lay,
     wrist_headroom,
 )
-from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import ContactSpec, add_box, add_free_body, body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
 
@@ -117,6 +117,8 @@ def lid_aside_spots(env: BimanualTask) -> list[np.ndarray]:
 
 class TransportTask(TaskDef):
     name = "transport"
+    prompt = ("Take the lid off, put the cube in the front box and hand the hammer over into the "
+              "rear box.")
     horizon = 450
     separation = 1.3
     table = TableSpec(size=(1.0, 1.4))
@@ -282,4 +284,4 @@ class TransportTask(TaskDef):
         ]
 
 
-register_task("transport", TransportTask)
+register_task(TransportTask)

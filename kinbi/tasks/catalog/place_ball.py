@@ -36,6 +36,7 @@ import pinocchio as pin
 from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
+from kinbi.tasks.contacts import touching
 from kinbi.tasks.containers import (
     OpenBoxSpec,
     box_floor_z,
@@ -44,7 +45,6 @@ from kinbi.tasks.containers import (
     set_mocap_pose,
 )
 from kinbi.tasks.expert import ArmWaypoint, Waypoint
-from kinbi.tasks.handover import touching
 from kinbi.tasks.objects import (
     ContactSpec,
     add_free_body,
@@ -224,6 +224,7 @@ class BallServo:
 
 class PlaceBallTask(TaskDef):
     name = "place_ball"
+    prompt = "Squeeze the ball between both grippers and place it in the box."
     horizon = 160
 
     def __init__(self, ball: BallSpec = BallSpec(), box: BoxSpec = BoxSpec()):
@@ -397,4 +398,4 @@ class PlaceBallTask(TaskDef):
         ]
 
 
-register_task("place_ball", PlaceBallTask)
+register_task(PlaceBallTask)

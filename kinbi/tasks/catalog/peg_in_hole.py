@@ -51,6 +51,8 @@ def align_z(R: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 class PegInHoleTask(TaskDef):
     name = "peg_in_hole"
+    prompt = ("Push the peg held by one arm through the square hole of the plate held by the "
+              "other.")
     horizon = 150
     grippers = False
     separation = 1.5  # peg, plate and both hands span ~0.8 m between the wrists
@@ -138,4 +140,4 @@ class PegInHoleTask(TaskDef):
         ]
 
 
-register_task("peg_in_hole", PegInHoleTask)
+register_task(PegInHoleTask)
