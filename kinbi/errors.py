@@ -28,6 +28,17 @@ class UnknownNameError(KinbiError, KeyError):
     def __str__(self) -> str:  # KeyError would quote the message otherwise
         return self.args[0]
 
+    def __reduce__(self):
+        """Pickled by its arguments, so that it crosses a process pool (a worker's unknown
+        name reaches the driver as this error, not as a broken pool)."""
+        return _unknown_name, (type(self), self.kind, self.name, self.valid)
+
+
+def _unknown_name(cls: type, kind: str, name: str, valid: list[str]) -> UnknownNameError:
+    error = UnknownNameError.__new__(cls)
+    UnknownNameError.__init__(error, kind, name, valid)
+    return error
+
 
 class RobotDataNotFoundError(KinbiError, FileNotFoundError):
     """example-robot-data (or a file it should contain) cannot be found."""

@@ -20,9 +20,9 @@ PACKAGE = Path(kinbi.__file__).parent
 GROUND = frozenset({"", "errors", "outputs", "registry", "workers", "scripts", "exec",
                     "portable_math", "limits"})
 """One floor: kinbi/__init__ (""), typed errors, output files, the registry type, ranges
-of counts (limits), pool workers, the entry point of scripts, the executors (process pools, Ray) that
-collection, evaluation and studies share, and the portable-math settings kinbi/__init__
-applies first."""
+of counts (limits), pool workers, the entry point of scripts, the executors (process pools,
+Ray) that collection, evaluation and studies share, and the portable-math settings
+kinbi/__init__ applies first."""
 
 FLOORS: list[tuple[str, ...]] = [
     ("ground",),
