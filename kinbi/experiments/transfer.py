@@ -31,13 +31,15 @@ from dataclasses import replace
 
 import kinbi.experiments.invariance as invariance
 from kinbi.experiments.plan import EvalSetup, Plan
+from kinbi.robots.cross_arm import cross_arm_rigs
 
 NAME = "transfer"
 TASK = invariance.TASK
 PANDA = invariance.LIFT
 """The training rig (Panda, osc): the invariance study's ``lift`` evaluation."""
-ARMS = ("ur5", "xarm7", "z1", "panda+ur5")
-"""Registered arm types other than the Panda's, and a mixed rig (Panda left, UR5 right)."""
+ARMS = cross_arm_rigs()
+"""The cross-arm set (the catalogue's notes): the registered arm types other than the
+Panda's that carry its hand, and a mixed rig (``ur5``, ``xarm7``, ``z1``, ``panda+ur5``)."""
 SETUPS = (*(EvalSetup(a, arm=a) for a in ARMS), EvalSetup("ik", backend="ik"))
 """Every setup besides :data:`PANDA`: each arm with ``osc``, and the Panda with ``ik``."""
 CPU_EPISODES = 50

@@ -1,9 +1,12 @@
 """Grippers that mount on any arm's flange: :class:`GripperSpec`, :class:`GripperMount`.
 
-A :class:`GripperSpec` names a subtree of some URDF (the first: the Panda hand and its two
-fingers, taken from the Panda's own URDF in example-robot-data) plus what kinbi needs to
-drive it: the actuated joint and its open/closed values, the TCP frame and the actuator
-gains. A :class:`GripperMount` bolts it onto a flange link of an arm at a fixed pose.
+A :class:`GripperSpec` names a subtree of some URDF (the first,
+:data:`kinbi.robots.catalog.grippers.PANDA_HAND`: the Panda hand and its two fingers, taken
+from the Panda's own URDF in example-robot-data) plus what kinbi needs to drive it: the
+actuated joint and its open/closed values, the TCP frame and the actuator gains. A
+:class:`GripperMount` bolts it onto a flange link of an arm at a fixed pose. Grippers are
+registered by name (:func:`register_gripper`; a user's package adds its own through the
+``kinbi.grippers`` entry-point group).
 
 Both engines get the composite from one description. :func:`compose_urdf` grafts the
 gripper's links and joints (inertias, collision meshes, ``<mimic>`` coupling) onto the arm's
@@ -29,6 +32,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
+from kinbi.registry import Registry
 from kinbi.robots.urdf import PreparedUrdf, prepare_urdf, robots_dir
 
 
@@ -134,42 +138,29 @@ class GripperMount:
         return self.T_flange_mount * pin.SE3(np.eye(3), np.array([0.0, 0.0, self.spacer]))
 
 
-PANDA_HAND = GripperSpec(
-    name="panda_hand",
-    urdf="panda_description/urdf/panda.urdf",
-    root_link="panda_hand",
-    tcp_link="panda_hand_tcp",
-    joints=("panda_finger_joint1", "panda_finger_joint2"),
-    open=0.04,
-    closed=0.0,
-    description="Franka hand, two parallel fingers, 8 cm stroke",
-)
-
-_GRIPPERS: dict[str, GripperSpec] = {}
+GRIPPERS: Registry[GripperSpec] = Registry("gripper", group="kinbi.grippers")
+"""Every registered gripper by name (the built-in ones: :mod:`kinbi.robots.catalog.grippers`).
+The ``kinbi.grippers`` entry points (a module that calls :func:`register_gripper`, or a
+callable given this registry) load on the first lookup."""
 
 
 def register_gripper(spec: GripperSpec, *, overwrite: bool = False) -> GripperSpec:
-    if spec.name in _GRIPPERS and not overwrite:
-        raise ConfigError(f"gripper {spec.name!r} is already registered")
-    _GRIPPERS[spec.name] = spec
-    return spec
+    """Add a gripper to the registry (under ``spec.name``) and return it."""
+    if not isinstance(spec, GripperSpec):
+        raise ConfigError(f"register_gripper takes a GripperSpec, got {type(spec).__name__}")
+    return GRIPPERS.register(spec.name, spec, overwrite=overwrite)
 
 
 def get_gripper(name: str | GripperSpec) -> GripperSpec:
     """The registered gripper ``name`` (a :class:`GripperSpec` passes through)."""
     if isinstance(name, GripperSpec):
         return name
-    try:
-        return _GRIPPERS[name]
-    except KeyError:
-        raise UnknownNameError("gripper", name, _GRIPPERS) from None
+    return GRIPPERS.get(name)
 
 
 def list_grippers() -> list[str]:
-    return sorted(_GRIPPERS)
-
-
-register_gripper(PANDA_HAND)
+    """Names of all registered grippers, sorted."""
+    return GRIPPERS.names()
 
 
 def _subtree(root: ET.Element, top: str) -> tuple[list[ET.Element], list[ET.Element]]:

@@ -1,10 +1,14 @@
-"""Arm descriptions (:class:`ArmSpec`) and the arm registry.
+"""Arm descriptions (:class:`ArmSpec`), the catalogue's notes on them (:class:`ArmNotes`)
+and the arm registry (:func:`register_arm`, :func:`get_arm`, :func:`list_arms`).
 
 An :class:`ArmSpec` is pure data (building a model from it, or a spec from an arbitrary URDF
 with :func:`kinbi.robots.loader.spec_from_urdf`, is the loader's work). It names everything
 kinbi needs to know about an arm beyond its URDF: the end-effector (TCP) frame, which joints
 form the arm and which the gripper, the home configuration, and the actuator and joint
-properties used in MuJoCo.
+properties used in MuJoCo. The built-in arms are declared in :mod:`kinbi.robots.catalog`
+(one module per arm family), which importing :mod:`kinbi.robots` registers; a user's own
+package adds arms through the ``kinbi.arms`` entry-point group (:data:`ARMS`), loaded on the
+first lookup in every process, workers included (docs/adding-an-arm.md).
 
 Every registered arm's TCP frame follows one convention so that pose actions transfer across
 arm types: +z is the approach direction (out of the gripper) and +y the closing direction.
@@ -12,13 +16,15 @@ arm types: +z is the approach direction (out of the gripper) and +y the closing 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from kinbi.errors import ConfigError, UnknownNameError
+from kinbi.errors import ConfigError
+from kinbi.registry import Registry
 from kinbi.robots.gripper import GripperMount, GripperSpec, get_gripper
 from kinbi.robots.urdf import robots_dir
 
@@ -131,113 +137,55 @@ class ArmSpec:
             f"{self.description or self.name} + {grip.description or grip.name}")
 
 
-PANDA = ArmSpec(
-    name="panda",
-    urdf="panda_description/urdf/panda.urdf",
-    ee_parent="panda_hand_tcp",
-    arm_joints=tuple(f"panda_joint{i}" for i in range(1, 8)),
-    home=(0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398),
-    gripper_joints=("panda_finger_joint1", "panda_finger_joint2"),
-    gripper_open=0.04,
-    gripper_closed=0.0,
-    armature=0.1,
-    damping=0.5,
-    description="Franka Emika Panda, 7 DoF, parallel two-finger gripper",
-)
+@dataclass(frozen=True)
+class ArmNotes:
+    """What the catalogue records about a registered arm beyond its description.
 
-Z1 = ArmSpec(
-    name="z1",
-    urdf="z1_description/urdf/z1.urdf",
-    ee_parent="gripperStator",
-    # between the jaws, 11 cm ahead of the stator; z (approach) along the stator's x axis
-    tcp_pos=(0.11, 0.0, 0.0),
-    tcp_quat=(0.7071067811865476, 0.0, 0.7071067811865476, 0.0),
-    arm_joints=tuple(f"joint{i}" for i in range(1, 7)),
-    home=(0.0, 1.34, -1.42, 0.99, 0.0, 0.0),
-    gripper_joints=("jointGripper",),
-    gripper_open=-1.5707,
-    gripper_closed=0.0,
-    armature=0.05,
-    damping=0.3,
-    # The URDF's 1-2 N m of dry friction stalls a compliant OSC several mm short of its
-    # target; kinbi models a back-drivable Z1 with 0.05 N m.
-    frictionloss=0.05,
-    gripper_armature=0.01,
-    gripper_kv=5.0,
-    description="Unitree Z1, 6 DoF, one moving jaw",
-)
+    Not fields of :class:`ArmSpec`: an arm's fingerprint (every ``ArmSpec`` field, part of
+    the cache key of an evaluation on that arm) covers what the arm is, not how the tests
+    and studies use it.
 
-Z1_TOOL = replace(Z1, name="z1_tool", description="Unitree Z1, 6 DoF, its own one-jaw gripper "
-                  "(a tool flange for the tool tasks)")
+    Attributes:
+        cross_arm: one of the arm types every task is tested on
+            (tests/tasks/test_other_arms.py) and that the transfer study rolls policies
+            trained on the Panda out on (:func:`kinbi.robots.cross_arm.cross_arm_rigs`).
+        mixed_rig_left: also in that set as the right arm of a mixed rig with this arm on
+            the left (``"panda"``: the rig ``panda+ur5``); ``None`` for none.
+        expert_seeds: task name -> a seed the waypoint expert solves on this arm where seed
+            0's plan is beyond its reach (the plan check refuses it).
+        unsolved: task name -> why the expert solves no seed of that task on this arm.
+    """
 
-# Arms that end in a flange, with the Panda hand bolted on (kinbi.robots.gripper). The homes
-# put the TCP at the Panda's home TCP pose in the world (kinbi.robots.home.matched_home,
-# checked by tests/robots/test_grippers.py); base_offset says where the base stands relative to
-# the Panda's in a standard rig.
-UR5_FLANGE = ArmSpec(
-    name="ur5_flange",
-    urdf="ur_description/urdf/ur5_robot.urdf",
-    ee_parent="tool0",
-    arm_joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
-                "wrist_2_joint", "wrist_3_joint"),
-    home=(-0.3636, -1.9384, 1.442, -1.0744, -1.5708, -1.9344),
-    armature=0.1,
-    damping=0.5,
-    description="Universal Robots UR5, 6 DoF",
-)
+    cross_arm: bool = False
+    mixed_rig_left: str | None = None
+    expert_seeds: Mapping[str, int] = field(default_factory=dict)
+    unsolved: Mapping[str, str] = field(default_factory=dict)
 
-XARM7_FLANGE = ArmSpec(
-    name="xarm7_flange",
-    urdf="xarm_description/urdf/xarm7.urdf",
-    ee_parent="link_eef",
-    arm_joints=tuple(f"joint{i}" for i in range(1, 8)),
-    home=(0.0, -0.585, 0.0, 1.1953, 0.0, 1.7802, 0.0),
-    armature=0.1,
-    damping=0.5,
-    # 3 cm nearer the workspace than the Panda: peg_in_hole's wide rig (1.5 m) is beyond the
-    # shorter xArm7 from the Panda's base pose (0/20 plans feasible); 6 cm put the low
-    # targets near the base (quad_insert's handles, place_ball's ball) too close for the
-    # plan check (about 1 seed in 20 refused); from 3 cm the plan check passes seeds 0-99 of
-    # every task but one (hinged_bin seed 18)
-    base_offset=(0.03, 0.0, 0.0),
-    # the URDF's 1 N m of dry friction per joint stalls a compliant OSC ~15 mm short of its
-    # target (as the Z1's); kinbi models a back-drivable xArm7 with 0.05 N m
-    frictionloss=0.05,
-    description="UFactory xArm7, 7 DoF",
-)
-
-Z1_FLANGE = replace(
-    Z1, name="z1_flange", ee_parent="link06", tcp_pos=(0.0, 0.0, 0.0),
-    tcp_quat=(1.0, 0.0, 0.0, 0.0), gripper_joints=(), gripper_open=0.0, gripper_closed=0.0,
-    gripper_armature=0.0, gripper_kv=10.0, description="Unitree Z1, 6 DoF")
-
-UR5 = UR5_FLANGE.with_gripper(
-    "panda_hand", name="ur5",
-    # From the Panda's base pose the hand-over's presenting pose (a horizontal approach across
-    # the UR5's reach plane) puts wrist_2 at -3.0, 0.14 rad from its singularity, and the
-    # OSC's path crosses it (docs/benchmarks.md). Standing 40 cm to the side (its own +y)
-    # and 10 cm nearer the workspace turns the reach plane off that approach; a 3 cm spacer
-    # keeps the hand clear of the forearm there.
-    spacer=0.03, base_offset=(0.10, 0.40, 0.0),
-    home=(-1.3383, -1.575, 1.0739, -1.0697, -1.5708, -2.9091))
-XARM7 = XARM7_FLANGE.with_gripper("panda_hand", name="xarm7")
-Z1_HAND = Z1_FLANGE.with_gripper(
-    "panda_hand", flange="link06", pos=(0.051, 0.0, 0.0),
-    # the hand's z (approach) along link06's x, as the Z1's own jaw, turned 180 deg about it
-    # so that a TCP pointing down with +x forward is within joint6's +-160 deg
-    quat=(0.0, 0.7071067811865476, 0.0, 0.7071067811865476), name="z1",
-    # the Z1 carrying a 20 cm hand reaches a band ~0.5 m high: it stands 15 cm nearer the
-    # workspace than the Panda, on a 30 cm pedestal
-    home=(0.0, 1.3752, -1.1801, 1.3757, 0.0, 0.0), base_offset=(0.15, 0.0, 0.3))
-
-_ARMS: dict[str, ArmSpec] = {}
+    def __post_init__(self) -> None:
+        if any(not isinstance(s, int) or s < 0 for s in self.expert_seeds.values()):
+            raise ConfigError("ArmNotes.expert_seeds: seeds are ints >= 0")
+        both = sorted(set(self.expert_seeds) & set(self.unsolved))
+        if both:
+            raise ConfigError(f"ArmNotes: task {both[0]!r} has an expert seed and is unsolved")
+        if self.mixed_rig_left is not None and not self.cross_arm:
+            raise ConfigError("ArmNotes.mixed_rig_left: only for an arm in the cross-arm set")
 
 
-def register_arm(spec: ArmSpec, *, overwrite: bool = False) -> ArmSpec:
-    """Add an arm to the registry and return it."""
-    if spec.name in _ARMS and not overwrite:
-        raise ConfigError(f"arm {spec.name!r} is already registered")
-    _ARMS[spec.name] = spec
+ARMS: Registry[ArmSpec] = Registry("robot", group="kinbi.arms")
+"""Every registered arm by name. The ``kinbi.arms`` entry points (a module that calls
+:func:`register_arm`, or a callable given this registry) load on the first lookup."""
+
+_NOTES: dict[str, ArmNotes] = {}
+
+
+def register_arm(spec: ArmSpec, *, overwrite: bool = False,
+                 notes: ArmNotes | None = None) -> ArmSpec:
+    """Add an arm to the registry (under ``spec.name``) with the catalogue's ``notes`` on it,
+    and return it."""
+    if not isinstance(spec, ArmSpec):
+        raise ConfigError(f"register_arm takes an ArmSpec, got {type(spec).__name__}")
+    ARMS.register(spec.name, spec, overwrite=overwrite)
+    _NOTES[spec.name] = ArmNotes() if notes is None else notes
     return spec
 
 
@@ -245,19 +193,16 @@ def get_arm(name: str | ArmSpec) -> ArmSpec:
     """Return the registered arm ``name`` (an :class:`ArmSpec` passes through)."""
     if isinstance(name, ArmSpec):
         return name
-    try:
-        return _ARMS[name]
-    except KeyError:
-        raise UnknownNameError("robot", name, _ARMS) from None
+    return ARMS.get(name)
 
 
 def list_arms() -> list[str]:
-    """Names of all registered arms."""
-    return sorted(_ARMS)
+    """Names of all registered arms, sorted."""
+    return ARMS.names()
 
 
-register_arm(PANDA)
-register_arm(Z1_HAND)
-register_arm(Z1_TOOL)
-register_arm(UR5)
-register_arm(XARM7)
+def arm_notes(name: str) -> ArmNotes:
+    """The catalogue's notes on the registered arm ``name`` (empty ones for an arm registered
+    without, e.g. through ``ARMS.register``)."""
+    get_arm(name)
+    return _NOTES.get(name, ArmNotes())

@@ -157,8 +157,8 @@ def test_mount_errors_name_the_problem():
 def test_a_spacer_is_a_link_of_its_own_in_both_engines():
     """The hand sits ``spacer`` further along the flange's z; the cylinder's mass is in both
     engines, so they still agree."""
+    from kinbi.robots.catalog.ur import UR5_FLANGE
     from kinbi.robots.gripper import SPACER_DENSITY
-    from kinbi.robots.spec import UR5_FLANGE
 
     plain = UR5_FLANGE.with_gripper("panda_hand", name="ur5_plain")
     spaced = UR5_FLANGE.with_gripper("panda_hand", name="ur5_spaced", spacer=0.05)

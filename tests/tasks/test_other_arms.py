@@ -6,20 +6,12 @@ import numpy as np
 import pytest
 from support import assert_no_mujoco_warnings
 
+from kinbi.robots.cross_arm import cross_arm_rigs, rig_notes
 from kinbi.tasks import list_tasks, make_task
 from kinbi.tasks.expert import WaypointExpert
 
-ARMS = ["ur5", "xarm7", "z1", "panda+ur5"]
+ARMS = cross_arm_rigs()
 PAIRS = [(task, arm) for arm in ARMS for task in list_tasks()]
-
-UNSOLVED = {
-    # (task, arm): why the expert solves no seed there (docs/benchmarks.md, "Other arms")
-    ("handover", "z1"): "the hand-over poses are beyond the Z1 carrying the Panda hand",
-    ("handover_simple", "z1"): "as handover",
-    ("quad_insert", "z1"): "the handle grasps are beyond the Z1's reach",
-}
-SEED = {("hinged_bin", "z1"): 1, ("pick_place", "z1"): 2, ("transport", "z1"): 1}
-"""A seed the expert solves where seed 0 is out of reach (the plan check says so)."""
 
 
 def _rollout(env, seed: int, actions: np.ndarray) -> np.ndarray:
@@ -56,10 +48,13 @@ def test_task_on_arm_steps_replays_and_repeats(task, arm):
     assert np.array_equal(_rollout(make_task(task, arm=arm), 0, actions), end)
 
 
-@pytest.mark.parametrize("task,arm", [p for p in PAIRS if p not in UNSOLVED])
+@pytest.mark.parametrize("task,arm", [(t, a) for t, a in PAIRS
+                                      if t not in rig_notes(a).unsolved])
 def test_expert_solves_seed_0(task, arm):
+    """Seed 0, or the arm's noted seed where seed 0 is out of its reach (the catalogue's
+    ArmNotes: docs/benchmarks.md, "Other arms", says why a cell is unsolved)."""
     expert = WaypointExpert(make_task(task, arm=arm))
-    episode = expert.rollout(SEED.get((task, arm), 0))
+    episode = expert.rollout(rig_notes(arm).expert_seeds.get(task, 0))
     assert episode.success, episode.reason
     assert_no_mujoco_warnings(expert.env.data)
 
