@@ -13,20 +13,23 @@ from kinbi.errors import KinbiError
 
 @dataclass(frozen=True)
 class RobotsList:
-    """List the registered arms."""
+    """List the registered arms and grippers: the built-in ones and those an installed package
+    adds through the kinbi.arms / kinbi.grippers entry points."""
 
     def run(self) -> int:
         from kinbi.robots.gripper import get_gripper, list_grippers
         from kinbi.robots.spec import get_arm, list_arms
 
-        for name in list_arms():
+        names = list_arms()
+        width = max([8, *map(len, names)])
+        for name in names:
             spec = get_arm(name)
             mount = spec.gripper_mount
             where = (f"{mount.gripper.name} on {mount.flange}" if mount is not None
                      else f"tcp on {spec.ee_parent}")
             if mount is not None and mount.spacer:
                 where += f" (a {1000 * mount.spacer:.0f} mm spacer)"
-            print(f"{name:8s} {len(spec.arm_joints)} joints, {where}: {spec.description}")
+            print(f"{name:{width}s} {len(spec.arm_joints)} joints, {where}: {spec.description}")
         for name in list_grippers():
             print(f"gripper {name}: {get_gripper(name).description} "
                   f"(mount on any arm: robots check --urdf PATH --ee FLANGE --gripper {name})")
