@@ -8,9 +8,15 @@ from kinbi.cli import main
 
 
 def test_robots_list(capsys):
+    from kinbi.robots.gripper import list_grippers
+    from kinbi.robots.spec import get_arm, list_arms
+
     assert main(["robots", "list"]) == 0
-    out = capsys.readouterr().out
-    assert "panda" in out and "z1" in out
+    lines = capsys.readouterr().out.splitlines()
+    arms = [line.split()[0] for line in lines if not line.startswith("gripper ")]
+    assert arms == list_arms() and {"panda", "z1"} <= set(arms)
+    assert all(get_arm(a).description in line for a, line in zip(arms, lines, strict=False))
+    assert [line.split()[1].rstrip(":") for line in lines[len(arms):]] == list_grippers()
 
 
 def test_robots_check_passes_and_writes_json(tmp_path, capsys):

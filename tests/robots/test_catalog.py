@@ -41,6 +41,7 @@ def test_notes_of_a_rig():
 def test_register_arm_refuses_a_second_name_and_keeps_notes(monkeypatch):
     import kinbi.robots.spec as spec
 
+    list_arms()  # entry points loaded first, so that restoring keeps them
     monkeypatch.setattr(ARMS, "_entries", dict(ARMS._entries))  # this test's additions go
     monkeypatch.setattr(spec, "_NOTES", dict(spec._NOTES))
     spare = dataclasses.replace(get_arm("panda"), name="panda_spare")
