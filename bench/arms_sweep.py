@@ -23,10 +23,12 @@ from pathlib import Path
 
 import tyro
 
+from kinbi.robots.cross_arm import cross_arm_rigs
 from kinbi.robots.spec import list_arms
 from kinbi.tasks import list_tasks
 
-DEFAULT_ARMS = ("panda", "ur5", "xarm7", "z1", "panda+ur5")
+DEFAULT_ARMS = ("panda", *cross_arm_rigs())
+"""The Panda and the catalogue's cross-arm set (:func:`~kinbi.robots.cross_arm.cross_arm_rigs`)."""
 
 
 @dataclass(frozen=True)
