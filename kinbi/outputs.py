@@ -3,10 +3,16 @@
 :func:`check_output` is what every command that writes a file calls first: an existing
 output is refused unless ``overwrite`` (and is then replaced atomically by the writer:
 written beside, renamed), a missing directory is created, and an unwritable or impossible
-location is an :class:`OutputError` naming it. :func:`write_json_atomic` is the atomic
-writer of JSON results. :func:`check_mp4` tells an mp4 that ffmpeg finished from one it
-cut short (imageio-ffmpeg does not check ffmpeg's exit status: on a full disk it leaves a
-truncated file and no error).
+location is an :class:`OutputError` naming it. :func:`check_mp4` tells an mp4 that ffmpeg
+finished from one it cut short (imageio-ffmpeg does not check ffmpeg's exit status: on a
+full disk it leaves a truncated file and no error).
+
+The one atomic writer: every file kinbi writes goes through :class:`StagedFile` (a unique
+temporary beside the target, flushed to disk with ``fsync``, renamed onto the target in
+one step, its directory flushed: after a kill or a power cut the target is the old file or
+the new one, never a part), mostly as the block :func:`atomic_path`; a directory written as
+a whole (an export) through :func:`atomic_directory`. :func:`write_text_atomic` and
+:func:`write_json_atomic` (JSON results, with a fallback place) are written on them.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import glob
 import json
 import os
 import re
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -123,7 +130,9 @@ def check_output(path: str | Path | None, overwrite: bool = False, what: str = "
 
 
 TMP_SUFFIX = ".tmp"
-"""Every temporary file kinbi writes ends so (readers of a directory skip them)."""
+"""Every temporary file kinbi writes ends so (readers of a directory skip them), but for
+an mp4 being recorded, whose name ffmpeg needs to end in ``.mp4``
+(``kinbi.learn.video.PART_SUFFIX``)."""
 
 
 def _umask() -> int:
@@ -143,12 +152,12 @@ def written_path(path: str | Path) -> Path:
     return Path(os.path.realpath(path)) if path.is_symlink() else path
 
 
-def temporary_beside(path: Path) -> Path:
+def temporary_beside(path: Path, suffix: str = TMP_SUFFIX) -> Path:
     """A new, empty file with a unique name in ``path``'s directory
-    (``.<name>.<random>.tmp``): no user's file of any name is touched, and two writers of
-    one target never share a temporary. It gets the mode of the file it will replace, or
+    (``.<name>.<random><suffix>``): no user's file of any name is touched, and two writers
+    of one target never share a temporary. It gets the mode of the file it will replace, or
     the mode a new file gets (0666 less the umask), not ``mkstemp``'s 0600."""
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     try:
         mode = path.stat().st_mode & 0o7777 if path.is_file() else 0o666 & ~UMASK
         os.fchmod(fd, mode)
@@ -172,24 +181,109 @@ def fsync_dir(directory: Path) -> None:
             os.close(fd)
 
 
-@contextlib.contextmanager
-def atomic_path(path: str | Path, fsync: bool = True):
-    """The one atomic writer: yields a unique temporary path beside ``path``
-    (:func:`temporary_beside`) for the caller to write; when the block ends normally the
-    file is flushed to disk and renamed onto ``path`` in one step (readers see the old file
-    or the new one, never a part), and on any exception the temporary is removed and
-    ``path`` is untouched."""
-    path = written_path(path)
-    tmp = temporary_beside(path)
+def fsync_file(path: Path) -> None:
+    """Flush a file's bytes to disk (``fsync`` on a read-only descriptor: a file whose
+    mode forbids writing is flushed too)."""
+    fd = os.open(path, os.O_RDONLY)
     try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class StagedFile:
+    """A file written under a unique temporary beside its target
+    (:func:`temporary_beside`), then :meth:`commit`-ed (flushed, renamed onto the target,
+    its directory flushed) or :meth:`discard`-ed (the temporary removed, the target
+    untouched). A symbolic link is written through: its target is replaced, the link kept.
+
+    For a writer whose file outlives one block (a video streamed over an episode);
+    otherwise use :func:`atomic_path`. ``suffix``: the temporary's ending (a writer that
+    takes the format from the name, as ffmpeg does, needs the target's); ``fsync``: False
+    only for a file that may be lost on a power cut."""
+
+    def __init__(self, path: str | Path, suffix: str = TMP_SUFFIX, fsync: bool = True):
+        self.target = written_path(path)
+        self.tmp = temporary_beside(self.target, suffix)
+        self.fsync = fsync
+
+    def commit(self) -> Path:
+        """Put the written temporary in the target's place; returns the target. On an
+        error the temporary is removed and the target untouched."""
+        try:
+            if self.fsync:
+                fsync_file(self.tmp)
+            os.replace(self.tmp, self.target)
+        except BaseException:
+            self.discard()
+            raise
+        if self.fsync:
+            fsync_dir(self.target.parent)
+        return self.target
+
+    def discard(self) -> None:
+        """Remove the temporary (the target stays as it was)."""
+        with contextlib.suppress(OSError):
+            self.tmp.unlink()
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, fsync: bool = True, suffix: str = TMP_SUFFIX):
+    """The one atomic writer as a block: yields a unique temporary path beside ``path``
+    (:class:`StagedFile`) for the caller to write; when the block ends normally the file is
+    flushed to disk and renamed onto ``path`` in one step (readers see the old file or the
+    new one, never a part), and on any exception the temporary is removed and ``path`` is
+    untouched."""
+    staged = StagedFile(path, suffix, fsync)
+    try:
+        yield staged.tmp
+    except BaseException:
+        staged.discard()
+        raise
+    staged.commit()
+
+
+def fsync_tree(directory: Path) -> None:
+    """Flush every file and directory below ``directory``, and ``directory`` itself."""
+    for root, _, files in os.walk(directory):
+        for name in files:
+            fsync_file(Path(root) / name)
+        fsync_dir(Path(root))
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | Path, fsync: bool = True):
+    """A directory written whole or not at all: yields a new, empty directory beside
+    ``path`` (``.<name>.<random>.tmp``, the mode of the directory it replaces, or a new
+    one's) for the caller to fill; when the block ends normally every file in it is
+    flushed (``fsync``) and it takes ``path``'s place: an existing ``path`` is first
+    renamed aside, removed once the new one stands (put back if the new one cannot be
+    moved in). On any exception the temporary is removed and ``path`` is untouched. A
+    symbolic link at ``path`` is replaced itself (a directory is not written through)."""
+    path = Path(path)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent))
+    try:
+        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.is_dir() and not path.is_symlink()
+                 else 0o777 & ~UMASK)
         yield tmp
         if fsync:
-            with open(tmp, "rb+") as f:
-                os.fsync(f.fileno())
-        os.replace(tmp, path)
+            fsync_tree(tmp)
+        if os.path.lexists(path):
+            old = tmp.with_name(tmp.name[:-len(TMP_SUFFIX)] + ".old" + TMP_SUFFIX)  # unique
+            os.replace(path, old)
+            try:
+                os.replace(tmp, path)
+            except BaseException:
+                os.replace(old, path)
+                raise
+            if old.is_symlink():
+                old.unlink()
+            else:
+                shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
     except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     if fsync:
         fsync_dir(path.parent)
@@ -292,8 +386,6 @@ LOW_SPACE = 1 << 20
 def disk_nearly_full(directory: str | Path) -> bool:
     """Whether the disk holding ``directory`` has less than :data:`LOW_SPACE` free (a
     writer that only reports a broken pipe, as ffmpeg does, then most likely ran out)."""
-    import shutil
-
     try:
         return shutil.disk_usage(directory).free < LOW_SPACE
     except OSError:

@@ -82,3 +82,43 @@ def test_collect_writes_through_a_symbolic_link(tmp_path):
                  str(tmp_path / "link.hdf5"), "--quiet"]) == 0
     assert (tmp_path / "link.hdf5").is_symlink()
     assert main(["dataset", "info", str(tmp_path / "real" / "lift.hdf5")]) == 0
+
+
+def test_a_staged_file_outlives_a_block_and_commits_or_discards(tmp_path):
+    from kinbi.outputs import StagedFile
+
+    target = tmp_path / "v.mp4"
+    target.write_text("old")
+    staged = StagedFile(target, suffix=".part.mp4")
+    assert staged.tmp.parent == tmp_path and staged.tmp.name.endswith(".part.mp4")
+    staged.tmp.write_text("half")
+    staged.discard()
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == \
+        ["v.mp4"]
+    staged = StagedFile(target, suffix=".part.mp4")
+    staged.tmp.write_text("new")
+    assert staged.commit() == target and target.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v.mp4"]
+
+
+def test_a_directory_is_replaced_whole_or_not_at_all(tmp_path):
+    from kinbi.outputs import UMASK, atomic_directory
+
+    out = tmp_path / "export"
+    with atomic_directory(out) as root:
+        assert root.parent == tmp_path and root.name.endswith(".tmp") and not out.exists()
+        (root / "meta").mkdir()
+        (root / "meta" / "info.json").write_text("{}")
+    assert (out / "meta" / "info.json").read_text() == "{}"
+    assert out.stat().st_mode & 0o777 == 0o777 & ~UMASK  # not mkdtemp's 0700
+    out.chmod(0o750)
+    with pytest.raises(RuntimeError), atomic_directory(out) as root:
+        (root / "half.parquet").write_text("cut short")
+        raise RuntimeError
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["export"]  # nothing left beside
+    assert sorted(p.name for p in out.rglob("*")) == ["info.json", "meta"]  # untouched
+    with atomic_directory(out) as root:
+        (root / "new.txt").write_text("new")
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]  # the old tree is gone
+    assert out.stat().st_mode & 0o777 == 0o750  # the replaced directory's mode
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["export"]

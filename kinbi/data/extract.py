@@ -16,7 +16,6 @@ is copied unchanged; the source file is never modified.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -72,13 +71,7 @@ def extract(src: str | Path, dst: str | Path, view: str, camera: str = "overview
 
 def _extract(src: str | Path, dst: str | Path, view: str, camera: str, size: int,
              demos: list[str] | None, overwrite: bool) -> int:
-    from kinbi.outputs import (
-        OutputError,
-        check_output,
-        os_reason,
-        temporary_beside,
-        written_path,
-    )
+    from kinbi.outputs import OutputError, atomic_path, check_output, os_reason
 
     src, dst = Path(src), Path(dst)
     if view not in VIEWS:
@@ -93,10 +86,8 @@ def _extract(src: str | Path, dst: str | Path, view: str, camera: str, size: int
     compute: Callable[[BimanualTask], dict[str, np.ndarray]]
     images = ImageView(camera, size, size) if view == "images" else None
     compute = images if images is not None else pose_view
-    dst = written_path(dst)  # through a symbolic link: its target
-    tmp = temporary_beside(dst)  # a unique name: no user's file, no other writer's
-    try:
-        with reading(src) as f, h5py.File(tmp, "w") as out:
+    try:  # a unique temporary beside dst (through a link: beside its target), renamed
+        with atomic_path(dst) as tmp, reading(src) as f, h5py.File(tmp, "w") as out:
             env = env_for(env_args(f), src)
             if images is not None and camera not in [env.model.camera(i).name
                                                      for i in range(env.model.ncam)]:
@@ -129,12 +120,10 @@ def _extract(src: str | Path, dst: str | Path, view: str, camera: str, size: int
                                            chunks=(1, *array.shape[1:]))
                     else:
                         obs.create_dataset(key, data=array)
-        os.replace(tmp, dst)
     except OSError as exc:  # the output's (reading()'s errors are DatasetErrors)
         raise OutputError(f"{dst}: cannot write ({os_reason(exc)}); nothing was written "
                           "there") from None
     finally:
         if images is not None:
             images.close()
-        tmp.unlink(missing_ok=True)
     return len(names)

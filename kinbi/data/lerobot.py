@@ -15,8 +15,9 @@ that extraction renders them.
 
 The export streams: one episode in memory at a time (and the frames of the data row group
 being filled, :data:`DATA_ROWS`), the next file begun when a file reaches its size limit.
-It is written under a temporary name and renamed when complete; an existing output is
-replaced only with ``overwrite``.
+It is written into a temporary directory beside the output that takes its place when
+complete (:func:`kinbi.outputs.atomic_directory`: every file flushed first); an existing
+output is replaced only with ``overwrite``.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -220,11 +220,11 @@ def export_lerobot(src: str | Path, out: str | Path, images: bool = False,
 def _export_locked(src: Path, out: Path, images: bool, camera: str, size: int,
                    data_file_size_mb: float, video_file_size_mb: float, chunks_size: int,
                    start_time: float) -> ExportReport:
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
+    from kinbi.outputs import atomic_directory
+
     render = None
-    try:
-        with reading(src) as f:
+    try:  # the export is filled in a temporary directory that takes out's place when whole
+        with _writing(out), atomic_directory(out) as root, reading(src) as f:
             args = env_args(f)
             names = demo_names(f)
             if not names:
@@ -243,20 +243,11 @@ def _export_locked(src: Path, out: Path, images: bool, camera: str, size: int,
                 render = StateRenderer(f, src, camera, size)
                 cameras[camera] = (size, size)
             features = _features(first, state, cameras)
-            counts = _write(f, names, tmp, features, state, image_keys, cameras, render,
+            counts = _write(f, names, root, features, state, image_keys, cameras, render,
                             args, data_file_size_mb, video_file_size_mb, chunks_size, src, out)
-        with _writing(out):
-            if out.exists():  # overwrite: the old output goes once the new one is whole
-                old = out.with_name(f".{out.name}.old-{os.getpid()}")
-                os.replace(out, old)
-                os.replace(tmp, out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, out)
     finally:
         if render is not None:
             render.close()
-        shutil.rmtree(tmp, ignore_errors=True)
     return ExportReport(out, *counts, time.perf_counter() - start_time)
 
 
@@ -265,10 +256,24 @@ def _number(x: float) -> int | float:
     return int(x) if float(x).is_integer() else float(x)
 
 
+def _check_columns(cols: dict[str, np.ndarray], features: dict, src: Path, name: str,
+                   first: str) -> None:
+    """DatasetError unless demo ``name``'s columns are finite and of ``features``' sizes
+    (those of the file's first demo, ``first``)."""
+    for key, col in cols.items():
+        if np.issubdtype(col.dtype, np.floating) and not np.isfinite(col).all():
+            raise DatasetError(f"{src}: {name}'s {key} holds NaN or inf; kinbi exports "
+                               "finite data only (verify the dataset)")
+        if col.ndim > 1 and list(col.shape[1:]) != features[key]["shape"]:
+            raise DatasetError(f"{src}: {name} has {key} of {col.shape[1]} values, "
+                               f"{first} of {features[key]['shape'][0]} (one "
+                               "observation set and action size per file)")
+
+
 def _write(f, names, root: Path, features, state, image_keys, cameras, render, args,
            data_mb, video_mb, chunks_size, src, out) -> tuple[int, int, int, int]:
-    with _writing(out):
-        root.mkdir(parents=True)
+    """Fill ``root`` (the staged export directory) with the episodes ``names`` of ``f``;
+    (episodes, frames, data files, video files)."""
     data = RollingParquet(root, fmt.DATA_PATH, fmt.frame_schema(features), data_mb,
                           chunks_size, DATA_ROWS)
     episodes = RollingParquet(root, fmt.EPISODES_PATH, _episode_schema(features), data_mb,
@@ -284,14 +289,7 @@ def _write(f, names, root: Path, features, state, image_keys, cameras, render, a
         T = len(cols["action"])
         if T == 0:
             raise DatasetError(f"{src}: {name} has no steps; every episode needs one")
-        for key, col in cols.items():
-            if np.issubdtype(col.dtype, np.floating) and not np.isfinite(col).all():
-                raise DatasetError(f"{src}: {name}'s {key} holds NaN or inf; kinbi exports "
-                                   "finite data only (verify the dataset)")
-            if col.ndim > 1 and list(col.shape[1:]) != features[key]["shape"]:
-                raise DatasetError(f"{src}: {name} has {key} of {col.shape[1]} values, "
-                                   f"{names[0]} of {features[key]['shape'][0]} (one "
-                                   "observation set and action size per file)")
+        _check_columns(cols, features, src, name, names[0])
         table = pa.table({k: fmt.column(v, features[k]) for k, v in cols.items()})
         with _writing(out):
             chunk, file = data.place(table.nbytes)
@@ -329,6 +327,15 @@ def _write(f, names, root: Path, features, state, image_keys, cameras, render, a
     with _writing(out):
         for writer in (data, episodes, *videos.values()):
             writer.close()
+        _write_meta(f, root, names, frames, features, total, task, args, cameras, data_mb,
+                    video_mb, chunks_size, state, src)
+    return len(names), frames, data.files, sum(v.files for v in videos.values())
+
+
+def _write_meta(f, root: Path, names, frames: int, features, total, task: str, args,
+                cameras, data_mb, video_mb, chunks_size, state, src) -> None:
+    """``meta/``: info.json, stats.json, the tasks table and kinbi's own record (plain
+    writes: the staged directory is moved into place as a whole)."""
     info = {"codebase_version": fmt.CODEBASE_VERSION, "robot_type": f"bimanual_{args['arm']}",
             "total_episodes": len(names), "total_frames": frames, "total_tasks": 1,
             "chunks_size": chunks_size, "data_files_size_in_mb": _number(data_mb),
@@ -340,13 +347,11 @@ def _write(f, names, root: Path, features, state, image_keys, cameras, render, a
     kinbi = {"format": 1, "source": str(src), "env_args": args,
              "seeds": [int(f["data"][n].attrs.get("seed", -1)) for n in names],
              "observation_keys": state, "masks": masks}
-    with _writing(out):
-        (root / "meta").mkdir(exist_ok=True)
-        (root / fmt.INFO_PATH).write_text(json.dumps(info, indent=4) + "\n")
-        (root / fmt.STATS_PATH).write_text(json.dumps(fmt.stats_json(total), indent=4) + "\n")
-        pq.write_table(fmt.tasks_table([task]), root / fmt.TASKS_PATH)
-        (root / fmt.KINBI_PATH).write_text(json.dumps(kinbi, indent=2) + "\n")
-    return len(names), frames, data.files, sum(v.files for v in videos.values())
+    (root / "meta").mkdir(exist_ok=True)
+    (root / fmt.INFO_PATH).write_text(json.dumps(info, indent=4) + "\n")
+    (root / fmt.STATS_PATH).write_text(json.dumps(fmt.stats_json(total), indent=4) + "\n")
+    pq.write_table(fmt.tasks_table([task]), root / fmt.TASKS_PATH)
+    (root / fmt.KINBI_PATH).write_text(json.dumps(kinbi, indent=2) + "\n")
 
 
 def export(src: str | Path, out: str | Path, format: str = "lerobot", images: bool = False,

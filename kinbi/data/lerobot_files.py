@@ -139,10 +139,12 @@ class RollingVideo:
         path = self.root / fmt.VIDEO_PATH.format(video_key=self.key, chunk_index=self.chunk,
                                                  file_index=self.file)
         path.parent.mkdir(parents=True, exist_ok=True)
+        # no atomic writer here: these are moves and writes inside the export's staged
+        # directory, which takes the output's place as a whole (outputs.atomic_directory)
         if len(self._segments) == 1:
             os.replace(self._segments[0], path)
         else:
-            listing = self._scratch / "segments.txt"
+            listing = self._scratch / "segments.txt"  # ffmpeg's input list, scratch
             listing.write_text("".join(f"file '{p.resolve()}'\n" for p in self._segments))
             done = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel",
                                    "error", "-f", "concat", "-safe", "0", "-i", str(listing),

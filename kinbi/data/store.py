@@ -40,6 +40,7 @@ from kinbi.errors import KinbiError
 from kinbi.outputs import (
     TMP_SUFFIX,
     atomic_path,
+    fsync_dir,
     is_write_failure,
     os_reason,
     temporaries_of,
@@ -220,11 +221,21 @@ class DatasetWriter:
 
     def _unpack(self) -> None:
         """Before the first new episode of a finished file: the file becomes the base part
-        of a new index (a rename, no copy)."""
+        of a new index (a second name, no copy)."""
         if not self.consolidated or not self.path.exists():
             return
         self.parts.mkdir(exist_ok=True)
-        os.replace(self.path, self.parts / "base.hdf5")
+        base = self.parts / "base.hdf5"
+        # no bytes are written, so no atomic writer: the finished file gets a second name
+        # (a hard link) and keeps its own until the new index replaces it atomically, so a
+        # kill in between leaves the finished file as it was (a file system without hard
+        # links: a rename, which leaves no dataset at the path for that moment)
+        base.unlink(missing_ok=True)  # an earlier attempt's (a consolidated file links none)
+        try:
+            os.link(self.path, base)
+        except OSError:
+            os.replace(self.path, base)
+        fsync_dir(self.parts)
         self.kept = {s: (f"{self.parts.name}/base.hdf5", p) for s, (_, p) in self.kept.items()}
         self.consolidated = False
         self._write_index()

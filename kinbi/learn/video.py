@@ -4,7 +4,8 @@
 task objects) once after ``reset`` and once after every control step, so an episode of
 ``n`` steps gives ``n + 1`` frames, played at the control rate (20 frames/s: real time).
 Frames are streamed to ffmpeg (an episode is never held in memory) under a temporary name
-that is renamed at the end; a failed episode leaves no partial file. A write that fails (a
+that the atomic writer (:class:`kinbi.outputs.StagedFile`) flushes and renames at the end;
+a failed episode leaves no partial file. A write that fails (a
 full disk: ffmpeg stops and its pipe breaks, or it finishes a file cut short, which
 :func:`kinbi.outputs.check_mp4` finds) raises :class:`VideoWriteError` with one line saying
 why, the partial file removed; ffmpeg itself prints nothing.
@@ -17,7 +18,6 @@ nothing else is configured, and the ``kinbi`` command calls it first.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 from kinbi.errors import ConfigError, KinbiError
@@ -25,6 +25,10 @@ from kinbi.sim.render import CAMERA, OffscreenRenderer
 
 DEFAULT_SIZE = (640, 480)
 """Frame width and height [px]."""
+
+PART_SUFFIX = ".part.mp4"
+"""The ending of a video's temporary while it is written (ffmpeg reads the container from
+the name)."""
 
 
 class VideoWriteError(KinbiError):
@@ -79,15 +83,13 @@ class EpisodeVideo:
                                            "--video: offscreen rendering")
         self._renderer.ensure(env.model)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        # a unique name beside it (ffmpeg takes the container from the .mp4 suffix): no
-        # user's file of any name is touched, two recordings never share one
-        from kinbi.outputs import UMASK
+        # the atomic writer's unique temporary beside it, ending in .part.mp4 (ffmpeg takes
+        # the container from the suffix): no user's file of any name is touched, two
+        # recordings never share one
+        from kinbi.outputs import StagedFile
 
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".part.mp4",
-                                   dir=self.path.parent)
-        os.fchmod(fd, 0o666 & ~UMASK)  # a new file's mode, not mkstemp's 0600
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._staged = StagedFile(self.path, suffix=PART_SUFFIX)
+        self._tmp = self._staged.tmp
         self._writer = imageio.get_writer(self._tmp, format="FFMPEG", mode="I", fps=self.fps,
                                           codec="libx264", macro_block_size=1,
                                           ffmpeg_log_level="quiet")
@@ -108,7 +110,7 @@ class EpisodeVideo:
         try:
             self.discard()
         except OSError:  # ffmpeg already gone: closing its pipe fails the same way
-            self._tmp.unlink(missing_ok=True)
+            self._staged.discard()
         raise VideoWriteError(f"--video {self.path}: not written ({reason})") from None
 
     def _release(self) -> None:
@@ -124,7 +126,7 @@ class EpisodeVideo:
         try:
             self._release()
             check_mp4(self._tmp, self.frames)  # ffmpeg may have cut it short silently
-            os.replace(self._tmp, self.path)
+            self._staged.commit()
         except OSError as exc:
             self._fail(exc)
         return self.path
@@ -132,4 +134,4 @@ class EpisodeVideo:
     def discard(self) -> None:
         """Stop without writing (e.g. after an error)."""
         self._release()
-        self._tmp.unlink(missing_ok=True)
+        self._staged.discard()

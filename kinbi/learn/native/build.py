@@ -16,10 +16,10 @@ import os
 import platform
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 from kinbi.errors import KinbiError
+from kinbi.outputs import atomic_path
 
 FLAGS = ("-O3", "-mavx2", "-mfma", "-fPIC", "-shared", "-pthread", "-fno-math-errno",
          "-fno-trapping-math", "-fassociative-math", "-fno-signed-zeros")
@@ -90,19 +90,15 @@ def _build_and_load(name: str) -> ctypes.CDLL:
     target = cache_dir() / f"{name}-{key}.so"
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
-        # build beside the target and rename: concurrent builders never see a partial file
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-        os.close(fd)
-        try:
-            result = subprocess.run([path, *FLAGS, str(source), "-o", tmp, "-lm"],
+        # built into the atomic writer's temporary beside the target, flushed and renamed:
+        # concurrent builders never see a partial file, nor a later process a truncated
+        # one after a power cut (it would load as a broken library, never rebuilt)
+        with atomic_path(target) as tmp:
+            result = subprocess.run([path, *FLAGS, str(source), "-o", str(tmp), "-lm"],
                                     capture_output=True, text=True)
             if result.returncode != 0:
                 raise NativeUnavailableError(
                     f"{name}: {compiler} failed ({result.returncode}): {result.stderr[-2000:]}")
-            os.replace(tmp, target)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
     try:
         return ctypes.CDLL(str(target))
     except OSError as exc:
