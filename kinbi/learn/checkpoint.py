@@ -8,6 +8,11 @@ A checkpoint directory holds
                            names, normalisation statistics, the dataset's env_args
     train_state.safetensors / train_state.json   optimiser moments, step counters and RNG
                            states for bit-exact resume (written by the trainer)
+
+A training run's directory is a checkpoint and its training state, committed as one unit
+every epoch (:func:`commit_checkpoint`), beside ``log.csv``, ``tb/`` and ``best/``; the
+section "Training runs" below checks it (:func:`check_run_directory`), finishes a commit a
+kill cut short (:func:`recover_run`) and resumes it (:func:`resume_run`).
 """
 
 from __future__ import annotations
@@ -23,10 +28,11 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from kinbi.errors import KinbiError
+from kinbi.learn.commit import NEXT, CommitError, commit_files, file_sha256, recover, verify
 from kinbi.learn.data import OBS_LAYOUT, Normalizer
 from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.policies.registry import build_policy
-from kinbi.outputs import atomic_path, write_text_atomic
+from kinbi.outputs import atomic_path, os_reason
 
 FORMAT = 1
 
@@ -44,15 +50,6 @@ class PolicyBundle:
     env_args: dict
     obs_keys: tuple[str, ...]
     """Vector form: the observation keys concatenated (sorted); pose form: pose names."""
-
-
-def _atomic_json(path: Path, payload: dict) -> None:
-    write_text_atomic(path, json.dumps(payload, indent=1))
-
-
-def _atomic_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
-    with atomic_path(path) as tmp:
-        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
 
 
 def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
@@ -196,3 +193,192 @@ def load_policy(directory: str | Path, use_ema: bool = True,
 
     policy.to(resolve_device(device)).eval()
     return PolicyBundle(policy, normalizer, env_args, obs_keys)
+
+
+# ---------------------------------------------------------------- training runs
+RUN_FILES = frozenset({"model.safetensors", "ema.safetensors", "policy.json", "log.csv",
+                       "train_state.json", "train_state.safetensors", "best", "commit.json",
+                       "tb"})
+"""What a run directory holds (``*.tmp`` and ``*.next`` files of an interrupted write
+aside)."""
+
+STATE_FILES = ("model.safetensors", "ema.safetensors", "policy.json",
+               "train_state.safetensors")
+"""The files ``train_state.json`` vouches for (by SHA-256), every one of them committed
+with it as one unit."""
+
+COMMIT_HOOK = None
+"""Called at every point of a checkpoint's commit where a kill could land
+(:func:`kinbi.learn.commit.commit_files`); tests set it to interrupt one there."""
+
+
+def check_run_directory(out: Path, kind: str) -> None:
+    """``out`` can take a run of policy ``kind``: absent, empty, a run to resume
+    (``train_state.json``), or a run of ``kind`` begun here (its ``log.csv``) whose first
+    checkpoint was never completed. Anything else is refused before a byte is written
+    (CheckpointError naming it): a directory of other files (a dataset's, a project's), a
+    checkpoint copied or exported without its training state (no log: a ``best/`` copy),
+    or a checkpoint of another kind, which a fresh run would overwrite."""
+    if not out.is_dir():
+        return
+    entries = {p.name for p in out.iterdir() if not p.name.endswith((".tmp", ".next"))}
+    if not entries or "train_state.json" in entries:
+        return
+    others = sorted(entries - RUN_FILES)
+    if others:
+        raise CheckpointError(f"{out}: holds files that are not a training run's ("
+                              f"{', '.join(others[:3])}{', ...' if len(others) > 3 else ''})"
+                              "; choose a new or empty --out")
+    held = _held_kind(out) if "policy.json" in entries else None
+    if held is not None and held != kind:
+        raise CheckpointError(f"{out}: holds a {held!r} checkpoint, not {kind!r}; "
+                              "choose another --out")
+    if "log.csv" not in entries:
+        raise CheckpointError(f"{out}: holds a checkpoint without its training state "
+                              "(train_state.json) or log: a copy, which a new run would "
+                              "overwrite; choose another --out")
+
+
+def _held_kind(out: Path) -> str | None:
+    try:
+        return json.loads((out / "policy.json").read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def recover_run(out: Path) -> None:
+    """Finish a commit a kill cut short in run directory ``out`` and in its ``best/``
+    (:func:`kinbi.learn.commit.recover`: completed if its journal was written, else
+    undone)."""
+    for directory in (Path(out), Path(out) / "best"):
+        if directory.is_dir():
+            recover(directory)
+
+
+def _flat_optimizer(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    state = opt.state_dict()
+    tensors = {f"state.{i}.{k}": v for i, s in state["state"].items() for k, v in s.items()
+               if isinstance(v, torch.Tensor)}
+    return tensors, {"param_groups": state["param_groups"]}
+
+
+def _unflat_optimizer(tensors: dict[str, torch.Tensor], meta: dict) -> dict:
+    state: dict[int, dict] = {}
+    for key, value in tensors.items():
+        _, i, k = key.split(".", 2)
+        state.setdefault(int(i), {})[k] = value
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+def commit_checkpoint(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, run: dict,
+                      epoch: int, best: dict, device: torch.device,
+                      dataset_sha256: str) -> None:
+    """Commit the checkpoint of ``epoch`` as one unit (:mod:`kinbi.learn.commit`): a kill
+    or a full disk at any point leaves the previous epoch's files whole, or this epoch's
+    once its journal is written; ``train_state.json`` holds the run's configuration
+    ``run`` (``TrainConfig.to_json()``), ``best``, the optimiser's groups and the SHA-256
+    of every other file (checked on resume). Tensors are written from the CPU
+    (safetensors keep no device): it loads anywhere; ``trained_on`` only records where it
+    was made. SIGINT / SIGTERM take effect only once the commit is done."""
+    from kinbi.workers import signals_deferred
+
+    writers = policy_writers(bundle, sizes, ema, extra={
+        "epoch": epoch, "trained_on": str(device), "precision": run["precision"]})
+    tensors, meta = _flat_optimizer(opt)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    writers["train_state.safetensors"] = lambda path: save_file(tensors, str(path))
+
+    def write_state(path: Path) -> None:  # last: the sums of the files staged before it
+        files = {name: file_sha256(out / (name + NEXT)) for name in writers
+                 if name != "train_state.json"}
+        path.write_text(json.dumps({"config": run, "epoch": epoch,
+                                    "best": best, "optimizer": meta,
+                                    "dataset_sha256": dataset_sha256, "files": files},
+                                   indent=1))
+    writers["train_state.json"] = write_state
+    try:
+        with signals_deferred():
+            commit_files(out, writers, COMMIT_HOOK)
+    except (OSError, SafetensorError) as exc:
+        held = epoch if recover(out) == "completed" else epoch - 1
+        raise CheckpointError(f"{out}: cannot write the checkpoint of epoch {epoch} "
+                              f"({os_reason(exc)}); the files there "
+                              f"hold epoch {held}; free space and run the same command "
+                              "again to resume") from None
+
+
+def copy_best(out: Path) -> None:
+    """``out``'s weights and ``policy.json`` into ``out/best``, committed as one unit."""
+    names = [n for n in ("model.safetensors", "ema.safetensors", "policy.json")
+             if (out / n).is_file()]
+    commit_files(out / "best", {
+        n: (lambda path, src=out / n: path.write_bytes(src.read_bytes())) for n in names})
+
+
+def config_diff(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """``key: old -> new`` for every differing entry of two (nested) config dicts."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k, "(absent)"), new.get(k, "(absent)")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} there, {b!r} asked")
+    return out
+
+
+def _held_run(out: Path, run: dict) -> dict:
+    """``out/train_state.json``, refused (CheckpointError) unless it holds a run of the
+    configuration ``run`` (``TrainConfig.to_json()``; the epochs, output, device,
+    compilation and tracker may differ, and the dataset's path where its content hash was
+    recorded) whose files are the ones it was committed with."""
+    try:
+        meta = json.loads((out / "train_state.json").read_text())
+        # fields older runs lack: what they were trained with (the EMA without warm-up)
+        held = {"device": run["device"], "precision": "fp32", "ema_power": 0.0,
+                "compile": False, "log": run["log"], **meta["config"]}
+        held["policy"] = PolicyConfig.from_dict(held["policy"]).to_dict()  # older fields
+        same = {k: held[k] for k in ("epochs", "out", "device", "compile", "log")}  # may
+        # differ on resume
+        if meta.get("dataset_sha256") is not None:  # the content decides, not its spelling
+            same["dataset"] = held["dataset"]  # (w/x.hdf5, ./w/x.hdf5, a moved copy)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{out / 'train_state.json'}: corrupt ({exc!r}); delete the "
+                              "directory or choose another --out") from None
+    if held != run | same:
+        diff = config_diff(held, run | same)
+        raise CheckpointError(f"{out}: holds a run with another configuration ("
+                              f"{'; '.join(diff)}); choose another --out")
+    try:  # the files of one epoch, as committed (runs from before the manifest: unchecked)
+        verify(out, meta.get("files", {}))
+    except CommitError as exc:
+        raise CheckpointError(f"{out}: cannot resume: {exc}; the files there are not one "
+                              "epoch's whole checkpoint; delete the directory or choose "
+                              "another --out") from None
+    return meta
+
+
+def resume_run(out: Path, run: dict, policy, ema, opt, dataset_sha256: str | None
+               ) -> tuple[int, dict, dict | None]:
+    """Restore weights, EMA and optimiser from ``out`` (a run of the configuration ``run``,
+    ``TrainConfig.to_json()``); (start epoch, best eval, EMA). ``dataset_sha256``: the
+    content hash the run must have begun on (None: not checked; runs written before the
+    hash was recorded are not checked either)."""
+    meta = _held_run(out, run)
+    began_on = meta.get("dataset_sha256")
+    if dataset_sha256 is not None and began_on is not None and began_on != dataset_sha256:
+        raise CheckpointError(f"{out}: this run began on other data than {run['dataset']} "
+                              "holds now (its content hash differs); pass "
+                              "--allow-other-dataset to continue on it, or choose another --out")
+    try:
+        policy.load_state_dict(load_file(str(out / "model.safetensors")))
+        if ema is not None:
+            device = next(policy.parameters()).device
+            ema = {k: v.to(device) for k, v in load_file(str(out / "ema.safetensors")).items()}
+        opt.load_state_dict(_unflat_optimizer(load_file(str(out / "train_state.safetensors")),
+                                              meta["optimizer"]))
+        return meta["epoch"], meta["best"], ema
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError, SafetensorError) as exc:
+        raise CheckpointError(f"{out}: cannot resume, the checkpoint is corrupt or incomplete "
+                              f"({type(exc).__name__}: {exc}); delete the directory or choose "
+                              "another --out") from None

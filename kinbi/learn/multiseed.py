@@ -22,7 +22,6 @@ is refused (vmap would draw it from one generator for all seeds).
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import time
@@ -32,25 +31,25 @@ from types import SimpleNamespace
 import torch
 
 from kinbi.errors import ConfigError
-from kinbi.learn.checkpoint import PolicyBundle
-from kinbi.learn.data import WindowConfig, WindowDataset
+from kinbi.learn.batches import RankBatches, epoch_generators, resident_windows
+from kinbi.learn.checkpoint import (
+    PolicyBundle,
+    check_run_directory,
+    commit_checkpoint,
+    recover_run,
+    resume_run,
+)
 from kinbi.learn.devices import resolve_device
-from kinbi.learn.policies.registry import data_form
-from kinbi.learn.tracking import RunLog
+from kinbi.learn.ema import ema_decay, ema_step
+from kinbi.learn.monitor import MonitorBatches
+from kinbi.learn.tracking import EpochLog, RunLog
 from kinbi.learn.train import (
-    LOG_COLUMNS,
-    MonitorBatches,
-    RankBatches,
     TrainConfig,
     TrainingDivergedError,
-    _log_header,
-    _lr_factor,
-    _resume,
-    _save,
-    check_run_directory,
+    lr_factor,
     make_optimizer,
     policy_for_dataset,
-    resident_windows,
+    training_windows,
 )
 from kinbi.outputs import OutputLock
 
@@ -124,156 +123,198 @@ def train_seeds(configs: list[TrainConfig], progress: bool = False) -> list[dict
     with ExitStack() as locks:
         for c in configs:
             locks.enter_context(OutputLock(Path(c.out), "training run"))
-        return _train_seeds(configs, progress, device)
+        return SeedsTrainer(configs, device).run(progress)
 
 
-def _train_seeds(configs: list[TrainConfig], progress: bool, device: torch.device
-                 ) -> list[dict]:
-    from tqdm import tqdm
+NO_EVAL = {"success_rate": -1.0, "epoch": None}
+"""The best evaluation of a run that evaluates none."""
 
-    from kinbi.learn.commit import recover
 
-    base, S = configs[0], len(configs)
-    pc = base.policy
-    for c in configs:
-        recover(Path(c.out))
-    data = WindowDataset(base.dataset, WindowConfig(pc.obs_horizon, pc.pred_horizon,
-                                                    data_form(pc.kind).name, base.demos))
-    if len(data) < base.batch_size:
-        raise ConfigError(f"{base.dataset}: {len(data)} windows, fewer than one batch of "
-                          f"{base.batch_size}")
-    policies, sizes, keys = [], None, None
-    for c in configs:
-        policy, sizes, keys = policy_for_dataset(pc, data, c.seed)
-        policies.append(policy.to(device))
-    singles = [make_optimizer(p, base.lr, device) for p in policies]
-    emas = [{k: v.detach().clone() for k, v in p.state_dict().items()}
-            if base.ema_decay > 0 else None for p in policies]
-    starts = [0] * S
-    for s, c in enumerate(configs):
-        if (Path(c.out) / "train_state.json").is_file():
-            starts[s], _, emas[s] = _resume(Path(c.out), c, policies[s], emas[s], singles[s],
-                                            data.content_sha256)
-    if len(set(starts)) != 1:
-        raise ConfigError(f"the runs stand at different epochs {starts}; resume them one by "
-                          "one (kinbi train) or start them anew")
-    start_epoch = starts[0]
-    params, step_fn = stacked_step(policies, base.compile)
-    by_id = {id(p): n for n, p in policies[0].named_parameters()}
+class SeedsTrainer:
+    """The runs ``configs`` (:func:`check_seed_configs`) trained together, in the steps of
+    :class:`~kinbi.learn.train.Trainer`: built (:meth:`__init__`: the windows, one policy,
+    AdamW and EMA per seed, a resumed run's state, then their stacked forms), then per
+    epoch :meth:`train_epoch` (its stacked steps, :meth:`optimiser_step`) and
+    :meth:`end_epoch` (per seed: its weights and moments unstacked, the monitor losses,
+    the commit, the log row). :meth:`run` does them all."""
+
+    def __init__(self, configs: list[TrainConfig], device: torch.device):
+        self.configs, self.device = configs, device
+        base = self.base = configs[0]
+        for c in configs:
+            recover_run(Path(c.out))
+        self.data = data = training_windows(base)
+        self.policies, self.sizes, keys = [], None, None
+        for c in configs:
+            policy, self.sizes, keys = policy_for_dataset(base.policy, data, c.seed)
+            self.policies.append(policy.to(device))
+        self.singles = [make_optimizer(p, base.lr, device) for p in self.policies]
+        emas = [{k: v.detach().clone() for k, v in p.state_dict().items()}
+                if base.ema_decay > 0 else None for p in self.policies]
+        self.start_epoch = self._resume(emas)
+        self.params, self.step_fn = stacked_step(self.policies, base.compile)
+        self.opt = _stacked_optimizer(self.singles, self.params, self.policies[0], base.lr,
+                                      device)
+        if self.start_epoch:  # the seeds' optimiser moments, stacked
+            _stack_moments(self.opt, self.singles)
+        self.ema = None
+        if base.ema_decay > 0:  # the stacked average; buffers stay as initialised (constant)
+            self.ema = {k: torch.stack([e[k] for e in emas]) for k in emas[0]}
+            self.averaged = [n for n in self.params if self.ema[n].dtype.is_floating_point]
+        self.resident = resident_windows(data, device, force=True)
+        self.monitor = MonitorBatches(data, base.batch_size, self.policies[0], device)
+        self.steps_per_epoch = len(data) // base.batch_size
+        self.total = self.steps_per_epoch * base.epochs
+        self.warmup = self.steps_per_epoch * base.warmup_epochs
+        self.bundles = [PolicyBundle(p, data.normalizer, data.env_args, keys)
+                        for p in self.policies]
+        self.step = self.start_epoch * self.steps_per_epoch
+        self.losses: list[list[float]] = [[] for _ in configs]
+        self.monitored: list[dict] = [{} for _ in configs]
+        self.tracked: list[RunLog] = []
+
+    def _resume(self, emas: list) -> int:
+        """Resume the seeds whose run directory holds a run (into their policy, optimiser
+        and ``emas``); the epoch they all stand at (ConfigError if they differ)."""
+        starts = [0] * len(self.configs)
+        for s, c in enumerate(self.configs):
+            if (Path(c.out) / "train_state.json").is_file():
+                starts[s], _, emas[s] = resume_run(Path(c.out), c.to_json(), self.policies[s],
+                                                   emas[s], self.singles[s],
+                                                   self.data.content_sha256)
+        if len(set(starts)) != 1:
+            raise ConfigError(f"the runs stand at different epochs {starts}; resume them one "
+                              "by one (kinbi train) or start them anew")
+        return starts[0]
+
+    def run(self, progress: bool = False) -> list[dict]:
+        """Train every seed from the start epoch to the last; one summary per seed."""
+        from tqdm import tqdm
+
+        base, S = self.base, len(self.configs)
+        logs = []
+        for c in self.configs:
+            Path(c.out).mkdir(parents=True, exist_ok=True)
+            logs.append(EpochLog(Path(c.out), self.start_epoch))
+        self.tracked = [RunLog(Path(c.out), c.log, self.step, c.to_json(),
+                               self.data.content_sha256) for c in self.configs]
+        bar = tqdm(total=self.total, initial=self.step, unit="step", disable=not progress,
+                   desc=f"{base.policy.kind} x{S} seeds on {Path(base.dataset).name}")
+        try:
+            for epoch in range(self.start_epoch, base.epochs):
+                t0 = time.perf_counter()
+                epoch_losses = self.train_epoch(epoch, bar)
+                rate = len(epoch_losses[0]) * base.batch_size * S / (time.perf_counter() - t0)
+                self.end_epoch(epoch + 1, epoch_losses, rate, logs)
+        finally:
+            bar.close()
+            for log in logs:
+                log.close()
+            for t in self.tracked:
+                t.close()
+        return [{"epochs": base.epochs, "steps": self.step, "losses": self.losses[s],
+                 "final_loss": self.losses[s][-1] if self.losses[s] else None,
+                 "final_monitor_loss": self.monitored[s].get("monitor_loss"),
+                 "final_ema_loss": self.monitored[s].get("ema_monitor_loss"),
+                 "best": dict(NO_EVAL), "out": str(c.out), "rank": 0, "world_size": 1,
+                 "seed": c.seed} for s, c in enumerate(self.configs)]
+
+    def train_epoch(self, epoch: int, bar) -> list[list[float]]:
+        """The stacked steps of ``epoch`` (0-based), each seed in its own order and noise;
+        per seed its steps' losses."""
+        batches, noises = [], []
+        for c in self.configs:
+            order, noise = epoch_generators(c.seed, epoch)
+            noises.append(noise)
+            batches.append(self.resident.batches(
+                RankBatches(self.data, self.base.batch_size, 0, 1, order), order))
+        losses: list[list[float]] = [[] for _ in self.configs]
+        for step_batches in zip(*batches, strict=True):
+            for s, v in enumerate(self.optimiser_step(step_batches, noises, epoch)):
+                losses[s].append(v)
+            bar.update(1)
+        return losses
+
+    def optimiser_step(self, batches: tuple[dict, ...], noises: list[torch.Generator],
+                       epoch: int) -> list[float]:
+        """One stacked step, seed s on ``batches[s]`` with noise from ``noises[s]``; the
+        seeds' losses (TrainingDivergedError naming the seeds whose loss is not finite)."""
+        base, params = self.base, self.params
+        for g in self.opt.param_groups:
+            g["lr"] = base.lr * lr_factor(self.step, self.warmup, self.total)
+        inputs = [self.policies[0].training_inputs(b, n)
+                  for b, n in zip(batches, noises, strict=True)]
+        stacked = {k: torch.stack([i[k] for i in inputs]) for k in inputs[0]}
+        grads, value = self.step_fn(params, stacked)
+        values = value.tolist()  # the step's one host sync
+        if not all(math.isfinite(v) for v in values):
+            bad = [self.configs[s].seed for s, v in enumerate(values) if not math.isfinite(v)]
+            raise TrainingDivergedError(f"non-finite loss at step {self.step + 1} (epoch "
+                                        f"{epoch + 1}) of seeds {bad}; every run keeps the "
+                                        f"checkpoint of epoch {epoch}; lower --lr")
+        for n, leaf in params.items():
+            leaf.grad = grads[n]
+        norms = torch.stack([g.flatten(1).norm(dim=1) for g in grads.values()]) \
+            .norm(dim=0).tolist() if self.tracked[0].active else [None] * len(values)
+        self.opt.step()
+        if self.ema is not None:
+            ema_step([self.ema[n] for n in self.averaged], [params[n] for n in self.averaged],
+                     ema_decay(self.step, base.ema_decay, base.ema_power))
+        self.step += 1
+        for s, v in enumerate(values):
+            self.tracked[s].scalars(self.step, {"train/loss": v, "train/grad_norm": norms[s],
+                                                "train/lr": self.opt.param_groups[0]["lr"]})
+        return values
+
+    def end_epoch(self, epoch: int, epoch_losses: list[list[float]], rate: float,
+                  logs: list[EpochLog]) -> None:
+        """After ``epoch`` (1-based), per seed: its weights, EMA and moments unstacked, its
+        monitor losses, its checkpoint committed, its log row and curves (``rate``:
+        samples/s of all seeds together)."""
+        S = len(self.configs)
+        for s, c in enumerate(self.configs):
+            _unstack_into(self.policies[s], self.params, s)
+            ema_s = None if self.ema is None else {k: v[s].clone() for k, v in self.ema.items()}
+            _load_moments(self.singles[s], self.opt, s)
+            self.monitored[s] = self.monitor.losses(
+                self.policies[s], None if ema_s is None else SimpleNamespace(state=ema_s),
+                self.base.precision)
+            commit_checkpoint(Path(c.out), self.bundles[s], self.sizes, ema_s, self.singles[s],
+                              c.to_json(), epoch, dict(NO_EVAL), self.device,
+                              self.data.content_sha256)
+            self.losses[s].extend(epoch_losses[s])
+            logs[s].row(epoch, self.step, sum(epoch_losses[s]) / len(epoch_losses[s]),
+                        self.opt.param_groups[0]["lr"], rate / S, "", self.monitored[s])
+            self.tracked[s].scalars(self.step, {
+                "train/samples_per_s": rate / S,
+                "monitor/raw_loss": self.monitored[s].get("monitor_loss"),
+                "monitor/ema_loss": self.monitored[s].get("ema_monitor_loss")})
+            self.tracked[s].flush()
+
+
+def _stacked_optimizer(singles: list[torch.optim.AdamW], params: dict[str, torch.Tensor],
+                       policy, lr: float, device: torch.device) -> torch.optim.AdamW:
+    """One AdamW (peak learning rate ``lr``) over the stacked ``params`` with the parameter
+    groups (weight decays) of the seeds' own optimisers ``singles`` (of policies shaped
+    like ``policy``)."""
+    by_id = {id(p): n for n, p in policy.named_parameters()}
     groups = [{**{k: v for k, v in g.items() if k != "params"},
                "params": [params[by_id[id(p)]] for p in g["params"]]}
               for g in singles[0].param_groups]
-    opt = torch.optim.AdamW(groups, lr=base.lr, betas=(0.9, 0.95),
-                            fused=device.type in ("cpu", "cuda") or None)
-    if start_epoch:  # the seeds' optimiser moments, stacked
-        for g_multi, *g_singles in zip(opt.param_groups, *(o.param_groups for o in singles),
-                                       strict=True):
-            for i, leaf in enumerate(g_multi["params"]):
-                states = [o.state[g["params"][i]] for o, g in zip(singles, g_singles,
-                                                                   strict=True)]
-                opt.state[leaf] = {"step": states[0]["step"].clone(),
-                                   "exp_avg": torch.stack([st["exp_avg"] for st in states]),
-                                   "exp_avg_sq": torch.stack([st["exp_avg_sq"]
-                                                              for st in states])}
-    ema = None
-    if base.ema_decay > 0:  # the stacked average; buffers stay as initialised (constant)
-        ema = {k: torch.stack([e[k] for e in emas]) for k in emas[0]}
-        averaged = [n for n in params if ema[n].dtype.is_floating_point]
-    resident = resident_windows(data, device, force=True)
-    monitor = MonitorBatches(data, base.batch_size, policies[0], device)
-    steps_per_epoch = len(data) // base.batch_size
-    total, warmup = steps_per_epoch * base.epochs, steps_per_epoch * base.warmup_epochs
-    logs, writers = [], []
-    for c in configs:
-        Path(c.out).mkdir(parents=True, exist_ok=True)
-        path = Path(c.out) / "log.csv"
-        new = not path.exists() or start_epoch == 0
-        columns = LOG_COLUMNS if new else _log_header(path)
-        f = open(path, "w" if new else "a", newline="")
-        w = csv.DictWriter(f, columns, extrasaction="ignore")
-        if new:
-            w.writeheader()
-        logs.append(f)
-        writers.append(w)
-    bundles = [PolicyBundle(p, data.normalizer, data.env_args, keys) for p in policies]
-    tracked = [RunLog(Path(c.out), c.log, start_epoch * steps_per_epoch, c.to_json(),
-                      data.content_sha256) for c in configs]
-    losses: list[list[float]] = [[] for _ in range(S)]
-    monitored: list[dict] = [{} for _ in range(S)]
-    step = start_epoch * steps_per_epoch
-    bar = tqdm(total=total, initial=step, unit="step", disable=not progress,
-               desc=f"{pc.kind} x{S} seeds on {Path(base.dataset).name}")
-    from kinbi.learn.ema import ema_decay, ema_step
+    return torch.optim.AdamW(groups, lr=lr, betas=(0.9, 0.95),
+                             fused=device.type in ("cpu", "cuda") or None)
 
-    try:
-        for epoch in range(start_epoch, base.epochs):
-            iters, noises = [], []
-            for c in configs:
-                order = torch.Generator().manual_seed(c.seed * 100_003 + epoch)
-                noises.append(torch.Generator().manual_seed(c.seed * 100_003 + epoch + 7919))
-                iters.append(resident.batches(RankBatches(data, base.batch_size, 0, 1, order),
-                                              order))
-            t0, epoch_losses = time.perf_counter(), [[] for _ in range(S)]
-            for batches in zip(*iters, strict=True):
-                for g in opt.param_groups:
-                    g["lr"] = base.lr * _lr_factor(step, warmup, total)
-                inputs = [policies[0].training_inputs(b, n)
-                          for b, n in zip(batches, noises, strict=True)]
-                stacked = {k: torch.stack([i[k] for i in inputs]) for k in inputs[0]}
-                grads, value = step_fn(params, stacked)
-                values = value.tolist()  # the step's one host sync
-                if not all(math.isfinite(v) for v in values):
-                    bad = [configs[s].seed for s, v in enumerate(values) if not math.isfinite(v)]
-                    raise TrainingDivergedError(f"non-finite loss at step {step + 1} (epoch "
-                                                f"{epoch + 1}) of seeds {bad}; every run keeps "
-                                                f"the checkpoint of epoch {epoch}; lower --lr")
-                for n, leaf in params.items():
-                    leaf.grad = grads[n]
-                norms = torch.stack([g.flatten(1).norm(dim=1) for g in grads.values()]) \
-                    .norm(dim=0).tolist() if tracked[0].active else [None] * S
-                opt.step()
-                if ema is not None:
-                    ema_step([ema[n] for n in averaged], [params[n] for n in averaged],
-                             ema_decay(step, base.ema_decay, base.ema_power))
-                step += 1
-                for s, v in enumerate(values):
-                    epoch_losses[s].append(v)
-                    tracked[s].scalars(step, {"train/loss": v, "train/grad_norm": norms[s],
-                                              "train/lr": opt.param_groups[0]["lr"]})
-                bar.update(1)
-            rate = len(epoch_losses[0]) * base.batch_size * S / (time.perf_counter() - t0)
-            for s, c in enumerate(configs):
-                _unstack_into(policies[s], params, s)
-                ema_s = None if ema is None else {k: v[s].clone() for k, v in ema.items()}
-                _load_moments(singles[s], opt, s)
-                monitored[s] = monitor.losses(policies[s], None if ema_s is None
-                                              else SimpleNamespace(state=ema_s), base.precision)
-                _save(Path(c.out), bundles[s], sizes, ema_s, singles[s], c, epoch + 1,
-                      {"success_rate": -1.0, "epoch": None}, device, data.content_sha256)
-                losses[s].extend(epoch_losses[s])
-                writers[s].writerow({"epoch": epoch + 1, "step": step,
-                                     "loss": f"{sum(epoch_losses[s]) / len(epoch_losses[s]):.6f}",
-                                     "lr": f"{opt.param_groups[0]['lr']:.3e}",
-                                     "samples_per_s": f"{rate / S:.1f}", "eval_success": "",
-                                     **{k: f"{v:.6f}" for k, v in monitored[s].items()}})
-                logs[s].flush()
-                tracked[s].scalars(step, {"train/samples_per_s": rate / S,
-                                          "monitor/raw_loss": monitored[s].get("monitor_loss"),
-                                          "monitor/ema_loss":
-                                              monitored[s].get("ema_monitor_loss")})
-                tracked[s].flush()
-    finally:
-        bar.close()
-        for f in logs:
-            f.close()
-        for t in tracked:
-            t.close()
-    return [{"epochs": base.epochs, "steps": step, "losses": losses[s],
-             "final_loss": losses[s][-1] if losses[s] else None,
-             "final_monitor_loss": monitored[s].get("monitor_loss"),
-             "final_ema_loss": monitored[s].get("ema_monitor_loss"),
-             "best": {"success_rate": -1.0, "epoch": None}, "out": str(c.out), "rank": 0,
-             "world_size": 1, "seed": c.seed} for s, c in enumerate(configs)]
+
+def _stack_moments(opt: torch.optim.AdamW, singles: list[torch.optim.AdamW]) -> None:
+    """The seeds' resumed AdamW states (``singles``) stacked into ``opt``'s (the inverse of
+    :func:`_load_moments`)."""
+    for g_multi, *g_singles in zip(opt.param_groups, *(o.param_groups for o in singles),
+                                   strict=True):
+        for i, leaf in enumerate(g_multi["params"]):
+            states = [o.state[g["params"][i]] for o, g in zip(singles, g_singles, strict=True)]
+            opt.state[leaf] = {"step": states[0]["step"].clone(),
+                               "exp_avg": torch.stack([st["exp_avg"] for st in states]),
+                               "exp_avg_sq": torch.stack([st["exp_avg_sq"] for st in states])}
 
 
 @torch.no_grad()

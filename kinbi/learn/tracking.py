@@ -1,11 +1,12 @@
-"""Experiment tracking: a training run's curves in TensorBoard, beside its ``log.csv``.
+"""Experiment tracking: a training run's curves, one row per epoch in ``log.csv``
+(:class:`EpochLog`) and, per step and per epoch, in TensorBoard (:class:`RunLog`).
 
 ``RunLog(out, "tensorboard", ...)`` writes TensorBoard event files to ``out/tb``
 (``torch.utils.tensorboard.SummaryWriter``): per optimiser step ``train/loss`` (raw
 weights, the step's batch), ``train/lr`` and ``train/grad_norm`` (global L2 norm of the
 gradient before the update); per epoch ``train/samples_per_s``, ``monitor/raw_loss`` and
 ``monitor/ema_loss`` (raw and evaluated weights on the fixed windows of
-:class:`~kinbi.learn.train.MonitorBatches`) and, where evaluated, ``eval/success_rate``;
+:class:`~kinbi.learn.monitor.MonitorBatches`) and, where evaluated, ``eval/success_rate``;
 once, the run's configuration and its dataset's SHA-256 as text. ``tensorboard --logdir
 OUT`` shows them; a study links each model's run as ``OUT/tensorboard/<task>-<policy>-
 K<k>-seed<s>`` so that one ``--logdir`` compares them all.
@@ -17,6 +18,7 @@ reader and the steps it trains again appear once. ``"none"`` writes nothing.
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -72,3 +74,48 @@ class RunLog:
         if self.writer is not None:
             self.writer.close()
             self.writer = None
+
+
+LOG_COLUMNS = ("epoch", "step", "loss", "lr", "samples_per_s", "eval_success",
+               "monitor_loss", "ema_monitor_loss")
+"""``log.csv``'s columns, one row per epoch: the epoch's mean training loss (raw weights,
+each step's own batch), the learning rate at its end, samples/s, the periodic success rate
+(if evaluated), and the loss of the raw and of the evaluated (EMA) weights on the same
+fixed windows and noise (:class:`~kinbi.learn.monitor.MonitorBatches`), comparable from
+epoch to epoch and run to run. Runs begun before the last two columns existed keep their
+header when resumed."""
+
+
+def log_header(path: Path) -> tuple[str, ...]:
+    """The columns of the ``log.csv`` at ``path`` (its first row)."""
+    with path.open(newline="") as f:
+        return tuple(next(csv.reader(f), LOG_COLUMNS))
+
+
+class EpochLog:
+    """A run's ``out/log.csv`` (:data:`LOG_COLUMNS`), written anew by a run that begins
+    (``start_epoch`` 0) and continued under its own header by one resumed at a later epoch;
+    each row is flushed as it is written."""
+
+    def __init__(self, out: Path, start_epoch: int):
+        path = Path(out) / "log.csv"
+        new = not path.exists() or start_epoch == 0
+        columns = LOG_COLUMNS if new else log_header(path)  # an older run's: its own
+        self._file = open(path, "w" if new else "a", newline="")
+        self._writer = csv.DictWriter(self._file, columns, extrasaction="ignore")
+        if new:
+            self._writer.writeheader()
+
+    def row(self, epoch: int, step: int, loss: float, lr: float, samples_per_s: float,
+            eval_success: str, monitored: dict[str, float]) -> None:
+        """The row of ``epoch`` (1-based) ending at optimiser step ``step``: ``loss`` the
+        epoch's mean, ``lr`` the learning rate, ``eval_success`` the periodic success rate
+        as written (empty: not evaluated), ``monitored`` the monitor losses."""
+        self._writer.writerow({"epoch": epoch, "step": step, "loss": f"{loss:.6f}",
+                               "lr": f"{lr:.3e}", "samples_per_s": f"{samples_per_s:.1f}",
+                               "eval_success": eval_success,
+                               **{k: f"{v:.6f}" for k, v in monitored.items()}})
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()

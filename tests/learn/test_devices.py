@@ -9,12 +9,13 @@ import torch
 
 from kinbi.cli import main
 from kinbi.errors import ConfigError
+from kinbi.learn.batches import normalised
 from kinbi.learn.checkpoint import load_policy
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.devices import available_devices, resolve_device
 from kinbi.learn.evaluate import evaluate
 from kinbi.learn.policies.base import PolicyConfig
-from kinbi.learn.train import RankBatches, TrainConfig, _normalise, resident_windows, train
+from kinbi.learn.train import RankBatches, TrainConfig, resident_windows, train
 
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 TINY = dict(d_emb=16, heads=2, layers=1, inference_steps=2)
@@ -100,7 +101,7 @@ def test_resident_windows_give_the_dataloaders_batches(lift2, form):
         order = torch.Generator().manual_seed(epoch)
         loader = torch.utils.data.DataLoader(
             data, batch_sampler=RankBatches(data, 16, 0, 1, order), generator=order)
-        expected = [_normalise(b, data) for b in loader]
+        expected = [normalised(b, data) for b in loader]
         order = torch.Generator().manual_seed(epoch)
         got = list(resident.batches(RankBatches(data, 16, 0, 1, order), order))
         assert len(got) == len(expected) > 1

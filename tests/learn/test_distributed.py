@@ -12,7 +12,8 @@ import torch
 from kinbi.cli import main
 from kinbi.errors import ConfigError
 from kinbi.learn.checkpoint import load_policy
-from kinbi.learn.train import RankBatches, _weights_digest
+from kinbi.learn.distributed import weights_digest
+from kinbi.learn.train import RankBatches
 
 pytestmark = pytest.mark.skipif(
     not (torch.distributed.is_available() and torch.distributed.is_gloo_available()),
@@ -75,5 +76,5 @@ def test_torchrun_two_processes_resume_train_and_agree(lift2, tmp_path):
     assert ranks[0] == ranks[1]  # all-reduced gradients: identical weights on every rank
     saved = load_policy(out, use_ema=False, kind="fm")  # rank 0's epoch-2 checkpoint
     assert json.loads((out / "train_state.json").read_text())["epoch"] == 2
-    assert _weights_digest(saved.policy) == ranks[0]
+    assert weights_digest(saved.policy) == ranks[0]
     assert not list(out.glob("*.tmp"))

@@ -46,7 +46,7 @@ def test_a_resumed_run_continues_the_same_curves(lift2, tmp_path):
     ref = train(TrainConfig(lift2, full, TINY, epochs=3, batch_size=16), progress=False)
     out = tmp_path / "resumed"
     config = TrainConfig(lift2, out, TINY, epochs=3, batch_size=16)
-    import kinbi.learn.train as trainer
+    import kinbi.learn.checkpoint as checkpoint
 
     calls = {"n": 0}
 
@@ -55,12 +55,12 @@ def test_a_resumed_run_continues_the_same_curves(lift2, tmp_path):
             calls["n"] += 1
         if calls["n"] == 3 and point == "commit":
             raise KeyboardInterrupt
-    trainer.COMMIT_HOOK = killed_in_epoch_3
+    checkpoint.COMMIT_HOOK = killed_in_epoch_3
     try:
         with pytest.raises(KeyboardInterrupt):
             train(config, progress=False)
     finally:
-        trainer.COMMIT_HOOK = None
+        checkpoint.COMMIT_HOOK = None
     r = train(config, progress=False)  # resumes at epoch 2: the third epoch's steps again
     steps = [e.step for e in _events(out).Scalars("train/loss")]
     assert steps == list(range(1, ref["steps"] + 1))  # no gap, no step twice

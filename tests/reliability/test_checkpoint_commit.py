@@ -11,7 +11,7 @@ import threading
 
 import pytest
 
-import kinbi.learn.train as trainer
+import kinbi.learn.checkpoint as checkpoint
 from kinbi.learn.checkpoint import CheckpointError, load_policy
 from kinbi.learn.commit import COMMIT, commit_files, recover
 from kinbi.learn.policies.base import PolicyConfig
@@ -48,11 +48,11 @@ def reference(world, tmp_path_factory):
         if point == "write model.safetensors":
             epoch["n"] += 1
         points.append((epoch["n"], point))
-    trainer.COMMIT_HOOK = record
+    checkpoint.COMMIT_HOOK = record
     try:
         train(_config(world, out), progress=False)
     finally:
-        trainer.COMMIT_HOOK = None
+        checkpoint.COMMIT_HOOK = None
     second = [p for e, p in points if e == 2]
     assert second[0] == "write model.safetensors" and "commit" in second and \
         second[-1] == "done" and len(second) == 2 * len(FILES) + 2
@@ -75,12 +75,12 @@ def test_a_kill_at_any_point_of_a_commit_resumes_to_the_same_weights(world, tmp_
     weights, points = reference
     for i, point in enumerate(points):
         out = tmp_path / f"kill{i}"
-        trainer.COMMIT_HOOK = _interrupt_at(point, Killed())
+        checkpoint.COMMIT_HOOK = _interrupt_at(point, Killed())
         try:
             with pytest.raises(Killed):
                 train(_config(world, out), progress=False)
         finally:
-            trainer.COMMIT_HOOK = None
+            checkpoint.COMMIT_HOOK = None
         # what a reader sees now: one epoch's files, or a refusal naming the cut commit
         if (out / COMMIT).is_file():
             with pytest.raises(CheckpointError, match="cut short"):
@@ -96,12 +96,12 @@ def test_a_kill_at_any_point_of_a_commit_resumes_to_the_same_weights(world, tmp_
 def test_a_full_disk_at_any_write_keeps_an_epoch_whole(world, tmp_path, reference, at):
     weights, _ = reference
     out = tmp_path / "full"
-    trainer.COMMIT_HOOK = _interrupt_at(at, OSError(errno.ENOSPC, "No space left on device"))
+    checkpoint.COMMIT_HOOK = _interrupt_at(at, OSError(errno.ENOSPC, "No space left on device"))
     try:
         with pytest.raises(CheckpointError, match="hold epoch 1; free space"):
             train(_config(world, out), progress=False)
     finally:
-        trainer.COMMIT_HOOK = None
+        checkpoint.COMMIT_HOOK = None
     assert json.loads((out / "train_state.json").read_text())["epoch"] == 1
     assert not list(out.glob("*.next")) and not (out / COMMIT).exists()
     train(_config(world, out), progress=False)
@@ -132,7 +132,7 @@ def test_a_second_training_into_the_same_directory_is_refused(world, tmp_path):
         if not started.is_set():
             started.set()
             threading.Event().wait(1.0)
-    trainer.COMMIT_HOOK = hook
+    checkpoint.COMMIT_HOOK = hook
     try:
         t = threading.Thread(target=train, args=(_config(world, out),), kwargs={
             "progress": False})
@@ -144,7 +144,7 @@ def test_a_second_training_into_the_same_directory_is_refused(world, tmp_path):
             failures.append(exc)
         t.join()
     finally:
-        trainer.COMMIT_HOOK = None
+        checkpoint.COMMIT_HOOK = None
     assert failures and "training run" in str(failures[0])
 
 
