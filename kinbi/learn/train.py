@@ -77,6 +77,7 @@ __all__ = [  # with what moved out and is still imported from here
     "check_run_directory", "lr_factor", "make_optimizer", "policy_for_dataset",
     "resident_windows", "train", "training_windows"]
 
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run.

@@ -19,8 +19,6 @@ Bad input fails before the server starts (:func:`kinbi.viewer.config.resolve`).
 from __future__ import annotations
 
 import json
-import math
-import os
 import queue
 import threading
 import time
@@ -32,14 +30,14 @@ from kinbi.outputs import write_text_atomic
 from kinbi.sim.timing import CONTROL_DT
 from kinbi.tasks import list_tasks, make_task
 from kinbi.tasks.base import BimanualTask
-from kinbi.viewer import pacing
+from kinbi.viewer import pacing, readout
 from kinbi.viewer.config import ViewerConfig, resolve
-from kinbi.viewer.interface import Command, DatasetView, PanelState
+from kinbi.viewer.interface import Command, PanelState
 from kinbi.viewer.keyframes import Keyframes
 from kinbi.viewer.mirror import SceneMirror
 from kinbi.viewer.server import start_server
 from kinbi.viewer.sources import ExpertSource, Outcome, Source, TeleopSource
-from kinbi.viewer.stats import RateMeter, rss_mb
+from kinbi.viewer.stats import RateMeter
 
 __all__ = ["CAMERA_LOOK_AT", "CAMERA_POSITION", "Viewer", "ViewerConfig"]
 
@@ -365,37 +363,18 @@ class Viewer:
     def _banner(self) -> None:
         from kinbi.viewer.overlays import banner_html
 
-        env = self.env
-        where = self.source.describe(self.task, self.seed)
-        step = f"step {env.steps}/{env.horizon}"
-        if self.done and self.outcome is not None:
-            status = "success" if self.outcome.success else "failure"
-            detail = "" if self.outcome.success else f" ({self.outcome.reason})"
-            text = f"{where} · {step}{detail}"
-        elif self.recorder.active:
-            status, text = "recording", f"{where} · {step} · {self.recorder.steps} recorded"
-        else:
-            status = "running" if self.playing else "paused"
-            text = f"{where} · {step}"
+        status, text = readout.banner(self)
         html = banner_html(status, text)
         if html != self._banner_html:
             self._banner_html = html
+            step = f"step {self.env.steps}/{self.env.horizon}"
             self.overlays.show_banner(f"{status.upper()} · seed {self.seed} · {step}")
         self.status = status
 
     # ---------------------------------------------------------- publishing
     def panel_state(self) -> PanelState:
-        """What the panel shows now."""
-        d, recorder = self.dataset, self.recorder
-        return PanelState(
-            task=self.task, source=self.source.kind, sources=tuple(self.sources),
-            backend=self.backend, seed=self.seed, speed=self.speed, playing=self.playing,
-            auto_advance=self.auto_advance, fixed=frozenset(self.source.fixed),
-            dataset=DatasetView(d.episode, d.episodes, d.length, d.frame) if d else None,
-            playing_dataset=self.source is d, teleoperated=self.source.teleoperated,
-            recording=recorder.active, recorded=recorder.steps, video=self.mp4.active,
-            banner=self._banner_html, teleop_note=self.teleop.note, video_note=self.mp4.note,
-            stats=self._stats_text, settings=self._settings)
+        """What the panel shows now (:func:`kinbi.viewer.readout.panel_state`)."""
+        return readout.panel_state(self, self._banner_html, self._stats_text, self._settings)
 
     def publish(self, now: float | None = None) -> int:
         """Push the scene for wall time ``now``, as one atomic batch: body poses and TCP
@@ -445,43 +424,17 @@ class Viewer:
 
     # ---------------------------------------------------------------- stats
     def stats(self, now: float | None = None) -> dict:
-        """Live figures (see :class:`ViewerConfig`'s ``stats``)."""
-        now = time.perf_counter() if now is None else now
-        rss, peak = rss_mb()
-        scene = self.server.scene
-        nodes = [n for n in self.mirror.node_names if scene.get_handle_by_name(n) is not None]
-        steps_per_s = self.sim.rate(now) / CONTROL_DT
-        busy = self.step_seconds.rate(now)  # wall seconds spent stepping per wall second
-        return {
-            "host": self.server.get_host(), "port": self.server.get_port(),
-            "pid": os.getpid(), "clients": len(self.server.get_clients()),
-            "task": self.task, "source": self.source.kind, "backend": self.backend,
-            "seed": self.seed, "step": self.env.steps, "status": self.status,
-            "episodes": self.episodes, "steps": self.steps,
-            "updates_per_second": self.updates.rate(now),
-            "real_time_factor": self.real_time_factor(now),
-            "step_ms": 1e3 * busy / steps_per_s if steps_per_s else 0.0,
-            "speed": self.speed if math.isfinite(self.speed) else "max",
-            "rss_mb": rss, "peak_rss_mb": peak,
-            "scene_nodes": nodes, "pose_messages": self.mirror.messages,
-            "predictions": self.source.predictions,
-        }
+        """Live figures (see :class:`ViewerConfig`'s ``stats``; :mod:`kinbi.viewer.readout`)."""
+        return readout.live_stats(self, now)
 
     def real_time_factor(self, now: float | None = None) -> float:
         """Simulated seconds per wall second while the episode plays (recent window)."""
-        active = self.active.rate(now)
-        return self.sim.rate(now) / active if active > 0 else 0.0
+        return readout.real_time_factor(self, now)
 
     def write_stats(self, now: float) -> None:
         """The panel's stats line (shown at the next push) and the ``--stats`` file."""
         s = self.stats(now)
-        rtf = s["real_time_factor"]
-        pace = f"{rtf:.2f}x real time" if self.playing and not self.done else "not stepping"
-        self._stats_text = (
-            f"{s['updates_per_second']:.0f} scene updates/s · {pace} · "
-            f"RSS {s['rss_mb']:.0f} MB" + (f"  \n{self._status_note}" if self._status_note
-                                           else ""))
-        path = self.config.stats
-        if path is None:
-            return
-        write_text_atomic(Path(path), json.dumps(s, indent=1))
+        self._stats_text = readout.stats_line(s, self.playing and not self.done,
+                                              self._status_note)
+        if self.config.stats is not None:
+            write_text_atomic(Path(self.config.stats), json.dumps(s, indent=1))
