@@ -146,6 +146,30 @@ def test_resume_extends_a_finished_file_and_refuses_to_shrink_it(lift3, tmp_path
     assert path.read_bytes() == before
 
 
+def test_a_kill_before_the_first_new_index_leaves_a_finished_file_whole(lift3, tmp_path,
+                                                                         monkeypatch):
+    """Extending a finished file gives it a second name in the parts (no copy); a kill
+    before the new index replaces it leaves the file as it was, and a rerun extends it."""
+    from kinbi.data import store
+
+    class Killed(BaseException):
+        pass
+
+    def killed(path, write):
+        raise Killed
+    path = tmp_path / "grow.hdf5"
+    path.write_bytes(lift3.read_bytes())
+    before = path.read_bytes()
+    monkeypatch.setattr(store, "_replace_atomically", killed)
+    with pytest.raises(Killed):
+        collect(CollectConfig("lift", 4, path, seed=10), progress=False)
+    assert path.read_bytes() == before and info(path)["seeds"] == [10, 11, 12]
+    monkeypatch.undo()
+    collect(CollectConfig("lift", 4, path, seed=10), progress=False)
+    assert info(path)["seeds"] == [10, 11, 12, 13]
+    assert not store.parts_dir(path).exists()
+
+
 def test_another_tasks_file_and_bad_files_are_refused_untouched(lift3, tmp_path, capsys):
     other = tmp_path / "other.hdf5"
     other.write_bytes(lift3.read_bytes())
