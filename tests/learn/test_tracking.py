@@ -1,5 +1,6 @@
 """TensorBoard logging: the event files read back hold the scalars the trainer logged, and
-a resumed run continues the same curves without a gap or a repeated step."""
+a resumed run continues the same curves without a gap or a repeated step; log.csv keeps a
+resumed run's own header."""
 
 from __future__ import annotations
 
@@ -76,3 +77,26 @@ def test_tracking_off_and_unknown_trackers(lift2, tmp_path):
     assert not (out / "tb").exists()
     with pytest.raises(UnknownNameError, match="unknown tracker 'mlflow'"):
         dataclasses.replace(TrainConfig(lift2, out, TINY), log="mlflow")
+
+
+def test_log_csv_continues_under_its_own_header_and_begins_anew(tmp_path):
+    """A run resumed at a later epoch appends under the header its log has (an older run's
+    without the monitor columns keeps it); a run begun at epoch 0 writes the columns anew."""
+    import csv
+
+    from kinbi.learn.tracking import LOG_COLUMNS, EpochLog
+
+    old = ("epoch", "step", "loss", "lr", "samples_per_s", "eval_success")
+    (tmp_path / "log.csv").write_text(",".join(old) + "\r\n1,7,1.000000,1.000e-04,9.0,\r\n")
+    log = EpochLog(tmp_path, start_epoch=1)
+    log.row(2, 14, 0.5, 5e-5, 10.04, "0.250", {"monitor_loss": 0.4, "ema_monitor_loss": 0.3})
+    log.close()
+    rows = list(csv.reader((tmp_path / "log.csv").open()))
+    assert rows == [list(old), ["1", "7", "1.000000", "1.000e-04", "9.0", ""],
+                    ["2", "14", "0.500000", "5.000e-05", "10.0", "0.250"]]
+    log = EpochLog(tmp_path, start_epoch=0)
+    log.row(1, 7, 2.0, 1e-4, 8.0, "", {"monitor_loss": 0.4, "ema_monitor_loss": 0.3})
+    log.close()
+    assert list(csv.reader((tmp_path / "log.csv").open())) == [
+        list(LOG_COLUMNS), ["1", "7", "2.000000", "1.000e-04", "8.0", "", "0.400000",
+                            "0.300000"]]
