@@ -262,7 +262,9 @@ class Trainer:
     windows, the policy, its optimiser and EMA, a resumed run's state), then per epoch
     :meth:`train_epoch` (its optimiser steps, :meth:`optimiser_step`) and, on rank 0 only,
     :meth:`end_epoch`: the monitor losses, :meth:`commit`, :meth:`periodic_evaluation` and
-    the log row. :meth:`run` does them all and returns :func:`train`'s summary."""
+    the log row. :meth:`run` does them all and returns :func:`train`'s summary.
+    :func:`train` is the entry point: it joins the process group, checks the run directory
+    and holds its lock before it builds one."""
 
     def __init__(self, config: TrainConfig, rank: int = 0, world: int = 1,
                  device: torch.device | None = None, allow_other_dataset: bool = False):
