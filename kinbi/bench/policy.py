@@ -22,9 +22,11 @@ from torch import nn
 
 from kinbi.learn.checkpoint import build_policy
 from kinbi.learn.devices import resolve_device
+from kinbi.learn.forms import VECTOR
 from kinbi.learn.inference import SamplerOptions, make_sampler, sampler_in_use
 from kinbi.learn.lie_torch import matrix_to_quat, random_rotation
 from kinbi.learn.policies.base import PolicyConfig, config_from_name
+from kinbi.learn.policies.registry import data_form
 from kinbi.limits import MAX_BATCH, check_count, max_threads
 
 POLICIES = ("dp", "fm", "actionflow", "actionflow[ipa=points]", "noipa")
@@ -35,7 +37,7 @@ OBS_DIM, ACTION_DIM, POSES, FEATURES = 35, 14, 5, 1
 
 def _batch(kind: str, config: PolicyConfig, B: int, g: torch.Generator) -> dict:
     T_o, T_p = config.obs_horizon, config.pred_horizon
-    if kind in ("dp", "fm"):
+    if data_form(kind) is VECTOR:
         return {"obs": torch.randn(B, T_o, OBS_DIM, generator=g),
                 "action": torch.rand(B, T_p, ACTION_DIM, generator=g) * 2 - 1}
 
@@ -115,8 +117,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     first_chunk_s = time.perf_counter() - start
     chunk_ms = _time(lambda: sampler.sample(one, gens), repeats, dev)
 
-    tokens = (config.pred_horizon + config.obs_horizon + 1 if kind in ("dp", "fm")
-              else 2 * config.pred_horizon + POSES * config.obs_horizon)
+    tokens = policy.token_count()
     layer = nn.TransformerEncoderLayer(config.d_emb, config.heads, 4 * config.d_emb, 0.0,
                                        batch_first=True)
     bare = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False).to(dev)

@@ -20,6 +20,7 @@ from kinbi.learn.checkpoint import PolicyBundle, save_policy
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.evaluate import evaluate
 from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.policies.registry import data_form
 from kinbi.learn.train import policy_for_dataset
 
 TASK = "lift"
@@ -31,7 +32,7 @@ def random_checkpoint(kind: str, out: Path, demos: Path) -> Path:
     """A checkpoint of a ``kind`` policy with random weights for the observations of the
     dataset ``demos`` (its normaliser, keys and env_args)."""
     config = PolicyConfig(kind=kind)
-    form = "vector" if kind in ("dp", "fm") else "pose"
+    form = data_form(kind).name
     data = WindowDataset(demos, WindowConfig(config.obs_horizon, config.pred_horizon, form))
     policy, sizes, keys = policy_for_dataset(config, data, seed=0)
     save_policy(out, PolicyBundle(policy, data.normalizer, data.env_args, keys), sizes)

@@ -15,12 +15,21 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 import kinbi.experiments.thesis_results as thesis
+from kinbi.learn.policies.registry import POLICIES, policy_kind
 from kinbi.outputs import atomic_path
 
-COLORS = {"dp": "#1f77b4", "fm": "#ff7f0e", "noipa": "#2ca02c", "actionflow": "#d62728"}
-LABELS = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "ActionFlow"}
 ORDER = thesis.POLICIES
 THESIS_STYLE = {"alpha": 0.45, "hatch": "///", "edgecolor": "black", "linewidth": 0.5}
+
+
+def colour(kind: str, default: str = "grey") -> str:
+    """A policy kind's colour (its registry entry's), ``default`` for another name."""
+    return policy_kind(kind).colour if kind in POLICIES else default
+
+
+def label(kind: str) -> str:
+    """A policy kind's name in figures (its registry entry's), else the name itself."""
+    return policy_kind(kind).label if kind in POLICIES else kind
 
 
 def _policies(rows: list[dict]) -> list[str]:
@@ -34,7 +43,7 @@ def _whisker(row_or_rate) -> tuple[float, list[list[float]]]:
 
 
 def _legend(ax, policies: list[str], with_thesis: bool) -> None:
-    handles = [Patch(color=COLORS[p], label=LABELS[p]) for p in policies]
+    handles = [Patch(color=colour(p), label=label(p)) for p in policies]
     handles.append(Patch(facecolor="grey", label="kinbi"))
     if with_thesis:
         handles.append(Patch(facecolor="grey", label="thesis", **THESIS_STYLE))
@@ -62,14 +71,14 @@ def _grouped_bars(ax, groups: list[str], rows: list[dict], policies: list[str],
             row = index.get((group, policy))
             if row is not None:
                 mean, err = _whisker(row)
-                ax.bar(x, mean, width, color=COLORS[policy], yerr=err, capsize=2,
+                ax.bar(x, mean, width, color=colour(policy), yerr=err, capsize=2,
                        error_kw={"elinewidth": 0.8})
                 ax.text(x, row["max"] + 0.015, f"{mean:.2f}", ha="center", va="bottom",
                         fontsize=5, rotation=90)  # a zero bar is visible by its label
             ref = thesis_of(group, policy)
             if ref is not None:
                 mean, err = _whisker(ref._asdict())
-                ax.bar(x + width, mean, width, color=COLORS[policy], yerr=err, capsize=2,
+                ax.bar(x + width, mean, width, color=colour(policy), yerr=err, capsize=2,
                        error_kw={"elinewidth": 0.8}, **THESIS_STYLE)
                 drew_thesis = True
     ax.set_xticks(np.arange(len(groups)), groups, fontsize=8)
@@ -136,7 +145,7 @@ def loss_figure(models: list[dict], path: Path, title: str) -> Path:
         for m in sorted(mine, key=lambda m: (m["policy"], m["demos"])):
             steps, loss = zip(*m["loss_curve"], strict=True)
             base = m["policy"].split("[")[0]
-            ax.plot(steps, loss, color=COLORS.get(base, "gray"),
+            ax.plot(steps, loss, color=colour(base, "gray"),
                     alpha=1.0 if m["demos"] == top else 0.45, linewidth=1.0,
                     label=m["policy"] + ("" if m["demos"] == top else f" K={m['demos']}"))
         ax.set_yscale("log")
@@ -163,7 +172,7 @@ def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
             ref = thesis.SAMPLE_EFFICIENCY.get(task, {}).get(policy)
             if ref:
                 ks = sorted(ref)
-                ax.plot(ks, [ref[k].mean for k in ks], "--", color=COLORS[policy], alpha=0.5,
+                ax.plot(ks, [ref[k].mean for k in ks], "--", color=colour(policy), alpha=0.5,
                         marker="s", markersize=3)
                 drew_thesis = True
             mine = sorted((r for r in rows if r["task"] == task and r["policy"] == policy),
@@ -172,7 +181,7 @@ def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
                 ks = [r["demos"] for r in mine]
                 means = [r["mean"] for r in mine]
                 err = [[r["mean"] - r["min"] for r in mine], [r["max"] - r["mean"] for r in mine]]
-                ax.errorbar(ks, means, yerr=err, color=COLORS[policy], marker="o",
+                ax.errorbar(ks, means, yerr=err, color=colour(policy), marker="o",
                             markersize=4, capsize=2, linewidth=1.5)
         ax.set_xscale("log")
         ax.set_xticks(thesis.SAMPLE_EFFICIENCY_DEMOS,
@@ -184,7 +193,7 @@ def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate")
     fig.suptitle(title, fontsize=9)
-    handles = [Patch(color=COLORS[p], label=LABELS[p]) for p in policies]
+    handles = [Patch(color=colour(p), label=label(p)) for p in policies]
     from matplotlib.lines import Line2D
 
     handles.append(Line2D([], [], color="grey", marker="o", label="kinbi"))
@@ -206,7 +215,7 @@ def recipe_figure(rows: list[dict], path: Path, title: str) -> Path:
         mine = [r for r in rows if r["task"] == task and r["policy"].split("[")[0] == policy]
         names = list(dict.fromkeys(r["policy"] for r in mine))
         x = np.arange(len(names))
-        for setup, style in (("train_task", {"color": COLORS.get(policy, "grey")}),
+        for setup, style in (("train_task", {"color": colour(policy)}),
                              ("validation", {"facecolor": "none", "edgecolor": "black"})):
             by = {r["policy"]: r for r in mine if r["setup"] == setup}
             heights = [by[n]["mean"] if n in by else 0.0 for n in names]
@@ -221,7 +230,7 @@ def recipe_figure(rows: list[dict], path: Path, title: str) -> Path:
         short = [n.split("[", 1)[1].rstrip("]") if "[" in n else "base" for n in names]
         ax.set_xticks(x, short, rotation=60, ha="right", fontsize=7)
         ax.set_ylim(0, 1.05)
-        ax.set_title(f"{task}: {LABELS.get(policy, policy)}", fontsize=9)
+        ax.set_title(f"{task}: {label(policy)}", fontsize=9)
         if i == 0:
             ax.set_ylabel("success rate")
             ax.legend(fontsize=7, loc="upper left")

@@ -21,9 +21,14 @@ import sys
 from pathlib import Path
 
 import kinbi.experiments.thesis_results as thesis
+from kinbi.learn.policies.registry import POLICIES, POSE_KINDS, policy_kind
 
 NOT_RUN = "not run yet"
-NAMES = {"dp": "DP", "fm": "FM", "noipa": "noIPA", "actionflow": "AF"}
+
+
+def short_label(kind: str) -> str:
+    """A policy kind's name in tables (its registry entry's), else the name itself."""
+    return policy_kind(kind).short_label if kind in POLICIES else kind
 
 
 def fmt_thesis(rate: thesis.Rate | None) -> str:
@@ -56,7 +61,7 @@ def _find(index: dict, task: str, policy: str, setup: str, demos: int | None = N
 
 def sanity_table(payload: dict | None = None) -> str:
     index = _index(payload)
-    head = "| task | " + " | ".join(f"{NAMES[p]} thesis | {NAMES[p]} kinbi"
+    head = "| task | " + " | ".join(f"{short_label(p)} thesis | {short_label(p)} kinbi"
                                     for p in thesis.POLICIES) + " |"
     lines = [head, "|---|" + "---:|" * (2 * len(thesis.POLICIES))]
     for task in thesis.SANITY_TASKS:
@@ -86,7 +91,7 @@ def sample_efficiency_table(payload: dict | None = None) -> str:
     for task in thesis.SAMPLE_EFFICIENCY_TASKS:
         for p in thesis.POLICIES:
             ref = thesis.SAMPLE_EFFICIENCY[task][p]
-            lines.append(f"| `{task}` | {NAMES[p]} | thesis | "
+            lines.append(f"| `{task}` | {short_label(p)} | thesis | "
                          + " | ".join(fmt_thesis(ref.get(k)) for k in ks) + " |")
             row = {k: _find(index, task, p, "train_task", k) for k in ks}
             lines.append("| | | kinbi | " + " | ".join(
@@ -114,7 +119,7 @@ def invariance_table(payload: dict | None = None) -> str:
             if s in thesis.INVARIANCE:
                 cells.append(fmt_thesis(thesis.INVARIANCE[s][p]))
             cells.append(fmt_kinbi(_find(index, "lift", p, s)))
-        lines.append(f"| {NAMES[p]} | " + " | ".join(cells) + " |")
+        lines.append(f"| {short_label(p)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -123,7 +128,7 @@ def variants_table(payload: dict | None = None) -> str:
     such as ``actionflow[noise=thesis]``), on every evaluation setup: one row per model."""
     rows = payload["results"] if payload else []
     names = list(dict.fromkeys(r["policy"] for r in rows
-                               if r["policy"].split("[")[0] in ("actionflow", "noipa")))
+                               if r["policy"].split("[")[0] in POSE_KINDS))
     setups = list(dict.fromkeys(r["setup"] for r in rows))
     index = _index(payload)
     lines = ["| model | " + " | ".join(setups) + " |", "|---|" + "---:|" * len(setups)]
@@ -156,7 +161,7 @@ def transfer_table(payload: dict | None = None) -> str:
             if row is not None and base is not None and base["mean"] > 0:
                 text += f", {row['mean'] / base['mean']:.0%} of Panda"
             cells.append(text)
-        lines.append(f"| {NAMES[p]} | " + " | ".join(cells) + " |")
+        lines.append(f"| {short_label(p)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -172,7 +177,7 @@ def transfer_ik_table(payload: dict | None = None) -> str:
         text = fmt_kinbi(row)
         if row is not None and base is not None and base["mean"] > 0:
             text += f", {row['mean'] / base['mean']:.0%} of ik"
-        lines.append(f"| {NAMES[p]} | {fmt_kinbi(base)} | {text} |")
+        lines.append(f"| {short_label(p)} | {fmt_kinbi(base)} | {text} |")
     return "\n".join(lines)
 
 
@@ -212,7 +217,7 @@ def below_thesis_table(payload: dict | None = None) -> str:
         reasons = failures.get((r["task"], r["policy"], r["demos"]), Counter())
         top = "; ".join(f"{why} ({n})" for why, n in _grouped(reasons).most_common(2))
         lines.append(
-            f"| `{r['task']}` | {NAMES.get(r['policy'], r['policy'])} | {r['demos']} | "
+            f"| `{r['task']}` | {short_label(r['policy'])} | {r['demos']} | "
             f"{r['successes']}/{r['rollouts']} | {fmt_thesis(thesis.Rate(**ref))} | "
             f"{m.get('steps', '?')} | "
             + (f"{m['final_loss']:.3f}" if "final_loss" in m else "?")
@@ -296,7 +301,7 @@ def recipe_table(payload: dict | None = None) -> str:
         val = _find(index, task, policy, "validation")
         delta = "—" if row is None or base is None or policy == kind else \
             f"{row['mean'] - base['mean']:+.2f}"
-        lines.append(f"| `{task}` | {NAMES.get(kind, kind)} | {rest.rstrip(']') or 'base'} | "
+        lines.append(f"| `{task}` | {short_label(kind)} | {rest.rstrip(']') or 'base'} | "
                      f"{n:,} | {fmt_kinbi(val)} | {fmt_kinbi(row)} | {delta} |")
     return "\n".join(lines)
 

@@ -25,7 +25,7 @@ from safetensors.torch import load_file, save_file
 from kinbi.errors import KinbiError
 from kinbi.learn.data import OBS_LAYOUT, Normalizer
 from kinbi.learn.policies.base import Policy, PolicyConfig
-from kinbi.learn.policies.registry import build_policy
+from kinbi.learn.policies.registry import build_policy, policy_kind
 from kinbi.outputs import atomic_path, write_text_atomic
 
 FORMAT = 1
@@ -161,7 +161,7 @@ def load_policy(directory: str | Path, use_ema: bool = True,
     if config.kind != meta["kind"]:
         raise CheckpointError(f"{path}: corrupt (kind {meta['kind']!r}, config of a "
                               f"{config.kind!r} policy)")
-    if config.kind in ("dp", "fm") and meta.get("obs_layout") != OBS_LAYOUT:
+    if policy_kind(config.kind).checks_obs_layout and meta.get("obs_layout") != OBS_LAYOUT:
         raise CheckpointError(f"{directory}: observation layout {meta.get('obs_layout')!r}, "
                               f"this kinbi builds {OBS_LAYOUT!r} (retrain the policy)")
     recorded = meta.get("sha256") or {}

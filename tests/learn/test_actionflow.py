@@ -11,8 +11,10 @@ import torch
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.inference import SamplerOptions, make_sampler, sampler_in_use
 from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
-from kinbi.learn.policies.actionflow import ActionFlowPolicy, tcp_index_from_names
+from kinbi.learn.nets import IPABlock, MHABlock
+from kinbi.learn.policies.actionflow import ActionFlowPolicy, ipa_block, tcp_index_from_names
 from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.policies.registry import build_policy
 
 F64 = torch.float64
 T_O, T_P, N, F = 2, 3, 4, 1
@@ -34,9 +36,15 @@ def _config(kind: str, **options) -> PolicyConfig:
     return PolicyConfig(**{**base, **options})
 
 
-def _policy(kind: str, seed: int = 0, dtype=F64, **options) -> ActionFlowPolicy:
+def _policy(kind: str, seed: int = 0, dtype=F64, features: int = F, **options
+            ) -> ActionFlowPolicy:
     torch.manual_seed(seed)
-    return ActionFlowPolicy(_config(kind, **options), N, F).to(dtype)
+    return build_policy(_config(kind, **options), {"poses": N, "features": features}).to(dtype)
+
+
+def _actionflow(poses: int = N, features: int = F, **kwargs) -> ActionFlowPolicy:
+    return ActionFlowPolicy(_config("actionflow"), poses, features, block=ipa_block,
+                            pose_embedding=False, **kwargs)
 
 
 def _poses(R: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
@@ -129,8 +137,7 @@ def test_loss_and_sample_shapes_and_gradients(kind):
 
 
 def test_no_features_and_seeded_training_loss():
-    torch.manual_seed(0)
-    policy = ActionFlowPolicy(_config("actionflow"), N, 0).to(F64)
+    policy = _policy("actionflow", features=0)
     assert policy.obs_in is None
     scene = _scene(2)
     scene["obs_features"] = scene["obs_features"][..., :0]
@@ -148,9 +155,9 @@ def test_tcp_index_rule_and_checkpoint_round_trip():
     assert tcp_index_from_names(transport) == (3, 6)
     with pytest.raises(ConfigError, match="right_tcp"):
         tcp_index_from_names(["cup", "left_tcp"])
-    default = ActionFlowPolicy(_config("actionflow"), N, F)
+    default = _actionflow()
     assert default.tcp_index.tolist() == [N - 2, N - 1]
-    custom = ActionFlowPolicy(_config("actionflow"), N, F, tcp_index=(0, 2))
+    custom = _actionflow(tcp_index=(0, 2))
     assert "tcp_index" in custom.state_dict()
     default.load_state_dict(custom.state_dict())
     assert default.tcp_index.tolist() == [0, 2]
@@ -314,15 +321,27 @@ def test_invalid_inputs_raise():
 
 
 def test_invalid_construction_raises():
-    with pytest.raises(ConfigError, match="actionflow or noipa"):
-        ActionFlowPolicy(_config("fm"), N, F)
     with pytest.raises(ConfigError, match="two TCP poses"):
-        ActionFlowPolicy(_config("actionflow"), 1, F)
+        _actionflow(poses=1)
     with pytest.raises(ConfigError, match="features"):
-        ActionFlowPolicy(_config("actionflow"), N, -1)
+        _actionflow(features=-1)
     for bad in [(1, 1), (0, N), (0,)]:
         with pytest.raises(ConfigError, match="tcp_index"):
-            ActionFlowPolicy(_config("actionflow"), N, F, tcp_index=bad)
+            _actionflow(tcp_index=bad)
+
+
+def test_the_builders_choose_the_blocks_and_the_pose_embedding():
+    """ActionFlow: IPA blocks of its ``ipa``, no pose embedding; noIPA: plain attention
+    blocks and the pose embedding; the same class and the same parameter names otherwise."""
+    for ipa in ("thesis", "points"):
+        af = _policy("actionflow", ipa=ipa)
+        assert all(type(b) is IPABlock for b in af.encoder.blocks) and af.pose_in is None
+        assert len(af.encoder.blocks) == 2
+    noipa = _policy("noipa")
+    assert all(type(b) is MHABlock for b in noipa.encoder.blocks)
+    assert noipa.pose_in is not None and type(noipa) is ActionFlowPolicy
+    shared = {k.split(".")[0] for k in noipa.state_dict()} - {"pose_in"}
+    assert shared == {k.split(".")[0] for k in af.state_dict()}
 
 
 # ------------------------------------------------------------------ compiled sampler

@@ -15,7 +15,7 @@ from kinbi.learn.checkpoint import CheckpointError, PolicyBundle, load_policy
 from kinbi.learn.data import WindowConfig, WindowDataset
 from kinbi.learn.evaluate import evaluate
 from kinbi.learn.policies.base import PolicyConfig
-from kinbi.learn.policies.vector import VectorPolicy
+from kinbi.learn.policies.flow_matching import FlowMatchingPolicy
 from kinbi.learn.runner import check_fits
 from kinbi.learn.train import TrainConfig, train
 from kinbi.tasks import make_task
@@ -65,7 +65,7 @@ def test_vector_policy_of_other_sizes_is_refused(fm):
     D, A = bundle.policy.obs_dim, bundle.policy.action_dim
     for obs_dim, action_dim, message in [(D + 1, A, f"vector of {D} values.*takes {D + 1}"),
                                          (D, 12, "predicts 12-value actions.*takes 14")]:
-        other = VectorPolicy(PolicyConfig(kind="fm", **TINY), obs_dim, action_dim)
+        other = FlowMatchingPolicy(PolicyConfig(kind="fm", **TINY), obs_dim, action_dim)
         with pytest.raises(CheckpointError, match=message):
             check_fits(PolicyBundle(other, bundle.normalizer, bundle.env_args,
                                     bundle.obs_keys), env)

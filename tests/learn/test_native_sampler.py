@@ -30,6 +30,7 @@ from kinbi.learn.native import build
 from kinbi.learn.native.actionflow import NativeSampler, pack_linear
 from kinbi.learn.policies.actionflow import ActionFlowPolicy
 from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.policies.registry import build_policy
 
 pytestmark = pytest.mark.skipif(not build.cpu_supported() or shutil.which("cc") is None,
                                 reason="the C sampler needs x86-64 with AVX2/FMA and a cc")
@@ -42,7 +43,7 @@ def _policy(seed: int = 0, kind: str = "actionflow", **options) -> ActionFlowPol
     base = dict(kind=kind, obs_horizon=T_O, pred_horizon=T_P, d_emb=64, heads=4,
                 layers=2, inference_steps=10)
     torch.manual_seed(seed)
-    policy = ActionFlowPolicy(PolicyConfig(**{**base, **options}), N, 1)
+    policy = build_policy(PolicyConfig(**{**base, **options}), {"poses": N, "features": 1})
     g = torch.Generator().manual_seed(seed + 1)
     with torch.no_grad():
         for t in policy.parameters():

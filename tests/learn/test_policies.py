@@ -11,7 +11,7 @@ from kinbi.errors import ConfigError
 from kinbi.learn.checkpoint import CheckpointError, load_policy
 from kinbi.learn.evaluate import evaluate, parse_transform, wilson_interval
 from kinbi.learn.policies.base import PolicyConfig
-from kinbi.learn.policies.vector import VectorPolicy
+from kinbi.learn.policies.registry import build_policy
 from kinbi.learn.train import TrainConfig, train
 
 TINY = dict(d_emb=32, heads=2, layers=1, inference_steps=4)
@@ -21,7 +21,8 @@ TINY = dict(d_emb=32, heads=2, layers=1, inference_steps=4)
 def test_each_vector_policy_overfits_a_tiny_dataset(kind):
     """Four windows: the loss on fixed noise and times falls at least tenfold."""
     torch.manual_seed(0)
-    policy = VectorPolicy(PolicyConfig(kind=kind, d_emb=32, heads=2, layers=1), 10, 14)
+    policy = build_policy(PolicyConfig(kind=kind, d_emb=32, heads=2, layers=1),
+                          {"obs_dim": 10, "action_dim": 14})
     tiny = {"obs": torch.randn(4, 4, 10), "action": torch.rand(4, 8, 14) * 2 - 1}
     batch = {k: v.repeat(16, 1, 1) for k, v in tiny.items()}  # many noise draws per step
 

@@ -26,6 +26,7 @@ from kinbi.learn.inference.base import weights_version
 from kinbi.learn.native.actionflow import NativeSampler
 from kinbi.learn.noise import Generators
 from kinbi.learn.policies.actionflow import ARMS, LENGTH_SCALE, ActionFlowPolicy
+from kinbi.learn.policies.registry import policy_kind
 
 
 class NativeFallbackWarning(UserWarning):
@@ -71,7 +72,7 @@ class CFlowSampler:
     name = "native"
 
     def __init__(self, policy: ActionFlowPolicy, threads: int = 1):
-        if not isinstance(policy, ActionFlowPolicy):
+        if not policy_kind(policy.config.kind).native_sampler:
             raise ConfigError(f"the C sampler runs actionflow / noipa, not "
                               f"{policy.config.kind}")
         self.policy = policy

@@ -17,13 +17,15 @@ from kinbi.learn.inference.base import (
 from kinbi.learn.inference.compiled import CompiledSampler
 from kinbi.learn.inference.traced import TracedSampler
 from kinbi.learn.policies.base import Policy
+from kinbi.learn.policies.registry import policy_kind
 
 
 def make_sampler(policy: Policy, device: str | torch.device = "cpu",
                  options: SamplerOptions = DEFAULT_OPTIONS) -> Sampler:
     """The sampler for ``policy`` on ``device`` (moved there; ``auto``: CUDA if usable):
 
-    1. ActionFlow / noIPA, float32 on the CPU, ``options.native``: the C sampler
+    1. A kind the C sampler runs (its registry entry's ``native_sampler``: ActionFlow,
+       noIPA), float32 on the CPU, ``options.native``: the C sampler
        (:class:`~kinbi.learn.inference.native.CFlowSampler`); where it cannot be built or
        does not fit the model, one :class:`NativeFallbackWarning` and on to 2.
     2. ``options.compile``: :class:`~kinbi.learn.inference.compiled.CompiledSampler`.
@@ -32,13 +34,12 @@ def make_sampler(policy: Policy, device: str | torch.device = "cpu",
     """
     from kinbi.learn.inference.native import CFlowSampler, NativeFallbackWarning
     from kinbi.learn.native.build import NativeUnavailableError
-    from kinbi.learn.policies.actionflow import ActionFlowPolicy
 
     device = resolve_device(device)
     policy.to(device)
     dtype = next(policy.parameters()).dtype
-    if (options.native and isinstance(policy, ActionFlowPolicy) and device.type == "cpu"
-            and dtype == torch.float32):
+    if (options.native and policy_kind(policy.config.kind).native_sampler
+            and device.type == "cpu" and dtype == torch.float32):
         try:
             return CFlowSampler(policy, options.native_threads)
         except NativeUnavailableError as exc:  # remembered by build.load: no rebuild

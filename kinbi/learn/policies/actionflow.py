@@ -18,46 +18,23 @@ carrying a frame (p, R) and a feature vector of width D_emb:
 - a learnable position parameter x ∈ R^{N_t × D} (arm × step, or observation step × pose)
   and the flow-time embedding (sinusoidal of t·N_train, then an MLP) are added to every
   token;
-- ``layers`` encoder blocks: :class:`~kinbi.learn.nets.ipa.IPABlock` (ActionFlow, with the
-  thesis's IPA ``ipa="thesis"`` by default or the point IPA ``ipa="points"``), or
-  :class:`~kinbi.learn.nets.ipa.MHABlock` for noIPA, whose tokens get an MLP embedding of
-  their absolute pose added to their features before the first block (figure 8.10), so
-  noIPA is not invariant. The pose enters as (p, the 9 entries of R) (12 → D → D) rather
-  than the thesis' (p, quaternion): see :meth:`ActionFlowPolicy._pose_embedding`;
+- ``layers`` encoder blocks, chosen by the registry's builder: :func:`ipa_block`
+  (:class:`~kinbi.learn.nets.blocks.IPABlock`; ActionFlow, with the thesis's IPA
+  ``ipa="thesis"`` by default or the point IPA ``ipa="points"``), or for noIPA
+  (:mod:`kinbi.learn.policies.noipa`) :class:`~kinbi.learn.nets.blocks.MHABlock` with
+  ``pose_embedding``: its tokens get an MLP embedding of their absolute pose added to
+  their features before the first block (figure 8.10), so noIPA is not invariant. The
+  pose enters as (p, the 9 entries of R) (12 → D → D) rather than the thesis'
+  (p, quaternion): see :meth:`ActionFlowPolicy._pose_embedding`;
 - a linear head on the action tokens → (û_p (3), û_r (3), q̂_grip (1)); û_p, û_r are in the
   action token's local frame (eq. 8.13), q̂_grip is absolute.
 
 Inside the network positions are multiplied by :data:`LENGTH_SCALE` (decimetres): a fixed
 scale maps a rigid transform to a rigid transform, so invariance is untouched.
 
-Noise attached to the scene. The initial poses are drawn around each arm's current TCP
-pose (p_tcp, R_tcp) at the last observation step,
-
-    p0 = p_tcp + σ_p R_tcp ε,   ε ~ N(0, I₃),   σ_p = :data:`POSITION_NOISE` = 0.1 m,
-    R0 = R_tcp Exp(σ_r ω),      ω ~ N(0, I₃),   σ_r = :data:`ROTATION_NOISE` = 0.5 rad,
-
-the same for training and sampling: the "RANDN(R³, SO(3))" of algorithms 8.5/8.6 as a
-Gaussian in the TCP's frame and tangent space. (``ROTATION_NOISE = None`` draws
-R0 = R_tcp U with U uniform on SO(3) instead: that flow must turn by up to π, its target
-Log(R0ᵀ R1) jumps near π, and it trains markedly slower.)
-
-A global transform T_δ of the scene maps (p0, R0) to T_δ (p0, R0) for the same ε, ω; with
-the invariant network and local-frame velocities every Euler step commutes with T_δ, so the
-whole sampler is equivariant: sample(T_δ · scene) = T_δ · sample(scene) for a fixed
-generator (ActionFlow only). This is ``noise="tcp"``, the default.
-
-``noise="thesis"`` draws the prior as algorithms 8.5/8.6 write it, RANDN(R³, SO(3)):
-p0 ~ N(0, I₃) [m] in the world frame (:data:`THESIS_POSITION_NOISE`) and R0 uniform on
-SO(3), for training and sampling. That prior does not move with the scene, so the sampler
-is no longer equivariant (the network still is invariant).
-
-Which observed poses are the TCPs: ``tcp_index = (left, right)``, indices into the N
-observed poses (the dataset's ``pose_names``; see :func:`tcp_index_from_names`). It is kept
-in a persistent buffer, so it travels with the weights in a checkpoint and a policy rebuilt
-with the default is corrected by ``load_state_dict``. The default ``None`` means the last
-two poses, which holds when every object name sorts before ``left_tcp`` (lift, handover,
-pick_place, place_ball) but not for hinged_bin, peg_in_hole, quad_insert or transport:
-build those with ``tcp_index_from_names(dataset.pose_names)``.
+The initial poses of the flow (the prior, ``noise``) are in
+:mod:`kinbi.learn.policies.pose_prior`; the tokens, the encoder, the sampler's step and
+which observed poses are the TCPs (``tcp_index``) in :mod:`kinbi.learn.policies.pose_tokens`.
 
 Training (algorithm 8.5): t ~ Uniform(𝒯_train), A_t by eq. 8.8, targets by eq. 8.13 in
 the local frame of A_t, loss eq. 8.14 with w_p = 2, w_r = 1, w_grip = 2. Sampling
@@ -69,246 +46,99 @@ linear in the tokens: its part of the fixed token embeddings once per chunk, its
 the K time embeddings in one product. Each step then runs only the encoder blocks, the head
 and the Euler update (every token attends to every other, so the blocks cannot be cached);
 the last block computes only the action tokens' outputs (the head reads nothing else).
-:meth:`ActionFlowPolicy.sample` runs the step (:class:`_Step`) eagerly; the samplers of
-:mod:`kinbi.learn.inference` trace or compile it, or run all K steps of a chunk in one
-call of the C sampler (float32 on CPU).
+:meth:`ActionFlowPolicy.sample` runs the step
+(:class:`~kinbi.learn.policies.pose_tokens.FlowStep`) eagerly; the samplers of
+:mod:`kinbi.learn.inference` trace or compile it, or run all K steps of a chunk in one call
+of the C sampler (float32 on CPU).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
 
-from kinbi.errors import ConfigError, InvalidTargetError
-from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix, random_rotation, so3_exp
-from kinbi.learn.nets.ipa import IPABlock, MHABlock
+from kinbi.errors import ConfigError
+from kinbi.learn.lie_torch import matrix_to_quat, quat_to_matrix
+from kinbi.learn.nets.blocks import IPABlock
 from kinbi.learn.nets.transformer import SinusoidalEmbedding
-from kinbi.learn.noise import Generators, rows
-from kinbi.learn.policies.base import Policy, PolicyConfig
-from kinbi.learn.pose_flow import euler_step, interpolate_with_target, pose_flow_loss
+from kinbi.learn.noise import Generators
+from kinbi.learn.policies.config import PolicyConfig
+from kinbi.learn.policies.kind import PolicyKind
+from kinbi.learn.policies.policy import Policy
+from kinbi.learn.policies.pose_prior import initial_poses
+from kinbi.learn.policies.pose_tokens import (
+    ARMS,
+    LENGTH_SCALE,
+    Encoder,
+    FlowStep,
+    Mish,
+    ObsTokens,
+    Velocity,
+    action_tokens,
+    check_actions,
+    check_obs,
+    check_tcp_index,
+    mlp,
+    tcp_index_from_names,
+)
+from kinbi.learn.pose_flow import interpolate_with_target, pose_flow_loss
 from kinbi.learn.schedules import exponential_flow_times, sample_flow_times
 
-ARMS = 2
-"""N_a: the two arms, left then right (the order of ``action_poses``)."""
-
-POSITION_NOISE = 0.1
-"""σ_p [m]: standard deviation of the initial positions around the TCP (in its frame)."""
-
-ROTATION_NOISE: float | None = 0.5
-"""σ_r [rad] of the initial rotations R0 = R_tcp Exp(σ_r ω), ω ~ N(0, I₃); None: uniform."""
-
-THESIS_POSITION_NOISE = 1.0
-"""σ [m] of the initial positions of ``noise="thesis"``: p0 ~ N(0, σ² I₃) in the world frame
-(the thesis's RANDN(R³), standard normal in metres), with R0 uniform on SO(3)."""
-
-LENGTH_SCALE = 10.0
-"""Positions enter the network in units of 1 / LENGTH_SCALE m (decimetres)."""
-
-TCP_NAMES = ("left_tcp", "right_tcp")
-
-
-def tcp_index_from_names(pose_names: Sequence[str]) -> tuple[int, int]:
-    """Indices (left, right) of ``left_tcp`` and ``right_tcp`` in the observed pose names."""
-    missing = [n for n in TCP_NAMES if n not in pose_names]
-    if missing:
-        raise ConfigError(f"pose names {list(pose_names)} lack {missing}")
-    return pose_names.index(TCP_NAMES[0]), pose_names.index(TCP_NAMES[1])
-
-
-class ObsTokens(NamedTuple):
-    """Observation tokens, fixed over one chunk's flow (token order: step, then pose)."""
-
-    s: Tensor
-    """Input embeddings without the time term (B, T_o·N, D)."""
-    R: Tensor
-    """Frames' rotations (B, T_o·N, 3, 3)."""
-    p: Tensor
-    """Frames' positions, scaled by LENGTH_SCALE (B, T_o·N, 3)."""
-    tcp_R: Tensor
-    """Rotations of the (left, right) TCPs at the last observation step (B, 2, 3, 3)."""
-    tcp_p: Tensor
-    """Positions [m] of the (left, right) TCPs at the last observation step (B, 2, 3)."""
-
-
-class Velocity(NamedTuple):
-    """Model output per action token (B, T_p, 2, ·)."""
-
-    u_p: Tensor
-    """Translational velocity in the token's local frame (B, T_p, 2, 3) [m per unit t]."""
-    u_r: Tensor
-    """Rotational velocity in the local frame (B, T_p, 2, 3) [rad per unit t]."""
-    grip: Tensor
-    """Absolute gripper prediction (B, T_p, 2)."""
-
-
-class _Encoder(nn.Module):
-    """The encoder blocks and the linear head (a module of its own so it can be traced).
-
-    ``forward(s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3), proj) -> (B, n_action, 7)``:
-    the head's output for the first ``n_action`` tokens (the action tokens); ``proj``: the
-    first IPA block's ``to_in(s)`` if the caller computed it (ActionFlow only).
-    """
-
-    def __init__(self, blocks: list[nn.Module], head: nn.Linear, n_action: int):
-        super().__init__()
-        self.blocks = nn.ModuleList(blocks)
-        self.head = head
-        self.n_action = n_action
-
-    def forward(self, s: Tensor, R: Tensor, p: Tensor, proj: Tensor | None = None) -> Tensor:
-        last = len(self.blocks) - 1
-        for i, block in enumerate(self.blocks):
-            # the last block computes only the action tokens' outputs (all are attended to)
-            queries = self.n_action if i == last else None
-            if i == 0 and proj is not None:  # the first IPA's to_in(s), given
-                s = block(s, R, p, queries=queries, proj=proj)
-            else:
-                s = block(s, R, p, queries=queries)
-        return self.head(s)
-
-
-def _action_tokens(action_pos: Tensor, pose_in: nn.Module | None, p: Tensor, R: Tensor,
-                   obs_s: Tensor, obs_R: Tensor, obs_p: Tensor, t_emb: Tensor
-                   ) -> tuple[Tensor, Tensor, Tensor]:
-    """All tokens (s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3)), action tokens first, for
-    action frames p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3), the observation tokens and t_emb
-    (B, D); ``pose_in``: noIPA's pose embedding (None for ActionFlow)."""
-    B, n = p.shape[0], action_pos.shape[0]
-    R_a = R.reshape(B, n, 3, 3)
-    p_a = LENGTH_SCALE * p.reshape(B, n, 3)
-    s_a = action_pos.to(p.dtype).expand(B, -1, -1)
-    if pose_in is not None:
-        s_a = s_a + pose_in(torch.cat([p_a, R_a.flatten(-2)], dim=-1))
-    s = torch.cat([s_a, obs_s], dim=1) + t_emb[:, None, :]
-    return s, torch.cat([R_a, obs_R], dim=1), torch.cat([p_a, obs_p], dim=1)
-
-
-class _Step(nn.Module):
-    """One Euler step of the sampler: tokens at the current action poses, encoder, head and
-    the update of eq. 8.15 (a module of its own so that the whole step is traced or compiled
-    as one graph; it shares the policy's parameters and is not one of its submodules).
-
-    ``forward(p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3), obs_s, obs_R, obs_p, t_emb (B, D), dt
-    (), *first) -> (p, R, grip (B, T_p, 2))``: the next poses and this step's gripper
-    prediction; ``first`` (ActionFlow): the parts of the first IPA's input projection, see
-    :meth:`ActionFlowPolicy._first_projection`.
-    """
-
-    def __init__(self, policy: ActionFlowPolicy):
-        super().__init__()
-        self.action_pos = policy.action_pos
-        self.pose_in = policy.pose_in
-        self.encoder = policy.encoder
-
-    def forward(self, p: Tensor, R: Tensor, obs_s: Tensor, obs_R: Tensor, obs_p: Tensor,
-                t_emb: Tensor, dt: Tensor, *first: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        tokens = _action_tokens(self.action_pos, self.pose_in, p, R, obs_s, obs_R, obs_p, t_emb)
-        # ActionFlow: the first IPA's to_in of the tokens = a part fixed over the chunk plus
-        # this step's time term (first = (base (B, N_t, F), time (B, F)))
-        proj = first[0] + first[1][:, None] if first else None
-        out = self.encoder(*tokens, proj=proj).view(*p.shape[:-1], 7)
-        p, R = euler_step(p, R, out[..., :3], out[..., 3:6], dt)
-        return p, R, out[..., 6]
-
-
-class _Mish(nn.Module):
-    """Mish, x tanh(softplus(x)): the function of ``nn.Mish`` from three ATen kernels, about
-    1.6x faster forward and backward than its fused CPU kernel."""
-
-    def forward(self, x: Tensor) -> Tensor:
-        return x * torch.tanh(nn.functional.softplus(x))
-
-
-def _mlp(d_in: int, d_emb: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(d_in, d_emb), _Mish(), nn.Linear(d_emb, d_emb))
-
-
-def _check_tcp_index(tcp_index: tuple[int, int] | None, poses: int) -> tuple[int, int]:
-    if tcp_index is None:
-        return poses - 2, poses - 1
-    if len(tcp_index) != 2:
-        raise ConfigError(f"tcp_index must be (left, right), got {tcp_index!r}")
-    left, right = (int(i) for i in tcp_index)
-    if left == right or not (0 <= left < poses and 0 <= right < poses):
-        raise ConfigError(f"tcp_index {tcp_index!r} must be two distinct indices in "
-                          f"[0, {poses}) (the observed poses)")
-    return left, right
+BlockFactory = Callable[[PolicyConfig], nn.Module]
+"""One encoder block of a config: ``forward(s, R, p, mask, queries[, proj])`` over pose
+tokens (:class:`~kinbi.learn.nets.blocks.IPABlock`,
+:class:`~kinbi.learn.nets.blocks.MHABlock`)."""
 
 
 class ActionFlowPolicy(Policy):
-    """ActionFlow (``kind='actionflow'``, IPA) or noIPA (``kind='noipa'``); module doc.
+    """Pose-based Flow Matching over pose tokens (module doc): ActionFlow with IPA blocks
+    (``kind='actionflow'``, :func:`build_actionflow`) or noIPA with plain attention and
+    pose embeddings (``kind='noipa'``, :func:`kinbi.learn.policies.noipa.build_noipa`).
 
     Args:
         config: hyperparameters (T_o, T_p, D_emb, heads, layers, dropout, flow steps).
         poses: N, the observed poses per step.
         features: F, the feature width per observed pose (0: none).
         tcp_index: (left, right) indices of the TCPs among the N poses; ``None``: the last
-            two (see the module doc for the tasks where that is wrong).
+            two (see :mod:`kinbi.learn.policies.pose_tokens` for the tasks where that is
+            wrong).
+        block: makes each of the ``layers`` encoder blocks of ``config``.
+        pose_embedding: add an MLP embedding of every token's absolute pose to its features
+            (noIPA's way for the pose to reach attention blocks that ignore the frames).
     """
 
     form = "pose"
 
     def __init__(self, config: PolicyConfig, poses: int, features: int,
-                 tcp_index: tuple[int, int] | None = None):
+                 tcp_index: tuple[int, int] | None = None, *, block: BlockFactory,
+                 pose_embedding: bool):
         super().__init__()
-        if config.kind not in ("actionflow", "noipa"):
-            raise ConfigError(f"ActionFlowPolicy is actionflow or noipa, not {config.kind!r}")
         if poses < 2:
             raise ConfigError(f"need at least the two TCP poses, got poses = {poses}")
         if features < 0:
             raise ConfigError(f"features must be >= 0, got {features}")
         self.config = config
         self.poses, self.features = poses, features
-        self.register_buffer("tcp_index", torch.tensor(_check_tcp_index(tcp_index, poses)))
+        self.register_buffer("tcp_index", torch.tensor(check_tcp_index(tcp_index, poses)))
         D = config.d_emb
         T_o, T_p = config.obs_horizon, config.pred_horizon
-        self.obs_in = _mlp(features, D) if features else None
-        self.pose_in = _mlp(3 + 9, D) if config.kind == "noipa" else None
+        self.obs_in = mlp(features, D) if features else None
+        self.pose_in = mlp(3 + 9, D) if pose_embedding else None
         self.action_pos = nn.Parameter(0.02 * torch.randn(T_p * ARMS, D))
         self.obs_pos = nn.Parameter(0.02 * torch.randn(T_o * poses, D))
         self.time_in = nn.Sequential(SinusoidalEmbedding(D, float(config.train_steps)),
-                                     nn.Linear(D, 4 * D), _Mish(), nn.Linear(4 * D, D))
-        if config.kind == "actionflow":
-            blocks = [IPABlock(D, config.heads, dropout=config.dropout, ipa=config.ipa)
-                      for _ in range(config.layers)]
-        else:
-            blocks = [MHABlock(D, config.heads, dropout=config.dropout)
-                      for _ in range(config.layers)]
-        self.encoder = _Encoder(blocks, nn.Linear(D, 7), T_p * ARMS)
+                                     nn.Linear(D, 4 * D), Mish(), nn.Linear(4 * D, D))
+        blocks = [block(config) for _ in range(config.layers)]
+        self.encoder = Encoder(blocks, nn.Linear(D, 7), T_p * ARMS)
 
-    # ------------------------------------------------------------------ inputs
+    def token_count(self) -> int:
+        """2 T_p action tokens and N T_o observation tokens."""
+        return ARMS * self.config.pred_horizon + self.poses * self.config.obs_horizon
+
     def _check_obs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        for key in ("obs_poses", "obs_features"):
-            if key not in batch:
-                raise InvalidTargetError(f"pose batch lacks {key!r} (has {sorted(batch)})")
-        poses, feats = batch["obs_poses"], batch["obs_features"]
-        T_o, N, F = self.config.obs_horizon, self.poses, self.features
-        if poses.ndim != 4 or poses.shape[1:] != (T_o, N, 7):
-            raise InvalidTargetError(f"obs_poses must be (B, T_o, N, 7) = (B, {T_o}, {N}, 7), "
-                                     f"got {tuple(poses.shape)}")
-        if feats.shape != (*poses.shape[:3], F):
-            raise InvalidTargetError(f"obs_features must be (B, T_o, N, F) = "
-                                     f"{(*poses.shape[:3], F)}, got {tuple(feats.shape)}")
-        if not (poses.is_floating_point() and bool(torch.isfinite(poses).all())):
-            raise InvalidTargetError("obs_poses must be finite floating-point values")
-        if not bool(torch.isfinite(feats).all()):
-            raise InvalidTargetError("obs_features must be finite")
-        return poses, feats.to(poses.dtype)
-
-    def _check_actions(self, batch: dict[str, Tensor], B: int) -> Tensor:
-        if "action_poses" not in batch:
-            raise InvalidTargetError(f"pose batch lacks 'action_poses' (has {sorted(batch)})")
-        a = batch["action_poses"]
-        shape = (B, self.config.pred_horizon, ARMS, 8)
-        if a.shape != shape:
-            raise InvalidTargetError(f"action_poses must be (B, T_p, 2, 8) = {shape}, "
-                                     f"got {tuple(a.shape)}")
-        if not (a.is_floating_point() and bool(torch.isfinite(a).all())):
-            raise InvalidTargetError("action_poses must be finite floating-point values")
-        return a
+        return check_obs(batch, self.config.obs_horizon, self.poses, self.features)
 
     # ------------------------------------------------------------------ model
     def _pose_embedding(self, R: Tensor, p: Tensor) -> Tensor:
@@ -372,7 +202,7 @@ class ActionFlowPolicy(Policy):
                 ) -> tuple[Tensor, Tensor, Tensor]:
         """All tokens (s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3)), action tokens first,
         for action frames p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3) and t_emb (B, D)."""
-        return _action_tokens(self.action_pos, self.pose_in, p, R, obs.s, obs.R, obs.p, t_emb)
+        return action_tokens(self.action_pos, self.pose_in, p, R, obs.s, obs.R, obs.p, t_emb)
 
     def _split(self, out: Tensor) -> Velocity:
         """Head output (B, 2 T_p, 7) as per-arm velocities and gripper."""
@@ -381,32 +211,11 @@ class ActionFlowPolicy(Policy):
 
     def initial_poses(self, obs: ObsTokens, generators: Generators
                       ) -> tuple[Tensor, Tensor]:
-        """Scene-attached noise (p0 (B, T_p, 2, 3), R0 (B, T_p, 2, 3, 3)), module doc;
+        """The prior's initial poses (p0 (B, T_p, 2, 3), R0 (B, T_p, 2, 3, 3)) around the
+        observation's TCPs (:func:`~kinbi.learn.policies.pose_prior.initial_poses`);
         ``generators``: one for the batch or one per row (:mod:`kinbi.learn.noise`)."""
-        B = obs.tcp_p.shape[0]
-        dtype, device = obs.tcp_p.dtype, obs.tcp_p.device
-        per_row = rows(generators, B)
-        if per_row is None:
-            eps, U = self._draws(B, generators, dtype)
-        else:  # each row's ε then ω from its own generator
-            draws = [self._draws(1, g, dtype) for g in per_row]
-            eps, U = (torch.cat(x) for x in zip(*draws, strict=True))
-        eps, U = eps.to(device), U.to(device)
-        if self.config.noise == "thesis":  # RANDN(R³, SO(3)) in the world frame
-            return THESIS_POSITION_NOISE * eps, U
-        R_tcp = obs.tcp_R[:, None]  # (B, 1, 2, 3, 3)
-        p0 = obs.tcp_p[:, None] + POSITION_NOISE * (R_tcp @ eps[..., None]).squeeze(-1)
-        return p0, R_tcp @ U
-
-    def _draws(self, B: int, generator: torch.Generator | None, dtype: torch.dtype
-               ) -> tuple[Tensor, Tensor]:
-        """ε (B, T_p, 2, 3) and U (B, T_p, 2, 3, 3) of :meth:`initial_poses`, on the CPU."""
-        T_p = self.config.pred_horizon
-        eps = torch.randn(B, T_p, ARMS, 3, generator=generator, dtype=dtype)
-        if ROTATION_NOISE is None or self.config.noise == "thesis":
-            return eps, random_rotation((B, T_p, ARMS), generator, dtype=dtype)
-        return eps, so3_exp(ROTATION_NOISE * torch.randn(B, T_p, ARMS, 3,
-                                                         generator=generator, dtype=dtype))
+        return initial_poses(obs.tcp_p, obs.tcp_R, self.config.pred_horizon,
+                             self.config.noise, generators)
 
     def name_observations(self, names: tuple[str, ...]) -> None:
         """Find the two TCPs among the observed pose ``names`` (:func:`tcp_index_from_names`)."""
@@ -421,7 +230,7 @@ class ActionFlowPolicy(Policy):
         (``u_p``, ``u_r`` (B, T_p, 2, 3), ``grip`` (B, T_p, 2)); drawn in the order t, ε, ω."""
         obs_poses, obs_features = self._check_obs(batch)
         B = obs_poses.shape[0]
-        action = self._check_actions(batch, B).to(obs_poses.dtype)
+        action = check_actions(batch, B, self.config.pred_horizon).to(obs_poses.dtype)
         R, p, tcp_R, tcp_p = self.observation_frames(obs_poses)
         obs = ObsTokens(obs_poses.new_empty(0), R, p, tcp_R, tcp_p)  # no embeddings needed
         t = sample_flow_times((B,), generator, self.config.train_steps, obs_poses.dtype,
@@ -444,7 +253,7 @@ class ActionFlowPolicy(Policy):
                               inputs["grip"]).total
 
     def step_module(self) -> nn.Module:
-        return _Step(self)
+        return FlowStep(self)
 
     def prepare_flow(self, batch: dict[str, Tensor], generators: Generators = None
                      ) -> tuple[ObsTokens, Tensor, Tensor]:
@@ -465,7 +274,7 @@ class ActionFlowPolicy(Policy):
     def sample_with(self, step, batch: dict[str, Tensor],
                     generators: Generators = None) -> dict[str, Tensor]:
         """A chunk {"action_poses": (B, T_p, 2, 8)} (position, wxyz with w ≥ 0, gripper)
-        by algorithm 8.6, every Euler step computed by ``step`` (a :class:`_Step`)."""
+        by algorithm 8.6, every Euler step computed by ``step`` (a :class:`FlowStep`)."""
         obs, p, R = self.prepare_flow(batch, generators)
         B = p.shape[0]
         times = self.flow_times(p.dtype, p.device)
@@ -479,3 +288,22 @@ class ActionFlowPolicy(Policy):
             p, R, grip = step(*args)
         chunk = torch.cat([p, matrix_to_quat(R), grip.clamp(-1.0, 1.0)[..., None]], dim=-1)
         return {"action_poses": chunk}
+
+
+def ipa_block(config: PolicyConfig) -> IPABlock:
+    """ActionFlow's encoder block: post-norm attention through the frames, ``config.ipa``'s
+    (:data:`~kinbi.learn.nets.blocks.IPA_VARIANTS`)."""
+    return IPABlock(config.d_emb, config.heads, dropout=config.dropout, ipa=config.ipa)
+
+
+def build_actionflow(config: PolicyConfig, sizes: dict[str, int]) -> ActionFlowPolicy:
+    """ActionFlow for a pose dataset's sizes (``poses``, ``features``): IPA blocks, no pose
+    embedding (every block is invariant, so the network is)."""
+    return ActionFlowPolicy(config, sizes["poses"], sizes["features"], block=ipa_block,
+                            pose_embedding=False)
+
+
+ACTIONFLOW = PolicyKind("actionflow", ActionFlowPolicy, build_actionflow, label="ActionFlow",
+                        short_label="AF", colour="#d62728", options=("ipa", "noise"),
+                        native_sampler=True)
+"""ActionFlow's registry entry."""

@@ -1,56 +1,53 @@
-"""The policy registry: a policy kind's class, its data form and how it is built.
+"""The policy registry: every kind registered, and what depends on a policy's kind.
 
-Every place that depends on the kind asks here: :func:`build_policy` makes a fresh policy
-for a dataset's sizes, :func:`data_form` gives the :class:`~kinbi.learn.forms.DataForm`
-its windows, observations and chunks take (``vector``: Diffusion Policy, Flow Matching;
-``pose``: ActionFlow, noIPA).
+Each kind's entry (:class:`~kinbi.learn.policies.kind.PolicyKind`) sits in the kind's own
+file, and one line here registers it. :func:`build_policy` makes a fresh policy for a
+dataset's sizes, :func:`data_form` gives the :class:`~kinbi.learn.forms.DataForm` its
+windows, observations and chunks take (``vector``: Diffusion Policy, Flow Matching;
+``pose``: ActionFlow, noIPA), :func:`policy_kind` everything else an entry carries (labels,
+colour, the config fields it reads, checkpoint and sampler choices). A policy of one's own:
+docs/adding-a-policy.md.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from kinbi.errors import ConfigError
+from kinbi.learn.forms import POSE, DataForm
+from kinbi.learn.policies.actionflow import ACTIONFLOW
+from kinbi.learn.policies.config import OPTION_FIELDS, PolicyConfig
+from kinbi.learn.policies.diffusion import DIFFUSION
+from kinbi.learn.policies.flow_matching import FLOW_MATCHING
+from kinbi.learn.policies.kind import POLICIES, PolicyKind, policy_kind
+from kinbi.learn.policies.noipa import NOIPA
+from kinbi.learn.policies.policy import Policy
 
-from kinbi.errors import ConfigError, UnknownNameError
-from kinbi.learn.forms import POSE, VECTOR, DataForm
-from kinbi.learn.policies.actionflow import ActionFlowPolicy
-from kinbi.learn.policies.base import KINDS, POSE_KINDS, Policy, PolicyConfig
-from kinbi.learn.policies.vector import VectorPolicy
+__all__ = ["KINDS", "POLICIES", "POSE_KINDS", "PolicyKind", "build_policy", "data_form",
+           "policy_kind", "register_policy", "registered_kinds"]
 
-
-@dataclass(frozen=True)
-class PolicyKind:
-    """One registered kind.
-
-    Attributes:
-        cls: the policy class.
-        form: the data form it trains on and acts in.
-        build: a fresh policy of a config for a dataset's sizes (``form.sizes``).
-    """
-
-    cls: type[Policy]
-    form: DataForm
-    build: Callable[[PolicyConfig, dict[str, int]], Policy]
+_IN_ORDER: dict[str, PolicyKind] = {}
+"""The registered entries in the order of registration."""
 
 
-POLICIES: dict[str, PolicyKind] = {}
+def register_policy(kind: PolicyKind, *, overwrite: bool = False) -> PolicyKind:
+    """Register ``kind`` under its name (refused twice unless ``overwrite``) and return it.
+    Its class must be a :class:`~kinbi.learn.policies.policy.Policy` of a known data form;
+    its ``options`` must be PolicyConfig fields that not every kind reads
+    (:data:`~kinbi.learn.policies.config.OPTION_FIELDS`)."""
+    if not (isinstance(kind.cls, type) and issubclass(kind.cls, Policy)):
+        raise ConfigError(f"policy {kind.name!r}: {kind.cls!r} is not a Policy class")
+    kind.form  # noqa: B018 (an unknown form raises UnknownNameError here)
+    if not isinstance(kind.options, tuple) or not set(kind.options) <= set(OPTION_FIELDS):
+        raise ConfigError(f"policy {kind.name!r}: options must be a tuple of "
+                          f"{', '.join(OPTION_FIELDS)}; got {kind.options!r}")
+    POLICIES.register(kind.name, kind, overwrite=overwrite)
+    _IN_ORDER[kind.name] = kind
+    return kind
 
 
-def register_policy(kind: str, cls: type[Policy], form: DataForm,
-                    build: Callable[[PolicyConfig, dict[str, int]], Policy]) -> None:
-    """Register ``kind``: its class (whose ``form`` names ``form``) and builder."""
-    if kind in POLICIES:
-        raise ConfigError(f"policy {kind!r} is already registered")
-    if cls.form != form.name:
-        raise ConfigError(f"{cls.__name__} trains on {cls.form!r} windows, not {form.name!r}")
-    POLICIES[kind] = PolicyKind(cls, form, build)
-
-
-def policy_kind(kind: str) -> PolicyKind:
-    try:
-        return POLICIES[kind]
-    except KeyError:
-        raise UnknownNameError("policy", kind, POLICIES) from None
+def registered_kinds() -> tuple[str, ...]:
+    """Every registered kind in the order of registration (the built-in ones first)."""
+    POLICIES.load_plugins()
+    return tuple(_IN_ORDER)
 
 
 def data_form(policy: str | Policy) -> DataForm:
@@ -63,19 +60,14 @@ def build_policy(config: PolicyConfig, sizes: dict[str, int]) -> Policy:
     return policy_kind(config.kind).build(config, sizes)
 
 
-def _vector(config: PolicyConfig, sizes: dict[str, int]) -> Policy:
-    return VectorPolicy(config, sizes["obs_dim"], sizes["action_dim"])
+register_policy(DIFFUSION)
+register_policy(FLOW_MATCHING)
+register_policy(ACTIONFLOW)
+register_policy(NOIPA)
 
+KINDS = tuple(_IN_ORDER)
+"""The built-in kinds, in the thesis's order: Diffusion Policy, Flow Matching, ActionFlow
+(IPA), ActionFlow with plain attention (noIPA)."""
 
-def _pose(config: PolicyConfig, sizes: dict[str, int]) -> Policy:
-    return ActionFlowPolicy(config, sizes["poses"], sizes["features"])
-
-
-register_policy("dp", VectorPolicy, VECTOR, _vector)
-register_policy("fm", VectorPolicy, VECTOR, _vector)
-register_policy("actionflow", ActionFlowPolicy, POSE, _pose)
-register_policy("noipa", ActionFlowPolicy, POSE, _pose)
-
-# the names PolicyConfig validates against (kinbi.learn.policies.base) are these
-assert set(POLICIES) == set(KINDS)
-assert {k for k, p in POLICIES.items() if p.form is POSE} == set(POSE_KINDS)
+POSE_KINDS = tuple(name for name, kind in _IN_ORDER.items() if kind.form is POSE)
+"""The built-in kinds that predict absolute TCP poses (the others predict delta actions)."""

@@ -1,0 +1,132 @@
+"""A policy's hyperparameters: one flat :class:`PolicyConfig` for every kind.
+
+The config is written flat (``policy.json``, the studies' cache keys, ``kinbi train``'s
+flags): :data:`SHARED_FIELDS` are read by every kind, each other field by the kinds whose
+registry entry lists it in ``options`` (:class:`~kinbi.learn.policies.kind.PolicyKind`;
+``ipa``: ActionFlow; ``noise``: ActionFlow and noIPA). :meth:`PolicyConfig.model_fields` is
+a model's identity: the fields its kind reads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass
+
+from kinbi.errors import ConfigError, UnknownNameError
+from kinbi.learn.nets.blocks import IPA_VARIANTS
+from kinbi.learn.policies.kind import POLICIES, policy_kind
+from kinbi.limits import MAX_HORIZON, MAX_LAYERS, MAX_POLICY_STEPS, MAX_WIDTH, check_count
+
+NOISE_PRIORS = ("tcp", "thesis")
+"""Where the pose policies' flow starts: around each arm's TCP, or the thesis's
+RANDN(R³, SO(3)) (see :mod:`kinbi.learn.policies.actionflow`)."""
+
+SHARED_FIELDS = ("kind", "obs_horizon", "pred_horizon", "action_horizon", "d_emb", "heads",
+                 "layers", "dropout", "train_steps", "inference_steps")
+"""The fields every kind reads; any other field is an option of the kinds that list it."""
+
+UNKEYED_VALUES = {"ipa": "points", "noise": "tcp"}
+"""Option values every model had before the option existed (the point IPA, the TCP prior):
+left out of :meth:`PolicyConfig.model_fields`, so that the identity of a model trained
+before the option is unchanged."""
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Hyperparameters (defaults: thesis appendix B).
+
+    Attributes:
+        kind: one of :data:`KINDS`.
+        obs_horizon: T_o, observation steps the policy sees.
+        pred_horizon: T_p, actions predicted per chunk.
+        action_horizon: T_a, actions executed per chunk (T_a <= T_p).
+        d_emb: transformer width.
+        heads: attention heads.
+        layers: transformer blocks.
+        dropout: dropout probability in the transformer layers, in [0, 1).
+        train_steps: diffusion steps / flow training grid (thesis: 100).
+        inference_steps: DDIM steps (Diffusion Policy) or Euler steps of the exponential
+            flow schedule (flow policies).
+        ipa: ActionFlow's attention, :data:`IPA_VARIANTS` (``actionflow`` only; a
+            checkpoint without the field holds ``points``, see :meth:`from_dict`).
+        noise: the pose policies' initial-pose prior, :data:`NOISE_PRIORS`.
+    """
+
+    kind: str = "fm"
+    obs_horizon: int = 4
+    pred_horizon: int = 8
+    action_horizon: int = 1
+    d_emb: int = 64
+    heads: int = 4
+    layers: int = 4
+    dropout: float = 0.0
+    train_steps: int = 100
+    inference_steps: int = 25
+    ipa: str = "thesis"
+    noise: str = "tcp"
+
+    def __post_init__(self) -> None:
+        if self.kind not in POLICIES:
+            raise UnknownNameError("policy", self.kind, POLICIES.names())
+        if self.ipa not in IPA_VARIANTS:
+            raise UnknownNameError("IPA variant", self.ipa, IPA_VARIANTS)
+        if self.noise not in NOISE_PRIORS:
+            raise UnknownNameError("noise prior", self.noise, NOISE_PRIORS)
+        for name in ("obs_horizon", "pred_horizon", "action_horizon"):
+            check_count(name, getattr(self, name), 1, MAX_HORIZON)
+        if self.action_horizon > self.pred_horizon:
+            raise ConfigError(f"action_horizon T_a = {self.action_horizon} exceeds "
+                              f"pred_horizon T_p = {self.pred_horizon}")
+        for name, high in (("d_emb", MAX_WIDTH), ("heads", MAX_WIDTH),
+                           ("layers", MAX_LAYERS), ("train_steps", MAX_POLICY_STEPS)):
+            check_count(name, getattr(self, name), 1, high)
+        if not 0.0 <= self.dropout < 1.0:  # NaN fails too
+            raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.d_emb % self.heads:
+            raise ConfigError(f"d_emb ({self.d_emb}) must be divisible by heads ({self.heads})")
+        if not isinstance(self.inference_steps, int) \
+                or not 1 <= self.inference_steps <= self.train_steps:
+            raise ConfigError(f"inference_steps must be in [1, train_steps = "
+                              f"{self.train_steps}], got {self.inference_steps}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PolicyConfig:
+        """A config as :meth:`to_dict` wrote it; one written before ``ipa`` existed is of
+        the point IPA (the only ActionFlow attention then)."""
+        return cls(**({"ipa": "points"} | dict(d)))
+
+    def model_fields(self) -> dict:
+        """:meth:`to_dict` with only the fields this kind reads (:data:`SHARED_FIELDS` and
+        its entry's ``options``: no ``ipa`` outside ActionFlow, no ``noise`` outside the
+        pose kinds) and without the :data:`UNKEYED_VALUES` (point IPA, TCP noise): the
+        identity of a trained model (the studies' cache keys)."""
+        read = set(SHARED_FIELDS) | set(policy_kind(self.kind).options)
+        return {k: v for k, v in self.to_dict().items()
+                if k in read and not (k in UNKEYED_VALUES and UNKEYED_VALUES[k] == v)}
+
+
+OPTION_FIELDS = tuple(f.name for f in dataclasses.fields(PolicyConfig)
+                      if f.name not in SHARED_FIELDS)
+"""The fields some kinds read and others not (``ipa``, ``noise``): what a policy name may
+set (:func:`config_from_name`) and a kind may list in its entry's ``options``."""
+
+
+def config_from_name(name: str, **fields) -> PolicyConfig:
+    """The config a policy name gives: a kind (``actionflow``) or a kind with fields that
+    differ from the defaults (``actionflow[ipa=points,noise=thesis]``, as the studies name
+    their variant cells; :data:`OPTION_FIELDS`); ``fields``: further fields (the name's
+    win)."""
+    kind, _, rest = name.partition("[")
+    if rest and not rest.endswith("]"):
+        raise ConfigError(f"policy name {name!r}: expected kind[field=value,...]")
+    overrides = {}
+    for item in filter(None, rest[:-1].split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or key not in OPTION_FIELDS:
+            raise ConfigError(f"policy name {name!r}: {item!r} is not "
+                              + " or ".join(f"{k}=..." for k in OPTION_FIELDS))
+        overrides[key] = value
+    return PolicyConfig(kind=kind, **(fields | overrides))
