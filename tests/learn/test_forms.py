@@ -9,7 +9,7 @@ from kinbi.learn.policies.registry import POLICIES, build_policy, data_form, pol
 
 
 def test_every_kind_is_registered_with_its_class_and_form():
-    assert set(POLICIES) == set(KINDS)
+    assert set(KINDS) <= set(POLICIES)  # (a test may have registered a kind of its own)
     for kind in KINDS:
         entry = policy_kind(kind)
         assert entry.cls.form == entry.form.name
