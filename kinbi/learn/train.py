@@ -154,22 +154,12 @@ class TrainingDivergedError(CheckpointError):
     is kept as it was."""
 
 
-def _param_groups(policy) -> list[dict]:
-    if policy.config.kind != "dp":
-        return [{"params": list(policy.parameters()), "weight_decay": 1e-4}]
-    encoder = {id(p) for p in policy.net.obs_in.parameters()}
-    return [{"params": [p for p in policy.parameters() if id(p) not in encoder],
-             "weight_decay": 1e-3},
-            {"params": [p for p in policy.parameters() if id(p) in encoder],
-             "weight_decay": 1e-6}]
-
-
 def make_optimizer(policy: Policy, lr: float, device: torch.device) -> torch.optim.AdamW:
     """AdamW with the thesis's β = (0.9, 0.95) and per-kind weight decay
-    (:func:`_param_groups`), as one fused kernel on the CPU and CUDA (elementwise, so
+    (:meth:`~kinbi.learn.policies.policy.Policy.param_groups`), as one fused kernel on the CPU and CUDA (elementwise, so
     the same update as the per-tensor loop to float32 rounding, in one call)."""
     fused = device.type in ("cpu", "cuda")
-    return torch.optim.AdamW(_param_groups(policy), lr=lr, betas=(0.9, 0.95),
+    return torch.optim.AdamW(policy.param_groups(), lr=lr, betas=(0.9, 0.95),
                              fused=fused or None)
 
 
