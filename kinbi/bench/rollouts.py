@@ -1,5 +1,5 @@
 """Batched-rollout throughput: episodes per minute, policy and simulation milliseconds per
-control step, for several lockstep batch sizes (:func:`kinbi.learn.evaluate.evaluate`).
+control step, for several lockstep batch sizes (:func:`kinbi.learn.evaluate.run_evaluation`).
 
 The policy has the real shapes (thesis appendix B defaults, the ``lift`` task's
 observations) and random weights: it never succeeds, so every episode runs the full
@@ -18,7 +18,7 @@ import torch
 
 from kinbi.learn.checkpoint import PolicyBundle, save_policy
 from kinbi.learn.data import WindowConfig, WindowDataset
-from kinbi.learn.evaluate import evaluate
+from kinbi.learn.evaluate import EvalConfig, run_evaluation
 from kinbi.learn.policies.base import PolicyConfig
 from kinbi.learn.train import policy_for_dataset
 
@@ -53,14 +53,14 @@ def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8,
         collect(CollectConfig(TASK, 2, demos), progress=False)
         checkpoint = random_checkpoint(kind, Path(tmp) / kind, demos)
         for batch in batches:
-            r = evaluate(checkpoint, episodes, seed=0, device=device, batch=batch,
-                         horizon=horizon, workers=workers, executor=executor,
-                         ray_address=ray_address)
-            row = {"batch": r["batch"], "episodes": r["episodes"],
-                   "episodes_per_minute": 60.0 * r["episodes"] / r["seconds"],
-                   "policy_ms_per_step": r["policy_ms_per_step"],
-                   "sim_ms_per_step": r["sim_ms_per_step"], "seconds": r["seconds"],
-                   "sampler": r["sampler"], "device": r["device"], "shards": r["shards"],
+            r = run_evaluation(EvalConfig(checkpoint, episodes, seed=0, device=device,
+                                          batch=batch, horizon=horizon, workers=workers,
+                                          executor=executor, ray_address=ray_address))
+            row = {"batch": r.batch, "episodes": r.episodes,
+                   "episodes_per_minute": 60.0 * r.episodes / r.seconds,
+                   "policy_ms_per_step": r.policy_ms_per_step,
+                   "sim_ms_per_step": r.sim_ms_per_step, "seconds": r.seconds,
+                   "sampler": r.sampler, "device": r.device, "shards": r.shards,
                    "workers": workers, "executor": executor}
             rows.append(row)
             if say:

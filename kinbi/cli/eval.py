@@ -7,13 +7,15 @@ from pathlib import Path
 
 from kinbi.cli.base import write_json
 from kinbi.cli.flags import build, flags_of
-from kinbi.learn.evaluate import EvalConfig
+from kinbi.learn.evaluate import EvalConfig, run_evaluation
 from kinbi.learn.inference import SamplerOptions
-from kinbi.learn.video import VideoWriteError
+from kinbi.learn.video import DEFAULT_SIZE, VideoWriteError
 
 EVAL_FLAGS = flags_of(EvalConfig, exclude=("options", "journal"),
-                      defaults={"episodes": 50, "device": "auto"})
-"""EvalConfig's flags; ``--episodes`` 50 and ``--device auto`` by default."""
+                      defaults={"episodes": 50, "device": "auto", "video_size": DEFAULT_SIZE},
+                      types={"transform": str | None, "video_size": tuple[int, int]})
+"""EvalConfig's flags; ``--episodes`` 50, ``--device auto`` and ``--video-size 640 480``
+by default; ``--transform`` as text."""
 SAMPLER_FLAGS = flags_of(
     SamplerOptions, exclude=("native_threads",),
     help={"native": "sample actionflow / noipa chunks with their C sampler where it can be "
@@ -34,15 +36,14 @@ class Eval(SAMPLER_FLAGS, EVAL_FLAGS):  # the fields: EVAL_FLAGS first
     """replace existing output files (atomically) instead of refusing them"""
 
     def run(self) -> int:
-        config = build(self, EvalConfig, options=build(self, SamplerOptions))
-        r = config.evaluate()
-        lo, hi = r["ci95"]
-        print(f"{self.checkpoint}: success {r['success_rate']:.2%} of {r['episodes']} "
-              f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r['seconds']:.0f} s "
-              f"({r['sampler']} sampler on {r['device']}, batch {r['batch']})"
-              + (f"; video of seed {self.seed}: {self.video}" if r["video"] else ""))
-        write_json(self.json, r)
-        if r["video_error"]:  # the evaluation itself is complete and reported above
-            raise VideoWriteError(f"{r['video_error']}; the evaluation finished and is "
+        r = run_evaluation(build(self, EvalConfig, options=build(self, SamplerOptions)))
+        lo, hi = r.ci95
+        print(f"{self.checkpoint}: success {r.success_rate:.2%} of {r.episodes} "
+              f"episodes (95 % CI {lo:.2f}-{hi:.2f}), {r.seconds:.0f} s "
+              f"({r.sampler} sampler on {r.device}, batch {r.batch})"
+              + (f"; video of seed {self.seed}: {self.video}" if r.video else ""))
+        write_json(self.json, r.to_json())
+        if r.video_error:  # the evaluation itself is complete and reported above
+            raise VideoWriteError(f"{r.video_error}; the evaluation finished and is "
                                   "reported above" + (f" and in {self.json}" if self.json else ""))
         return 0

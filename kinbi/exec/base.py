@@ -102,6 +102,18 @@ class Executor(ABC):
         """Shards run in the calling process itself (nothing is pickled)."""
         return False
 
+    @property
+    @abstractmethod
+    def runs_here(self) -> bool:
+        """Every shard runs on this machine, so the devices a shard may use are this
+        machine's: a device it lacks is refused before any shard starts."""
+
+    def shard_resources(self, device: str) -> Resources:
+        """What one shard that runs torch on ``device`` (``cpu``, ``cuda[:N]``, ``mps``,
+        ``auto``) asks for: one core (an executor that places shards by their requests
+        asks for more)."""
+        return CPU
+
     # ------------------------------------------------------------------ backend
     def start(self) -> None:  # noqa: B027 -- an optional hook
         """Start the workers now (before the caller opens files a forked worker should

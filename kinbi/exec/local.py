@@ -50,6 +50,10 @@ class LocalExecutor(Executor):
     def inline(self) -> bool:
         return self.workers == 1
 
+    @property
+    def runs_here(self) -> bool:
+        return True
+
     def start(self) -> None:
         if self.workers == 1 or self._pool is not None:
             return

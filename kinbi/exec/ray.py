@@ -23,7 +23,15 @@ import os
 import signal
 from dataclasses import dataclass, field
 
-from kinbi.exec.base import Executor, ExecutorError, MissingExtraError, Shard, WorkerLost
+from kinbi.exec.base import (
+    CPU,
+    Executor,
+    ExecutorError,
+    MissingExtraError,
+    Resources,
+    Shard,
+    WorkerLost,
+)
 
 LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 """Ray's switch that, off, makes a node started by ``ray.init`` take 127.0.0.1 as its
@@ -71,6 +79,17 @@ class RayExecutor(Executor):
         super().__post_init__()
         self.name = "ray"
         import_ray()  # a missing extra fails before any work
+
+    @property
+    def runs_here(self) -> bool:
+        """False: a task runs on any node that has what it asks for (a private Ray on this
+        machine stands for a cluster, so that both behave alike)."""
+        return False
+
+    def shard_resources(self, device: str) -> Resources:
+        """One core, and one GPU for a shard on ``cuda`` (``cuda:N`` included): Ray starts
+        it on a node with a free GPU. Other devices (``auto`` too) ask for no GPU."""
+        return Resources(gpus=1.0) if str(device).startswith("cuda") else CPU
 
     def start(self) -> None:
         ray = import_ray()

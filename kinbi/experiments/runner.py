@@ -23,13 +23,14 @@ from pathlib import Path
 
 import kinbi
 from kinbi.errors import ConfigError
+from kinbi.exec import Executor
 from kinbi.experiments.cache import StepCache, StepResult, atomic_json
 from kinbi.experiments.plan import EvalSetup, Plan
 from kinbi.experiments.provenance import machine
 from kinbi.experiments.results import Measured, summarize
 from kinbi.experiments.schedule import run_plan, select_seeds  # noqa: F401 -- (re-exported)
 from kinbi.experiments.steps import loss_curve, training_seconds
-from kinbi.experiments.studies import get_study
+from kinbi.experiments.studies import Study, get_study
 
 EPISODE_FIELDS = ("seeds", "success", "lengths", "failures", "pose_limits")
 """What ``<study>.json`` keeps of every evaluation, episode by episode (``failures``: the
@@ -82,6 +83,63 @@ def link_tensorboard_runs(out: Path, models: dict) -> None:
         os.replace(tmp, link)
 
 
+def _checked_plan(name: str, preset: str, out: Path, transforms: tuple[str, ...],
+                  tasks: tuple[str, ...], policies: tuple[str, ...], device: str,
+                  executor: Executor, dry_run: bool) -> tuple[Study, Plan]:
+    """The study and the plan :func:`run_study` runs, every argument checked before any
+    step (a device missing here refused where the executor runs its steps here)."""
+    from kinbi.learn.devices import resolve_device
+    from kinbi.outputs import OutputError, check_writable_dir
+
+    if executor.runs_here:  # on Ray, the nodes that run the steps have the devices
+        resolve_device(device)  # an unavailable device fails before any step
+    study = get_study(name)
+    if transforms and not study.transforms:
+        raise ConfigError(f"study {name!r} evaluates on its training tasks only; --transform "
+                          "applies to: invariance")
+    plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms)) \
+        .subset(tuple(tasks), tuple(policies))
+    if not dry_run:
+        check_writable_dir(out)  # a file there, no way to write: one line, before any step
+    elif out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a directory (not a study's --out)")
+    return study, plan
+
+
+def _episode_rows(plan: Plan, chosen: list, done: dict[tuple, StepResult]
+                  ) -> tuple[list[Measured], list[StepResult], list[dict]]:
+    """Per evaluation of the chosen cells: its rate (a :class:`Measured`), its step and
+    its row of ``<study>.json``'s ``episodes`` (:data:`EPISODE_FIELDS`)."""
+    measured, evals, episodes = [], [], []
+    for cell in chosen:
+        for setup in plan.evals:
+            r = done[(cell, setup.label)]
+            evals.append(r)
+            episodes.append({"task": cell.task, "policy": cell.name, "demos": cell.demos,
+                             "seed": cell.seed, "setup": setup.label, "key": r.key,
+                             "outputs_sha256": r.record.get("outputs_sha256"),
+                             **{k: r.record.get(k) for k in EPISODE_FIELDS}})
+            measured.append(Measured(cell.task, cell.name, cell.demos, cell.seed,
+                                     setup.label, int(sum(r.record["success"])),
+                                     int(r.record["episodes"])))
+    return measured, evals, episodes
+
+
+def _model_rows(plan: Plan, models: dict, chosen: list, trained: dict) -> list[dict]:
+    """``<study>.json``'s ``models``: one row per cell of the plan."""
+    return [{"task": c.task, "policy": c.name, "demos": c.demos, "seed": c.seed,
+             "key": models[c].key, "epochs": models[c].record["epochs"],
+             "steps": models[c].record["steps"],
+             "batch_size": models[c].record["batch_size"],
+             "final_loss": models[c].record["final_loss"],
+             "weights": models[c].record["weights"],
+             "weights_sha256": models[c].record.get("outputs_sha256"),
+             "best_periodic": models[c].record["best"], "evaluated": c in chosen,
+             "loss_curve": loss_curve(models[c]),
+             "train_seconds": trained[c]}
+            for c in plan.cells]
+
+
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
               say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
@@ -97,48 +155,25 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     ``ray_address``, ``out`` then on storage every node reads); keys and results do not
     depend on it. ``dry_run``: run and write nothing; say where every step stands and
     return :func:`dry_run_summary`'s counts."""
-    from kinbi.exec import check_executor
-    from kinbi.learn.devices import resolve_device
-    from kinbi.outputs import OutputError, check_writable_dir
+    from kinbi.exec import make_executor
 
-    check_executor(executor, ray_address)
-    if executor == "local":  # on Ray, the nodes that run the steps have the devices
-        resolve_device(device)  # an unavailable device fails before any step
-    study = get_study(name)
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
-    if transforms and not study.transforms:
-        raise ConfigError(f"study {name!r} evaluates on its training tasks only; --transform "
-                          "applies to: invariance")
-    plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms)) \
-        .subset(tuple(tasks), tuple(policies))
+    # nothing starts before run_plan enters it (a dry run never does)
+    ex = make_executor(executor, workers, ray_address, context="spawn")
     out = Path(out)
-    if not dry_run:
-        check_writable_dir(out)  # a file there, no way to write: one line, before any step
-    elif out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a directory (not a study's --out)")
+    study, plan = _checked_plan(name, preset, out, transforms, tasks, policies, device, ex,
+                                dry_run)
     cache = StepCache(out, say=say, dry=dry_run)
     start = time.perf_counter()
     if say:
         say(f"{name} ({preset}): {plan.description}")
 
-    datasets, models, chosen, done = run_plan(plan, cache, workers, executor, ray_address,
-                                              device, say)
+    datasets, models, chosen, done = run_plan(plan, cache, ex, device, say)
     if dry_run:
         return dry_run_summary(plan, cache, done)
     link_tensorboard_runs(out, models)
-    measured, evals, episodes = [], [], []
-    for cell in chosen:
-        for setup in plan.evals:
-            r = done[(cell, setup.label)]
-            evals.append(r)
-            episodes.append({"task": cell.task, "policy": cell.name, "demos": cell.demos,
-                             "seed": cell.seed, "setup": setup.label, "key": r.key,
-                             "outputs_sha256": r.record.get("outputs_sha256"),
-                             **{k: r.record.get(k) for k in EPISODE_FIELDS}})
-            measured.append(Measured(cell.task, cell.name, cell.demos, cell.seed,
-                                     setup.label, int(sum(r.record["success"])),
-                                     int(r.record["episodes"])))
+    measured, evals, episodes = _episode_rows(plan, chosen, done)
     rows = summarize(plan.study, measured)
 
     trained = {c: training_seconds(m) for c, m in models.items()}
@@ -149,17 +184,7 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
         "study": name, "section": study.section, "preset": preset,
         "description": plan.description, "kinbi_version": kinbi.__version__,
         "results": rows,
-        "models": [{"task": c.task, "policy": c.name, "demos": c.demos, "seed": c.seed,
-                    "key": models[c].key, "epochs": models[c].record["epochs"],
-                    "steps": models[c].record["steps"],
-                    "batch_size": models[c].record["batch_size"],
-                    "final_loss": models[c].record["final_loss"],
-                    "weights": models[c].record["weights"],
-                    "weights_sha256": models[c].record.get("outputs_sha256"),
-                    "best_periodic": models[c].record["best"], "evaluated": c in chosen,
-                    "loss_curve": loss_curve(models[c]),
-                    "train_seconds": trained[c]}
-                   for c in plan.cells],
+        "models": _model_rows(plan, models, chosen, trained),
         "episodes": episodes,
         "datasets": {t: {"key": d.key, "demos": d.record["kept"], "tried": d.record["tried"],
                          "arrays_sha256": d.record.get("outputs_sha256")}

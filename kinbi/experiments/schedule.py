@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from kinbi.exec import Executor
 from kinbi.experiments.cache import StepCache, StepResult, is_pending
 from kinbi.experiments.plan import Cell, Plan
 from kinbi.experiments.steps import collect_step, eval_step, train_step
@@ -67,27 +68,25 @@ def run_step(kind: str, root: str, say: Callable[[str], None] | bool, args: dict
         torch.set_num_threads(threads)
 
 
-def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "local",
-             ray_address: str | None = None, device: str = "cpu",
-             say: Callable[[str], None] | None = None
+def run_plan(plan: Plan, cache: StepCache, executor: Executor | None = None,
+             device: str = "cpu", say: Callable[[str], None] | None = None
              ) -> tuple[dict[str, StepResult], dict[Cell, StepResult], list[Cell],
                         dict[tuple[Cell, str], StepResult]]:
-    """Every step of ``plan`` (module doc): the datasets per task, the models per cell, the
-    cells evaluated and the evaluations per (cell, setup label). ``cache.executed`` and
-    ``cache.cached`` list the steps in the order they finished. A dry ``cache``
+    """Every step of ``plan`` (module doc) on ``executor`` (not yet started; None: this
+    process): the datasets per task, the models per cell, the cells evaluated and the
+    evaluations per (cell, setup label). ``cache.executed`` and ``cache.cached`` list the
+    steps in the order they finished. A dry ``cache``
     (:attr:`~kinbi.experiments.cache.StepCache.dry`) runs nothing: every step whose inputs
     are finished is reported, an unfinished one is listed in ``cache.pending`` and the
     steps that need it are not reached (their keys depend on its output)."""
-    from kinbi.exec import CPU, Resources, make_executor
+    from kinbi.exec import CPU, make_executor
 
-    dry = cache.dry
-    if dry:  # nothing runs: no processes, no cluster
-        executor, workers, ray_address = "local", 1, None
-    ex = make_executor(executor, workers, ray_address, context="spawn")
+    dry = cache.dry  # a dry run runs nothing: no processes, no cluster
+    ex = make_executor("local", 1) if executor is None or dry else executor
     root = str(cache.root)
     talk = say if ex.inline else say is not None
-    gpu = Resources(gpus=1.0) if str(device).startswith("cuda") else CPU
-    inner = max(1, workers // max(1, len(plan.collect)))
+    on_device = ex.shard_resources(device)  # a train or eval step's request
+    inner = max(1, ex.workers // max(1, len(plan.collect)))
     datasets: dict[str, StepResult] = {}
     models: dict[Cell, StepResult] = {}
     evals: dict[tuple[Cell, str], StepResult] = {}
@@ -106,13 +105,13 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
                 "episodes": setup.episodes or plan.eval_episodes, "seed": seed,
                 "backend": plan.backend, "workers": 1, "device": device,
                 "label": f"{cell.name} {cell.task} K={cell.demos} seed {cell.seed}",
-                "pose_limits": plan.limits(cell)}, gpu)
+                "pose_limits": plan.limits(cell)}, on_device)
 
     with ex:
         for task, n in plan.collect.items():
+            # a step on Ray shards its episodes on the Ray that runs it, whatever its address
             submit("collect", task, {"task": task, "episodes": n, "backend": plan.backend,
-                                     "workers": inner, "executor": executor,
-                                     "ray_address": ray_address})
+                                     "workers": inner, "executor": ex.name})
         for (kind, tag), result in ex.as_completed():
             if is_pending(result):  # a dry run: nothing that needs it can be keyed yet
                 cache.pending.append((kind, result.key))
@@ -123,7 +122,7 @@ def run_plan(plan: Plan, cache: StepCache, workers: int = 1, executor: str = "lo
                 for cell in plan.cells:
                     if cell.task == tag:
                         submit("train", cell, {"cell": cell, "settings": plan.train,
-                                               "dataset": result, "device": device}, gpu)
+                                               "dataset": result, "device": device}, on_device)
             elif kind == "train":
                 models[tag] = result
                 if plan.keep_seeds is None:

@@ -5,7 +5,7 @@
   dataset (``checkpoint/``, with ``checkpoint/best`` when trained with periodic
   evaluation);
 * :func:`eval_step`: rollouts of a trained model on one :class:`EvalSetup` (the record is
-  :func:`~kinbi.learn.evaluate.evaluate`'s result).
+  :func:`~kinbi.learn.evaluate.run_evaluation`'s result as JSON).
 
 ``workers`` (collection and evaluation processes) and the executor they run on
 (:mod:`kinbi.exec`: local or Ray) are not part of any key: collection keeps the first
@@ -193,14 +193,14 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
               label: str = "", device: str = "cpu", pose_limits: str = "none",
               executor: str = "local", ray_address: str | None = None) -> StepResult:
     """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``),
-    batched (:func:`~kinbi.learn.evaluate.evaluate`: the result, like the key, does not
+    batched (:func:`~kinbi.learn.evaluate.run_evaluation`: the result, like the key, does not
     depend on the batch size). ``pose_limits``: of a pose policy's targets (``none``, the
     only behaviour before the option existed, keeps the keys of that time; vector policies
     pass ``none``: their delta actions are limited either way). The record holds every
     episode's seed, success, length and failure reason. ``setup.arm`` / ``setup.backend``:
     another arm type or tracker than the training data's (named in the key only when set,
     so the keys of evaluations on the training rig are those of before)."""
-    from kinbi.learn.evaluate import evaluate, parse_transform
+    from kinbi.learn.evaluate import EvalConfig, parse_transform, run_evaluation
     from kinbi.tasks.base import JOINT_NOISE_DRAWS
 
     task = setup.task or train_task
@@ -219,10 +219,13 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
         inputs["joint_noise_draws"] = JOINT_NOISE_DRAWS
 
     def work(where: Path) -> dict:
-        r = evaluate(checkpoint_dir(model), episodes, seed, task, backend,
-                     parse_transform(transform), workers, device=device,
-                     pose_limits=pose_limits, arm=setup.arm, executor=executor,
-                     ray_address=ray_address, journal=where / "shards")
+        # the transform as an SE(3) (the identity where none): journals keep its entries
+        config = EvalConfig(checkpoint_dir(model), episodes, seed=seed, task=task,
+                            backend=backend, transform=parse_transform(transform),
+                            workers=workers, device=device, pose_limits=pose_limits,
+                            arm=setup.arm, executor=executor, ray_address=ray_address,
+                            journal=where / "shards")
+        r = run_evaluation(config).to_json()
         r.pop("checkpoint", None)
         return r | {"setup": setup.label, "transform": transform, "task": task,
                     "backend": backend,

@@ -26,6 +26,7 @@ from kinbi.data import collect as collect_module  # noqa: E402
 from kinbi.data.collect import CollectConfig, collect  # noqa: E402
 from kinbi.exec.ray import LOCAL_ONLY_ENV  # noqa: E402
 from kinbi.learn import evaluate as evaluate_module  # noqa: E402
+from kinbi.learn import rollouts as rollouts_module  # noqa: E402
 from kinbi.learn.evaluate import evaluate  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -51,7 +52,7 @@ def run_episode_stalled(task, backend, arm, seed):
 
 def rollouts_stalled(job):
     _stall_on_victim()
-    return evaluate_module._rollouts(job)
+    return rollouts_module.roll_out(job)
 
 
 @pytest.fixture(scope="module")
@@ -161,9 +162,9 @@ def _episodes(r: dict) -> list[tuple]:
 def test_evaluation_survives_a_killed_node_with_the_local_results(
         cluster, checkpoint, tmp_path, monkeypatch):
     local = evaluate(checkpoint, 6, seed=3, horizon=10)
-    real = evaluate_module._rollouts
+    real = evaluate_module.roll_out
     victim, marker = _victim(cluster, tmp_path, "eval")
-    monkeypatch.setattr(evaluate_module, "_rollouts", rollouts_stalled)
+    monkeypatch.setattr(evaluate_module, "roll_out", rollouts_stalled)
     killer = _kill_when_marked(cluster, victim, marker)
     journal = tmp_path / "shards"
     r = evaluate(checkpoint, 6, seed=3, horizon=10, batch=2, workers=2, executor="ray",
@@ -175,7 +176,7 @@ def test_evaluation_survives_a_killed_node_with_the_local_results(
     assert len(list(journal.glob("shard-*.json"))) == 3  # each shard kept once
     # a driver that died after some shards continues from them: only the rest run again
     (journal / sorted(p.name for p in journal.glob("shard-*.json"))[0]).unlink()
-    monkeypatch.setattr(evaluate_module, "_rollouts", real)
+    monkeypatch.setattr(evaluate_module, "roll_out", real)
     again = evaluate(checkpoint, 6, seed=3, horizon=10, batch=2, workers=2,
                      executor="ray", journal=journal)
     assert again["shards"] == 2 and again["batch"] == 1  # the two missing seeds only
