@@ -98,7 +98,8 @@ def test_commands_over_configs_build_them_from_their_defaults(tmp_path):
                     device="auto")
     ev = tyro.cli(command_class(("eval",)), args=["--checkpoint", "ck", "--no-native"])
     assert build(ev, EvalConfig, options=build(ev, SamplerOptions)) == EvalConfig(
-        Path("ck"), 50, options=SamplerOptions(native=False), device="auto")
+        Path("ck"), 50, options=SamplerOptions(native=False), device="auto",
+        video_size=(640, 480))
 
 
 def test_every_summary_is_its_class_docstring():

@@ -119,3 +119,19 @@ def test_bad_executor_options_are_one_line_errors(argv, message, tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and message in err, err
     assert not out.exists()
+
+
+def test_an_executor_says_where_its_shards_run_and_what_a_device_asks_for():
+    """What depends on the executor's kind is asked of the executor: a local pool runs its
+    shards here (its devices are theirs) and asks for nothing beyond a core; Ray places a
+    shard on any node, one with a GPU for a shard on cuda."""
+    from kinbi.exec import CPU, Resources
+
+    for workers in (1, 3):
+        local = make_executor("local", workers)
+        assert local.runs_here and local.shard_resources("cuda:0") == CPU
+    pytest.importorskip("ray")
+    ray = make_executor("ray", 2)  # nothing starts before it is entered
+    assert not ray.runs_here and not ray.inline
+    assert ray.shard_resources("cuda") == ray.shard_resources("cuda:1") == Resources(gpus=1.0)
+    assert ray.shard_resources("cpu") == ray.shard_resources("auto") == CPU
