@@ -76,7 +76,7 @@ class EvalConfig:
             checkpoint's).
         video: record the first episode (the first seed's) as this mp4 (overview camera,
             20 frames/s).
-        video_size: video frame width and height [px] (default 640 x 480).
+        video_size: video frame width and height [px].
         options: what the sampler may be (the C sampler, torch.compile).
         device: where the policy runs: auto (CUDA when available), cpu, cuda, cuda:N or
             mps.
@@ -98,7 +98,8 @@ class EvalConfig:
             evaluation run again rolls out only the seeds it had not finished (``None``:
             none).
 
-    From Python, ``transform`` may also be a ``pin.SE3`` (:func:`scene_transform`).
+    From Python, ``transform`` may also be a ``pin.SE3`` (:func:`scene_transform`);
+    ``video_size`` None is 640 x 480 (:data:`kinbi.learn.video.DEFAULT_SIZE`).
     """
 
     checkpoint: Path
