@@ -255,12 +255,11 @@ class BenchEval:
     def run(self) -> int:
         from kinbi.bench.rollouts import bench_eval
         from kinbi.learn.devices import resolve_device
-        from kinbi.learn.policies.base import KINDS
+        from kinbi.learn.policies.registry import policy_kind
 
         resolve_device(self.device)
         for kind in self.policy:
-            if kind not in KINDS:
-                raise UnknownNameError("policy", kind, KINDS)
+            policy_kind(kind)  # UnknownNameError lists the registered kinds
         if self.episodes < 1 or self.horizon < 1 or not self.batch or min(self.batch) < 1:
             raise ConfigError("episodes, horizon and every batch must be >= 1")
         from kinbi.bench.executors import ray_started

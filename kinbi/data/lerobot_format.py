@@ -118,8 +118,12 @@ def split_names(names: list[str]) -> list[tuple[str, int | None]]:
 
 
 def action_names(dim: int) -> list[str]:
-    """Names of the thesis's delta action (7 per arm, 6 without grippers)."""
-    per = ["dx", "dy", "dz", "drx", "dry", "drz"] + (["gripper"] if dim == 14 else [])
+    """Names of the thesis's delta action (7 per arm, 6 without grippers:
+    :class:`~kinbi.ik.actions.DeltaAction`'s two layouts)."""
+    from kinbi.ik.actions import DeltaAction
+
+    grippers = DeltaAction.of_width(dim).grippers
+    per = ["dx", "dy", "dz", "drx", "dry", "drz"] + (["gripper"] if grippers else [])
     return [f"{side}.{p}" for side in ("left", "right") for p in per]
 
 

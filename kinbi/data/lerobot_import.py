@@ -30,6 +30,8 @@ import pyarrow.parquet as pq
 from kinbi.data import lerobot_format as fmt
 from kinbi.data.lerobot_format import LeRobotFormatError
 from kinbi.data.store import FORMAT, VALID_EVERY
+from kinbi.errors import InvalidTargetError
+from kinbi.ik.actions import DeltaAction
 from kinbi.outputs import os_reason
 
 EPISODE_COLUMNS = ("episode_index", "length", "dataset_from_index", "dataset_to_index",
@@ -106,9 +108,10 @@ def _check_features(root: Path, info: dict) -> list[tuple[str, int | None]]:
         if len(shape) != 1 or (dims is not None and shape[0] != dims):
             raise LeRobotFormatError(f"{root}: feature {key} has shape {shape}, kinbi's is "
                                      f"[{dims or 'D'}]")
-    if feats["action"]["shape"][0] not in (12, 14):
-        raise LeRobotFormatError(f"{root}: action has {feats['action']['shape'][0]} values; "
-                                 "kinbi's delta action has 14 (12 without grippers)")
+    try:
+        DeltaAction.of_width(feats["action"]["shape"][0])
+    except InvalidTargetError as exc:
+        raise LeRobotFormatError(f"{root}: feature action: {exc}") from None
     names = feats["observation.state"].get("names")
     if not isinstance(names, list) or len(names) != feats["observation.state"]["shape"][0]:
         raise LeRobotFormatError(f"{root}: observation.state needs one name per value (such "
