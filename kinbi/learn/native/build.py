@@ -1,6 +1,7 @@
 """Compile and load kinbi's C kernels (plain C, no Python or torch headers) with ctypes.
 
-A kernel is compiled once per source text and compiler command into a shared library under
+A kernel is compiled once per source text (its ``.c`` file and the shared headers ``*.h``
+beside it, e.g. ``kernels.h``) and compiler command into a shared library under
 ``$KINBI_NATIVE_CACHE`` (default ``~/.cache/kinbi/native``), named by their hash; later
 processes load it directly. The compiler is ``$CC`` or ``cc``; compiling takes about
 1.5 s. Kernels use AVX2 and FMA, so they load only on x86-64 CPUs that have both; a kernel
@@ -85,7 +86,8 @@ def _build_and_load(name: str) -> ctypes.CDLL:
     path = shutil.which(compiler)
     if path is None:
         raise NativeUnavailableError(f"{name}: no C compiler ({compiler!r} not on PATH)")
-    text = source.read_bytes()
+    text = source.read_bytes() + b"".join(h.read_bytes()
+                                          for h in sorted(SOURCE_DIR.glob("*.h")))
     key = hashlib.sha256(text + repr((compiler, FLAGS)).encode()).hexdigest()[:16]
     target = cache_dir() / f"{name}-{key}.so"
     if not target.exists():
