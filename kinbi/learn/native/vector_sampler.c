@@ -112,27 +112,6 @@ static void pack_token(float *kk, float *vv, int T, int i, const float *key, con
   put_run(vv + (size_t)i * NR, (size_t)T * NR, C, ZEROS, Cp - C);
 }
 
-/* dst = LayerNorm(x) (biased variance, eps) of `rows` rows of n (n % 8 == 0); the sums over 8
- * lanes in a fixed order, as kernels.h's add_layer_norm. */
-static void layer_norm(float *dst, const float *x, const float *w, const float *b, int rows,
-                       int n, float eps) {
-  for (int i = 0; i < rows; i++, x += n, dst += n) {
-    __m256 acc = _mm256_setzero_ps();
-    for (int j = 0; j < n; j += 8) acc = _mm256_add_ps(acc, _mm256_loadu_ps(x + j));
-    const __m256 mv = _mm256_set1_ps(hsum256(acc) / (float)n);
-    acc = _mm256_setzero_ps();
-    for (int j = 0; j < n; j += 8) {
-      const __m256 d = _mm256_sub_ps(_mm256_loadu_ps(x + j), mv);
-      acc = _mm256_fmadd_ps(d, d, acc);
-    }
-    const __m256 r = _mm256_set1_ps(1.0f / sqrtf(hsum256(acc) / (float)n + eps));
-    for (int j = 0; j < n; j += 8) {
-      const __m256 d = _mm256_mul_ps(_mm256_sub_ps(_mm256_loadu_ps(x + j), mv), r);
-      _mm256_storeu_ps(dst + j, _mm256_fmadd_ps(d, _mm256_loadu_ps(w + j), _mm256_loadu_ps(b + j)));
-    }
-  }
-}
-
 /* x += y for `rows` rows of n (rows of x and y n floats apart). */
 static void add_rows(float *restrict x, const float *restrict y, int rows, int n) {
   for (size_t j = 0; j < (size_t)rows * n; j++) x[j] += y[j];
