@@ -24,6 +24,7 @@ import platform
 import statistics
 import time
 import warnings
+from pathlib import Path
 
 import torch
 
@@ -66,6 +67,16 @@ def bench(kind: str, batch: int, rounds: int) -> dict:
     return out
 
 
+def _cpu() -> str:
+    """The CPU's model name (/proc/cpuinfo), else the platform's word for it."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        lines = []
+    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    return names[0] if names else platform.processor() or platform.machine()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", required=True)
@@ -77,7 +88,7 @@ def main() -> None:
     warnings.simplefilter("ignore")  # torch.jit.trace's deprecation warnings
     results = {f"{kind}-b{B}": bench(kind, B, args.rounds)
                for kind in args.kinds for B in args.batches}
-    meta = {"machine": platform.processor() or platform.machine(), "torch": torch.__version__,
+    meta = {"cpu": _cpu(), "cores": os.cpu_count(), "torch": torch.__version__,
             "clock": "time.thread_time", "torch_threads": 1, "native_threads": 1,
             "rounds": args.rounds, "load_average": os.getloadavg()}
     with open(args.json, "w") as f:
