@@ -156,8 +156,9 @@ class TrainingDivergedError(CheckpointError):
 
 def make_optimizer(policy: Policy, lr: float, device: torch.device) -> torch.optim.AdamW:
     """AdamW with the thesis's β = (0.9, 0.95) and per-kind weight decay
-    (:meth:`~kinbi.learn.policies.policy.Policy.param_groups`), as one fused kernel on the CPU and CUDA (elementwise, so
-    the same update as the per-tensor loop to float32 rounding, in one call)."""
+    (:meth:`~kinbi.learn.policies.policy.Policy.param_groups`), as one fused kernel on the
+    CPU and CUDA (elementwise, so the same update as the per-tensor loop to float32
+    rounding, in one call)."""
     fused = device.type in ("cpu", "cuda")
     return torch.optim.AdamW(policy.param_groups(), lr=lr, betas=(0.9, 0.95),
                              fused=fused or None)

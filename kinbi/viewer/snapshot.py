@@ -4,7 +4,7 @@ The viewer's control loop runs in a background thread while the calling thread o
 page, waits until the 3-D canvas shows the scene, starts the episode of the viewer's seed,
 lets it play to ``after_steps``
 control steps, pauses it there (a reproducible picture), hides viser's notifications and
-saves the page as PNG. The README's docs/img/viewer.png is made this way.
+saves the page as PNG. docs/viewer.md's screenshots are made this way.
 """
 
 from __future__ import annotations
