@@ -5,9 +5,8 @@ The shapes of :mod:`kinbi.bench.policy` (the ``lift`` sizes: T_o = 4 observation
 values, T_p = 8 actions of 14, the default model, 25 steps), at batch 1 and 32, per-row
 generators as in batched rollouts; one torch thread and one C thread. The samplers are
 built directly (not through ``make_sampler``): ``eager``
-(:class:`~kinbi.learn.inference.base.EagerSampler`), ``traced``
-(:class:`~kinbi.learn.inference.traced.TracedSampler`) and ``native``
-(:class:`~kinbi.learn.native.vector.CVectorSampler`), all in one run and interleaved
+(:class:`~kinbi.learn.inference.base.EagerSampler`, what runs where no C sampler does) and
+``native`` (:class:`~kinbi.learn.native.vector.CVectorSampler`), in one run and interleaved
 round by round, so that the machine's load falls on each alike. ``time.thread_time``
 counts the core-seconds of this thread only (cache contention from other processes still
 inflates it: an upper estimate of the idle figure)::
@@ -31,12 +30,10 @@ import torch
 from kinbi.bench.policy import ACTION_DIM, FEATURES, OBS_DIM, POSES, _batch
 from kinbi.learn.checkpoint import build_policy
 from kinbi.learn.inference.base import EagerSampler
-from kinbi.learn.inference.traced import TracedSampler
 from kinbi.learn.native.vector import CVectorSampler
 from kinbi.learn.policies.base import config_from_name
 
 SAMPLERS = {"eager": lambda p: EagerSampler(p, "cpu"),
-            "traced": lambda p: TracedSampler(p, "cpu"),
             "native": lambda p: CVectorSampler(p, threads=1)}
 
 
@@ -52,7 +49,7 @@ def bench(kind: str, batch: int, rounds: int) -> dict:
     samplers = {name: make(policy) for name, make in SAMPLERS.items()}
     times: dict[str, list[float]] = {name: [] for name in samplers}
     chunks = {}
-    for name, sampler in samplers.items():  # warm-up: traces, packs
+    for name, sampler in samplers.items():  # warm-up: packs
         gens = [torch.Generator().manual_seed(i) for i in range(batch)]
         chunks[name] = sampler.sample(obs, gens)["action"]
     for _ in range(rounds):
@@ -63,7 +60,7 @@ def bench(kind: str, batch: int, rounds: int) -> dict:
             times[name].append(1e3 * (time.thread_time() - start))
     out = {name: {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms),
                   "n": len(ms)} for name, ms in times.items()}
-    out["native_vs_traced_max_abs"] = float((chunks["native"] - chunks["traced"]).abs().max())
+    out["native_vs_eager_max_abs"] = float((chunks["native"] - chunks["eager"]).abs().max())
     return out
 
 
@@ -95,7 +92,7 @@ def main() -> None:
         json.dump({"meta": meta, "results": results}, f, indent=1)
     for key, r in results.items():
         print(key, "  ".join(f"{n} {r[n]['median_ms']:.2f}" for n in SAMPLERS),
-              f"(native vs traced {r['native_vs_traced_max_abs']:.1e})")
+              f"(native vs eager {r['native_vs_eager_max_abs']:.1e})")
 
 
 if __name__ == "__main__":

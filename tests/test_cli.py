@@ -81,9 +81,10 @@ def test_bench_policy_json(tmp_path):
             assert r[key] > 0, key
         assert r["inference_steps"] == 25
     af = result["actionflow"]
-    assert af["tokens"] == 36 and result["fm"]["sampler"] == "traced"
-    if af["sampler"] == "native":  # where the C sampler can be built (x86-64, AVX2, cc)
-        assert af["chunk_latency_ms"] < af["bare_chunk_latency_ms"]
+    assert af["tokens"] == 36
+    for r in (af, result["fm"]):
+        if r["sampler"] == "native":  # where the C samplers build (x86-64, AVX2, cc)
+            assert r["chunk_latency_ms"] < r["bare_chunk_latency_ms"]
 
 
 def test_console_script_runs():

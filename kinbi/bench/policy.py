@@ -7,10 +7,9 @@ Inputs are synthetic with the shapes of the ``lift`` task (T_o = 4, T_p = 8; vec
 observed poses with 1 feature). The bare encoder's "chunk" is as many forward passes as
 the policy's inference steps.
 Chunks run in the sampler :func:`~kinbi.learn.inference.make_sampler` chooses: on the
-CPU ActionFlow's and noIPA's C sampler on ``threads`` threads (1 or 2), else the
-TorchScript trace, or with ``compile_sampler`` the step compiled by ``torch.compile``.
-``sampler`` says which ran; ``first_chunk_s`` is the first chunk's time, packing, tracing
-or compiling included.
+CPU every kind's C sampler on ``threads`` threads (1 or 2), else the eager step, or with
+``compile_sampler`` the step compiled by ``torch.compile``. ``sampler`` says which ran;
+``first_chunk_s`` is the first chunk's time, packing or compiling included.
 """
 
 from __future__ import annotations

@@ -105,7 +105,7 @@ def run_plan(plan: Plan, cache: StepCache, executor: Executor | None = None,
                 "episodes": setup.episodes or plan.eval_episodes, "seed": seed,
                 "backend": plan.backend, "workers": 1, "device": device,
                 "label": f"{cell.name} {cell.task} K={cell.demos} seed {cell.seed}",
-                "pose_limits": plan.limits(cell)}, on_device)
+                "pose_limits": plan.limits(cell), "policy": cell.policy}, on_device)
 
     with ex:
         for task, n in plan.collect.items():

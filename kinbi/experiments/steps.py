@@ -191,7 +191,8 @@ def arm_fingerprint(arm: str) -> str:
 def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalSetup,
               episodes: int, seed: int, backend: str = "osc", workers: int = 1,
               label: str = "", device: str = "cpu", pose_limits: str = "none",
-              executor: str = "local", ray_address: str | None = None) -> StepResult:
+              executor: str = "local", ray_address: str | None = None,
+              policy: str | None = None) -> StepResult:
     """Roll out ``model`` ``episodes`` times on ``setup`` (seeds ``seed, seed + 1, ...``),
     batched (:func:`~kinbi.learn.evaluate.run_evaluation`: the result, like the key, does not
     depend on the batch size). ``pose_limits``: of a pose policy's targets (``none``, the
@@ -199,8 +200,11 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
     pass ``none``: their delta actions are limited either way). The record holds every
     episode's seed, success, length and failure reason. ``setup.arm`` / ``setup.backend``:
     another arm type or tracker than the training data's (named in the key only when set,
-    so the keys of evaluations on the training rig are those of before)."""
+    so the keys of evaluations on the training rig are those of before). ``policy``: the
+    model's kind, whose registry entry may add its sampler to the key
+    (:attr:`~kinbi.learn.policies.kind.PolicyKind.eval_key`)."""
     from kinbi.learn.evaluate import EvalConfig, parse_transform, run_evaluation
+    from kinbi.learn.policies.registry import policy_kind
     from kinbi.tasks.base import JOINT_NOISE_DRAWS
 
     task = setup.task or train_task
@@ -217,6 +221,8 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
         # arms of fewer than 7 joints took fewer joint-noise draws before, so their scenes
         # differed from the Panda's for the same seed (kinbi.tasks.base.JOINT_NOISE_DRAWS)
         inputs["joint_noise_draws"] = JOINT_NOISE_DRAWS
+    if policy is not None:
+        inputs |= dict(policy_kind(policy).eval_key)
 
     def work(where: Path) -> dict:
         # the transform as an SE(3) (the identity where none): journals keep its entries

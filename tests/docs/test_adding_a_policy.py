@@ -59,8 +59,8 @@ def test_the_guide_trains_and_acts(tmp_path, monkeypatch):
     assert scope["trained"]["steps"] > 0 and np.isfinite(scope["trained"]["final_loss"])
     action = scope["action"]
     assert action.shape == (14,) and np.isfinite(action).all()
-    result = scope["result"]  # one whole episode rolled out by the traced sampler
-    assert result["episodes"] == 1 and result["sampler"] == "traced"
+    result = scope["result"]  # one whole episode rolled out by its own (eager) step
+    assert result["episodes"] == 1 and result["sampler"] == "eager"
     assert result["control_steps"] == result["lengths"][0] > 0
 
 

@@ -248,28 +248,36 @@ def test_noipa_sampler_is_not_equivariant():
 
 
 @pytest.mark.parametrize("kind", ["actionflow", "noipa"])
-def test_traced_sampler_matches_eager_and_follows_new_weights(kind):
+def test_graph_samplers_cache_per_shape_and_follow_new_weights(kind, monkeypatch):
+    """The compiled sampler's cache of one graph per input shape, with an identity
+    "compiler" (a real compile takes a minute: the test below): one graph per shape,
+    in-place weight updates reach the cached graph, replaced tensors drop it."""
+    import kinbi.learn.inference.compiled as compiled
+
+    monkeypatch.setattr(compiled, "compile_for_inference", lambda module, args: module)
     scene = _scene(2)
     del scene["action_poses"]
     policy = _policy(kind)
 
-    def chunk(sampler):
+    def chunk(sampler, scene=scene):
         return sampler.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
 
     eager = policy.eval().sample(scene, torch.Generator().manual_seed(4))["action_poses"]
-    sampler = make_sampler(policy, "cpu")  # float64: the C sampler does not apply
-    assert sampler_in_use(sampler) == "traced"
-    traced = chunk(sampler)
-    assert sampler.graphs == 1
-    assert (traced - eager).abs().max() <= 1e-12
+    default = make_sampler(policy, "cpu")  # float64: the C sampler does not apply
+    assert sampler_in_use(default) == "eager" and (chunk(default) - eager).abs().max() == 0
+    sampler = make_sampler(policy, "cpu", SamplerOptions(compile=True))
+    assert sampler_in_use(sampler) == "compiled"
+    assert (chunk(sampler) - eager).abs().max() <= 1e-12 and sampler.graphs == 1
+    chunk(sampler, {k: v[:1] for k, v in scene.items()})  # another batch: another graph
+    assert sampler.graphs == 2
     other = _policy(kind, seed=1).eval()
-    policy.load_state_dict(other.state_dict())  # in place: the cached trace sees it
+    policy.load_state_dict(other.state_dict())  # in place: the cached graphs see it
     assert (chunk(sampler) - other.sample(scene, torch.Generator().manual_seed(4))[
         "action_poses"]).abs().max() <= 1e-12
-    assert sampler.graphs == 1
+    assert sampler.graphs == 2
     policy.float()  # new tensors: the cache is dropped and rebuilt
     scene = {k: v.float() for k, v in scene.items()}
-    assert chunk(sampler).dtype == torch.float32 and sampler.graphs == 1
+    assert chunk(sampler, scene).dtype == torch.float32 and sampler.graphs == 1
 
 
 # ------------------------------------------------------------------ learning
@@ -345,7 +353,7 @@ def test_the_builders_choose_the_blocks_and_the_pose_embedding():
 
 
 # ------------------------------------------------------------------ compiled sampler
-def test_compile_sampler_falls_back_to_the_trace(monkeypatch):
+def test_compile_sampler_falls_back_to_the_eager_step(monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("no compiler here")
 
@@ -356,23 +364,25 @@ def test_compile_sampler_falls_back_to_the_trace(monkeypatch):
     expected = policy.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
     sampler = make_sampler(policy, "cpu", SamplerOptions(compile=True))
     assert sampler_in_use(sampler) == "compiled"
-    with pytest.warns(RuntimeWarning, match="tracing with TorchScript instead"):
+    with pytest.warns(RuntimeWarning, match="running the eager step instead"):
         chunk = sampler.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
     assert (chunk - expected).abs().max() <= 1e-12
-    assert sampler_in_use(sampler) == "traced"  # says what runs now
+    assert sampler_in_use(sampler) == "eager"  # says what runs now
+    chunk = sampler.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
+    assert (chunk - expected).abs().max() <= 1e-12  # and keeps running it
 
 
 @pytest.mark.skipif(os.environ.get("KINBI_TEST_COMPILE") != "1",
                     reason="compiles for about a minute; set KINBI_TEST_COMPILE=1")
 @pytest.mark.parametrize("kind", ["actionflow", "noipa"])
-def test_compiled_sampler_matches_the_trace(kind):
+def test_compiled_sampler_matches_the_eager_step(kind):
     scene = _scene(2)
     del scene["action_poses"]
     policy = _policy(kind).eval()
-    traced = make_sampler(policy).sample(scene, torch.Generator().manual_seed(4))[
+    eager = make_sampler(policy).sample(scene, torch.Generator().manual_seed(4))[
         "action_poses"]
     sampler = make_sampler(policy, "cpu", SamplerOptions(compile=True))
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # no fallback
         compiled = sampler.sample(scene, torch.Generator().manual_seed(4))["action_poses"]
-    assert (compiled - traced).abs().max() <= 1e-9
+    assert (compiled - eager).abs().max() <= 1e-9

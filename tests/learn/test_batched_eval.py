@@ -43,10 +43,9 @@ def test_batched_episodes_equal_sequential_ones(checkpoints, kind):
     assert _episodes(seven) == _episodes(one)  # bit for bit: the actions' SHA-256 too
     assert _episodes(three) == _episodes(one)
     assert len(set(one["actions_sha256"])) == EPISODES  # episodes differ from each other
-    expected = "native" if kind in ("actionflow", "noipa") else "traced"
-    if kind in ("actionflow", "noipa") and one["sampler"] != "native":
+    if one["sampler"] != "native":
         pytest.skip("no C sampler here")
-    assert one["sampler"] == seven["sampler"] == expected
+    assert one["sampler"] == seven["sampler"] == three["sampler"] == "native"
 
 
 def test_a_shorter_horizon_and_another_start_seed_are_other_episodes(checkpoints):

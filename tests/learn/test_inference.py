@@ -94,20 +94,19 @@ def test_one_generator_per_row_or_one_for_all():
 @pytest.mark.parametrize("kind", KINDS)
 def test_the_choice_and_what_sampler_in_use_says(kind):
     policy = _policy(kind)
-    pose = kind in ("actionflow", "noipa")
     default = make_sampler(policy)
     assert isinstance(default, Sampler)
-    assert sampler_in_use(default) == ("native" if pose and HAS_C else "traced")
+    assert sampler_in_use(default) == ("native" if HAS_C else "eager")
     assert default.device == torch.device("cpu") and default.dtype == torch.float32
     assert sampler_in_use(make_sampler(policy, "cpu", SamplerOptions(native=False))) \
-        == "traced"
+        == "eager"
     assert sampler_in_use(make_sampler(policy, "cpu", SamplerOptions(compile=True,
                                                                     native=False))) \
         == "compiled"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         double = make_sampler(policy.double())  # the C sampler is float32 only
-    assert sampler_in_use(double) == "traced" and double.dtype == torch.float64
+    assert sampler_in_use(double) == "eager" and double.dtype == torch.float64
     # switching back: a new sampler, a true name
     assert sampler_in_use(make_sampler(policy.float())) == sampler_in_use(default)
 

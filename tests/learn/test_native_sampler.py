@@ -93,9 +93,9 @@ VARIANT_IDS = ["thesis", "points", "noipa"]
 def test_native_chunks_match_the_torch_sampler(options):
     policy, scene = _policy(**options), _obs(3)
     native = _chunk(_native(policy), scene)
-    traced = _torch(policy)
-    assert sampler_in_use(traced) == "traced"
-    torch_chunk = _chunk(traced, scene)
+    eager = _torch(policy)
+    assert sampler_in_use(eager) == "eager"
+    torch_chunk = _chunk(eager, scene)
     err = (native - torch_chunk).abs().max()
     assert err <= 2e-5, f"C vs torch sampler: {float(err):.2e}"
     # ... and the flow moved the poses well away from the noise (a non-trivial check)
@@ -153,7 +153,7 @@ def test_falls_back_with_a_warning_when_unavailable(monkeypatch):
     policy, scene = _policy(), _obs(2)
     with pytest.warns(NativeFallbackWarning, match="no C compiler"):
         sampler = make_sampler(policy)
-    assert sampler_in_use(sampler) == "traced"
+    assert sampler_in_use(sampler) == "eager"
     assert torch.equal(_chunk(sampler, scene), _chunk(_torch(policy), scene))
 
 
@@ -164,7 +164,7 @@ def test_unsupported_sizes_fall_back(options):
     with pytest.warns(NativeFallbackWarning, match="not used for this model"):
         sampler = make_sampler(policy)
     chunk = _chunk(sampler, scene)
-    assert chunk.shape == (1, T_P, 2, 8) and sampler_in_use(sampler) == "traced"
+    assert chunk.shape == (1, T_P, 2, 8) and sampler_in_use(sampler) == "eager"
 
 
 def test_run_rejects_wrong_shapes():
@@ -202,12 +202,12 @@ def test_a_failed_build_is_a_typed_error(monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("options", VARIANTS, ids=VARIANT_IDS)
-def test_native_is_much_faster_than_the_trace(options):
+def test_native_is_much_faster_than_the_torch_step(options):
     policy = _policy(**options, layers=4, inference_steps=25)
     scene = _obs(1)
 
     def median_ms(sampler) -> float:
-        _chunk(sampler, scene)  # packs / traces
+        _chunk(sampler, scene)  # packs
         times = []
         for _ in range(5):
             start = time.perf_counter()
@@ -216,8 +216,8 @@ def test_native_is_much_faster_than_the_trace(options):
         return 1e3 * sorted(times)[2]
 
     native = median_ms(_native(policy))
-    traced = median_ms(_torch(policy))
-    assert native < 0.5 * traced, f"C sampler {native:.1f} ms vs trace {traced:.1f} ms"
+    eager = median_ms(_torch(policy))
+    assert native < 0.5 * eager, f"C sampler {native:.1f} ms vs torch {eager:.1f} ms"
 
 
 def test_eval_runs_the_c_sampler_unless_told_not_to(tmp_path):
@@ -233,7 +233,7 @@ def test_eval_runs_the_c_sampler_unless_told_not_to(tmp_path):
     config = PolicyConfig(kind="actionflow", d_emb=16, heads=2, layers=1, inference_steps=2)
     train(TrainConfig(tmp_path / "lift.hdf5", tmp_path / "af", config, epochs=1,
                       batch_size=32, ema_decay=0.0), progress=False)
-    for flag, sampler in (([], "native"), (["--no-native"], "traced")):
+    for flag, sampler in (([], "native"), (["--no-native"], "eager")):
         out = tmp_path / f"{sampler}.json"
         assert main(["eval", "--checkpoint", str(tmp_path / "af"), "--episodes", "1",
                      "--json", str(out), *flag]) == 0

@@ -198,7 +198,8 @@ def test_unsupported_sizes_are_a_config_error(kind, options):
 
 
 def test_other_policies_and_dtypes_are_a_config_error():
-    with pytest.raises(ConfigError, match="runs dp / fm, not actionflow"):
+    with pytest.raises(ConfigError, match="runs vector policies of the updates ddim / euler, "
+                                          "not ActionFlowPolicy"):
         CVectorSampler(build_policy(PolicyConfig(kind="actionflow", d_emb=32, heads=2,
                                                  layers=1), SIZES))
     with pytest.raises(ConfigError, match="float32 policy on the CPU"):

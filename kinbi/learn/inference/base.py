@@ -10,7 +10,7 @@ does not depend on the rest of the batch) or a single one for the batch. Inputs 
 any device (they are moved to the sampler's); the chunk is on the sampler's device.
 Every sampler computes what the policy's eager :meth:`~kinbi.learn.policies.base.Policy.sample`
 computes, to float32 rounding. ``name`` says which implementation runs: ``eager``,
-``traced`` (TorchScript), ``compiled`` (``torch.compile``) or ``native`` (the C sampler).
+``compiled`` (``torch.compile``) or ``native`` (a C sampler).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from kinbi.errors import ConfigError
 from kinbi.learn.noise import Generators
 from kinbi.learn.policies.base import Policy
 
-NAMES = ("eager", "traced", "compiled", "native")
+NAMES = ("eager", "compiled", "native")
 
 
 @runtime_checkable
@@ -50,9 +50,10 @@ class SamplerOptions:
     """What :func:`~kinbi.learn.inference.make_sampler` may choose.
 
     Attributes:
-        native: ActionFlow / noIPA in float32 on the CPU run in C where it can be built.
-        compile: ``torch.compile`` the step (Inductor) instead of tracing it; the trace
-            when compiling fails (warned).
+        native: every kind a C sampler runs (all built-in ones), float32 on the CPU, runs
+            in C where it can be built.
+        compile: ``torch.compile`` the step (Inductor) instead of running it eagerly; the
+            eager step when compiling fails (warned).
         native_threads: threads of the C sampler, 1 or 2 (two only pay off on an idle
             second core).
     """
@@ -78,7 +79,7 @@ def sampler_in_use(sampler: Sampler) -> str:
 def params_key(policy: Policy) -> tuple:
     """(storage address, dtype, device) of every parameter and buffer: changes when
     ``.to()`` / ``.float()`` / ``.data =`` replace a tensor (not for in-place updates,
-    which traced graphs see, since they hold the same tensors)."""
+    which compiled graphs see, since they hold the same tensors)."""
     return tuple((t.data_ptr(), t.dtype, t.device)
                  for t in (*policy.parameters(), *policy.buffers()))
 

@@ -1,10 +1,11 @@
 """The ``torch.compile`` sampler: the policy's step compiled by Inductor, per input shape.
 
-About half the trace's time per ActionFlow chunk at batch 1 on the CPU, after a compile of
-tens of seconds per shape (cached on disk by Inductor). Where compiling fails (no C++
-compiler, an unsupported model: Diffusion Policy's causal-mask attention breaks the graph),
-the shape falls back to the TorchScript trace with one warning, and :attr:`name` says
-``traced`` from then on.
+Measured here (AMD EPYC, one thread, lift sizes): a DP chunk at batch 1 in 7.0 ms against
+18.5 ms eager, after a compile of seconds to tens of seconds per input shape (cached on
+disk by Inductor), so it pays off where shapes repeat (one batch size, a GPU); a rollout
+batch that shrinks as episodes end compiles once per size. Where compiling fails (no C++
+compiler, an unsupported model), the sampler runs the eager step with one warning, and
+:attr:`name` says ``eager`` from then on.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import warnings
 import torch
 from torch import Tensor, nn
 
-from kinbi.learn.inference.traced import TracedSampler
+from kinbi.learn.inference.base import TorchSampler, params_key
 
 COMPILE_OPTIONS = {"cpp_wrapper": True}
 """Inductor options (the C++ wrapper: less per-call overhead at batch 1)."""
@@ -30,8 +31,8 @@ def compile_for_inference(module: nn.Module, args: tuple[Tensor, ...]) -> nn.Mod
                                  options=COMPILE_OPTIONS)
         with torch.no_grad(), _guards(checked=True):
             compiled(*args)
-    except Exception as exc:  # noqa: BLE001 - whatever failed, the trace still works
-        warnings.warn(f"torch.compile failed, tracing with TorchScript instead: {exc!r:.300}",
+    except Exception as exc:  # noqa: BLE001 - whatever failed, the eager step still works
+        warnings.warn(f"torch.compile failed, running the eager step instead: {exc!r:.300}",
                       RuntimeWarning, stacklevel=4)
         return None
     return compiled
@@ -48,24 +49,52 @@ def _guards(checked: bool) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext()
 
 
-class CompiledSampler(TracedSampler):
-    """The step compiled by ``torch.compile`` per input shape (module doc)."""
+def _shape_key(args: tuple[Tensor, ...]) -> tuple:
+    return tuple((tuple(a.shape), a.dtype, a.device) for a in args)
+
+
+class CompiledSampler(TorchSampler):
+    """The step compiled by ``torch.compile`` per input shape (module doc). The compiled
+    graphs hold the policy's own parameter tensors, so in-place weight updates
+    (``load_state_dict``) reach them; tensors replaced by ``.to()`` / ``.float()`` drop the
+    graphs (:func:`~kinbi.learn.inference.base.params_key`)."""
 
     def __init__(self, policy, device):
         super().__init__(policy, device)
+        self._graphs: dict[tuple, nn.Module] = {}
+        self._params = params_key(policy)
         self._fell_back = False
 
     @property
     def name(self) -> str:
-        return "traced" if self._fell_back else "compiled"
+        return "eager" if self._fell_back else "compiled"
 
-    def _build(self, step: nn.Module, args: tuple[Tensor, ...]) -> nn.Module:
-        if not self._fell_back:
-            compiled = compile_for_inference(step, args)
-            if compiled is not None:
-                return compiled
-            self._fell_back = True
-        return super()._build(step, args)
+    @property
+    def graphs(self) -> int:
+        """How many input shapes have a compiled graph."""
+        return len(self._graphs)
+
+    def _step(self):
+        key = params_key(self.policy)
+        if key != self._params:
+            self._graphs.clear()
+            self._params = key
+        step = self.policy.step_module()
+        if self._fell_back:
+            return step
+
+        def run(*args: Tensor):
+            shape = _shape_key(args)
+            graph = self._graphs.get(shape)
+            if graph is None:
+                graph = compile_for_inference(step, args)
+                if graph is None:
+                    self._fell_back = True
+                    return step(*args)
+                self._graphs[shape] = graph
+            return graph(*args)
+
+        return run
 
     def sample(self, batch, generators=None):
         if self._fell_back:

@@ -3,7 +3,7 @@
 All K Euler steps of the chunks of a batch run in one call of
 :mod:`kinbi.learn.native.actionflow` (float32 on the CPU; ActionFlow with the point IPA
 about 5 ms per chunk and scene on one core of an AVX-512 Xeon, against about 100 ms for
-the TorchScript trace). Its three attention modes cover both ActionFlow variants and noIPA:
+the eager torch step). Its three attention modes cover both ActionFlow variants and noIPA:
 the thesis's frame attention (``ipa="thesis"``, the default), the point IPA
 (``ipa="points"``) and noIPA's plain multi-head attention. Per chunk, torch computes what
 does not change over the flow (observation tokens, the initial noise from the rows'

@@ -15,24 +15,23 @@ from kinbi.learn.inference.base import (
     SamplerOptions,
 )
 from kinbi.learn.inference.compiled import CompiledSampler
-from kinbi.learn.inference.traced import TracedSampler
 from kinbi.learn.policies.base import Policy
-from kinbi.learn.policies.registry import policy_kind
+from kinbi.learn.policies.registry import data_form, policy_kind
 
 
 def make_sampler(policy: Policy, device: str | torch.device = "cpu",
                  options: SamplerOptions = DEFAULT_OPTIONS) -> Sampler:
     """The sampler for ``policy`` on ``device`` (moved there; ``auto``: CUDA if usable):
 
-    1. A kind the C sampler runs (its registry entry's ``native_sampler``: ActionFlow,
-       noIPA), float32 on the CPU, ``options.native``: the C sampler
-       (:class:`~kinbi.learn.inference.native.CFlowSampler`); where it cannot be built or
-       does not fit the model, one :class:`NativeFallbackWarning` and on to 2.
+    1. A kind a C sampler runs (its registry entry's ``native_sampler``: every built-in
+       kind), float32 on the CPU, ``options.native``: the C sampler of its data form
+       (:data:`NATIVE_SAMPLERS`); where it cannot be built or does not fit the model, one
+       :class:`NativeFallbackWarning` and on to 2.
     2. ``options.compile``: :class:`~kinbi.learn.inference.compiled.CompiledSampler`.
-    3. ``mps``: :class:`~kinbi.learn.inference.base.EagerSampler` (TorchScript is not
-       tested there); otherwise :class:`~kinbi.learn.inference.traced.TracedSampler`.
+    3. Otherwise (a GPU, float64, ``native=False``, a fallback):
+       :class:`~kinbi.learn.inference.base.EagerSampler`, the policy's own step.
     """
-    from kinbi.learn.inference.native import CFlowSampler, NativeFallbackWarning
+    from kinbi.learn.inference.native import NativeFallbackWarning
     from kinbi.learn.native.build import NativeUnavailableError
 
     device = resolve_device(device)
@@ -41,7 +40,7 @@ def make_sampler(policy: Policy, device: str | torch.device = "cpu",
     if (options.native and policy_kind(policy.config.kind).native_sampler
             and device.type == "cpu" and dtype == torch.float32):
         try:
-            return CFlowSampler(policy, options.native_threads)
+            return native_sampler(policy, options.native_threads)
         except NativeUnavailableError as exc:  # remembered by build.load: no rebuild
             warnings.warn(f"C sampler unavailable, using the torch sampler: {exc}",
                           NativeFallbackWarning, stacklevel=2)
@@ -50,6 +49,17 @@ def make_sampler(policy: Policy, device: str | torch.device = "cpu",
                           f"{exc}", NativeFallbackWarning, stacklevel=2)
     if options.compile:
         return CompiledSampler(policy, device)
-    if device.type == "mps":
-        return EagerSampler(policy, device)
-    return TracedSampler(policy, device)
+    return EagerSampler(policy, device)
+
+
+def native_sampler(policy: Policy, threads: int = 1) -> Sampler:
+    """The C sampler of ``policy``'s data form (:data:`NATIVE_SAMPLERS`); ConfigError for a
+    form none implements, NativeUnavailableError where the kernel cannot be built."""
+    from kinbi.learn.inference.native import CFlowSampler
+    from kinbi.learn.native.vector import CVectorSampler
+
+    samplers = {"pose": CFlowSampler, "vector": CVectorSampler}
+    form = data_form(policy).name
+    if form not in samplers:
+        raise ConfigError(f"no C sampler runs the {form!r} data form")
+    return samplers[form](policy, threads)

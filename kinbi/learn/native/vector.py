@@ -45,8 +45,9 @@ _DIMS = ("d_emb", "heads", "d_ff", "layers", "obs_dim", "obs_horizon", "action_d
          "pred_horizon", "steps", "update")
 _EULER, _DDIM = 0, 1
 """The C code's updates: Flow Matching's Euler step, Diffusion Policy's DDIM step."""
-UPDATES = {"dp": _DDIM, "fm": _EULER}
-"""The policy kinds the C sampler runs, and the update each one's chunks take."""
+UPDATES = {"ddim": _DDIM, "euler": _EULER}
+"""The updates the C sampler implements, by the name a vector policy class gives its own
+(``sampler_update``: Diffusion Policy ``ddim``, Flow Matching ``euler``)."""
 DDIM_CLIP = 1.0
 """DDIM's clamp of the predicted clean chunk (the data's normalised range)."""
 
@@ -85,7 +86,7 @@ class VectorKernel:
 
     Args:
         net: the policy's ``ConditionalTransformer``.
-        steps: K, the sampler's steps; update: ``"fm"`` (Euler) or ``"dp"`` (DDIM).
+        steps: K, the sampler's steps; update: ``"euler"`` (FM) or ``"ddim"`` (DP).
 
     Raises:
         NativeUnavailableError: the C kernel cannot be built or loaded here.
@@ -245,7 +246,7 @@ def step_inputs(policy: nn.Module) -> tuple[Tensor, Tensor]:
     ``ddim_step``)."""
     config, net = policy.config, policy.net
     coef = torch.zeros(config.inference_steps, 5, dtype=torch.float32)
-    if UPDATES[config.kind] == _DDIM:
+    if UPDATES[policy.sampler_update] == _DDIM:
         steps = ddim_timesteps(config.inference_steps, config.train_steps)
         t_emb = net.time_in(torch.tensor([float(t) for t in steps], dtype=torch.float32))
         ab = policy.alpha_bar
@@ -280,10 +281,9 @@ class CVectorSampler:
     name = "native"
 
     def __init__(self, policy: nn.Module, threads: int = 1):
-        config = getattr(policy, "config", None)
-        if getattr(config, "kind", None) not in UPDATES or not hasattr(policy, "net"):
-            raise ConfigError(f"the C vector sampler runs {' / '.join(UPDATES)}, not "
-                              f"{getattr(config, 'kind', type(policy).__name__)}")
+        if getattr(policy, "sampler_update", None) not in UPDATES or not hasattr(policy, "net"):
+            raise ConfigError(f"the C vector sampler runs vector policies of the updates "
+                              f"{' / '.join(UPDATES)}, not {type(policy).__name__}")
         if threads not in (1, 2):
             raise ConfigError(f"the C vector sampler runs on 1 or 2 threads, not {threads}")
         self.policy = policy
@@ -301,7 +301,8 @@ class CVectorSampler:
 
     def _pack(self) -> _Plan:
         config = self.policy.config
-        kernel = VectorKernel(self.policy.net, config.inference_steps, config.kind)
+        kernel = VectorKernel(self.policy.net, config.inference_steps,
+                              self.policy.sampler_update)
         time_kv, coef = step_inputs(self.policy)
         modules = list(self.policy.modules())
         held = [v for m in modules for d in (m._modules, m._parameters, m._buffers)

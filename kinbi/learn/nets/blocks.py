@@ -46,7 +46,7 @@ def _ff_dim(d_emb: int, d_ff: int | None) -> int:
 
 
 def _dropout(p: float) -> nn.Module:
-    """Dropout, or for p = 0 the identity (no dropout call in traced graphs)."""
+    """Dropout, or for p = 0 the identity (no dropout call in compiled graphs)."""
     return nn.Dropout(p) if p > 0 else nn.Identity()
 
 

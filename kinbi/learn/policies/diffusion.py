@@ -31,6 +31,9 @@ ENCODER_WEIGHT_DECAY = 1e-6
 class DiffusionPolicy(VectorPolicy):
     """Diffusion Policy (``kind='dp'``, module doc)."""
 
+    sampler_update = "ddim"
+    """The C sampler's update of its chunks (:mod:`kinbi.learn.native.vector`)."""
+
     def __init__(self, config: PolicyConfig, obs_dim: int, action_dim: int):
         super().__init__(config, obs_dim, action_dim, time_scale=1.0)
         self.register_buffer("alpha_bar", cosine_alpha_bar(config.train_steps,
@@ -74,5 +77,6 @@ class DiffusionPolicy(VectorPolicy):
 
 
 DIFFUSION = PolicyKind("dp", DiffusionPolicy, DiffusionPolicy.from_sizes, label="DP",
-                       short_label="DP", colour="#1f77b4", checks_obs_layout=True)
+                       short_label="DP", colour="#1f77b4", checks_obs_layout=True,
+                       native_sampler=True, eval_key=(("sampler", "native"),))
 """Diffusion Policy's registry entry."""

@@ -24,6 +24,9 @@ from kinbi.learn.schedules import exponential_flow_times, sample_flow_times
 class FlowMatchingPolicy(VectorPolicy):
     """Flow Matching (``kind='fm'``, module doc)."""
 
+    sampler_update = "euler"
+    """The C sampler's update of its chunks (:mod:`kinbi.learn.native.vector`)."""
+
     def __init__(self, config: PolicyConfig, obs_dim: int, action_dim: int):
         super().__init__(config, obs_dim, action_dim, time_scale=float(config.train_steps))
 
@@ -54,5 +57,6 @@ class FlowMatchingPolicy(VectorPolicy):
 
 FLOW_MATCHING = PolicyKind("fm", FlowMatchingPolicy, FlowMatchingPolicy.from_sizes,
                            label="FM", short_label="FM", colour="#ff7f0e",
-                           checks_obs_layout=True)
+                           checks_obs_layout=True, native_sampler=True,
+                           eval_key=(("sampler", "native"),))
 """Flow Matching's registry entry."""

@@ -42,7 +42,12 @@ class PolicyKind:
             its model, nor its identity (:meth:`PolicyConfig.model_fields`).
         checks_obs_layout: a checkpoint of it records the vector observations' layout
             (``obs_layout``), and one of another layout is refused.
-        native_sampler: the C sampler (:mod:`kinbi.learn.inference.native`) runs it.
+        native_sampler: a C sampler runs it on the CPU (:mod:`kinbi.learn.inference.native`
+            for the pose form, :mod:`kinbi.learn.native.vector` for the vector form).
+        eval_key: what a study's evaluation of it adds to its cache key: the sampler, for
+            kinds whose default sampler changed after results were cached (DP and FM went
+            from TorchScript traces to the C sampler: other last bits), so that no cached
+            evaluation is taken for one of the new sampler.
     """
 
     name: str
@@ -54,6 +59,7 @@ class PolicyKind:
     options: tuple[str, ...] = ()
     checks_obs_layout: bool = False
     native_sampler: bool = False
+    eval_key: tuple[tuple[str, str], ...] = ()
 
     @property
     def form(self) -> DataForm:

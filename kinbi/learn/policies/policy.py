@@ -30,7 +30,7 @@ class Policy(nn.Module, abc.ABC):
 
     A policy holds the model and its loss. Sampling is written once, in
     :meth:`sample_with`, around one step of the sampler (:meth:`step_module`: a module
-    that shares the policy's parameters); how that step runs (eager, traced, compiled, or
+    that shares the policy's parameters); how that step runs (eager, compiled, or
     the whole loop in C) is the business of :mod:`kinbi.learn.inference`, whose
     :func:`~kinbi.learn.inference.make_sampler` picks it. :meth:`sample` is the eager
     reference.
@@ -68,7 +68,7 @@ class Policy(nn.Module, abc.ABC):
     def sample_with(self, step: Callable[..., Any], batch: dict[str, Tensor],
                     generators: Generators = None) -> dict[str, Tensor]:
         """An action chunk for each observation window of ``batch`` (normalised), every
-        step computed by ``step`` (:meth:`step_module` or a traced / compiled version of
+        step computed by ``step`` (:meth:`step_module` or a compiled version of
         it). ``generators``: one for the batch, or one per row (:mod:`kinbi.learn.noise`:
         a row's chunk then depends on its own generator and observations only)."""
 

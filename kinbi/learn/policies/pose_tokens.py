@@ -71,7 +71,7 @@ class Velocity(NamedTuple):
 
 
 class Encoder(nn.Module):
-    """The encoder blocks and the linear head (a module of its own so it can be traced).
+    """The encoder blocks and the linear head (a module of its own so it can be compiled).
 
     ``forward(s (B, N_t, D), R (B, N_t, 3, 3), p (B, N_t, 3), proj) -> (B, n_action, 7)``:
     the head's output for the first ``n_action`` tokens (the action tokens); ``proj``: the
@@ -114,7 +114,7 @@ def action_tokens(action_pos: Tensor, pose_in: nn.Module | None, p: Tensor, R: T
 
 class FlowStep(nn.Module):
     """One Euler step of the sampler: tokens at the current action poses, encoder, head and
-    the update of eq. 8.15 (a module of its own so that the whole step is traced or compiled
+    the update of eq. 8.15 (a module of its own so that the whole step is compiled
     as one graph; it shares the policy's parameters and is not one of its submodules).
 
     ``forward(p (B, T_p, 2, 3), R (B, T_p, 2, 3, 3), obs_s, obs_R, obs_p, t_emb (B, D), dt
