@@ -4,7 +4,8 @@
 Implementations: :class:`EagerSampler` (the policy's step op by op: GPUs, float64, the
 fallback), :class:`CompiledSampler` (``torch.compile``) and the C samplers, the CPU fast
 path of every built-in kind: :class:`~kinbi.learn.inference.native.CFlowSampler`
-(ActionFlow / noIPA) and :class:`~kinbi.learn.native.vector.CVectorSampler` (DP / FM). :func:`make_sampler` chooses one from (policy, device, options).
+(ActionFlow / noIPA) and :class:`~kinbi.learn.native.vector.CVectorSampler` (DP / FM).
+:func:`make_sampler` chooses one from (policy, device, options).
 """
 
 from kinbi.learn.inference.base import (
