@@ -223,8 +223,11 @@ def recipe_figure(rows: list[dict], path: Path, title: str) -> Path:
             ax.bar(x + offset, heights, 0.38, **style,
                    label="evaluation seeds" if setup == "train_task" else "validation seeds")
             if setup == "train_task":
-                lo = [by[n]["mean"] - by[n]["wilson95"][0] if n in by else 0 for n in names]
-                hi = [by[n]["wilson95"][1] - by[n]["mean"] if n in by else 0 for n in names]
+                # clipped at 0: at 30/30 the interval's upper end is 1 to rounding, below it
+                lo = [max(0.0, by[n]["mean"] - by[n]["wilson95"][0]) if n in by else 0
+                      for n in names]
+                hi = [max(0.0, by[n]["wilson95"][1] - by[n]["mean"]) if n in by else 0
+                      for n in names]
                 ax.errorbar(x + offset, heights, yerr=[lo, hi], fmt="none", ecolor="black",
                             capsize=2, linewidth=0.8)
         short = [n.split("[", 1)[1].rstrip("]") if "[" in n else "base" for n in names]

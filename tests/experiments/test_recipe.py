@@ -86,3 +86,18 @@ def test_pretrained_policies_are_copied_from_a_studys_cache(ci_out, tmp_path):
     assert load_policy(path).policy.config.kind == "fm"
     with pytest.raises(KinbiError, match="no finished noipa"):
         build(ci_out, catalogue={"x": dict(cell, policy="noipa")}, into=tmp_path)
+
+
+def test_the_figure_draws_cells_that_solved_every_episode(tmp_path):
+    """At 30/30 and 50/50 the Wilson interval's upper end is 1 only to rounding: the
+    figure's whiskers are clipped at zero length (matplotlib refuses negative ones)."""
+    from kinbi.experiments.figures import recipe_figure
+    from kinbi.learn.evaluate import wilson_interval
+
+    rows = [{"task": "lift", "policy": policy, "setup": setup, "mean": float(solved),
+             "wilson95": list(wilson_interval(n * solved, n))}
+            for policy, solved in (("actionflow", True), ("actionflow[lr=0.001]", False))
+            for setup, n in (("train_task", 50), ("validation", 30))]
+    assert rows[0]["wilson95"][1] < rows[0]["mean"]  # the case that broke the figure
+    out = recipe_figure(rows, tmp_path / "recipe.png", "recipe")
+    assert out.stat().st_size > 1000
