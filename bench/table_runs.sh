@@ -35,6 +35,10 @@ fi
 src=${KINBI_SRC:-$(cd "$(dirname "$0")/.." && pwd)}
 python=${KINBI_PYTHON:-$src/.venv/bin/python}
 mkdir -p "$out/results"
+out=$(cd "$out" && pwd)
+# run from the checkout: `python -m` puts the working directory ahead of PYTHONPATH on
+# sys.path, so from anywhere else another checkout's kinbi (an editable install's) could run
+cd "$src" || exit 1
 for part in "${parts[@]}"; do
   IFS=: read -r study tasks policies <<<"$part"
   preset=cpu
