@@ -334,6 +334,22 @@ class OutputLock:
             self._file = None
 
 
+def symlink_atomic(link: str | Path, target: str) -> None:
+    """Point ``link`` at ``target`` (a path as a symbolic link holds it, e.g. relative):
+    a link made under a unique temporary name beside it and renamed over it, so that a
+    reader sees the old link or the new one, never none."""
+    link = Path(link)
+    tmp = temporary_beside(link)
+    try:
+        tmp.unlink()  # the name is ours; the link takes its place
+        os.symlink(target, tmp)
+        os.replace(tmp, link)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(link.parent)
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     """``text`` at ``path`` through :func:`atomic_path`."""
     with atomic_path(path) as tmp:

@@ -1,6 +1,7 @@
 """kinbi.outputs: an mp4 that ffmpeg cut short is an error, not a file."""
 
 import errno
+import os
 
 import numpy as np
 import pytest
@@ -122,3 +123,16 @@ def test_a_directory_is_replaced_whole_or_not_at_all(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"]  # the old tree is gone
     assert out.stat().st_mode & 0o777 == 0o750  # the replaced directory's mode
     assert sorted(p.name for p in tmp_path.iterdir()) == ["export"]
+
+
+def test_symlink_atomic_replaces_a_link_and_leaves_no_temporary(tmp_path):
+    from kinbi.outputs import symlink_atomic, temporaries_of
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    link = tmp_path / "run"
+    symlink_atomic(link, "a")
+    assert os.readlink(link) == "a" and link.resolve() == (tmp_path / "a").resolve()
+    symlink_atomic(link, "b")  # over an existing link
+    assert os.readlink(link) == "b" and temporaries_of(link) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "run"]

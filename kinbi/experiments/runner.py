@@ -67,6 +67,8 @@ def link_tensorboard_runs(out: Path, models: dict) -> None:
     OUT/tensorboard`` compares a study's runs by name."""
     import os
 
+    from kinbi.outputs import symlink_atomic
+
     root = out / "tensorboard"
     for cell, model in models.items():
         target = model.path / model.record["checkpoint"] / "tb"
@@ -77,10 +79,7 @@ def link_tensorboard_runs(out: Path, models: dict) -> None:
         relative = os.path.relpath(target, root)
         if link.is_symlink() and os.readlink(link) == relative:
             continue
-        tmp = root / f".{link.name}.{os.getpid()}.tmp"
-        tmp.unlink(missing_ok=True)
-        os.symlink(relative, tmp)
-        os.replace(tmp, link)
+        symlink_atomic(link, relative)
 
 
 def _checked_plan(name: str, preset: str, out: Path, transforms: tuple[str, ...],
