@@ -33,7 +33,7 @@ import pinocchio as pin
 
 from kinbi.errors import ConfigError, FrameNotFoundError, UnknownNameError
 from kinbi.registry import Registry
-from kinbi.robots.urdf import PreparedUrdf, prepare_urdf, robots_dir
+from kinbi.robots.urdf import PreparedUrdf, UrdfError, prepare_urdf, robots_dir
 
 
 @dataclass(frozen=True)
@@ -163,17 +163,26 @@ def list_grippers() -> list[str]:
     return GRIPPERS.names()
 
 
+def _joint_link(joint: ET.Element, end: str) -> str:
+    """The link that URDF ``joint`` names in its ``<parent>`` or ``<child>`` (``end``)."""
+    element = joint.find(end)
+    link = None if element is None else element.get("link")
+    if link is None:
+        raise UrdfError(f"URDF joint {joint.get('name')!r} has no <{end} link=...>")
+    return link
+
+
 def _subtree(root: ET.Element, top: str) -> tuple[list[ET.Element], list[ET.Element]]:
     """Links and joints of ``root``'s URDF at and below link ``top`` (joints: below only)."""
     joints = root.findall("joint")
     children: dict[str, list[ET.Element]] = {}
     for joint in joints:
-        children.setdefault(joint.find("parent").get("link"), []).append(joint)
+        children.setdefault(_joint_link(joint, "parent"), []).append(joint)
     names, sub_joints, stack = [top], [], [top]
     while stack:
         for joint in children.get(stack.pop(), []):
             sub_joints.append(joint)
-            child = joint.find("child").get("link")
+            child = _joint_link(joint, "child")
             names.append(child)
             stack.append(child)
     by_name = {link.get("name"): link for link in root.findall("link")}
@@ -194,12 +203,12 @@ def _compose_cached(arm_path: Path, mount: GripperMount) -> PreparedUrdf:
     gripper = mount.gripper
     arm = ET.fromstring(prepare_urdf(arm_path).xml)
     hand = ET.fromstring(prepare_urdf(gripper.urdf_path).xml)
-    arm_links = [link.get("name") for link in arm.findall("link")]
+    arm_links = [link.get("name", "") for link in arm.findall("link")]
     if mount.flange not in arm_links:
         raise FrameNotFoundError(mount.flange, arm_links)
-    if gripper.root_link not in [link.get("name") for link in hand.findall("link")]:
+    if gripper.root_link not in [link.get("name", "") for link in hand.findall("link")]:
         raise FrameNotFoundError(gripper.root_link,
-                                 [link.get("name") for link in hand.findall("link")])
+                                 [link.get("name", "") for link in hand.findall("link")])
     # what the arm hangs below its flange goes: the gripper replaces it
     below_links, below_joints = _subtree(arm, mount.flange)
     for element in below_links[1:]:
@@ -207,16 +216,16 @@ def _compose_cached(arm_path: Path, mount: GripperMount) -> PreparedUrdf:
     for element in below_joints:
         arm.remove(element)
     links, joints = _subtree(hand, gripper.root_link)
-    taken = {e.get("name") for e in (*arm.findall("link"), *arm.findall("joint"))}
+    taken = {e.get("name", "") for e in (*arm.findall("link"), *arm.findall("joint"))}
     mount_joint = f"{gripper.name}_mount"
-    clash = sorted(taken & ({e.get("name") for e in (*links, *joints)} | {mount_joint}))
+    clash = sorted(taken & ({e.get("name", "") for e in (*links, *joints)} | {mount_joint}))
     if clash:
         raise ConfigError(f"cannot mount gripper {gripper.name!r} on {arm_path.name}: the arm "
                           f"already has links or joints named {', '.join(clash)}")
     for joint_name in gripper.joints:
-        if joint_name not in {j.get("name") for j in joints}:
+        if joint_name not in {j.get("name", "") for j in joints}:
             raise UnknownNameError(f"joint of gripper {gripper.name!r}", joint_name,
-                                   [j.get("name") for j in joints])
+                                   [j.get("name", "") for j in joints])
     added: list[ET.Element] = []
     parent, T = mount.flange, mount.T_flange_root
     if mount.spacer > 0:
@@ -228,7 +237,9 @@ def _compose_cached(arm_path: Path, mount: GripperMount) -> PreparedUrdf:
                   _fixed_joint(f"{spacer}_mount", parent, spacer, mount.T_flange_mount)]
         parent, T = spacer, pin.SE3(np.eye(3), np.array([0.0, 0.0, mount.spacer]))
     added.append(_fixed_joint(mount_joint, parent, gripper.root_link, T))
-    at = list(arm).index(arm.find("mujoco"))
+    extension = arm.find("mujoco")
+    assert extension is not None  # prepare_urdf adds it
+    at = list(arm).index(extension)
     for element in (*links, *added, *joints):
         arm.insert(at, element)
         at += 1

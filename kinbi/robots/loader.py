@@ -20,6 +20,7 @@ import contextlib
 import functools
 import os
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import mujoco
@@ -148,7 +149,7 @@ def _effort_limits(spec: ArmSpec) -> dict[str, float]:
 
 
 @contextlib.contextmanager
-def _stderr_captured():
+def _stderr_captured() -> Iterator[Callable[[], list[str]]]:
     """Within: what C++ code writes on file descriptor 2 goes to a temporary file; yields a
     function that returns its lines (after the block)."""
     import tempfile

@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pinocchio as pin
@@ -125,14 +126,18 @@ class ArmSpec:
         gains come from the :class:`GripperSpec`. Whatever the URDF hangs below the flange
         (and any gripper this spec had) is replaced."""
         grip = get_gripper(gripper)
-        mount = GripperMount(grip, flange or self.ee_parent, tuple(pos), tuple(quat), spacer)
+        # tuple(): a list given at run time becomes a tuple (a GripperMount is a cache key)
+        mount = GripperMount(grip, flange or self.ee_parent,
+                             cast(tuple[float, float, float], tuple(pos)),
+                             cast(tuple[float, float, float, float], tuple(quat)), spacer)
         return replace(
             self, name=name or f"{self.name}_{grip.name}", ee_parent=grip.tcp_link,
             tcp_pos=grip.tcp_pos, tcp_quat=grip.tcp_quat, gripper_joints=grip.joints,
             gripper_open=grip.open, gripper_closed=grip.closed, gripper_kp=grip.kp,
             gripper_kv=grip.kv, gripper_armature=grip.armature, gripper_mount=mount,
             home=self.home if home is None else tuple(home),
-            base_offset=self.base_offset if base_offset is None else tuple(base_offset),
+            base_offset=self.base_offset if base_offset is None
+            else cast(tuple[float, float, float], tuple(base_offset)),
             description=description if description is not None else
             f"{self.description or self.name} + {grip.description or grip.name}")
 

@@ -60,7 +60,7 @@ def robots_dir() -> Path:
             parts = Path(file).parts
             if "robots" in parts and "example-robot-data" in parts:
                 i = parts.index("robots")
-                candidates.append(Path(dist.locate_file(Path(*parts[: i + 1]))))
+                candidates.append(Path(str(dist.locate_file(Path(*parts[: i + 1])))))
                 break
     for prefix in (sys.prefix, Path(sys.prefix) / "lib" / f"python{sys.version_info.major}."
                    f"{sys.version_info.minor}" / "site-packages" / "cmeel.prefix"):

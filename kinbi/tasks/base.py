@@ -31,10 +31,12 @@ from typing import Any, ClassVar, NamedTuple
 import gymnasium as gym
 import mujoco
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.ik.actions import ACTION_MODES, DeltaAction, make_action_mode
+from kinbi.ik.backend import TrackerBackend
 from kinbi.ik.targets import POSE_LIMITS, PoseTargets
 from kinbi.ik.tracker import BACKENDS, PoseTracker
 from kinbi.robots.rig import SIDES, BimanualRig, RigKinematics
@@ -190,7 +192,12 @@ class _Build(NamedTuple):
 class BimanualTask(gym.Env):
     """A task definition run as a gymnasium environment (see the module docstring)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 20}
+    # set by _compile (at construction and whenever the task geometry changes)
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    mj_spec: mujoco.MjSpec
+    tracker: PoseTracker
 
     def __init__(self, task: TaskDef, config: TaskConfig = TaskConfig(),
                  render_mode: str | None = None, *, _first: _Build | None = None):
@@ -245,7 +252,7 @@ class BimanualTask(gym.Env):
         return BimanualTask(copy.deepcopy(self._first.task), self.config, self.render_mode,
                             _first=self._first)
 
-    def _compile(self, params: tuple[float, ...], backend=None,
+    def _compile(self, params: tuple[float, ...], backend: str | TrackerBackend | None = None,
                  built: _Build | None = None) -> None:
         """(Re)build the MuJoCo model for the task geometry ``params`` (a copy of ``built``'s
         model where that was compiled for the same params)."""
@@ -281,7 +288,8 @@ class BimanualTask(gym.Env):
         self.tracker.reset(data, gripper=self.task.initial_grippers())
         self._steps = 0
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if seed is not None and (not isinstance(seed, int | np.integer) or isinstance(seed, bool)
                                  or not 0 <= seed < 2**63):
             raise ConfigError(f"seed must be an integer in [0, 2**63), got {seed!r}")
@@ -292,7 +300,8 @@ class BimanualTask(gym.Env):
         self._home_reset(self.np_random)
         return self._observe(), {"success": self.task.success(self.model, self.data)}
 
-    def step(self, action):
+    def step(self, action: npt.ArrayLike | PoseTargets
+             ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         targets, clipped = self.actions.targets(action, self.tcp_poses())
         self.last_targets = targets
         result = self.tracker.step(self.data, targets)
@@ -406,7 +415,7 @@ class BimanualTask(gym.Env):
         self._steps = int(state[-1])
 
     # ----------------------------------------------------------------- render
-    def render(self):
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
         return self._renderer.render(self.model, self.data)

@@ -11,6 +11,7 @@ back wall carries a lid on a hinge (:class:`BinSpec`, :class:`LidSpec`,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypedDict
 
 import mujoco
 import numpy as np
@@ -115,7 +116,14 @@ def footprints_apart(a: tuple[pin.SE3, np.ndarray, np.ndarray],
     return False
 
 
-STIFF = dict(solref=(0.004, 1.0), solimp=(0.95, 0.99, 0.001, 0.5, 2.0))
+class SolverSettings(TypedDict):
+    """A :class:`~kinbi.tasks.objects.ContactSpec`'s MuJoCo solver fields, as keywords."""
+
+    solref: tuple[float, float]
+    solimp: tuple[float, float, float, float, float]
+
+
+STIFF = SolverSettings(solref=(0.004, 1.0), solimp=(0.95, 0.99, 0.001, 0.5, 2.0))
 """Stiff contact (4 ms time constant, dmax 0.99): a gripper's squeeze barely sinks in."""
 
 

@@ -21,7 +21,7 @@ target is recomputed at every step (with the value the reachability check solves
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -85,6 +85,12 @@ class Waypoint:
 
     def arm(self, side: str) -> ArmWaypoint:
         return self.left if side == "left" else self.right
+
+
+def left_right(arms: Mapping[str, ArmWaypoint]) -> tuple[ArmWaypoint, ArmWaypoint]:
+    """``(arms["left"], arms["right"])``: a :class:`Waypoint`'s first two fields from per-arm
+    targets, as in ``Waypoint(*left_right(targets), name=...)``."""
+    return arms["left"], arms["right"]
 
 
 def expert_action(waypoint: Waypoint, tcp: dict[str, pin.SE3]) -> np.ndarray:
@@ -274,7 +280,8 @@ class ExpertEpisode(NamedTuple):
     rewards: np.ndarray | None = None
 
 
-class ExpertStep(NamedTuple):
+@dataclass(frozen=True)
+class ExpertStep:
     """One control step of an expert episode, as :meth:`WaypointExpert.steps` yields it.
 
     Attributes:
@@ -366,6 +373,7 @@ class WaypointExpert:
                 if record:
                     actions.append(action)
                     states.append(env.get_state())
+                    assert env.last_targets is not None  # every step sets it
                     poses.append(env.last_targets.to_array())
                     rewards.append(reward)
                 yield ExpertStep(index, waypoint, plan, action, terminated, truncated)

@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinbi.tasks.base import BimanualTask
-from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.expert import ArmWaypoint, Waypoint, left_right
 from kinbi.tasks.hammer import HEAD_LENGTH, HammerSpec
 from kinbi.tasks.objects import body_pose
 
@@ -117,7 +117,7 @@ def nearer_end(H: pin.SE3, hammer: HammerSpec, toward: np.ndarray) -> str:
     """The hammer end ('head' or 'free') whose grasp point is nearer the point ``toward``."""
     d = {end: np.linalg.norm(H.act(hammer.grasp_point(end))[:2] - toward[:2])
          for end in ("head", "free")}
-    return min(d, key=d.get)
+    return min(d, key=d.__getitem__)
 
 
 def ends_nearest_first(env: BimanualTask, hammer: HammerSpec, side: str = "right",
@@ -163,7 +163,7 @@ def pick_waypoints(env: BimanualTask, side: str, point: np.ndarray,
     def wp(T: pin.SE3, g: float, **kw) -> Waypoint:
         def update(e: BimanualTask) -> Waypoint:
             arms = {side: ArmWaypoint(T, g), other_side(side): other(e)}
-            return Waypoint(**arms, judged=(side,), update=update, **kw)
+            return Waypoint(*left_right(arms), judged=(side,), update=update, **kw)
         return update(env)
 
     return [
@@ -248,8 +248,9 @@ def handover_waypoints(env: BimanualTask, giver: str, held_end: str, point: np.n
         return planned_carry()
 
     def planned_carry() -> Waypoint:
-        return Waypoint(**{giver: ArmWaypoint(state["giver"], 1.0),
-                           taker: ArmWaypoint(backed_off(state["taker"], PRE_GRASP), -1.0)},
+        return Waypoint(*left_right({giver: ArmWaypoint(state["giver"], 1.0),
+                                     taker: ArmWaypoint(backed_off(state["taker"], PRE_GRASP),
+                                                        -1.0)}),
                         name="carry", pos_tol=0.02, rot_tol=np.deg2rad(4), update=carry,
                         speed=CARRY_SPEED, max_steps=100)
 
@@ -258,7 +259,7 @@ def handover_waypoints(env: BimanualTask, giver: str, held_end: str, point: np.n
         def waypoint() -> Waypoint:
             arms = {giver: ArmWaypoint(lifted(state["giver"], giver_rise), g_giver),
                     taker: ArmWaypoint(state["taker"], g_taker)}
-            return Waypoint(**arms, name=label, update=update, **kw)
+            return Waypoint(*left_right(arms), name=label, update=update, **kw)
 
         def update(e: BimanualTask) -> Waypoint:
             if aim:  # the receiving grasp follows the hammer as held
@@ -331,7 +332,7 @@ def lay_in_box_waypoints(env: BimanualTask, side: str, hammer: HammerSpec, T_box
 
     def step(label: str, dz: float, g: float, **kw) -> Waypoint:
         def waypoint(T: pin.SE3) -> Waypoint:
-            return Waypoint(**{side: ArmWaypoint(T, g), other: parked}, name=label,
+            return Waypoint(*left_right({side: ArmWaypoint(T, g), other: parked}), name=label,
                             update=update, judged=(side,), check=False, **kw)
 
         def update(e: BimanualTask) -> Waypoint:

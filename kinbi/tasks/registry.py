@@ -17,7 +17,7 @@ another name with a built-in global transform). Where tasks come from:
 from __future__ import annotations
 
 from dataclasses import fields
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import pinocchio as pin
 
@@ -69,7 +69,7 @@ def task_prompt(name: str) -> str | None:
     return TASKS.get(name).task.prompt
 
 
-def make_task(name: str, render_mode: str | None = None, **options) -> BimanualTask:
+def make_task(name: str, render_mode: str | None = None, **options: Any) -> BimanualTask:
     """Build the environment of task ``name``; options are :class:`TaskConfig` fields."""
     entry = TASKS.get(name)
     unknown = set(options) - _OPTIONS

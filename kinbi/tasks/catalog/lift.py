@@ -18,7 +18,7 @@ import pinocchio as pin
 from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
-from kinbi.tasks.expert import Waypoint
+from kinbi.tasks.expert import Waypoint, left_right
 from kinbi.tasks.grasps import handle_grasps, raised
 from kinbi.tasks.objects import ContactSpec, add_box, add_free_body, set_free_pose
 from kinbi.tasks.registry import register_task
@@ -109,12 +109,12 @@ class LiftTask(TaskDef):
         grasp = handle_grasps(cup.rotation, handles, env.tcp_poses(), outward=0.008,
                               dz=self.cup.handle_half[2] - 0.006)
         return [
-            Waypoint(**raised(grasp, 0.08, -1.0), name="above handles", pos_tol=0.01,
-                     rot_tol=np.deg2rad(5)),
-            Waypoint(**raised(grasp, 0.0, -1.0), name="at handles", pos_tol=0.003),
-            Waypoint(**raised(grasp, 0.0, 1.0), name="close grippers", pos_tol=0.01,
-                     min_steps=12),
-            Waypoint(**raised(grasp, 0.2, 1.0), name="lift", pos_tol=0.01),
+            Waypoint(*left_right(raised(grasp, 0.08, -1.0)), name="above handles",
+                     pos_tol=0.01, rot_tol=np.deg2rad(5)),
+            Waypoint(*left_right(raised(grasp, 0.0, -1.0)), name="at handles", pos_tol=0.003),
+            Waypoint(*left_right(raised(grasp, 0.0, 1.0)), name="close grippers",
+                     pos_tol=0.01, min_steps=12),
+            Waypoint(*left_right(raised(grasp, 0.2, 1.0)), name="lift", pos_tol=0.01),
         ]
 
 

@@ -44,7 +44,7 @@ from kinbi.tasks.containers import (
     mocap_pose,
     set_mocap_pose,
 )
-from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.expert import ArmWaypoint, Waypoint, left_right
 from kinbi.tasks.objects import (
     ContactSpec,
     add_free_body,
@@ -148,7 +148,7 @@ class Grip:
             rotation (rotation vector in the world [rad]).
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.aim: np.ndarray | None = None
         self.depth = 0.0
         self.offset = np.zeros(3)
@@ -200,7 +200,7 @@ class BallServo:
             g.aim = ball.copy()
         if np.array_equal(g.aim, goal):  # integrate the steady error only: no wind-up
             g.offset += self.ki * (g.aim - ball)
-            g.offset *= min(1.0, self.limit / max(np.linalg.norm(g.offset), 1e-12))
+            g.offset *= min(1.0, self.limit / max(float(np.linalg.norm(g.offset)), 1e-12))
         g.depth = min(task.squeeze, g.depth + self.squeeze_rate)
         delta = goal - g.aim
         dist = np.linalg.norm(delta)
@@ -216,10 +216,11 @@ class BallServo:
         for side in SIDES:
             T = targets[side].T_world_tcp
             r = g.rotation[side] + self.kr * pin.log3(T.rotation @ tcp[side].rotation.T)
-            g.rotation[side] = r * min(1.0, self.rot_limit / max(np.linalg.norm(r), 1e-12))
+            g.rotation[side] = r * min(1.0, self.rot_limit / max(float(np.linalg.norm(r)), 1e-12))
             targets[side] = ArmWaypoint(pin.SE3(pin.exp3(g.rotation[side]) @ T.rotation,
                                                 T.translation), targets[side].gripper)
-        return Waypoint(**targets, name=self.name, update=self, error=self.error, **self.tol)
+        return Waypoint(*left_right(targets), name=self.name, update=self, error=self.error,
+                        **self.tol)
 
 
 class PlaceBallTask(TaskDef):
@@ -362,8 +363,8 @@ class PlaceBallTask(TaskDef):
             """A :class:`BallServo` stage; its initial value, checked before the episode,
             assumes the ball where the goal is."""
             servo = BallServo(self, grip, goal, name, tol, below_ok=below_ok, step=step)
-            return Waypoint(**self.squeeze_targets(goal(env)), name=name, update=servo,
-                            error=servo.error, check=check, **tol)
+            return Waypoint(*left_right(self.squeeze_targets(goal(env))), name=name,
+                            update=servo, error=servo.error, check=check, **tol)
 
         release: dict[str, np.ndarray] = {}
 
@@ -374,16 +375,16 @@ class PlaceBallTask(TaskDef):
                 if not release:
                     tcp = e.tcp_poses()
                     release.update({s: tcp[s].translation for s in SIDES})
-                return Waypoint(**{s: ArmWaypoint(pin.SE3(
+                return Waypoint(*left_right({s: ArmWaypoint(pin.SE3(
                     self.grasp_rotation(s), release[s] - 0.05 * self.grasp_rotation(s)[:, 0]
-                    + dz * up), 1.0) for s in SIDES}, name=name, update=update, **tol)
+                    + dz * up), 1.0) for s in SIDES}), name=name, update=update, **tol)
             return update
 
         placed = self.rest(env)
         return [
-            Waypoint(**self.hold(start, 0.03, 0.12), name="above the ball", pos_tol=0.01,
-                     rot_tol=np.deg2rad(5.0)),
-            Waypoint(**self.hold(start, 0.03), name="beside the ball", pos_tol=0.004),
+            Waypoint(*left_right(self.hold(start, 0.03, 0.12)), name="above the ball",
+                     pos_tol=0.01, rot_tol=np.deg2rad(5.0)),
+            Waypoint(*left_right(self.hold(start, 0.03)), name="beside the ball", pos_tol=0.004),
             # a wait while the squeeze builds up (the ball stays where it is)
             servo(lambda e: start, "squeeze", pos_tol=0.01, min_steps=10, check=False),
             servo(lambda e: lift, "lift", pos_tol=0.01),
@@ -391,9 +392,9 @@ class PlaceBallTask(TaskDef):
             servo(near, "into the box", pos_tol=0.01),
             # slowly, so that the hands do not overshoot and slide down along the ball
             servo(down, "onto the floor", below_ok=True, pos_tol=0.004, step=0.003),
-            Waypoint(**self.hold(placed, 0.05), name="apart", pos_tol=0.01,
+            Waypoint(*left_right(self.hold(placed, 0.05)), name="apart", pos_tol=0.01,
                      update=apart("apart", 0.0, pos_tol=0.01)),
-            Waypoint(**self.hold(placed, 0.05, 0.1), name="up", pos_tol=0.01,
+            Waypoint(*left_right(self.hold(placed, 0.05, 0.1)), name="up", pos_tol=0.01,
                      update=apart("up", 0.10, pos_tol=0.01)),
         ]
 

@@ -22,7 +22,7 @@ import pinocchio as pin
 from kinbi.robots.rig import SIDES, yaw_pose
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.tasks.base import BimanualTask, PoseFeature, TaskDef
-from kinbi.tasks.expert import ArmWaypoint, Waypoint
+from kinbi.tasks.expert import ArmWaypoint, Waypoint, left_right
 from kinbi.tasks.grasps import handle_grasps, raised
 from kinbi.tasks.objects import ContactSpec, add_box, add_free_body, body_pose, set_free_pose
 from kinbi.tasks.registry import register_task
@@ -90,8 +90,8 @@ class BracketServo:
         norm = np.linalg.norm(self.offset)
         if norm > self.limit:
             self.offset *= self.limit / norm
-        return Waypoint(**self.targets(env, env.tcp_poses(), bracket), name=self.name,
-                        update=self, error=self.error, **self.tol)
+        return Waypoint(*left_right(self.targets(env, env.tcp_poses(), bracket)),
+                        name=self.name, update=self, error=self.error, **self.tol)
 
 
 class QuadInsertTask(TaskDef):
@@ -235,14 +235,14 @@ class QuadInsertTask(TaskDef):
             its initial value, checked before the episode, assumes the planned grasp."""
             servo = BracketServo(self, height, name, tol, below_ok=below_ok)
             first = servo.targets(env, grasp, self.bracket(model, data))
-            return Waypoint(**first, name=name, update=servo, error=servo.error, **tol)
+            return Waypoint(*left_right(first), name=name, update=servo, error=servo.error, **tol)
 
         return [
-            Waypoint(**at(0.08, -1.0), name="above handles", pos_tol=0.01,
+            Waypoint(*left_right(at(0.08, -1.0)), name="above handles", pos_tol=0.01,
                      rot_tol=np.deg2rad(5)),
-            Waypoint(**at(0.0, -1.0), name="at handles", pos_tol=0.003),
-            Waypoint(**at(0.0, 1.0), name="close grippers", pos_tol=0.01, min_steps=12),
-            Waypoint(**at(0.12, 1.0), name="lift", pos_tol=0.01, speed=0.3),
+            Waypoint(*left_right(at(0.0, -1.0)), name="at handles", pos_tol=0.003),
+            Waypoint(*left_right(at(0.0, 1.0)), name="close grippers", pos_tol=0.01, min_steps=12),
+            Waypoint(*left_right(at(0.12, 1.0)), name="lift", pos_tol=0.01, speed=0.3),
             goal(clear, "over the stand", pos_tol=0.004, rot_tol=np.deg2rad(1.0), speed=0.3),
             goal(d.pin_height + 0.003, "onto the pin tips", below_ok=True, pos_tol=0.0006,
                  rot_tol=np.deg2rad(0.3), max_steps=80, speed=0.3),

@@ -166,8 +166,8 @@ class TransportTask(TaskDef):
         set_free_pose(model, data, "lid", np.r_[hb.translation[:2], lid_z],
                       matrix_to_quat(hb.rotation))
         rb = boxes["rear_box"]
-        cube = rb * yaw_pose(*rng.uniform(-0.005, 0.005, size=2), s.cube / 2,
-                             rng.uniform(-np.pi / 6, np.pi / 6))
+        dx, dy = rng.uniform(-0.005, 0.005, size=2)
+        cube = rb * yaw_pose(dx, dy, s.cube / 2, rng.uniform(-np.pi / 6, np.pi / 6))
         set_free_pose(model, data, "cube", cube.translation, matrix_to_quat(cube.rotation))
 
     # ---------------------------------------------------------- observation
