@@ -40,7 +40,11 @@ def test_the_built_in_kinds_derive_from_the_registry_in_the_thesis_order():
 
 def test_entries_say_what_depends_on_the_kind():
     assert [policy_kind(k).checks_obs_layout for k in KINDS] == [True, True, False, False]
-    assert [policy_kind(k).native_sampler for k in KINDS] == [False, False, True, True]
+    assert [policy_kind(k).native_sampler for k in KINDS] == [True, True, True, True]
+    # DP and FM left TorchScript for the C sampler after results were cached: their
+    # evaluations name it in their keys, ActionFlow's and noIPA's (always C) do not
+    assert [dict(policy_kind(k).eval_key) for k in KINDS] == [{"sampler": "native"}] * 2 + \
+        [{}] * 2
     assert [policy_kind(k).options for k in KINDS] == [(), (), ("ipa", "noise"), ("noise",)]
     assert set(SHARED_FIELDS) | set(OPTION_FIELDS) == set(PolicyConfig().to_dict())
     assert OPTION_FIELDS == ("ipa", "noise")
