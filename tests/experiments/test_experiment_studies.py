@@ -218,3 +218,18 @@ def test_a_second_run_elsewhere_reproduces_every_steps_outputs(invariance_run, t
     for done in tmp_path.glob("steps/*/done.json"):
         record = json.loads(done.read_text())
         assert record["machine"]["cpu"] and len(record["outputs_sha256"]) == 64, done
+
+
+def test_vector_policies_evaluations_name_their_sampler_in_the_key(invariance_run, ci_out):
+    """DP / FM evaluations cached with the TorchScript trace are not taken for those of the
+    C sampler (other last bits): their eval steps' keys name it; ActionFlow's keep theirs."""
+    import json
+
+    run_study("sample_efficiency", "ci", ci_out)  # FM cells beside invariance's ActionFlow
+    kinds = {}
+    for step in (ci_out / "steps").glob("eval-*"):
+        inputs = json.loads((step / "inputs.json").read_text())["inputs"]
+        model = json.loads((ci_out / "steps" / f"train-{inputs['model']}" / "inputs.json")
+                           .read_text())["inputs"]["config"]["policy"]["kind"]
+        kinds.setdefault(model, set()).add(inputs.get("sampler"))
+    assert kinds["fm"] == {"native"} and kinds["actionflow"] == {None}
