@@ -34,7 +34,8 @@ class UnknownNameError(KinbiError, KeyError):
         return _unknown_name, (type(self), self.kind, self.name, self.valid)
 
 
-def _unknown_name(cls: type, kind: str, name: str, valid: list[str]) -> UnknownNameError:
+def _unknown_name(cls: type[UnknownNameError], kind: str, name: str,
+                  valid: list[str]) -> UnknownNameError:
     error = UnknownNameError.__new__(cls)
     UnknownNameError.__init__(error, kind, name, valid)
     return error

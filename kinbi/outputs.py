@@ -26,6 +26,7 @@ import re
 import shutil
 import tempfile
 from pathlib import Path
+from typing import IO
 
 from kinbi.errors import KinbiError
 
@@ -303,7 +304,7 @@ class OutputLock:
         self.target = Path(target)
         self.path = self.target.with_name(f".{self.target.name}.lock")
         self.what = what
-        self._file = None
+        self._file: IO[str] | None = None
 
     def __enter__(self) -> OutputLock:
         import fcntl

@@ -76,7 +76,7 @@ class Registry(Generic[T]):
 
     def load_plugins(self) -> None:
         """Import the entry points of ``group`` once (a broken one raises ConfigError)."""
-        if self._plugins_loaded:
+        if self._plugins_loaded or self.group is None:  # no group: loaded from the start
             return
         self._plugins_loaded = True  # before loading: a plugin may look its registry up
         for point in entry_points(group=self.group):

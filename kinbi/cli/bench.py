@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from kinbi.bench.control import ControlBenchConfig
 from kinbi.cli.base import write_json
 from kinbi.cli.flags import build, flags_of
 from kinbi.errors import ConfigError, KinbiError, UnknownNameError
 
-CONTROL_FLAGS = flags_of(
+CONTROL_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
     ControlBenchConfig, exclude=("warmup",),
     help={"backend": "osc or ik", "solver": "QP solver of the ik backend: daqp or osqp",
           "dynamics_period": "osc: substeps between exact re-evaluations of the law (1: "

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from typing import Any
 
 from kinbi.cli.base import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
 from kinbi.cli.flags import build, flags_of
 from kinbi.data.collect import CollectConfig
 
-COLLECT_FLAGS = flags_of(CollectConfig, help={
+COLLECT_FLAGS: Any = flags_of(CollectConfig, help={  # Any to mypy: its fields are made at run time
     "seed": "first episode seed (seeds S, S+1, ...; failed seeds are skipped)",
     "executor": "where the episodes run: local (a pool of --workers processes) or ray "
                 "(--workers Ray tasks at once); this process alone writes the file either way",

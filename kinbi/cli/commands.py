@@ -50,8 +50,10 @@ def command_class(words: tuple[str, ...]) -> type:
 
 @cache
 def _docstrings(module: str) -> dict[str, str]:
-    origin = importlib.util.find_spec(f"kinbi.cli.{module}").origin
-    tree = ast.parse(Path(origin).read_text())
+    spec = importlib.util.find_spec(f"kinbi.cli.{module}")
+    if spec is None or spec.origin is None:
+        raise ModuleNotFoundError(f"kinbi.cli.{module} has no source file")
+    tree = ast.parse(Path(spec.origin).read_text())
     return {node.name: ast.get_docstring(node) or "" for node in tree.body
             if isinstance(node, ast.ClassDef)}
 
@@ -88,7 +90,7 @@ def group_usage(word: str) -> str | None:
     """Usage of a command group (``kinbi dataset``): its commands, and the one-word command
     of the same name (``kinbi experiment NAME``) if there is one; None if ``word`` is no
     group."""
-    group = [w for w in COMMANDS if len(w) == 2 and w[0] == word]
+    group: list[tuple[str, ...]] = [w for w in COMMANDS if len(w) == 2 and w[0] == word]
     if not group:
         return None
     if (word,) in COMMANDS:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from kinbi.cli.base import write_json
 from kinbi.cli.flags import build, flags_of
@@ -11,12 +12,13 @@ from kinbi.learn.evaluate import EvalConfig, run_evaluation
 from kinbi.learn.inference import SamplerOptions
 from kinbi.learn.video import DEFAULT_SIZE, VideoWriteError
 
-EVAL_FLAGS = flags_of(EvalConfig, exclude=("options", "journal"),
-                      defaults={"episodes": 50, "device": "auto", "video_size": DEFAULT_SIZE},
-                      types={"transform": str | None, "video_size": tuple[int, int]})
+EVAL_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
+    EvalConfig, exclude=("options", "journal"),
+    defaults={"episodes": 50, "device": "auto", "video_size": DEFAULT_SIZE},
+    types={"transform": str | None, "video_size": tuple[int, int]})
 """EvalConfig's flags; ``--episodes`` 50, ``--device auto`` and ``--video-size 640 480``
 by default; ``--transform`` as text."""
-SAMPLER_FLAGS = flags_of(
+SAMPLER_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
     SamplerOptions, exclude=("native_threads",),
     help={"native": "sample actionflow / noipa chunks with their C sampler where it can be "
                     "built (--no-native: the torch sampler, e.g. to compare with runs made "

@@ -84,8 +84,11 @@ class RobotsCheck:
             if self.gripper is not None:
                 spec = spec.with_gripper(get_gripper(self.gripper), spacer=self.spacer)
             specs = [spec]
+        elif self.all:
+            specs = [get_arm(n) for n in list_arms()]
         else:
-            specs = [get_arm(n) for n in (list_arms() if self.all else [self.name])]
+            assert self.name is not None  # NAME or --urdf, checked above
+            specs = [get_arm(self.name)]
         reports = []
         for spec in specs:
             reports.append(self._check(spec))

@@ -4,19 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 from kinbi.cli.flags import build, flags_of
 from kinbi.errors import ConfigError
 from kinbi.learn.policies.base import PolicyConfig
 from kinbi.learn.train import TrainConfig
 
-RUN_FLAGS = flags_of(
+RUN_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
     TrainConfig, exclude=("policy",),
     defaults={"out": None, "device": "auto"}, types={"out": Path | None},
     help={"out": "checkpoint directory (default: runs/<policy>-<dataset name>)",
           "device": "auto (CUDA when available, else CPU), cpu, cuda, cuda:N or mps"})
 """TrainConfig's flags; ``--out`` has a default here, ``--device`` is ``auto``."""
-POLICY_FLAGS = flags_of(
+POLICY_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
     PolicyConfig, rename={"kind": "policy"},
     help={"policy": "dp, fm, actionflow or noipa",
           "ipa": "actionflow's attention: thesis (section 8.4.4) or points (AlphaFold2's "
@@ -70,8 +71,8 @@ class Train(POLICY_FLAGS, RUN_FLAGS):  # the fields: RUN_FLAGS first
         from kinbi.cli.checks import check_arguments
         from kinbi.learn.multiseed import train_seeds
 
-        for seed in self.seeds:  # the range every --seed has
-            check_arguments(dataclasses.replace(self, seed=seed, seeds=()))
+        for seed in self.seeds:  # the range every --seed has (Any: mypy sees no --seed field)
+            check_arguments(dataclasses.replace(cast(Any, self), seed=seed, seeds=()))
         if out.exists() and not out.is_dir():
             raise ConfigError(f"{out}: --out exists and is not a directory")
         configs = [dataclasses.replace(config, seed=s, out=out / f"seed-{s}")

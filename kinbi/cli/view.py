@@ -7,13 +7,14 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from kinbi.cli.base import Terminated
 from kinbi.cli.flags import build, flags_of
 from kinbi.errors import KinbiError
 from kinbi.viewer.app import Viewer, ViewerConfig  # (main set OSMesa up before mujoco)
 
-VIEWER_FLAGS = flags_of(
+VIEWER_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
     ViewerConfig, rename={"teleop_out": "out"}, exclude=("source", "token", "auto_advance"),
     help={"task": "task to show (default: the checkpoint's or dataset's)",
           "checkpoint": "drive the episode with a trained policy",

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import re
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -172,7 +173,7 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
         writer.begun_at = config.seed  # recorded with the first episode written
         limit = len(tried) + MAX_TRIES_FACTOR * (target - len(writer.kept)) + 10
 
-        def seeds():
+        def seeds() -> Iterator[int]:
             s = config.seed
             while True:
                 if s not in tried:

@@ -325,7 +325,8 @@ def _write(f, names, root: Path, features, state, image_keys, cameras, render, a
             episodes.write(pa.Table.from_pylist([row], schema=episodes.schema))
         frames += T
     with _writing(out):
-        for writer in (data, episodes, *videos.values()):
+        writers: list[RollingParquet | RollingVideo] = [data, episodes, *videos.values()]
+        for writer in writers:
             writer.close()
         _write_meta(f, root, names, frames, features, total, task, args, cameras, data_mb,
                     video_mb, chunks_size, state, src)

@@ -35,6 +35,7 @@ squares overflow; fixed upstream in lerobot PR 3697) and kinbi as the true value
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +95,7 @@ def component_names(key: str, shape: tuple[int, ...]) -> list[str]:
     if len(shape) == 0:
         return [key]
     n = int(np.prod(shape))
+    parts: Sequence[str]
     if key.endswith("_pos") and n == 3:
         parts = "xyz"
     elif key.endswith("_quat") and n == 4:

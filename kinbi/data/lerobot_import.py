@@ -150,7 +150,7 @@ def _env_args(root: Path, task: str, backend: str, arm: str, meta: dict | None,
 def _frames(root: Path, info: dict, episodes: dict[str, np.ndarray]):
     """Yield (episode index, columns of its frames), reading each data file once, a row
     group at a time."""
-    files = []
+    files: list[tuple[int, int]] = []
     for c, f in zip(episodes["data/chunk_index"], episodes["data/file_index"], strict=True):
         if not files or files[-1] != (c, f):
             files.append((int(c), int(f)))

@@ -64,6 +64,10 @@ def record_expert_episode(env: BimanualTask, expert: WaypointExpert,
     episode = expert.rollout(seed, record=True)
     if not episode.success:
         return FailedEpisode(seed, episode.reason)
+    # record=True: the expert recorded every array
+    assert episode.states is not None and episode.actions is not None
+    assert episode.action_poses is not None and episode.observations is not None
+    assert episode.rewards is not None
     T = episode.length
     dones = np.zeros(T, dtype=bool)
     dones[-1] = True  # the expert stops at success

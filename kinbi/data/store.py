@@ -31,6 +31,7 @@ import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import IO
 
 import h5py
 import numpy as np
@@ -138,7 +139,7 @@ class DatasetWriter:
         self.path = written_path(path)  # through a symbolic link: its target
         self.args = args
         self.parts = parts_dir(self.path)
-        self._lock = None
+        self._lock: IO[str] | None = None
         self.kept: dict[int, tuple[str, str]] = {}  # seed -> (part file, group path)
         self.steps: dict[int, int] = {}
         self.failed: dict[int, str] = {}

@@ -21,7 +21,8 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Hashable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from types import TracebackType
+from typing import Any, Literal, cast
 
 from kinbi.errors import ConfigError, KinbiError
 
@@ -209,7 +210,7 @@ class Executor(ABC):
         """``(i, fn(*arglist[i]))`` for every i, as the shards finish."""
         for i, args in enumerate(arglist):
             self.submit(fn, args, tag=i, resources=resources)
-        yield from self.as_completed()
+        yield from cast("Iterator[tuple[int, Any]]", self.as_completed())  # tags: the i's
 
     def map(self, fn: Callable, arglist: Sequence[tuple], resources: Resources = CPU
             ) -> list:
@@ -222,7 +223,8 @@ class Executor(ABC):
         self.start()
         return self
 
-    def __exit__(self, kind, exc, tb) -> bool:
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> Literal[False]:
         try:
             if kind is not None:
                 self._queue.clear()

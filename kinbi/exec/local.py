@@ -71,6 +71,7 @@ class LocalExecutor(Executor):
         if self.workers == 1:
             return shard  # run when its result is asked for: inline, in order
         self.start()
+        assert self._pool is not None  # start() made it: workers > 1
         return self._pool.submit(shard.fn, *shard.args)
 
     def _wait(self, handles: list, timeout: float | None) -> list:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from itertools import combinations
 
 import kinbi.experiments.thesis_results as thesis
+from kinbi.errors import ConfigError
 
 POSE = ("actionflow", "noipa")
 """The per-pose token models."""
@@ -57,6 +58,10 @@ class Claim:
     a: Group
     b: Group | None = None
 
+    def __post_init__(self) -> None:
+        if self.kind == "ahead" and self.b is None:
+            raise ConfigError(f"claim {self.text!r}: an 'ahead' claim compares a with b")
+
 
 CLAIMS = (
     Claim("9.1", "On the simple tasks (lift, handover_simple, place_ball) the four policies "
@@ -92,20 +97,22 @@ def _pool(rows: Rows, group: Group) -> tuple[int, int] | None:
     sanity, by_k = rows
     for task in group.tasks:
         for policy in group.policies:
+            hits: list[dict | None]
             if group.demos is None:
                 hits = [r for (t, p, _, s), r in sanity.items()
                         if t == task and p == policy and s == "train_task"]
             else:
                 hits = [by_k.get((task, policy, k, "train_task")) for k in group.demos]
-            if not hits or any(h is None for h in hits):
+            found = [h for h in hits if h is not None]
+            if not hits or len(found) < len(hits):
                 return None
-            wins += sum(h["successes"] for h in hits)
-            total += sum(h["rollouts"] for h in hits)
+            wins += sum(h["successes"] for h in found)
+            total += sum(h["rollouts"] for h in found)
     return wins, total
 
 
 def _thesis_mean(group: Group) -> float | None:
-    values = []
+    values: list[float | None] = []
     for task in group.tasks:
         for policy in group.policies:
             if group.demos is None:
@@ -114,7 +121,8 @@ def _thesis_mean(group: Group) -> float | None:
             else:
                 table = thesis.SAMPLE_EFFICIENCY.get(task, {}).get(policy, {})
                 values += [table[k].mean if k in table else None for k in group.demos]
-    return None if not values or None in values else sum(values) / len(values)
+    known = [v for v in values if v is not None]
+    return None if not values or len(known) < len(values) else sum(known) / len(known)
 
 
 def _interval(pooled: tuple[int, int]) -> tuple[float, float]:
@@ -126,6 +134,7 @@ def _interval(pooled: tuple[int, int]) -> tuple[float, float]:
 def verdict(claim: Claim, rows: Rows) -> tuple[str, str]:
     """(verdict, kinbi's evidence as text) of ``claim`` on ``rows``."""
     if claim.kind == "ahead":
+        assert claim.b is not None  # an ahead claim has b (Claim.__post_init__)
         a, b = _pool(rows, claim.a), _pool(rows, claim.b)
         if a is None or b is None:
             return MISSING, ""
@@ -137,9 +146,10 @@ def verdict(claim: Claim, rows: Rows) -> tuple[str, str]:
         if ahi < blo:
             return FAILS, text
         return UNDECIDED, text
-    pooled = {p: _pool(rows, Group((p,), claim.a.tasks, claim.a.demos))
-              for p in claim.a.policies}
-    if any(v is None for v in pooled.values()):
+    maybe = {p: _pool(rows, Group((p,), claim.a.tasks, claim.a.demos))
+             for p in claim.a.policies}
+    pooled = {p: v for p, v in maybe.items() if v is not None}
+    if len(pooled) < len(maybe):
         return MISSING, ""
     intervals = {p: _interval(v) for p, v in pooled.items()}
     text = ", ".join(f"{Group((p,), ()).label()} {pooled[p][0]}/{pooled[p][1]}"
@@ -152,6 +162,7 @@ def verdict(claim: Claim, rows: Rows) -> tuple[str, str]:
 def thesis_text(claim: Claim) -> str:
     """The thesis's pooled means of the claim's groups."""
     if claim.kind == "ahead":
+        assert claim.b is not None  # an ahead claim has b (Claim.__post_init__)
         a, b = _thesis_mean(claim.a), _thesis_mean(claim.b)
         return "—" if a is None or b is None else f"{a:.2f} vs {b:.2f}"
     means = [_thesis_mean(Group((p,), claim.a.tasks, claim.a.demos))
@@ -159,12 +170,16 @@ def thesis_text(claim: Claim) -> str:
     return "—" if None in means else ", ".join(f"{m:.2f}" for m in means)
 
 
+def _keyed(payload: dict | None) -> dict[tuple, dict]:
+    """A study payload's results keyed (task, policy, demos, setup) (none for None)."""
+    return {(r["task"], r["policy"], r["demos"], r["setup"]): r
+            for r in (payload or {}).get("results", [])}
+
+
 def claims_table(sanity: dict | None, sample_efficiency: dict | None) -> str:
     """Markdown: one row per claim of :data:`CLAIMS` with its verdict on the merged study
     payloads (either may be None)."""
-    rows = tuple({(r["task"], r["policy"], r["demos"], r["setup"]): r
-                  for r in (payload or {}).get("results", [])}
-                 for payload in (sanity, sample_efficiency))
+    rows = (_keyed(sanity), _keyed(sample_efficiency))
     lines = ["| § | claim | thesis (pooled means) | kinbi (pooled, Wilson 95 %) | verdict |",
              "|---|---|---|---|---|"]
     for claim in CLAIMS:

@@ -8,8 +8,10 @@ matplotlib's Agg canvas (no display, no pyplot state).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
@@ -19,7 +21,8 @@ from kinbi.learn.policies.registry import POLICIES, policy_kind
 from kinbi.outputs import atomic_path
 
 ORDER = thesis.POLICIES
-THESIS_STYLE = {"alpha": 0.45, "hatch": "///", "edgecolor": "black", "linewidth": 0.5}
+THESIS_STYLE: dict[str, Any] = {"alpha": 0.45, "hatch": "///", "edgecolor": "black",
+                                "linewidth": 0.5}
 
 
 def colour(kind: str, default: str = "grey") -> str:
@@ -193,7 +196,7 @@ def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate")
     fig.suptitle(title, fontsize=9)
-    handles = [Patch(color=colour(p), label=label(p)) for p in policies]
+    handles: list[Artist] = [Patch(color=colour(p), label=label(p)) for p in policies]
     from matplotlib.lines import Line2D
 
     handles.append(Line2D([], [], color="grey", marker="o", label="kinbi"))
@@ -215,8 +218,10 @@ def recipe_figure(rows: list[dict], path: Path, title: str) -> Path:
         mine = [r for r in rows if r["task"] == task and r["policy"].split("[")[0] == policy]
         names = list(dict.fromkeys(r["policy"] for r in mine))
         x = np.arange(len(names))
-        for setup, style in (("train_task", {"color": colour(policy)}),
-                             ("validation", {"facecolor": "none", "edgecolor": "black"})):
+        styles: list[tuple[str, dict[str, Any]]] = [
+            ("train_task", {"color": colour(policy)}),
+            ("validation", {"facecolor": "none", "edgecolor": "black"})]
+        for setup, style in styles:
             by = {r["policy"]: r for r in mine if r["setup"] == setup}
             heights = [by[n]["mean"] if n in by else 0.0 for n in names]
             offset = -0.2 if setup == "train_task" else 0.2

@@ -73,7 +73,7 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
                            for t in transforms)
     evals = (LIFT, LIFT_ROTATED, *transforms)
     if preset == "ci":
-        cells = (Cell(TASK, "actionflow", CI_DEMOS, 0, epochs=1),)
+        cells: tuple[Cell, ...] = (Cell(TASK, "actionflow", CI_DEMOS, 0, epochs=1),)
         return Plan(NAME, preset, "actionflow, 2 lift demos, 1 epoch, 2 episodes per setup",
                     {TASK: CI_DEMOS}, cells, evals, CI_EPISODES, train=CI_TRAIN)
     if preset == "cpu":

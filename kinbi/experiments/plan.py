@@ -10,6 +10,7 @@ selection of the best seeds). The studies (:mod:`kinbi.experiments.studies`) bui
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 from kinbi.errors import ConfigError
 
@@ -152,7 +153,8 @@ class Cell:
 
     def settings(self, plan_settings: TrainSettings) -> TrainSettings:
         """The plan's training settings with this cell's ``train`` fields."""
-        return replace(plan_settings, **dict(self.train)) if self.train else plan_settings
+        fields: dict[str, Any] = dict(self.train)  # names checked in __post_init__
+        return replace(plan_settings, **fields) if self.train else plan_settings
 
     @property
     def name(self) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from kinbi.errors import KinbiError, UnknownNameError
 from kinbi.learn.pretrained import CATALOGUE, HERE
@@ -22,8 +23,8 @@ def _core_minutes(cell, plan, steps: int) -> float | None:
     return None if cost is None else round(steps * cost / 60, 1)
 
 
-def build(study_out: Path, names_: tuple[str, ...] = (), catalogue: dict | None = None,
-          into: Path = HERE) -> list[Path]:
+def build(study_out: Path, names_: tuple[str, ...] = (),
+          catalogue: dict[str, dict[str, Any]] | None = None, into: Path = HERE) -> list[Path]:
     """Copy the :data:`CATALOGUE` cells (or ``names_`` of them) from the finished steps of a
     study's step cache ``study_out`` into this package: the EMA weights, ``policy.json`` and
     the provenance. KinbiError naming the cell when its training or evaluation is not
@@ -41,7 +42,7 @@ def build(study_out: Path, names_: tuple[str, ...] = (), catalogue: dict | None 
             raise UnknownNameError("pretrained policy", name, catalogue)
     written = []
     for name in chosen:
-        spec = catalogue[name]
+        spec: dict[str, Any] = catalogue[name]
         plan = get_study(spec["study"]).plan(spec["preset"], ()).subset((spec["task"],))
         cache = StepCache(Path(study_out), dry=True)  # reads the finished steps only
         _, models, _, evals = run_plan(plan, cache)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 
 import kinbi.experiments.thesis_results as thesis
@@ -195,8 +196,6 @@ def below_thesis_table(payload: dict | None = None) -> str:
     """Every cell whose Wilson interval lies below the thesis's smallest single-model rate,
     with the evidence the JSONs hold: the episodes' failure reasons (most frequent first),
     the final training loss and how much it still fell in the last fifth of the run."""
-    from collections import Counter
-
     if not payload:
         return "(no cells measured yet)"
     models = {(m["task"], m["policy"], m["demos"]): m for m in payload.get("models", [])}
@@ -225,13 +224,12 @@ def below_thesis_table(payload: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-def _grouped(reasons):
+def _grouped(reasons: Counter[str]) -> Counter[str]:
     """Failure reasons with their numbers bucketed (``cup raised 2.7 cm of 10`` and ``cup
     raised 5.5 cm of 10`` count as ``cup raised < 10 cm`` unless nothing moved)."""
     import re
-    from collections import Counter
 
-    out: Counter = Counter()
+    out: Counter[str] = Counter()
     for why, n in reasons.items():
         value = re.search(r"(-?\d+(?:\.\d+)?) cm of (\d+)", why)
         distance = re.search(r"(\d+(?:\.\d+)?) mm", why)
@@ -266,7 +264,8 @@ def compute_table(payload: dict | None = None) -> str:
     128) and their ratio; kinbi's core-minutes per model where the JSON records them."""
     from kinbi.experiments.compute import thesis_model_steps
 
-    models = (payload or {}).get("models", [])
+    payload = payload or {}
+    models = payload.get("models", [])
     cells: dict[tuple, list[dict]] = {}
     for m in models:
         cells.setdefault((m["task"], m["policy"], m["demos"]), []).append(m)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any, cast
 
 from kinbi.exec import Executor
 from kinbi.experiments.cache import StepCache, StepResult, is_pending
@@ -112,7 +113,8 @@ def run_plan(plan: Plan, cache: StepCache, executor: Executor | None = None,
             # a step on Ray shards its episodes on the Ray that runs it, whatever its address
             submit("collect", task, {"task": task, "episodes": n, "backend": plan.backend,
                                      "workers": inner, "executor": ex.name})
-        for (kind, tag), result in ex.as_completed():
+        for key, result in ex.as_completed():
+            kind, tag = cast("tuple[str, Any]", key)  # submit's tags: (kind, its tag)
             if is_pending(result):  # a dry run: nothing that needs it can be keyed yet
                 cache.pending.append((kind, result.key))
                 continue

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 from kinbi.experiments.cache import StepCache, StepResult
 from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
@@ -87,8 +88,10 @@ def train_config(cell: Cell, settings: TrainSettings, dataset: Path, out: Path,
     batch = max(1, min(settings.batch_size, windows))
     epochs = cell.epochs
     if epochs is None:
+        assert cell.step_budget is not None  # a cell has one of the two (Cell.__post_init__)
         epochs = max(1, math.ceil(cell.step_budget / max(1, windows // batch)))
-    policy = PolicyConfig(kind=cell.policy, **(dict(settings.policy) | dict(cell.variant)))
+    fields: dict[str, Any] = dict(settings.policy) | dict(cell.variant)  # PolicyConfig's
+    policy = PolicyConfig(kind=cell.policy, **fields)
     return TrainConfig(dataset, out, policy,
                        epochs=epochs, batch_size=batch, lr=settings.lr,
                        warmup_epochs=settings.warmup(epochs),

@@ -141,7 +141,8 @@ def thesis_rate(study: str, task: str, policy: str, demos: int | None = None,
     if study == "sanity":
         return SANITY.get(task, {}).get(policy)
     if study == "sample_efficiency":
-        return SAMPLE_EFFICIENCY.get(task, {}).get(policy, {}).get(demos)
+        return SAMPLE_EFFICIENCY.get(task, {}).get(policy, {}).get(demos) \
+            if demos is not None else None
     if study == "invariance":
         return INVARIANCE.get(setup or "", {}).get(policy) if task == "lift" else None
     return None
