@@ -1,12 +1,17 @@
 """The chapter-9 claims are decided by the Wilson intervals of pooled cells: apart in the
 claimed direction holds, apart the other way does not, overlapping is undecided."""
 
+import pytest
+
+from kinbi.errors import ConfigError
 from kinbi.experiments.claims import (
     CLAIMS,
     FAILS,
     HOLDS,
     MISSING,
     UNDECIDED,
+    Claim,
+    Group,
     claims_table,
     verdict,
 )
@@ -39,6 +44,12 @@ def test_ahead_holds_fails_or_is_undecided_by_the_intervals():
         assert result == expected, (expected, text)
     rates.pop(("pick_place", "dp", 100))
     assert verdict(claim, _rows(_payload(rates)))[0] == MISSING
+
+
+def test_an_ahead_claim_without_its_second_group_is_refused():
+    with pytest.raises(ConfigError, match="compares a with b"):
+        Claim("9.1", "AF ahead", "ahead", Group(("actionflow",), ("lift",)))
+    assert Claim("9.1", "alike", "similar", Group(("dp", "fm"), ("lift",))).b is None
 
 
 def test_similar_fails_when_one_policy_stands_apart():
