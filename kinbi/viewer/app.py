@@ -254,6 +254,7 @@ class Viewer:
         self.source = self.sources[kind]
         self.env = self._env_for(self.source)
         if self.source is self.dataset:
+            assert self.dataset.task is not None  # resolve() refused a dataset of no known task
             self.task, self.seed = self.dataset.task, self.dataset.seed
             self.backend = self.dataset.env_args["backend"]
         self.auto_advance = self.config.auto_advance and not self.source.teleoperated
@@ -331,8 +332,10 @@ class Viewer:
         outcome = self.source.step(env)
         if outcome.stepped:
             self.steps += 1
-            if recording:
-                self.teleop.after(env, self.source.last_action, outcome.success)
+            if recording:  # records() only while the teleop source drives: its step's action
+                source = self.source
+                assert isinstance(source, TeleopSource) and source.last_action is not None
+                self.teleop.after(env, source.last_action, outcome.success)
             self.mp4.add(env)
             self.sim.add(CONTROL_DT)
             self._state_changed(jump=False)

@@ -21,10 +21,14 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from kinbi.errors import KinbiError
+
+if TYPE_CHECKING:
+    from websockets.sync.client import ClientConnection
 
 CANDIDATES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 FLAGS = ("--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -76,14 +80,14 @@ class Browser:
         size: (width, height) of the window [px].
     """
 
-    def __init__(self, size: tuple[int, int] = (1280, 720), timeout: float = 30.0):
+    def __init__(self, size: tuple[int, int] = (1280, 720), timeout: float = 30.0) -> None:
         self.size = size
         self.timeout = timeout
         self._proc: subprocess.Popen | None = None
-        self._ws = None
+        self._ws: ClientConnection | None = None
         self._session: str | None = None
         self._next_id = 0
-        self._profile = None
+        self._profile: tempfile.TemporaryDirectory[str] | None = None
 
     # ------------------------------------------------------------ lifecycle
     def __enter__(self) -> Browser:
@@ -95,14 +99,14 @@ class Browser:
         if exe is None:
             raise BrowserError("no Chromium found (install Debian's 'chromium' package or set "
                                "KINBI_CHROMIUM)")
-        self._profile = tempfile.TemporaryDirectory(prefix="kinbi-chromium-",
-                                                    ignore_cleanup_errors=True)
-        args = [exe, *FLAGS, f"--user-data-dir={self._profile.name}",
+        self._profile = profile = tempfile.TemporaryDirectory(prefix="kinbi-chromium-",
+                                                              ignore_cleanup_errors=True)
+        args = [exe, *FLAGS, f"--user-data-dir={profile.name}",
                 f"--window-size={self.size[0]},{self.size[1]}", "about:blank"]
-        self._log = open(Path(self._profile.name) / "chromium.log", "w")
-        self._proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=self._log)
+        self._log = open(Path(profile.name) / "chromium.log", "w")
+        self._proc = proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=self._log)
         try:
-            url = self._devtools_url()
+            url = self._devtools_url(Path(profile.name), proc)
             self._ws = connect(url, max_size=None, open_timeout=self.timeout)
             pages = [t for t in self._call("Target.getTargets")["targetInfos"]
                      if t["type"] == "page"]
@@ -120,17 +124,17 @@ class Browser:
             raise
         return self
 
-    def _devtools_url(self) -> str:
+    def _devtools_url(self, profile: Path, proc: subprocess.Popen) -> str:
         """The browser's DevTools websocket, from the ``DevToolsActivePort`` file Chromium
-        writes into its profile (port, then path)."""
-        marker = Path(self._profile.name) / "DevToolsActivePort"
+        (``proc``) writes into its ``profile`` directory (port, then path)."""
+        marker = profile / "DevToolsActivePort"
         deadline = time.monotonic() + self.timeout
-        while time.monotonic() < deadline and self._proc.poll() is None:
+        while time.monotonic() < deadline and proc.poll() is None:
             lines = marker.read_text().split() if marker.is_file() else []
             if len(lines) >= 2:
                 return f"ws://127.0.0.1:{lines[0]}{lines[1]}"
             time.sleep(0.1)
-        log = (Path(self._profile.name) / "chromium.log").read_text(errors="replace")
+        log = (profile / "chromium.log").read_text(errors="replace")
         tail = " | ".join(line for line in log.splitlines()[-3:])
         self.close()
         raise BrowserError(f"Chromium did not start in {self.timeout:.0f} s: {tail}")
@@ -161,6 +165,8 @@ class Browser:
 
     # ------------------------------------------------------------- protocol
     def _call(self, method: str, params: dict | None = None, session: bool = True) -> dict:
+        if self._ws is None:
+            raise BrowserError(f"{method}: this Browser is not open")
         self._next_id += 1
         msg = {"id": self._next_id, "method": method, "params": params or {}}
         if session and self._session is not None:

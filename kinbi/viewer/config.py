@@ -119,10 +119,11 @@ def resolve(config: ViewerConfig) -> Resolved:
     policy = PolicySource(config.checkpoint, device=config.device) if config.checkpoint \
         else None
     dataset = DatasetSource(config.dataset, config.episode) if config.dataset else None
-    playback = config.source == "dataset"
+    # the dataset when it is the first source (ViewerConfig: that source needs a dataset)
+    playback = dataset if config.source == "dataset" else None
     task = config.task
     if task is None:
-        bound = dataset if playback else policy or dataset
+        bound = playback if playback is not None else policy or dataset
         task = bound.task if bound is not None else None
     if task is None:
         raise ConfigError("give --task NAME (or a --checkpoint / --dataset that names it)")
@@ -131,14 +132,14 @@ def resolve(config: ViewerConfig) -> Resolved:
     if dataset is not None and dataset.task not in list_tasks():
         raise KinbiError(f"{config.dataset}: made with task {dataset.task!r}, which "
                          f"kinbi does not know")
-    if playback and config.task not in (None, dataset.task):
-        raise ConfigError(f"{config.dataset} holds {dataset.task!r} demos, not "
+    if playback is not None and config.task not in (None, playback.task):
+        raise ConfigError(f"{config.dataset} holds {playback.task!r} demos, not "
                           f"{config.task!r}")
-    default_backend = (dataset.env_args["backend"] if playback
+    default_backend = (playback.env_args["backend"] if playback is not None
                        else policy.bundle.env_args["backend"] if policy else "osc")
     backend, arm, seed = config.backend or default_backend, config.arm, config.seed
-    if playback:
-        backend, arm, seed = (dataset.env_args["backend"], dataset.env_args["arm"],
-                              dataset.seed)
+    if playback is not None:
+        backend, arm, seed = (playback.env_args["backend"], playback.env_args["arm"],
+                              playback.seed)
     return Resolved(task, backend, arm, seed, policy, dataset,
                     Path(config.teleop_out or f"data/teleop-{task}.hdf5"))

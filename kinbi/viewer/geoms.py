@@ -60,6 +60,12 @@ def geom_rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
     return np.array(model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g], dtype=float)
 
 
+def rgb255(rgba: np.ndarray) -> tuple[int, int, int]:
+    """The colour of an RGBA (4,) in [0, 1] as 0–255 integers (clipped, rounded)."""
+    r, g, b = (int(round(255 * c)) for c in np.clip(rgba[:3], 0.0, 1.0))
+    return r, g, b
+
+
 def capsule_mesh(radius: float, half_length: float, segments: int = 24,
                  rings: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """A closed capsule along z: a cylinder of half-length ``half_length`` [m] with
@@ -108,7 +114,10 @@ def geom_visuals(model: mujoco.MjModel) -> tuple[list[GeomVisual], list[str]]:
             continue
         name = model.geom(g).name or f"geom{g}"
         size = model.geom_size[g]
-        kind, dims, verts, faces = None, (), None, None
+        kind: str | None = None
+        dims: tuple[float, ...] = ()
+        verts: np.ndarray | None = None
+        faces: np.ndarray | None = None
         t = model.geom_type[g]
         if t == _T.mjGEOM_BOX:
             kind, dims = "box", tuple(2.0 * size)
@@ -137,7 +146,7 @@ def geom_visuals(model: mujoco.MjModel) -> tuple[list[GeomVisual], list[str]]:
         out.append(GeomVisual(
             geom=g, name=name, body=int(model.geom_bodyid[g]), kind=kind,
             size=tuple(float(x) for x in dims), vertices=verts, faces=faces,
-            rgb=tuple(int(round(255 * c)) for c in np.clip(rgba[:3], 0.0, 1.0)),
+            rgb=rgb255(rgba),
             opacity=float(rgba[3]), position=np.array(model.geom_pos[g]),
             wxyz=np.array(model.geom_quat[g])))
     return out, unsupported

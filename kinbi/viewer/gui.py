@@ -10,6 +10,7 @@ only what changed since the last one. Such server-side writes are ignored by the
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any, TypeVar
 
 import viser
 
@@ -30,9 +31,20 @@ def speed_label(speed: float) -> str:
     return f"{speed:g}x"
 
 
-def _from_user(event) -> bool:
+def _from_user(event: viser.GuiEvent[Any]) -> bool:
     """A widget change made in a browser (not a write-back by the viewer itself)."""
     return event.client is not None
+
+
+T = TypeVar("T")
+
+
+def _write(widget: viser.GuiInputHandle[T], value: T) -> None:
+    """Set ``widget``'s value from the server (its callbacks see no client: ignored).
+
+    viser (1.1.1) defines the setter of ``value`` apart from its getter, with another
+    method in between, which mypy reads as a read-only property."""
+    widget.value = value  # type: ignore[misc]  # viser's setter, see the docstring
 
 
 class Panel:
@@ -40,7 +52,7 @@ class Panel:
     action as a :class:`Command` to ``send``."""
 
     def __init__(self, server: viser.ViserServer, state: PanelState,
-                 send: Callable[[Command], None]):
+                 send: Callable[[Command], None]) -> None:
         self.send = send
         gui = server.gui
         self.banner = gui.add_html(state.banner)
@@ -95,12 +107,26 @@ class Panel:
     def _bind(self) -> None:
         send = self.send
 
-        def on_user_update(handle, name: str, value: Callable) -> None:
+        def on_user_update(handle: viser.GuiInputHandle[Any], name: str,
+                           value: Callable[[], object]) -> None:
             """A browser's change of ``handle`` sends ``name(value())``."""
             @handle.on_update
-            def _(event) -> None:
+            def _(event: viser.GuiEvent[Any]) -> None:
                 if _from_user(event):
                     send(Command(name, (value(),)))
+
+        def on_click_send(button: viser.GuiButtonHandle, name: str) -> None:
+            """A click on ``button`` sends ``name()``."""
+            button.on_click(lambda _: send(Command(name)))
+
+        def on_gripper(group: viser.GuiButtonGroupHandle, side: str) -> None:
+            """A click on ``group`` sends the ``side`` gripper's command (close: 1, open: -1)."""
+            group.on_click(lambda event: send(Command(
+                "set_gripper", (side, 1.0 if event.target.value == "close" else -1.0))))
+
+        def on_overlay(box: viser.GuiCheckboxHandle, layer: str) -> None:
+            """A change of ``box`` shows or hides overlay ``layer``."""
+            box.on_update(lambda _: send(Command("set_overlay", (layer, bool(box.value)))))
 
         on_user_update(self.task, "set_task", lambda: self.task.value)
         on_user_update(self.source, "set_source", lambda: self.source.value)
@@ -116,13 +142,11 @@ class Panel:
                              (self.save, "save_recording"),
                              (self.discard, "discard_recording"),
                              (self.video, "toggle_video")):
-            button.on_click(lambda _, name=name: send(Command(name)))
+            on_click_send(button, name)
         for side, group in self.grippers.items():
-            group.on_click(lambda event, s=side: send(Command(
-                "set_gripper", (s, 1.0 if event.target.value == "close" else -1.0))))
+            on_gripper(group, side)
         for layer, box in self.layers.items():
-            box.on_update(lambda event, name=layer, b=box: send(Command(
-                "set_overlay", (name, bool(b.value)))))
+            on_overlay(box, layer)
 
     # ----------------------------------------------------------- redraw
     def redraw(self, state: PanelState) -> None:
@@ -137,31 +161,32 @@ class Panel:
             return every or any(getattr(old, f) != getattr(state, f) for f in fields)
 
         if changed("task"):
-            self.task.value = state.task
+            _write(self.task, state.task)
         if changed("source"):
-            self.source.value = state.source
+            _write(self.source, state.source)
         if changed("backend"):
-            self.backend.value = state.backend
+            _write(self.backend, state.backend)
         if changed("seed"):
-            self.seed.value = state.seed
+            _write(self.seed, state.seed)
         if changed("playing"):
             self.play.label = "Pause" if state.playing else "Play"
             self.play.icon = viser.Icon.PLAYER_PAUSE if state.playing else viser.Icon.PLAYER_PLAY
         if changed("speed"):
-            self.speed.value = speed_label(state.speed)
+            _write(self.speed, speed_label(state.speed))
         if changed("auto_advance"):
-            self.advance.value = state.auto_advance
+            _write(self.advance, state.auto_advance)
         if changed("playing_dataset", "teleoperated", "fixed"):
             self.dataset_folder.visible = state.playing_dataset
             self.teleop_folder.visible = state.teleoperated
             self.task.disabled = "task" in state.fixed
             self.backend.disabled = "backend" in state.fixed
         d = state.dataset
-        if d is not None and (every or old.dataset is None or old.dataset[:3] != d[:3]):
-            self.episode.value = d.episode
+        if d is not None and (every or old is None or old.dataset is None
+                              or old.dataset[:3] != d[:3]):
+            _write(self.episode, d.episode)
             self.frame.max = max(d.length, 1)
         if d is not None and changed("dataset"):
-            self.frame.value = d.frame
+            _write(self.frame, d.frame)
         if changed("recording", "recorded"):
             self.record.disabled = state.recording
             self.save.disabled = self.discard.disabled = not (state.recording

@@ -30,7 +30,7 @@ class Keyframes:
         t_cur: wall time [s] (``time.perf_counter``) the newest keyframe is shown in full.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._prev: BodyPoses | None = None
         self._cur: BodyPoses | None = None
         self._tcp_prev: BodyPoses | None = None
@@ -63,5 +63,7 @@ class Keyframes:
 
     def at(self, alpha: float) -> tuple[BodyPoses, BodyPoses]:
         """(bodies, TCP frames (2 rows: left, right)) interpolated to ``alpha``."""
-        return (self._prev.interpolate(self._cur, alpha),
-                self._tcp_prev.interpolate(self._tcp_cur, alpha))
+        prev, cur, tcp_prev, tcp_cur = self._prev, self._cur, self._tcp_prev, self._tcp_cur
+        if prev is None or cur is None or tcp_prev is None or tcp_cur is None:
+            raise RuntimeError("Keyframes.at: no keyframe captured yet")
+        return prev.interpolate(cur, alpha), tcp_prev.interpolate(tcp_cur, alpha)

@@ -9,6 +9,8 @@ atomic batch; bodies that did not move (the table, the arm bases) send nothing.
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import mujoco
 import numpy as np
 import viser
@@ -26,7 +28,7 @@ class BodyPoses:
 
     __slots__ = ("position", "wxyz")
 
-    def __init__(self, position: np.ndarray, wxyz: np.ndarray):
+    def __init__(self, position: np.ndarray, wxyz: np.ndarray) -> None:
         self.position = position
         self.wxyz = wxyz
 
@@ -52,7 +54,8 @@ def send_pose(handle: viser.SceneNodeHandle, position: np.ndarray, wxyz: np.ndar
     """
     impl = getattr(handle, "_impl", None)
     queue = getattr(getattr(impl, "api", None), "_queue_scene_message", None)
-    if queue is None or not hasattr(impl, "position") or not hasattr(impl, "wxyz"):
+    if (queue is None or impl is None or not hasattr(impl, "position")
+            or not hasattr(impl, "wxyz")):
         handle.position = position
         handle.wxyz = wxyz
         return
@@ -62,6 +65,20 @@ def send_pose(handle: viser.SceneNodeHandle, position: np.ndarray, wxyz: np.ndar
     impl.wxyz[:] = q
     queue(_messages.SetPositionMessage(impl.name, p))
     queue(_messages.SetOrientationMessage(impl.name, q))
+
+
+class _Placement(TypedDict):
+    """The keyword arguments every geom node shares (colour, opacity, pose in its body)."""
+
+    color: tuple[int, int, int]
+    opacity: float | None
+    position: np.ndarray
+    wxyz: np.ndarray
+
+
+def _xyz(size: tuple[float, ...]) -> tuple[float, float, float]:
+    """The three entries of a box's extents or an ellipsoid's semi-axes."""
+    return size[0], size[1], size[2]
 
 
 def _node_name(name: str) -> str:
@@ -77,14 +94,14 @@ class SceneMirror:
         unsupported: visible geoms that are not drawn (height fields, SDFs).
     """
 
-    def __init__(self, server: viser.ViserServer):
+    def __init__(self, server: viser.ViserServer) -> None:
         self.server = server
         self.model: mujoco.MjModel | None = None
         self.bodies = np.zeros(0, dtype=int)
         self.node_names: list[str] = []
         self.unsupported: list[str] = []
         self._body_handles: list[viser.FrameHandle] = []
-        self._handles: list = []
+        self._handles: list[viser.SceneNodeHandle] = []
         self._sent: BodyPoses | None = None
         self.messages = 0
         """Pose messages sent since construction (two per moved body per :meth:`show`)."""
@@ -116,22 +133,24 @@ class SceneMirror:
             for v in by_body[int(b)]:
                 self._add(self._geom_node(f"{name}/{v.name}", v), f"{name}/{v.name}")
 
-    def _add(self, handle, name: str) -> None:
+    def _add(self, handle: viser.SceneNodeHandle, name: str) -> None:
         self._handles.append(handle)
         self.node_names.append(name)
 
-    def _geom_node(self, name: str, v: GeomVisual):
+    def _geom_node(self, name: str, v: GeomVisual) -> viser.SceneNodeHandle:
         scene = self.server.scene
         opacity = v.opacity if v.opacity < 1.0 else None
-        common = dict(color=v.rgb, opacity=opacity, position=v.position, wxyz=v.wxyz)
+        common = _Placement(color=v.rgb, opacity=opacity, position=v.position, wxyz=v.wxyz)
         if v.kind == "box":
-            return scene.add_box(name, dimensions=v.size, **common)
+            return scene.add_box(name, dimensions=_xyz(v.size), **common)
         if v.kind == "sphere":
             return scene.add_icosphere(name, radius=v.size[0], subdivisions=3, **common)
         if v.kind == "ellipsoid":
-            return scene.add_icosphere(name, radius=1.0, subdivisions=3, scale=v.size, **common)
+            return scene.add_icosphere(name, radius=1.0, subdivisions=3, scale=_xyz(v.size),
+                                       **common)
         if v.kind == "cylinder":
             return scene.add_cylinder(name, radius=v.size[0], height=v.size[1], **common)
+        assert v.vertices is not None and v.faces is not None  # geom_visuals: a mesh has both
         return scene.add_mesh_simple(name, v.vertices, v.faces, side="double", **common)
 
     def clear(self) -> None:

@@ -13,16 +13,19 @@ source restores stored states instead (exact playback, any frame reachable by
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import numpy as np
 
-from kinbi.errors import ConfigError
+from kinbi.errors import ConfigError, KinbiError
 from kinbi.ik.targets import PoseTargets, targets_to_delta
 from kinbi.tasks.base import BimanualTask
 
 if TYPE_CHECKING:
+    from kinbi.learn.runner import PolicyRunner
+    from kinbi.tasks.expert import ExpertStep, Waypoint, WaypointExpert
     from kinbi.viewer.overlays import Overlays
 
 SOURCES = ("expert", "policy", "dataset", "teleop")
@@ -96,19 +99,19 @@ class ExpertSource(Source):
 
     kind = "expert"
 
-    def __init__(self):
-        self._expert = None
+    def __init__(self) -> None:
+        self._expert: WaypointExpert | None = None
         self._env: BimanualTask | None = None
-        self._steps = None
-        self.plan: list | None = None
+        self._steps: Iterator[ExpertStep] | None = None
+        self.plan: list[Waypoint] | None = None
         """The plan (waypoints) of the episode, once the first step made it."""
-        self.waypoint = None
+        self.waypoint: Waypoint | None = None
         """The waypoint of the last step."""
 
     def start(self, env: BimanualTask, seed: int) -> None:
         from kinbi.tasks.expert import WaypointExpert
 
-        if env is not self._env:
+        if env is not self._env or self._expert is None:
             self._expert, self._env = WaypointExpert(env), env
         env.reset(seed=seed)  # shown before the first step; the expert resets the same way
         env.last_targets = None
@@ -117,6 +120,8 @@ class ExpertSource(Source):
         self.predictions += 1
 
     def step(self, env: BimanualTask) -> Outcome:
+        if self._steps is None:
+            raise RuntimeError("ExpertSource.step before start")
         try:
             s = next(self._steps)
         except StopIteration as stop:
@@ -144,7 +149,7 @@ class PolicySource(Source):
     kind = "policy"
 
     def __init__(self, checkpoint: Path, action_horizon: int | None = None,
-                 device: str = "cpu"):
+                 device: str = "cpu") -> None:
         from kinbi.learn.checkpoint import CheckpointError, load_policy
         from kinbi.learn.inference import make_sampler
         from kinbi.learn.policies.registry import data_form
@@ -161,7 +166,7 @@ class PolicySource(Source):
         self.action_mode = form.action_mode
         self.pose_limits = "thesis" if form.limits_poses else "none"
         self.action_horizon = action_horizon
-        self._runner = None
+        self._runner: PolicyRunner | None = None
         self._env: BimanualTask | None = None
         self.chunk: list[PoseTargets] | None = None
         """The last predicted chunk (T_p PoseTargets)."""
@@ -169,7 +174,7 @@ class PolicySource(Source):
     def start(self, env: BimanualTask, seed: int) -> None:
         from kinbi.learn.runner import PolicyRunner
 
-        if env is not self._env:
+        if env is not self._env or self._runner is None:
             self._runner = PolicyRunner(self.bundle, env, seed, self.action_horizon,
                                         self.sampler)
             self._env = env
@@ -180,6 +185,8 @@ class PolicySource(Source):
 
     def step(self, env: BimanualTask) -> Outcome:
         runner = self._runner
+        if runner is None:
+            raise RuntimeError("PolicySource.step before start")
         predicts = not runner.plan
         action = runner.act()
         if predicts:
@@ -214,7 +221,7 @@ class DatasetSource(Source):
         "task": "a dataset's task is fixed; choose another source first",
         "backend": "a dataset replays with the backend it was recorded with"}
 
-    def __init__(self, path: Path, episode: int = 0):
+    def __init__(self, path: Path, episode: int = 0) -> None:
         from kinbi.data.store import demo_names, env_args, open_every_member, reading
 
         self.path = Path(path)
@@ -273,6 +280,8 @@ class DatasetSource(Source):
 
     def env_settings(self, task: str, backend: str, arm: str) -> tuple[str, str, str]:
         """The demo's own task, backend and arm (exact playback), whatever the viewer's."""
+        if self.task is None:
+            raise KinbiError(f"{self.path}: the dataset names no task")
         return self.task, self.env_args["backend"], self.env_args["arm"]
 
     def describe(self, task: str, seed: int) -> str:
@@ -292,7 +301,7 @@ class TeleopSource(Source):
     kind = "teleop"
     teleoperated = True
 
-    def __init__(self, read_targets):
+    def __init__(self, read_targets: Callable[[], PoseTargets]) -> None:
         self.read_targets = read_targets
         self.last_action: np.ndarray | None = None
 

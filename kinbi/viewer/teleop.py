@@ -128,8 +128,11 @@ class TeleopRecorder:
 
     def after(self, env: BimanualTask, action: np.ndarray, success: bool) -> None:
         """Call after each recorded step with the delta action it consumed."""
+        targets = env.last_targets
+        if targets is None:
+            raise RuntimeError("TeleopRecorder.after: the env has not stepped since its reset")
         self._actions.append(np.asarray(action, dtype=float).copy())
-        self._poses.append(env.last_targets.to_array())
+        self._poses.append(targets.to_array())
         self._rewards.append(float(success))
         self.final_state = env.get_state()
 
@@ -137,6 +140,9 @@ class TeleopRecorder:
         """The recorded episode as an :class:`EpisodeRecord`."""
         if not self.steps:
             raise ConfigError("nothing recorded yet: step the episode while recording")
+        if self.seed is None:
+            raise ConfigError("no recording begun: begin() it before the steps")
+        assert self.final_state is not None  # after() sets it with every step
         T = self.steps
         dones = np.zeros(T, dtype=bool)
         dones[-1] = True

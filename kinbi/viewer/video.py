@@ -14,11 +14,15 @@ from __future__ import annotations
 import queue
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from kinbi.errors import KinbiError
 from kinbi.sim.render import OffscreenRenderer
+
+if TYPE_CHECKING:
+    import mujoco
 
 FPS = 20
 """Frames per second of a recording: one per 20 Hz control step (real time)."""
@@ -28,26 +32,31 @@ class VideoError(KinbiError):
     """An MP4 cannot be recorded here (no offscreen OpenGL, no ffmpeg)."""
 
 
+_Frame = tuple["mujoco.MjModel", np.ndarray, np.ndarray, np.ndarray]
+"""One queued frame: the model and the state's ``qpos``, ``mocap_pos``, ``mocap_quat``."""
+
+
 class VideoRecorder:
     """Writes the frames of one recording to ``path`` from a background thread.
 
     Attributes:
         path: the MP4 file.
         frames: frames queued so far.
-        error: the error that stopped the writer thread, if any.
+        error: the error that stopped the writer thread, if any (or, for a file cut short,
+            the OS's reason as one line).
     """
 
     def __init__(self, path: Path, height: int = 480, width: int = 640,
-                 camera: str = "overview"):
+                 camera: str = "overview") -> None:
         self.path = Path(path)
         self.height, self.width, self.camera = height, width, camera
         self.frames = 0
-        self.error: Exception | None = None
-        self._queue: queue.Queue = queue.Queue()
+        self.error: Exception | str | None = None
+        self._queue: queue.Queue[_Frame | None] = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="kinbi-video", daemon=True)
         self._started = False
 
-    def add(self, model, data) -> None:
+    def add(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Queue the current state of ``data`` (of ``model``) as the next frame."""
         if self.error is not None:
             raise VideoError(f"{self.path}: recording failed ({self.error})")
@@ -82,7 +91,8 @@ class VideoRecorder:
 
         writer = None
         renderer = OffscreenRenderer(self.height, self.width, self.camera, VideoError)
-        model_now = data = None
+        model_now: mujoco.MjModel | None = None
+        data: mujoco.MjData | None = None
         try:
             writer = imageio.get_writer(self.path, fps=FPS, codec="libx264", quality=7,
                                         macro_block_size=16)
@@ -90,6 +100,7 @@ class VideoRecorder:
                 model, qpos, mocap_pos, mocap_quat = item
                 if model is not model_now:  # the scene was rebuilt (new geometry)
                     data, model_now = mujoco.MjData(model), model
+                assert data is not None  # made for the first frame's model just above
                 data.qpos[:] = qpos
                 data.mocap_pos[:] = mocap_pos
                 data.mocap_quat[:] = mocap_quat

@@ -13,9 +13,13 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kinbi.errors import KinbiError
 from kinbi.tasks.base import BimanualTask
+
+if TYPE_CHECKING:
+    from kinbi.viewer.video import VideoRecorder
 
 MAX_DOWNLOAD = 50e6
 """Largest MP4 [bytes] offered to the browsers as a download."""
@@ -31,10 +35,10 @@ class VideoControl:
     """
 
     def __init__(self, video_dir: Path, notify: Callable[[str, str], None],
-                 send_file: Callable[[str, bytes], None]):
+                 send_file: Callable[[str, bytes], None]) -> None:
         self.video_dir = Path(video_dir)
         self.notify, self.send_file = notify, send_file
-        self.recorder = None
+        self.recorder: VideoRecorder | None = None
         self.note = f"MP4 files go to `{self.video_dir}/`"
 
     @property
