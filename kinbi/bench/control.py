@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from kinbi.ik.backend import TrackerBackend
 from kinbi.ik.targets import ArmTarget, PoseTargets
 from kinbi.ik.tracker import PoseTracker, make_backend
 from kinbi.ik.trajectories import figure_eight
@@ -43,6 +44,7 @@ def _make(config: ControlBenchConfig):
     model = build_scene(rig).compile()
     data = mujoco.MjData(model)
     kin = rig.build_kinematics()
+    backend: TrackerBackend
     if config.backend == "ik":
         from kinbi.ik.diffik import DiffIKBackend, DiffIKConfig
 

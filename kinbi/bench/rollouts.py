@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -48,7 +49,7 @@ def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8,
     from kinbi.bench.executors import shard_overhead_ms
     from kinbi.data.collect import CollectConfig, collect
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="kinbi-bench-eval-") as tmp:
         demos = Path(tmp) / f"{TASK}.hdf5"
         collect(CollectConfig(TASK, 2, demos), progress=False)

@@ -20,7 +20,9 @@ def bench_task(name: str, backend: str = "osc", env_steps: int = 300,
     env = make_task(name, backend=backend)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-0.3, 0.3, size=(env_steps, *env.action_space.shape))
+    shape = env.action_space.shape
+    assert shape is not None  # a Box's (gymnasium types Env.action_space as any Space)
+    actions = rng.uniform(-0.3, 0.3, size=(env_steps, *shape))
     start = time.perf_counter()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(action)

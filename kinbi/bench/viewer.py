@@ -24,26 +24,30 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from kinbi.sim.timing import CONTROL_DT
 
+if TYPE_CHECKING:
+    from kinbi.viewer.app import Viewer
 
-def _viewer(task: str, speed: float):
+
+def _viewer(task: str, speed: float) -> tuple[Viewer, list[float]]:
+    """A viewer of ``task`` at ``speed`` and the list it appends the seconds of each push
+    to (the cost of one push, on the control loop)."""
     from kinbi.viewer.app import Viewer, ViewerConfig
     from kinbi.viewer.server import free_port
 
-    viewer = Viewer(ViewerConfig(task=task, port=free_port(), speed=speed))
     pushes: list[float] = []
-    publish = viewer.publish
 
-    def timed(now=None):  # the cost of one push, on the control loop
-        t = time.perf_counter()
-        out = publish(now)
-        pushes.append(time.perf_counter() - t)
-        return out
+    class TimedViewer(Viewer):
+        def publish(self, now: float | None = None) -> int:
+            t = time.perf_counter()
+            out = super().publish(now)
+            pushes.append(time.perf_counter() - t)
+            return out
 
-    viewer.publish = timed
-    return viewer, pushes
+    return TimedViewer(ViewerConfig(task=task, port=free_port(), speed=speed)), pushes
 
 
 class _Tab:
@@ -189,7 +193,7 @@ class Args:
 
 
 def main(args: Args) -> int:
-    result = {"task": args.task, "browser": args.browser}
+    result: dict[str, Any] = {"task": args.task, "browser": args.browser}
     # the soak first: its memory at the start is that of a freshly started viewer
     result["soak"] = soak(args.task, args.sim_seconds, args.browser)
     s = result["soak"]
