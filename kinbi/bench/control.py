@@ -39,7 +39,8 @@ class ControlBenchConfig:
     dynamics_period: int = 25
 
 
-def _make(config: ControlBenchConfig):
+def _make(config: ControlBenchConfig
+          ) -> tuple[mujoco.MjModel, mujoco.MjData, PoseTracker, list[PoseTargets]]:
     rig = BimanualRig.make(config.arm)
     model = build_scene(rig).compile()
     data = mujoco.MjData(model)

@@ -15,6 +15,7 @@ CPU every kind's C sampler on ``threads`` threads (1 or 2), else the eager step,
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -40,7 +41,7 @@ def _batch(kind: str, config: PolicyConfig, B: int, g: torch.Generator) -> dict:
         return {"obs": torch.randn(B, T_o, OBS_DIM, generator=g),
                 "action": torch.rand(B, T_p, ACTION_DIM, generator=g) * 2 - 1}
 
-    def poses(*shape):
+    def poses(*shape: int) -> torch.Tensor:
         q = matrix_to_quat(random_rotation(shape, g))
         return torch.cat([torch.randn(*shape, 3, generator=g) * 0.3, q], -1)
     grip = torch.rand(B, T_p, 2, 1, generator=g) * 2 - 1
@@ -57,7 +58,7 @@ def _sync(device: torch.device) -> None:
 CPU = torch.device("cpu")
 
 
-def _time(fn, repeats: int, device: torch.device = CPU) -> float:
+def _time(fn: Callable[[], object], repeats: int, device: torch.device = CPU) -> float:
     fn()  # warm-up (and tracing)
     _sync(device)
     start = time.perf_counter()
@@ -98,7 +99,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
     batch = _on(_batch(kind, config, train_batch, g), dev)
 
-    def step():
+    def step() -> None:
         loss = policy(batch, g)
         opt.zero_grad()
         loss.backward()
@@ -124,7 +125,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     x = torch.randn(max(train_batch, chunk_batch), tokens, config.d_emb, generator=g).to(dev)
     x_train = x[:train_batch]
 
-    def bare_step():
+    def bare_step() -> None:
         loss = bare(x_train).square().mean()
         bare_opt.zero_grad()
         loss.backward()
@@ -134,7 +135,7 @@ def bench_policy(kind: str, repeats: int = 5, threads: int = 1,
     x1 = x[:chunk_batch]
 
     @torch.no_grad()
-    def bare_chunk():
+    def bare_chunk() -> None:
         for _ in range(config.inference_steps):
             bare(x1)
     bare_chunk_ms = _time(bare_chunk, repeats, dev)

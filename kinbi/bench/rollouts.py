@@ -12,6 +12,7 @@ size given.
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +43,8 @@ def random_checkpoint(kind: str, out: Path, demos: Path) -> Path:
 
 def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8, 32, 100),
                device: str = "cpu", horizon: int = DEFAULT_HORIZON, workers: int = 1,
-               say=None, executor: str = "local", ray_address: str | None = None) -> dict:
+               say: Callable[[dict[str, Any]], object] | None = None, executor: str = "local",
+               ray_address: str | None = None) -> dict:
     """Throughput of ``kind`` per batch size (module doc), the rollouts on ``executor``
     (:mod:`kinbi.exec`, ``workers`` shards at once), with the executor's overhead per
     shard [ms]."""

@@ -17,6 +17,7 @@ single-thread product is given beside it, the roof a training step could reach.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -25,6 +26,7 @@ from kinbi.bench.policy import ACTION_DIM, FEATURES, OBS_DIM, POSES, _batch
 from kinbi.learn.checkpoint import build_policy
 from kinbi.learn.devices import resolve_device
 from kinbi.learn.policies.base import config_from_name
+from kinbi.learn.policies.policy import Policy
 from kinbi.limits import MAX_BATCH, check_count, max_threads
 
 FLOPS_PER_CYCLE = (("avx512f", 64), ("avx2", 32), ("avx", 16), ("sse2", 8))
@@ -79,7 +81,7 @@ def gemm_gflops(n: int = 1024, repeats: int = 4) -> float:
     return 2 * n ** 3 * repeats / max(1e-9, time.thread_time() - start) / 1e9
 
 
-def step_flops(policy, batch: dict, generator: torch.Generator) -> int:
+def step_flops(policy: Policy, batch: dict, generator: torch.Generator) -> int:
     """FLOPs of one training step's loss and gradient (FlopCounterMode)."""
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -90,7 +92,8 @@ def step_flops(policy, batch: dict, generator: torch.Generator) -> int:
     return int(counter.get_total_flops())
 
 
-def time_step(step, repeats: int, device: torch.device) -> tuple[float, float]:
+def time_step(step: Callable[[], object], repeats: int, device: torch.device
+              ) -> tuple[float, float]:
     """(wall seconds of the first call, which compiles or warms up; seconds per call over
     ``repeats`` after one more warm-up call): the process's CPU time on the CPU, wall time
     with the device synchronised elsewhere."""

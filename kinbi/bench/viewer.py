@@ -30,6 +30,7 @@ from kinbi.sim.timing import CONTROL_DT
 
 if TYPE_CHECKING:
     from kinbi.viewer.app import Viewer
+    from kinbi.viewer.browser import Browser
 
 
 def _viewer(task: str, speed: float) -> tuple[Viewer, list[float]]:
@@ -54,23 +55,24 @@ class _Tab:
     """A headless Chromium showing the viewer for the duration of a ``with`` block (or
     nothing, if not ``enabled``)."""
 
-    def __init__(self, viewer, enabled: bool):
-        self.viewer, self.enabled, self.browser = viewer, enabled, None
+    def __init__(self, viewer: Viewer, enabled: bool) -> None:
+        self.viewer, self.enabled = viewer, enabled
+        self.browser: Browser | None = None
 
-    def __enter__(self):
+    def __enter__(self) -> _Tab:
         if self.enabled:
             from kinbi.viewer.browser import Browser
 
-            self.browser = Browser((800, 450), timeout=120).__enter__()
+            self.browser = browser = Browser((800, 450), timeout=120).__enter__()
             try:
-                self.browser.open(f"http://127.0.0.1:{self.viewer.server.get_port()}/")
-                self.browser.wait_for_scene(timeout=120)
+                browser.open(f"http://127.0.0.1:{self.viewer.server.get_port()}/")
+                browser.wait_for_scene(timeout=120)
             except BaseException:
-                self.browser.close()
+                browser.close()
                 raise
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         if self.browser is not None:
             self.browser.close()
 

@@ -22,7 +22,9 @@ import json
 import queue
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kinbi.errors import ConfigError, KinbiError, UnknownNameError
 from kinbi.ik.tracker import BACKENDS
@@ -38,6 +40,13 @@ from kinbi.viewer.mirror import SceneMirror
 from kinbi.viewer.server import start_server
 from kinbi.viewer.sources import ExpertSource, Outcome, Source, TeleopSource
 from kinbi.viewer.stats import RateMeter
+
+if TYPE_CHECKING:
+    from viser._gui_api import LiteralColor  # the colour names viser's notifications take
+
+    from kinbi.data.records import EpisodeRecord
+    from kinbi.viewer.teleop import Gizmos, TeleopRecorder
+    from kinbi.viewer.video import VideoRecorder
 
 __all__ = ["CAMERA_LOOK_AT", "CAMERA_POSITION", "Viewer", "ViewerConfig"]
 
@@ -123,17 +132,17 @@ class Viewer:
 
     # ------------------------------------------------- the controllers' parts
     @property
-    def gizmos(self):
+    def gizmos(self) -> Gizmos:
         """The teleoperation gizmos (:class:`~kinbi.viewer.teleop.Gizmos`)."""
         return self.teleop.gizmos
 
     @property
-    def recorder(self):
+    def recorder(self) -> TeleopRecorder:
         """The demo recorder (:class:`~kinbi.viewer.teleop.TeleopRecorder`)."""
         return self.teleop.recorder
 
     @property
-    def video(self):
+    def video(self) -> VideoRecorder | None:
         """The MP4 recording in progress (:class:`~kinbi.viewer.video.VideoRecorder`) or
         None."""
         return self.mp4.recorder
@@ -151,7 +160,7 @@ class Viewer:
         return self._envs[key]
 
     # -------------------------------------------------------- commands
-    def submit(self, fn, *args) -> None:
+    def submit(self, fn: Callable[..., object], *args: object) -> None:
         """Run ``fn(*args)`` on the control loop between two steps (thread-safe)."""
         self._commands.put((fn, args))
 
@@ -172,7 +181,7 @@ class Viewer:
             except KinbiError as exc:
                 self.notify("Cannot do that", str(exc), color="red")
 
-    def notify(self, title: str, body: str, color: str | None = None) -> None:
+    def notify(self, title: str, body: str, color: LiteralColor | None = None) -> None:
         """A notification in every connected browser (and the status line)."""
         self._status_note = f"{title}: {body}"
         for client in self.server.get_clients().values():
@@ -300,7 +309,7 @@ class Viewer:
         self.set_playing(True)
         self._settings_changed()
 
-    def save_recording(self):
+    def save_recording(self) -> EpisodeRecord:
         """Append the recorded demo to the teleop dataset; returns the EpisodeRecord."""
         record = self.teleop.save(self.env, self.task)
         self._settings_changed()

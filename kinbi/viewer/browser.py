@@ -21,7 +21,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -139,7 +139,7 @@ class Browser:
         self.close()
         raise BrowserError(f"Chromium did not start in {self.timeout:.0f} s: {tail}")
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
@@ -198,7 +198,7 @@ class Browser:
             time.sleep(0.1)
         raise BrowserError(f"{url} did not load in {self.timeout:.0f} s")
 
-    def evaluate(self, expression: str):
+    def evaluate(self, expression: str) -> Any:
         """The value of a JavaScript expression in the page."""
         r = self._call("Runtime.evaluate", {"expression": expression, "returnByValue": True,
                                             "awaitPromise": True})

@@ -15,6 +15,8 @@ Every pose is world-frame; quaternions are wxyz.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pinocchio as pin
 import viser
@@ -23,6 +25,9 @@ from kinbi.ik.targets import PoseTargets
 from kinbi.robots.rig import SIDES
 from kinbi.sim.lie import matrix_to_quat
 from kinbi.viewer.mirror import send_pose
+
+if TYPE_CHECKING:
+    from kinbi.tasks.expert import Waypoint
 
 ROOT = "/overlays"
 ARM_RGB = {"left": (40, 110, 230), "right": (235, 120, 20)}
@@ -151,7 +156,8 @@ class Overlays:
                 self._gripper[s] = g
             node.visible = self.visible["targets"]
 
-    def show_plan(self, plan: list | None, key: int = 0, current=None) -> None:
+    def show_plan(self, plan: list[Waypoint] | None, key: int = 0,
+                  current: Waypoint | None = None) -> None:
         """An expert's waypoints (a list of :class:`~kinbi.tasks.expert.Waypoint`) and the
         current one; ``None`` hides them. The trail is resent only when ``key`` (e.g. the
         episode number) changes."""

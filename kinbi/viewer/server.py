@@ -19,9 +19,13 @@ import errno
 import hmac
 import secrets
 import socket
+from typing import TYPE_CHECKING
 from urllib.parse import parse_qs, urlsplit
 
 from kinbi.errors import KinbiError
+
+if TYPE_CHECKING:
+    import viser
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
@@ -77,7 +81,7 @@ def url_token(path: str) -> str:
     return parse_qs(urlsplit(path).query).get("token", [""])[0]
 
 
-def require_token(server, token: str) -> None:
+def require_token(server: viser.ViserServer, token: str) -> None:
     """Make ``server`` (a ``viser.ViserServer``) refuse websockets without ``token``.
 
     viser offers no public hook on the websocket handshake; this registers, first among its
@@ -93,7 +97,7 @@ def require_token(server, token: str) -> None:
         raise KinbiError("this viser version gives kinbi no way to check a URL token; serve "
                          "the viewer on loopback (the default --host)")
 
-    async def check(client) -> None:
+    async def check(client: viser.ClientHandle) -> None:
         connection = live.get(client.client_id)
         if connection is None:
             return
@@ -106,7 +110,7 @@ def require_token(server, token: str) -> None:
 
 
 def start_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, label: str = "kinbi",
-                 token: str | None = None):
+                 token: str | None = None) -> viser.ViserServer:
     """A running ``viser.ViserServer`` bound to ``host``:``port`` exactly; with ``token``,
     websockets without it are refused (:func:`require_token`)."""
     import viser

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import time
+from collections.abc import Callable
 
 
 def rss_mb() -> tuple[float, float]:
@@ -30,7 +31,8 @@ def rss_mb() -> tuple[float, float]:
 class RateMeter:
     """Events (or amounts, e.g. simulated seconds) per wall second over a sliding window."""
 
-    def __init__(self, window: float = 2.0, clock=time.perf_counter):
+    def __init__(self, window: float = 2.0,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         self.window = window
         self.clock = clock
         self._events: collections.deque[tuple[float, float]] = collections.deque()
