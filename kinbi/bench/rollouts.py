@@ -12,7 +12,9 @@ size given.
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -41,14 +43,15 @@ def random_checkpoint(kind: str, out: Path, demos: Path) -> Path:
 
 def bench_eval(kind: str, episodes: int = 100, batches: tuple[int, ...] = (1, 8, 32, 100),
                device: str = "cpu", horizon: int = DEFAULT_HORIZON, workers: int = 1,
-               say=None, executor: str = "local", ray_address: str | None = None) -> dict:
+               say: Callable[[dict[str, Any]], object] | None = None, executor: str = "local",
+               ray_address: str | None = None) -> dict:
     """Throughput of ``kind`` per batch size (module doc), the rollouts on ``executor``
     (:mod:`kinbi.exec`, ``workers`` shards at once), with the executor's overhead per
     shard [ms]."""
     from kinbi.bench.executors import shard_overhead_ms
     from kinbi.data.collect import CollectConfig, collect
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="kinbi-bench-eval-") as tmp:
         demos = Path(tmp) / f"{TASK}.hdf5"
         collect(CollectConfig(TASK, 2, demos), progress=False)

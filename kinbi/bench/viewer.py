@@ -24,49 +24,55 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from kinbi.sim.timing import CONTROL_DT
 
+if TYPE_CHECKING:
+    from kinbi.viewer.app import Viewer
+    from kinbi.viewer.browser import Browser
 
-def _viewer(task: str, speed: float):
+
+def _viewer(task: str, speed: float) -> tuple[Viewer, list[float]]:
+    """A viewer of ``task`` at ``speed`` and the list it appends the seconds of each push
+    to (the cost of one push, on the control loop)."""
     from kinbi.viewer.app import Viewer, ViewerConfig
     from kinbi.viewer.server import free_port
 
-    viewer = Viewer(ViewerConfig(task=task, port=free_port(), speed=speed))
     pushes: list[float] = []
-    publish = viewer.publish
 
-    def timed(now=None):  # the cost of one push, on the control loop
-        t = time.perf_counter()
-        out = publish(now)
-        pushes.append(time.perf_counter() - t)
-        return out
+    class TimedViewer(Viewer):
+        def publish(self, now: float | None = None) -> int:
+            t = time.perf_counter()
+            out = super().publish(now)
+            pushes.append(time.perf_counter() - t)
+            return out
 
-    viewer.publish = timed
-    return viewer, pushes
+    return TimedViewer(ViewerConfig(task=task, port=free_port(), speed=speed)), pushes
 
 
 class _Tab:
     """A headless Chromium showing the viewer for the duration of a ``with`` block (or
     nothing, if not ``enabled``)."""
 
-    def __init__(self, viewer, enabled: bool):
-        self.viewer, self.enabled, self.browser = viewer, enabled, None
+    def __init__(self, viewer: Viewer, enabled: bool) -> None:
+        self.viewer, self.enabled = viewer, enabled
+        self.browser: Browser | None = None
 
-    def __enter__(self):
+    def __enter__(self) -> _Tab:
         if self.enabled:
             from kinbi.viewer.browser import Browser
 
-            self.browser = Browser((800, 450), timeout=120).__enter__()
+            self.browser = browser = Browser((800, 450), timeout=120).__enter__()
             try:
-                self.browser.open(f"http://127.0.0.1:{self.viewer.server.get_port()}/")
-                self.browser.wait_for_scene(timeout=120)
+                browser.open(f"http://127.0.0.1:{self.viewer.server.get_port()}/")
+                browser.wait_for_scene(timeout=120)
             except BaseException:
-                self.browser.close()
+                browser.close()
                 raise
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         if self.browser is not None:
             self.browser.close()
 
@@ -189,7 +195,7 @@ class Args:
 
 
 def main(args: Args) -> int:
-    result = {"task": args.task, "browser": args.browser}
+    result: dict[str, Any] = {"task": args.task, "browser": args.browser}
     # the soak first: its memory at the start is that of a freshly started viewer
     result["soak"] = soak(args.task, args.sim_seconds, args.browser)
     s = result["soak"]
