@@ -12,6 +12,7 @@ the same seed gives the same noise on every device.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import Tensor
@@ -33,13 +34,19 @@ def rows(generators: Generators, batch: int) -> list[torch.Generator] | None:
     return gens
 
 
+def batch_generator(generators: Generators) -> torch.Generator | None:
+    """``generators`` where :func:`rows` found no per-row ones: the batch's one generator,
+    or None (torch's global one)."""
+    return cast("torch.Generator | None", generators)
+
+
 def normal(batch: int, shape: tuple[int, ...], generators: Generators,
            dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
            ) -> Tensor:
     """Standard normal noise (batch, *shape) (see the module doc)."""
     per_row = rows(generators, batch)
     if per_row is None:
-        x = torch.randn((batch, *shape), generator=generators, dtype=dtype)
+        x = torch.randn((batch, *shape), generator=batch_generator(generators), dtype=dtype)
     else:
         x = torch.stack([torch.randn(shape, generator=g, dtype=dtype) for g in per_row])
     return x if device is None else x.to(device)
@@ -50,7 +57,7 @@ def integers(low: int, high: int, batch: int, generators: Generators,
     """Integers uniform in [low, high) (batch,) (see the module doc)."""
     per_row = rows(generators, batch)
     if per_row is None:
-        k = torch.randint(low, high, (batch,), generator=generators)
+        k = torch.randint(low, high, (batch,), generator=batch_generator(generators))
     else:
         k = torch.cat([torch.randint(low, high, (1,), generator=g) for g in per_row])
     return k if device is None else k.to(device)

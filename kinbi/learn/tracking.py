@@ -58,8 +58,9 @@ class RunLog:
     def active(self) -> bool:
         return self.writer is not None
 
-    def scalars(self, step: int, values: dict[str, float]) -> None:
-        """``values`` (tag -> number) at optimiser step ``step`` (1-based: after it)."""
+    def scalars(self, step: int, values: dict[str, float | None]) -> None:
+        """``values`` (tag -> number; None: not measured, left out) at optimiser step
+        ``step`` (1-based: after it)."""
         if self.writer is None:
             return
         for tag, value in values.items():

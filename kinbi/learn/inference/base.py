@@ -15,8 +15,9 @@ computes, to float32 rounding. ``name`` says which implementation runs: ``eager`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 from torch import Tensor
@@ -32,12 +33,19 @@ NAMES = ("eager", "compiled", "native")
 class Sampler(Protocol):
     """What every sampler is and does (module doc)."""
 
-    name: str
-    """One of :data:`NAMES`: the implementation that computes the chunks."""
+    @property
+    def name(self) -> str:
+        """One of :data:`NAMES`: the implementation that computes the chunks."""
+        ...
+
     device: torch.device
     dtype: torch.dtype
     """The policy's parameter dtype (float32, or float64 in tests)."""
-    policy: Policy
+
+    @property
+    def policy(self) -> Policy:
+        """The eval-mode policy whose chunks it computes."""
+        ...
 
     def sample(self, batch: dict[str, Tensor], generators: Generators = None
                ) -> dict[str, Tensor]:
@@ -94,7 +102,10 @@ def weights_version(policy: Policy) -> tuple:
 class TorchSampler:
     """The shared part of the torch samplers: device and dtype checks, batch transfer."""
 
-    name = "eager"
+    @property
+    def name(self) -> str:
+        """``eager``: the policy's own step (a subclass that computes it otherwise says so)."""
+        return "eager"
 
     def __init__(self, policy: Policy, device: torch.device):
         self.policy = policy
@@ -110,7 +121,7 @@ class TorchSampler:
                               f"for {self.device}; make a new sampler")
         return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
 
-    def _step(self):
+    def _step(self) -> Callable[..., Any]:
         """The callable that computes one step (see :meth:`Policy.sample_with`)."""
         return self.policy.step_module()
 

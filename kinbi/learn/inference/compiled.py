@@ -12,17 +12,22 @@ from __future__ import annotations
 
 import contextlib
 import warnings
+from collections.abc import Callable
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from kinbi.learn.inference.base import TorchSampler, params_key
+from kinbi.learn.noise import Generators
+from kinbi.learn.policies.base import Policy
 
-COMPILE_OPTIONS = {"cpp_wrapper": True}
+COMPILE_OPTIONS: dict[str, str | int | bool | Callable[..., Any]] = {"cpp_wrapper": True}
 """Inductor options (the C++ wrapper: less per-call overhead at batch 1)."""
 
 
-def compile_for_inference(module: nn.Module, args: tuple[Tensor, ...]) -> nn.Module | None:
+def compile_for_inference(module: nn.Module, args: tuple[Tensor, ...]
+                          ) -> Callable[..., Any] | None:
     """``torch.compile`` of ``module`` for inputs shaped like ``args``, compiled now (by one
     call, whose result is discarded: the module must be free of side effects), or None
     with a warning if that fails."""
@@ -59,9 +64,9 @@ class CompiledSampler(TorchSampler):
     (``load_state_dict``) reach them; tensors replaced by ``.to()`` / ``.float()`` drop the
     graphs (:func:`~kinbi.learn.inference.base.params_key`)."""
 
-    def __init__(self, policy, device):
+    def __init__(self, policy: Policy, device: torch.device):
         super().__init__(policy, device)
-        self._graphs: dict[tuple, nn.Module] = {}
+        self._graphs: dict[tuple, Callable[..., Any]] = {}
         self._params = params_key(policy)
         self._fell_back = False
 
@@ -74,7 +79,7 @@ class CompiledSampler(TorchSampler):
         """How many input shapes have a compiled graph."""
         return len(self._graphs)
 
-    def _step(self):
+    def _step(self) -> Callable[..., Any]:
         key = params_key(self.policy)
         if key != self._params:
             self._graphs.clear()
@@ -83,7 +88,7 @@ class CompiledSampler(TorchSampler):
         if self._fell_back:
             return step
 
-        def run(*args: Tensor):
+        def run(*args: Tensor) -> Any:
             shape = _shape_key(args)
             graph = self._graphs.get(shape)
             if graph is None:
@@ -96,7 +101,8 @@ class CompiledSampler(TorchSampler):
 
         return run
 
-    def sample(self, batch, generators=None):
+    def sample(self, batch: dict[str, Tensor], generators: Generators = None
+               ) -> dict[str, Tensor]:
         if self._fell_back:
             return super().sample(batch, generators)
         with _guards(checked=False):

@@ -16,6 +16,7 @@ The packed weights are repacked when any parameter changes (in place or replaced
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import torch
@@ -26,6 +27,7 @@ from kinbi.learn.inference.base import weights_version
 from kinbi.learn.native.actionflow import NativeSampler
 from kinbi.learn.noise import Generators
 from kinbi.learn.policies.actionflow import ARMS, LENGTH_SCALE, ActionFlowPolicy
+from kinbi.learn.policies.base import Policy
 from kinbi.learn.policies.registry import policy_kind
 
 
@@ -50,7 +52,7 @@ class _Plan(NamedTuple):
 
 
 @contextlib.contextmanager
-def torch_threads(n: int):
+def torch_threads(n: int) -> Iterator[None]:
     """torch's intra-op threads set to ``n`` inside the block, restored after it."""
     before = torch.get_num_threads()
     if before != n:
@@ -71,8 +73,9 @@ class CFlowSampler:
 
     name = "native"
 
-    def __init__(self, policy: ActionFlowPolicy, threads: int = 1):
-        if not policy_kind(policy.config.kind).native_sampler:
+    def __init__(self, policy: Policy, threads: int = 1):
+        if not isinstance(policy, ActionFlowPolicy) \
+                or not policy_kind(policy.config.kind).native_sampler:
             raise ConfigError(f"the C sampler runs actionflow / noipa, not "
                               f"{policy.config.kind}")
         self.policy = policy
@@ -99,7 +102,7 @@ class CFlowSampler:
             times = policy.flow_times()
             t_emb = policy.time_in(times[:-1])  # (K, D)
             time_part = None if policy.pose_in is not None else nn.functional.linear(
-                t_emb, policy.encoder.blocks[0].attn.to_in.weight)  # ActionFlow only
+                t_emb, policy.first_to_in().weight)  # ActionFlow only
         return _Plan(kernel, times[1:] - times[:-1], t_emb, time_part, weights_version(policy))
 
     def sample(self, batch: dict[str, Tensor], generators: Generators = None
@@ -120,7 +123,7 @@ class CFlowSampler:
             s_fixed = torch.cat([policy.action_pos.expand(B, -1, -1), obs.s], dim=1)
             base = None  # ActionFlow: the first IPA's to_in without the time term
             if policy.pose_in is None:
-                base = policy.encoder.blocks[0].attn.to_in(s_fixed)
+                base = policy.first_to_in()(s_fixed)
             chunk = self._run(plan, s_fixed, obs.R, obs.p, base, p.flatten(1, 2),
                               R.flatten(1, 2))
         return {"action_poses": chunk.view(*p.shape[:-1], 8)}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 
 import torch
 
@@ -58,7 +59,8 @@ def native_sampler(policy: Policy, threads: int = 1) -> Sampler:
     from kinbi.learn.inference.native import CFlowSampler
     from kinbi.learn.native.vector import CVectorSampler
 
-    samplers = {"pose": CFlowSampler, "vector": CVectorSampler}
+    samplers: dict[str, Callable[[Policy, int], Sampler]] = {"pose": CFlowSampler,
+                                                           "vector": CVectorSampler}
     form = data_form(policy).name
     if form not in samplers:
         raise ConfigError(f"no C sampler runs the {form!r} data form")

@@ -56,14 +56,17 @@ from __future__ import annotations
 import ctypes
 import math
 import threading
+from typing import cast
 
 import torch
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.native.build import load
+from kinbi.learn.nets.blocks import IPABlock, MHABlock
 from kinbi.learn.nets.frame_attention import FrameAttention
 from kinbi.learn.nets.ipa import _NORM_EPS, InvariantPointAttention
+from kinbi.learn.policies.pose_tokens import Encoder
 
 PANEL = 16
 """Column-panel width of the packed weights (two AVX2 registers, one AVX-512 register)."""
@@ -111,6 +114,31 @@ def _attention_mode(attn: nn.Module) -> int:
     raise ConfigError(f"the native sampler does not implement {type(attn).__name__} blocks")
 
 
+def _mlp_linears(block: IPABlock | MHABlock) -> tuple[nn.Linear, nn.Linear]:
+    """A block's MLP layers D -> d_ff and d_ff -> D."""
+    return cast(nn.Linear, block.mlp.net[0]), cast(nn.Linear, block.mlp.net[-1])
+
+
+def _point_consts(attn: nn.Module, heads: int) -> list[float]:
+    """Per head the point term's weight of a block's attention: c_h = w_L γ_h w_C / 2 for
+    the point IPA, 0 for attentions without point weights."""
+    if isinstance(attn, InvariantPointAttention):
+        c = (0.5 * attn.w_logits * attn.w_points) * nn.functional.softplus(attn.point_weight)
+        return c.detach().double().tolist()
+    return [0.0] * heads
+
+
+def _attention_weights(attn: nn.Module) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """(W_in, b_in, W_out, b_out) of a block's attention: the point IPA's and frame
+    attention's ``to_in`` (frame attention: D -> 3 D, q, k, v) and ``to_out`` (D -> D), plain
+    attention's ``in_proj`` and ``out_proj``."""
+    if isinstance(attn, nn.MultiheadAttention):
+        return attn.in_proj_weight, attn.in_proj_bias, attn.out_proj.weight, attn.out_proj.bias
+    if isinstance(attn, (InvariantPointAttention, FrameAttention)):
+        return attn.to_in.weight, attn.to_in.bias, attn.to_out.weight, attn.to_out.bias
+    raise ConfigError(f"the native sampler does not implement {type(attn).__name__} blocks")
+
+
 class NativeSampler:
     """The packed encoder of one ActionFlow or noIPA policy (see the module doc).
 
@@ -130,8 +158,8 @@ class NativeSampler:
             sizes").
     """
 
-    def __init__(self, encoder: nn.Module, n_action: int, n_tokens: int, steps: int,
-                 length_scale: float, pose_in: nn.Module | None = None):
+    def __init__(self, encoder: Encoder, n_action: int, n_tokens: int, steps: int,
+                 length_scale: float, pose_in: nn.Sequential | None = None):
         self.lib = load("actionflow_sampler")
         self.lib.kinbi_af_avx512.restype = ctypes.c_int
         self.lib.kinbi_af_avx512.argtypes = []
@@ -143,7 +171,8 @@ class NativeSampler:
             + [ctypes.c_long, ctypes.c_int, ctypes.c_int])
         self._avx512 = bool(self.lib.kinbi_af_avx512())
         self._isa = "avx512" if self._avx512 else "avx2"
-        blocks = list(encoder.blocks)
+        # the blocks it implements (their attention is checked next)
+        blocks = cast("list[IPABlock | MHABlock]", list(encoder.blocks))
         attn = blocks[0].attn
         self.attention = _attention_mode(attn)
         if any(_attention_mode(b.attn) != self.attention for b in blocks):
@@ -155,12 +184,12 @@ class NativeSampler:
             raise ConfigError("the native sampler takes IPA blocks without a pose embedding "
                               "(ActionFlow) or attention blocks with one (noIPA)")
         d_emb = blocks[0].norm1.normalized_shape[0]
-        heads = attn.num_heads if self.attention == _MHA else attn.heads
-        points = self.attention == _IPA
-        d_ff = blocks[0].mlp.net[0].out_features
+        heads = attn.num_heads if isinstance(attn, nn.MultiheadAttention) else attn.heads
+        points = attn if isinstance(attn, InvariantPointAttention) else None  # _IPA's
+        d_ff = _mlp_linears(blocks[0])[0].out_features
         self.sizes = dict(d_emb=d_emb, heads=heads, head_dim=d_emb // heads,
-                          qk_points=attn.qk_points if points else 0,
-                          v_points=attn.v_points if points else 0, d_ff=d_ff,
+                          qk_points=0 if points is None else points.qk_points,
+                          v_points=0 if points is None else points.v_points, d_ff=d_ff,
                           layers=len(blocks), n_action=n_action, n_tokens=n_tokens,
                           steps=steps, attention=self.attention)
         self.dims = (ctypes.c_int * len(_DIMS))(*(self.sizes[k] for k in _DIMS))
@@ -173,25 +202,16 @@ class NativeSampler:
             raise ConfigError(f"the native sampler does not support these sizes: {self.sizes}")
         self.workspace = torch.zeros(int(floats), dtype=torch.float32)  # grows with B
         # scalar-logit weight: point IPA's w_L / √C, plain and frame attention's 1 / √C
-        scale = (attn.w_logits if points else 1.0) / math.sqrt(d_emb // heads)
+        scale = (1.0 if points is None else points.w_logits) / math.sqrt(d_emb // heads)
         consts = [scale, blocks[0].norm1.eps, _NORM_EPS, float(length_scale)]
         self.tensors: list[Tensor] = []  # keeps every packed tensor alive
         for block in blocks:
             a = block.attn
             if block.norm1.eps != blocks[0].norm1.eps or block.norm2.eps != blocks[0].norm1.eps:
                 raise ConfigError("the native sampler needs one LayerNorm eps for all blocks")
-            if points:  # c_h = w_L γ_h w_C / 2
-                c = (0.5 * a.w_logits * a.w_points) * nn.functional.softplus(a.point_weight)
-                consts += c.detach().double().tolist()
-            else:  # no point weights
-                consts += [0.0] * heads
-            if self.ipa:  # point IPA; frame attention: to_in D -> 3 D (q, k, v), to_out D -> D
-                w_in, b_in = a.to_in.weight, a.to_in.bias
-                w_out, b_out = a.to_out.weight, a.to_out.bias
-            else:
-                w_in, b_in = a.in_proj_weight, a.in_proj_bias
-                w_out, b_out = a.out_proj.weight, a.out_proj.bias
-            lin1, lin2 = block.mlp.net[0], block.mlp.net[-1]
+            consts += _point_consts(a, heads)
+            w_in, b_in, w_out, b_out = _attention_weights(a)
+            lin1, lin2 = _mlp_linears(block)
             self.tensors += [pack_linear(w_in), pad_bias(b_in),
                              pack_linear(w_out), pad_bias(b_out),
                              _f32(block.norm1.weight), _f32(block.norm1.bias),
@@ -200,7 +220,7 @@ class NativeSampler:
                              _f32(block.norm2.weight), _f32(block.norm2.bias)]
         self.tensors += [pack_linear(encoder.head.weight), pad_bias(encoder.head.bias)]
         if pose_in is not None:
-            first, last = pose_in[0], pose_in[-1]
+            first, last = cast(nn.Linear, pose_in[0]), cast(nn.Linear, pose_in[-1])
             if first.in_features != 12:
                 raise ConfigError(f"noIPA's pose embedding takes 12 inputs, got "
                                   f"{first.in_features}")
@@ -238,10 +258,11 @@ class NativeSampler:
         for name, shape in self._shapes().items():
             if batch is not None and name not in ("time0", "t_emb", "dt"):
                 shape = (batch, *shape)
-            if given[name] is None and name in ("base0", "time0") and not self.ipa:
+            t = given[name]
+            if t is None and name in ("base0", "time0") and not self.ipa:
                 continue
-            if given[name] is None or tuple(given[name].shape) != shape:
-                got = None if given[name] is None else tuple(given[name].shape)
+            if t is None or tuple(t.shape) != shape:
+                got = None if t is None else tuple(t.shape)
                 raise InvalidTargetError(f"native sampler: {name} must be {shape}, got {got}")
 
     def run(self, s_fixed: Tensor, R_obs: Tensor, p_obs: Tensor, base0: Tensor | None,
@@ -263,8 +284,8 @@ class NativeSampler:
         given = dict(s_fixed=s_fixed, R_obs=R_obs, p_obs=p_obs, base0=base0, time0=time0,
                      t_emb=t_emb, dt=dt, p0=p0, R0=R0)
         self._check(given, None)
-        p, R, chunk = self._sample(1, *(None if t is None else t[None] for t in
-                                        (s_fixed, R_obs, p_obs, base0)),
+        p, R, chunk = self._sample(1, s_fixed[None], R_obs[None], p_obs[None],
+                                   None if base0 is None else base0[None],
                                    time0, t_emb, dt, p0[None], R0[None], threads)
         return p[0], R[0], chunk[0]
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 import ctypes
 import math
 import threading
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch
 from torch import Tensor, nn
@@ -38,7 +38,10 @@ from kinbi.errors import ConfigError, InvalidTargetError
 from kinbi.learn.inference.native import torch_threads
 from kinbi.learn.native.actionflow import ISAS, pack_linear, pad_bias
 from kinbi.learn.native.build import load
+from kinbi.learn.nets.transformer import ConditionalTransformer
 from kinbi.learn.noise import Generators, normal
+from kinbi.learn.policies.policy import Policy
+from kinbi.learn.policies.vector import VectorPolicy
 from kinbi.learn.schedules import ddim_timesteps, exponential_flow_times
 
 _DIMS = ("d_emb", "heads", "d_ff", "layers", "obs_dim", "obs_horizon", "action_dim",
@@ -56,7 +59,13 @@ def _f32(t: Tensor) -> Tensor:
     return t.detach().to(torch.float32).contiguous()
 
 
-def _check_net(net: nn.Module) -> None:
+def _obs_linears(net: ConditionalTransformer) -> tuple[nn.Linear, nn.Linear]:
+    """The two linear layers of ``net.obs_in`` = Linear, Mish, Linear (:func:`_check_net`)."""
+    first, _, last = net.obs_in
+    return cast(nn.Linear, first), cast(nn.Linear, last)
+
+
+def _check_net(net: ConditionalTransformer) -> None:
     """ConfigError unless ``net`` is the conditional transformer this kernel implements:
     pre-norm GELU decoder layers of plain multi-head attention with biases, LayerNorms with
     weight and bias, ``obs_in`` = Linear, Mish, Linear, and the causal self-attention mask."""
@@ -94,7 +103,7 @@ class VectorKernel:
             these sizes").
     """
 
-    def __init__(self, net: nn.Module, steps: int, update: str):
+    def __init__(self, net: ConditionalTransformer, steps: int, update: str):
         self.lib = load("vector_sampler")
         self.lib.kinbi_vec_avx512.restype = ctypes.c_int
         self.lib.kinbi_vec_avx512.argtypes = []
@@ -107,11 +116,12 @@ class VectorKernel:
         self._avx512 = bool(self.lib.kinbi_vec_avx512())
         self._isa = "avx512" if self._avx512 else "avx2"
         _check_net(net)
-        layers = list(net.decoder.layers)
+        first, last = _obs_linears(net)
+        layers: list[nn.TransformerDecoderLayer] = list(net.decoder.layers)
         D = net.action_in.out_features
         self.sizes = dict(d_emb=D, heads=layers[0].self_attn.num_heads,
                           d_ff=layers[0].linear1.out_features, layers=len(layers),
-                          obs_dim=net.obs_in[0].in_features,
+                          obs_dim=first.in_features,
                           obs_horizon=net.cond_pos.shape[1] - 1,
                           action_dim=net.action_in.in_features,
                           pred_horizon=net.action_pos.shape[1], steps=steps,
@@ -128,7 +138,6 @@ class VectorKernel:
             raise ConfigError(f"the C vector sampler does not support these sizes: {self.sizes}")
         self.workspace = torch.zeros(int(floats), dtype=torch.float32)  # grows with B
         consts = [1.0 / math.sqrt(D // self.sizes["heads"]), DDIM_CLIP, net.norm.eps]
-        first, _, last = net.obs_in
         self.tensors: list[Tensor] = [  # keeps every packed tensor alive
             pack_linear(net.action_in.weight), pad_bias(net.action_in.bias),
             _f32(net.action_pos[0]), pack_linear(first.weight), pad_bias(first.bias),
@@ -240,7 +249,7 @@ def weights_key(modules: list[nn.Module]) -> list:
 
 
 @torch.no_grad()
-def step_inputs(policy: nn.Module) -> tuple[Tensor, Tensor]:
+def step_inputs(policy: VectorPolicy) -> tuple[Tensor, Tensor]:
     """``(time_kv (K, L, 2D), coef (K, 5))`` of ``policy`` (module doc), computed by the
     operations of the torch sampler (``VectorPolicy.sample_with``, ``cross_memory``,
     ``ddim_step``)."""
@@ -249,7 +258,7 @@ def step_inputs(policy: nn.Module) -> tuple[Tensor, Tensor]:
     if UPDATES[policy.sampler_update] == _DDIM:
         steps = ddim_timesteps(config.inference_steps, config.train_steps)
         t_emb = net.time_in(torch.tensor([float(t) for t in steps], dtype=torch.float32))
-        ab = policy.alpha_bar
+        ab = cast(Tensor, policy.alpha_bar)  # Diffusion Policy's ᾱ (train_steps + 1,)
         for i, t in enumerate(steps):
             ab_t, ab_tau = ab[t], ab[steps[i + 1] if i + 1 < len(steps) else 0]
             coef[i] = torch.stack([(1.0 - ab_t).sqrt(), ab_t.sqrt(),
@@ -280,13 +289,14 @@ class CVectorSampler:
 
     name = "native"
 
-    def __init__(self, policy: nn.Module, threads: int = 1):
+    def __init__(self, policy: Policy, threads: int = 1):
         if getattr(policy, "sampler_update", None) not in UPDATES or not hasattr(policy, "net"):
             raise ConfigError(f"the C vector sampler runs vector policies of the updates "
                               f"{' / '.join(UPDATES)}, not {type(policy).__name__}")
         if threads not in (1, 2):
             raise ConfigError(f"the C vector sampler runs on 1 or 2 threads, not {threads}")
-        self.policy = policy
+        # a vector policy by what it has (checked above): its update and its transformer
+        self.policy = cast(VectorPolicy, policy)
         self.device = torch.device("cpu")
         self.dtype = torch.float32
         self.threads = int(threads)

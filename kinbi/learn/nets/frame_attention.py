@@ -108,9 +108,9 @@ class FrameAttention(nn.Module):
         kv = torch.stack([Ry[i] + y[3] * p[..., i, None] for i in range(3)] + [y[3]], -1)
         k, v = kv.view(B, N, 2, H, C).permute(2, 0, 3, 1, 4)  # (B, H, N, C) each
         keep = None if mask is None else ~mask[:, None, None, :]
-        o = attend(q, k, v, keep)  # softmax(q kᵀ / √C) v
+        out = attend(q, k, v, keep)  # softmax(q kᵀ / √C) v
         # s = T⁻¹ s' = (Rᵀ (s⃗' − s'_w p), s'_w)
-        o = o.transpose(1, 2).reshape(B, Nq, D4, CHUNK).unbind(-1)
+        o = out.transpose(1, 2).reshape(B, Nq, D4, CHUNK).unbind(-1)
         d = [o[i] - o[3] * p_q[..., i, None] for i in range(3)]
         local = torch.stack([*rotate(R_q, d, transpose=True), o[3]], -1)
         return self.to_out(local.view(B, Nq, D))

@@ -12,6 +12,7 @@ token: the predicted noise ε (Diffusion Policy) or velocity (Flow Matching).
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -47,6 +48,10 @@ class ConditionalTransformer(nn.Module):
     Attributes set from the arguments: ``d_emb`` embedding width, ``heads``, ``layers``
     decoder layers, ``time_scale`` multiplying t before its sinusoidal embedding.
     """
+
+    causal_mask: Tensor
+    """The additive causal self-attention mask of the action tokens (T_p, T_p): −inf above
+    the diagonal (a buffer, not saved)."""
 
     def __init__(self, action_dim: int, obs_dim: int, obs_horizon: int, pred_horizon: int,
                  d_emb: int = 64, heads: int = 4, layers: int = 4, dropout: float = 0.0,
@@ -93,8 +98,9 @@ class ConditionalTransformer(nn.Module):
 
     def encode_per_scene(self, obs: Tensor) -> Tensor:
         """``obs_in(obs)`` (B, T_o, D) computed scene by scene (:func:`per_scene_linear`)."""
-        first, act, last = self.obs_in
-        return per_scene_linear(act(per_scene_linear(obs, first)), last)
+        first, act, last = self.obs_in  # Linear, Mish, Linear
+        return per_scene_linear(act(per_scene_linear(obs, cast(nn.Linear, first))),
+                                cast(nn.Linear, last))
 
     def cross_memory(self, obs_emb: Tensor, t_emb: Tensor) -> tuple[Tensor, Tensor]:
         """The cross-attention keys and values of every decoder layer, computed once per

@@ -55,6 +55,7 @@ of the C sampler (float32 on CPU).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any, cast
 
 import torch
 from torch import Tensor, nn
@@ -110,6 +111,9 @@ class ActionFlowPolicy(Policy):
     """
 
     form = "pose"
+    tcp_index: Tensor
+    """(left, right) indices of the TCPs among the observed poses (2,), a persistent
+    buffer."""
 
     def __init__(self, config: PolicyConfig, poses: int, features: int,
                  tcp_index: tuple[int, int] | None = None, *, block: BlockFactory,
@@ -149,6 +153,7 @@ class ActionFlowPolicy(Policy):
         rotation of a fraction of a degree flips the input. The matrix entries are the
         quadratic, sign-free function of q: continuous, same information.
         """
+        assert self.pose_in is not None  # noIPA's: observation_embeddings asks only then
         return self.pose_in(torch.cat([p, R.flatten(-2)], dim=-1))
 
     def observation_frames(self, obs_poses: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -191,12 +196,17 @@ class ActionFlowPolicy(Policy):
         poses)."""
         if self.pose_in is not None:
             return None
-        lin = self.encoder.blocks[0].attn.to_in
+        lin = self.first_to_in()
         B = obs.s.shape[0]
         # (2 T_p, F)
         base_a = nn.functional.linear(self.action_pos.to(obs.s.dtype), lin.weight, lin.bias)
         base = torch.cat([base_a.expand(B, -1, -1), lin(obs.s)], dim=1)
         return base, nn.functional.linear(t_emb, lin.weight)
+
+    def first_to_in(self) -> nn.Linear:
+        """ActionFlow: the first block's input projection ``to_in`` (an
+        :class:`~kinbi.learn.nets.blocks.IPABlock`'s attention, of either variant)."""
+        return cast(IPABlock, self.encoder.blocks[0]).attn.to_in
 
     def _tokens(self, p: Tensor, R: Tensor, obs: ObsTokens, t_emb: Tensor
                 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -271,7 +281,7 @@ class ActionFlowPolicy(Policy):
                                        dtype=dtype)
         return times if device is None else times.to(device)
 
-    def sample_with(self, step, batch: dict[str, Tensor],
+    def sample_with(self, step: Callable[..., Any], batch: dict[str, Tensor],
                     generators: Generators = None) -> dict[str, Tensor]:
         """A chunk {"action_poses": (B, T_p, 2, 8)} (position, wxyz with w ≥ 0, gripper)
         by algorithm 8.6, every Euler step computed by ``step`` (a :class:`FlowStep`)."""
@@ -282,7 +292,8 @@ class ActionFlowPolicy(Policy):
         first = self._first_projection(obs, t_emb)  # (base, (K, F)) or None
         grip = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
         for k in range(times.numel() - 1):
-            args = (p, R, obs.s, obs.R, obs.p, t_emb[k].expand(B, -1), times[k + 1] - times[k])
+            args: tuple[Tensor, ...] = (p, R, obs.s, obs.R, obs.p, t_emb[k].expand(B, -1),
+                                        times[k + 1] - times[k])
             if first is not None:
                 args += (first[0], first[1][k].expand(B, -1))
             p, R, grip = step(*args)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import asdict, dataclass
+from typing import Any
 
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.learn.nets.blocks import IPA_VARIANTS
@@ -93,10 +94,11 @@ class PolicyConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> PolicyConfig:
+    def from_dict(cls, d: dict[str, Any]) -> PolicyConfig:
         """A config as :meth:`to_dict` wrote it; one written before ``ipa`` existed is of
         the point IPA (the only ActionFlow attention then)."""
-        return cls(**({"ipa": "points"} | dict(d)))
+        fields: dict[str, Any] = {"ipa": "points"} | dict(d)
+        return cls(**fields)
 
     def model_fields(self) -> dict:
         """:meth:`to_dict` with only the fields this kind reads (:data:`SHARED_FIELDS` and
@@ -114,7 +116,7 @@ OPTION_FIELDS = tuple(f.name for f in dataclasses.fields(PolicyConfig)
 set (:func:`config_from_name`) and a kind may list in its entry's ``options``."""
 
 
-def config_from_name(name: str, **fields) -> PolicyConfig:
+def config_from_name(name: str, **fields: Any) -> PolicyConfig:
     """The config a policy name gives: a kind (``actionflow``) or a kind with fields that
     differ from the defaults (``actionflow[ipa=points,noise=thesis]``, as the studies name
     their variant cells; :data:`OPTION_FIELDS`); ``fields``: further fields (the name's
@@ -122,7 +124,7 @@ def config_from_name(name: str, **fields) -> PolicyConfig:
     kind, _, rest = name.partition("[")
     if rest and not rest.endswith("]"):
         raise ConfigError(f"policy name {name!r}: expected kind[field=value,...]")
-    overrides = {}
+    overrides: dict[str, Any] = {}
     for item in filter(None, rest[:-1].split(",")):
         key, sep, value = item.partition("=")
         if not sep or key not in OPTION_FIELDS:

@@ -33,14 +33,16 @@ class DiffusionPolicy(VectorPolicy):
 
     sampler_update = "ddim"
     """The C sampler's update of its chunks (:mod:`kinbi.learn.native.vector`)."""
+    alpha_bar: Tensor
+    """The cosine schedule's ᾱ_t for t = 0..train_steps (train_steps + 1,), a buffer."""
 
     def __init__(self, config: PolicyConfig, obs_dim: int, action_dim: int):
         super().__init__(config, obs_dim, action_dim, time_scale=1.0)
         self.register_buffer("alpha_bar", cosine_alpha_bar(config.train_steps,
                                                            dtype=torch.float32))
 
-    def training_inputs(self, batch: dict[str, Tensor], generator: Generators = None
-                        ) -> dict[str, Tensor]:
+    def training_inputs(self, batch: dict[str, Tensor],
+                        generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """The loss's inputs that do not depend on the weights: the observations, the noised
         chunk ``a_t`` (B, T_p, A), its step ``t`` (B,) in [1, train_steps] and the target ε,
         drawn from ``generator`` in the order noise, then the step."""

@@ -12,6 +12,7 @@ and Euler integration (eq. 8.7) over the exponential inference schedule of
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor
 
 from kinbi.learn.noise import Generators
@@ -30,8 +31,8 @@ class FlowMatchingPolicy(VectorPolicy):
     def __init__(self, config: PolicyConfig, obs_dim: int, action_dim: int):
         super().__init__(config, obs_dim, action_dim, time_scale=float(config.train_steps))
 
-    def training_inputs(self, batch: dict[str, Tensor], generator: Generators = None
-                        ) -> dict[str, Tensor]:
+    def training_inputs(self, batch: dict[str, Tensor],
+                        generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """The loss's inputs that do not depend on the weights: the observations, the
         interpolated chunk ``a_t`` (B, T_p, A), its time ``t`` (B,) and the target
         a¹ − a⁰, drawn from ``generator`` in the order noise, then t."""

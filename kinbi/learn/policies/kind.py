@@ -18,10 +18,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from kinbi.learn.forms import DataForm, get_form
 from kinbi.registry import Registry
+
+
+class FormedClass(Protocol):
+    """What this module reads of a policy class: its ``form``, the data form it trains on
+    (the class is a :class:`~kinbi.learn.policies.policy.Policy`, which this module does not
+    import: the policy's config imports this one)."""
+
+    form: str
 
 
 @dataclass(frozen=True)
@@ -51,7 +59,7 @@ class PolicyKind:
     """
 
     name: str
-    cls: type
+    cls: type[FormedClass]
     build: Callable[[Any, dict[str, int]], Any]
     label: str
     short_label: str

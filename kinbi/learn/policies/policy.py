@@ -40,14 +40,15 @@ class Policy(nn.Module, abc.ABC):
     form: str
     """The window form it trains on: ``vector`` or ``pose``."""
 
-    def forward(self, batch: dict[str, Tensor], generator: Generators = None) -> Tensor:
+    def forward(self, batch: dict[str, Tensor], generator: torch.Generator | None = None
+                ) -> Tensor:
         """Training loss of a batch of normalised windows (a scalar):
         :meth:`training_loss` of :meth:`training_inputs`."""
         return self.training_loss(self.training_inputs(batch, generator))
 
     @abc.abstractmethod
-    def training_inputs(self, batch: dict[str, Tensor], generator: Generators = None
-                        ) -> dict[str, Tensor]:
+    def training_inputs(self, batch: dict[str, Tensor],
+                        generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """Everything the loss of ``batch`` needs that does not depend on the weights: the
         checked inputs, the noise and flow times drawn from ``generator``, the noised
         actions and the regression targets. Kept apart from :meth:`training_loss` so that a

@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from kinbi.learn.lie_torch import random_rotation, so3_exp
-from kinbi.learn.noise import Generators, rows
+from kinbi.learn.noise import Generators, batch_generator, rows
 from kinbi.learn.policies.pose_tokens import ARMS
 
 POSITION_NOISE = 0.1
@@ -52,7 +52,7 @@ def initial_poses(tcp_p: Tensor, tcp_R: Tensor, pred_horizon: int, noise: str,
     dtype, device = tcp_p.dtype, tcp_p.device
     per_row = rows(generators, B)
     if per_row is None:
-        eps, U = _draws(B, pred_horizon, noise, generators, dtype)
+        eps, U = _draws(B, pred_horizon, noise, batch_generator(generators), dtype)
     else:  # each row's ε then ω from its own generator
         draws = [_draws(1, pred_horizon, noise, g, dtype) for g in per_row]
         eps, U = (torch.cat(x) for x in zip(*draws, strict=True))

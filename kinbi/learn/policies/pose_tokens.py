@@ -19,7 +19,7 @@ transport: build those with ``tcp_index_from_names(dataset.pose_names)``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import torch
 from torch import Tensor, nn
@@ -112,6 +112,26 @@ def action_tokens(action_pos: Tensor, pose_in: nn.Module | None, p: Tensor, R: T
     return s, torch.cat([R_a, obs_R], dim=1), torch.cat([p_a, obs_p], dim=1)
 
 
+class FlowModel(Protocol):
+    """What :class:`FlowStep` runs of its policy (an
+    :class:`~kinbi.learn.policies.actionflow.ActionFlowPolicy`, whose module imports this
+    one)."""
+
+    @property
+    def action_pos(self) -> Tensor:
+        """The action tokens' position parameters (2 T_p, D)."""
+        ...
+
+    @property
+    def pose_in(self) -> nn.Module | None:
+        """noIPA's pose embedding (None for ActionFlow)."""
+        ...
+
+    @property
+    def encoder(self) -> Encoder:
+        ...
+
+
 class FlowStep(nn.Module):
     """One Euler step of the sampler: tokens at the current action poses, encoder, head and
     the update of eq. 8.15 (a module of its own so that the whole step is compiled
@@ -125,7 +145,7 @@ class FlowStep(nn.Module):
     ``action_pos``, ``pose_in`` and ``encoder`` it runs.
     """
 
-    def __init__(self, policy: nn.Module):
+    def __init__(self, policy: FlowModel):
         super().__init__()
         self.action_pos = policy.action_pos
         self.pose_in = policy.pose_in

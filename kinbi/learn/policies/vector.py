@@ -10,6 +10,9 @@ the time scale, the sampler's schedule) is in :mod:`kinbi.learn.policies.diffusi
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import cast
+
 import torch
 from torch import Tensor, nn
 
@@ -39,6 +42,9 @@ class VectorPolicy(Policy):
     flow or diffusion time is multiplied by before its sinusoidal embedding."""
 
     form = "vector"
+    sampler_update: str
+    """The C sampler's update of its chunks (:mod:`kinbi.learn.native.vector`), set by the
+    subclasses that it runs (Diffusion Policy ``ddim``, Flow Matching ``euler``)."""
 
     def __init__(self, config: PolicyConfig, obs_dim: int, action_dim: int,
                  time_scale: float):
@@ -52,8 +58,10 @@ class VectorPolicy(Policy):
     @classmethod
     def from_sizes(cls, config: PolicyConfig, sizes: dict[str, int]) -> VectorPolicy:
         """A fresh policy for a vector dataset's sizes (``obs_dim``, ``action_dim``): the
-        registry's builder."""
-        return cls(config, sizes["obs_dim"], sizes["action_dim"])
+        registry's builder (of the subclasses, whose constructors take (config, obs_dim,
+        action_dim): this class is abstract)."""
+        build = cast("Callable[[PolicyConfig, int, int], VectorPolicy]", cls)
+        return build(config, sizes["obs_dim"], sizes["action_dim"])
 
     def training_loss(self, inputs: dict[str, Tensor]) -> Tensor:
         """‖target − net(a_t, obs, t)‖² averaged (a scalar): a pure function of the weights
