@@ -9,6 +9,8 @@ uninterrupted run drew, and every rank draws the same order.
 
 from __future__ import annotations
 
+from typing import Literal, overload
+
 import torch
 
 from kinbi.errors import ConfigError
@@ -84,6 +86,16 @@ class ResidentWindows:
         for rows in sampler:
             index = torch.as_tensor(rows, device=device)
             yield {k: v.index_select(0, index) for k, v in self.tensors.items()}
+
+
+@overload
+def resident_windows(data: WindowDataset, device: torch.device,
+                     force: Literal[True]) -> ResidentWindows: ...
+
+
+@overload
+def resident_windows(data: WindowDataset, device: torch.device,
+                     force: bool = False) -> ResidentWindows | None: ...
 
 
 def resident_windows(data: WindowDataset, device: torch.device,

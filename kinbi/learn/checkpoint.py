@@ -80,10 +80,26 @@ def policy_writers(bundle: PolicyBundle, sizes: dict[str, int],
             "obs_keys": list(bundle.obs_keys), "obs_layout": OBS_LAYOUT,
             "normalizer": bundle.normalizer.to_json(),
             "env_args": bundle.env_args, **(extra or {})}
-    writers: dict[str, Callable[[Path], None]] = {
-        name: (lambda path, t=t: save_file(t, str(path))) for name, t in tensors.items()}
-    writers["policy.json"] = lambda path: path.write_text(json.dumps(meta, indent=1))
+    writers = {name: _safetensors_writer(t) for name, t in tensors.items()}
+
+    def write_meta(path: Path) -> None:
+        path.write_text(json.dumps(meta, indent=1))
+    writers["policy.json"] = write_meta
     return writers
+
+
+def _safetensors_writer(tensors: dict[str, torch.Tensor]) -> Callable[[Path], None]:
+    """``write(path)``: ``tensors`` as a safetensors file at ``path``."""
+    def write(path: Path) -> None:
+        save_file(tensors, str(path))
+    return write
+
+
+def _copier(src: Path) -> Callable[[Path], None]:
+    """``write(path)``: the bytes of ``src`` into ``path``."""
+    def write(path: Path) -> None:
+        path.write_bytes(src.read_bytes())
+    return write
 
 
 def save_policy(directory: Path, bundle: PolicyBundle, sizes: dict[str, int],
@@ -311,8 +327,7 @@ def copy_best(out: Path) -> None:
     """``out``'s weights and ``policy.json`` into ``out/best``, committed as one unit."""
     names = [n for n in ("model.safetensors", "ema.safetensors", "policy.json")
              if (out / n).is_file()]
-    commit_files(out / "best", {
-        n: (lambda path, src=out / n: path.write_bytes(src.read_bytes())) for n in names})
+    commit_files(out / "best", {n: _copier(out / n) for n in names})
 
 
 def config_diff(old: dict, new: dict, prefix: str = "") -> list[str]:

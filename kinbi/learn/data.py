@@ -29,6 +29,7 @@ import contextlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 import torch
@@ -38,6 +39,14 @@ from kinbi.data.store import DatasetError, demo_names, env_args, reading
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.learn.forms import FORMS, DataForm, get_form
 from kinbi.outputs import write_text_atomic
+
+if TYPE_CHECKING:
+    import h5py
+
+    from kinbi.tasks.base import BimanualTask
+
+Values = TypeVar("Values", np.ndarray, torch.Tensor)
+"""An array of statistics' keys: numpy in, numpy out; torch in, torch out."""
 
 OBS_LAYOUT = "rot6d-1"
 """Version of :func:`observation_vector`'s layout, stored with statistics and checkpoints."""
@@ -94,14 +103,14 @@ class Normalizer:
         half = np.where(span > self.eps, span / 2, 1.0)
         return mid, half
 
-    def normalize(self, key: str, x):
+    def normalize(self, key: str, x: Values) -> Values:
         mid, half = self._scale(key)
         if isinstance(x, torch.Tensor):
             return (x - torch.as_tensor(mid, dtype=x.dtype)) / torch.as_tensor(half,
                                                                                 dtype=x.dtype)
         return (x - mid) / half
 
-    def unnormalize(self, key: str, x):
+    def unnormalize(self, key: str, x: Values) -> Values:
         mid, half = self._scale(key)
         if isinstance(x, torch.Tensor):
             return x * torch.as_tensor(half, dtype=x.dtype) + torch.as_tensor(mid,
@@ -187,7 +196,8 @@ class WindowDataset(torch.utils.data.Dataset):
         self.normalizer = self._normalizer()
 
     # ------------------------------------------------------------------ load
-    def _load(self, group, name: str, env) -> dict[str, np.ndarray]:
+    def _load(self, group: h5py.Group, name: str, env: BimanualTask | None
+              ) -> dict[str, np.ndarray]:
         try:
             out = {"action": group["actions"][()].astype(np.float32),
                    "action_poses": group["action_poses"][()].astype(np.float32)}

@@ -248,4 +248,4 @@ def run_evaluation(config: EvalConfig) -> EvalResult:
 def evaluate(checkpoint: str | Path, episodes: int, **settings) -> dict:
     """:func:`run_evaluation` of ``EvalConfig(checkpoint, episodes, **settings)``, as its
     record (:meth:`EvalResult.to_json`): the keyword form, for scripts."""
-    return run_evaluation(EvalConfig(checkpoint, episodes, **settings)).to_json()
+    return run_evaluation(EvalConfig(Path(checkpoint), episodes, **settings)).to_json()

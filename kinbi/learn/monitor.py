@@ -6,13 +6,14 @@ batches and other noise every step, does only roughly)."""
 from __future__ import annotations
 
 import copy
+from typing import Protocol
 
 import torch
+from torch import Tensor
 
 from kinbi.learn.batches import normalised, to_device
 from kinbi.learn.data import WindowDataset
 from kinbi.learn.devices import autocast
-from kinbi.learn.ema import WeightEMA
 from kinbi.learn.policies.base import Policy
 
 MONITOR_BATCHES = 4
@@ -20,6 +21,14 @@ MONITOR_BATCHES = 4
 
 MONITOR_SEED = 20_011
 """Seed of the monitored windows and their noise: the same for every run of a dataset."""
+
+
+class AveragedWeights(Protocol):
+    """What :meth:`MonitorBatches.losses` reads of an average of the weights (a
+    :class:`~kinbi.learn.ema.WeightEMA`, or the several-seeds trainer's one seed's)."""
+
+    state: dict[str, Tensor]
+    """The averaged ``state_dict``."""
 
 
 class MonitorBatches:
@@ -41,7 +50,7 @@ class MonitorBatches:
         self._shadow: Policy | None = None
 
     @torch.no_grad()
-    def losses(self, policy: Policy, ema: WeightEMA | None, precision: str = "fp32"
+    def losses(self, policy: Policy, ema: AveragedWeights | None, precision: str = "fp32"
                ) -> dict[str, float]:
         """``monitor_loss`` (the raw weights) and ``ema_monitor_loss`` (the evaluated ones:
         the EMA, or the raw weights without one), means over the batches, dropout off.
@@ -56,6 +65,7 @@ class MonitorBatches:
                 raw = [float(policy.training_loss(i)) for i in self.inputs]
                 avg = raw
                 if ema is not None:
+                    assert self._shadow is not None  # made above when ema is given
                     self._shadow.load_state_dict(ema.state)
                     self._shadow.eval()
                     avg = [float(self._shadow.training_loss(i)) for i in self.inputs]

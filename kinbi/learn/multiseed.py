@@ -27,6 +27,7 @@ import math
 import time
 from pathlib import Path
 from types import SimpleNamespace
+from typing import cast
 
 import torch
 
@@ -42,6 +43,7 @@ from kinbi.learn.checkpoint import (
 from kinbi.learn.devices import resolve_device
 from kinbi.learn.ema import ema_decay, ema_step
 from kinbi.learn.monitor import MonitorBatches
+from kinbi.learn.policies.base import Policy
 from kinbi.learn.tracking import EpochLog, RunLog
 from kinbi.learn.train import (
     TrainConfig,
@@ -144,8 +146,8 @@ class SeedsTrainer:
         for c in configs:
             recover_run(Path(c.out))
         self.data = data = training_windows(base)
-        self.policies, self.sizes, keys = [], None, None
-        for c in configs:
+        self.policies: list[Policy] = []
+        for c in configs:  # at least one: configs[0] is the base
             policy, self.sizes, keys = policy_for_dataset(base.policy, data, c.seed)
             self.policies.append(policy.to(device))
         self.singles = [make_optimizer(p, base.lr, device) for p in self.policies]
@@ -157,10 +159,11 @@ class SeedsTrainer:
                                       device)
         if self.start_epoch:  # the seeds' optimiser moments, stacked
             _stack_moments(self.opt, self.singles)
-        self.ema = None
+        self.ema: dict[str, torch.Tensor] | None = None
         if base.ema_decay > 0:  # the stacked average; buffers stay as initialised (constant)
-            self.ema = {k: torch.stack([e[k] for e in emas]) for k in emas[0]}
-            self.averaged = [n for n in self.params if self.ema[n].dtype.is_floating_point]
+            seeds = cast("list[dict[str, torch.Tensor]]", emas)  # each seed's: made above
+            self.ema = ema = {k: torch.stack([e[k] for e in seeds]) for k in seeds[0]}
+            self.averaged = [n for n in self.params if ema[n].dtype.is_floating_point]
         self.resident = resident_windows(data, device, force=True)
         self.monitor = MonitorBatches(data, base.batch_size, self.policies[0], device)
         self.steps_per_epoch = len(data) // base.batch_size

@@ -35,6 +35,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import pinocchio as pin
@@ -47,6 +48,11 @@ from kinbi.learn.inference import Sampler, make_sampler
 from kinbi.learn.policies.registry import data_form
 from kinbi.learn.runner import PolicyRunner, check_fits, predict_chunks
 from kinbi.sim.lie import quat_to_matrix
+
+if TYPE_CHECKING:
+    from gymnasium import spaces
+
+    from kinbi.tasks.base import BimanualTask
 
 
 class _ObservationSource:
@@ -73,7 +79,7 @@ class _ObservationSource:
         return out
 
 
-def _as_numpy(obs) -> tuple[dict[str, np.ndarray], bool]:
+def _as_numpy(obs: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], bool]:
     """(the numeric values of the observation as float64 numpy arrays, whether it held
     torch tensors); other entries (a LeRobot batch's ``task`` string) are left out."""
     if not isinstance(obs, Mapping):
@@ -102,7 +108,7 @@ class InvalidObservationError(ConfigError):
     """An observation the policy cannot act on: wrong shape, NaN / inf, absurd values."""
 
 
-def check_seed(seed) -> int:
+def check_seed(seed: object) -> int:
     """``seed`` as an int in [0, 2^63), else ConfigError (a generator's seed)."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) \
             or not 0 <= int(seed) < MAX_SEED:
@@ -113,7 +119,7 @@ def check_seed(seed) -> int:
 class KinbiPolicy:
     """A loaded checkpoint with LeRobot's inference methods (module doc)."""
 
-    def __init__(self, bundle: PolicyBundle, sampler: Sampler, env=None,
+    def __init__(self, bundle: PolicyBundle, sampler: Sampler, env: BimanualTask | None = None,
                  action_horizon: int | None = None, seed: int = 0):
         self.bundle, self.sampler = bundle, sampler
         self.config = bundle.policy.config
@@ -126,7 +132,7 @@ class KinbiPolicy:
         if env is not None:
             self.bind(env)
 
-    def bind(self, env) -> None:
+    def bind(self, env: BimanualTask) -> None:
         """Act in ``env`` (checked against the policy now): pose policies read their poses
         from it; vector policies only check it (they read the observation dicts)."""
         if self._form.observes_env:
@@ -172,7 +178,7 @@ class KinbiPolicy:
         return dict(self.bundle.env_args)
 
     def make_env(self, task: str | None = None, backend: str | None = None,
-                 horizon: int | None = None):
+                 horizon: int | None = None) -> BimanualTask:
         """A :class:`~kinbi.tasks.base.BimanualTask` for this policy, bound to it
         (:meth:`bind`): the training task, backend and arm (or ``task`` / ``backend``), in
         its action mode, as ``kinbi eval`` makes it."""
@@ -198,7 +204,7 @@ class KinbiPolicy:
         if self._runner is not None:
             self._runner.reset(seed)
 
-    def _runner_for(self, obs) -> tuple[PolicyRunner, bool]:
+    def _runner_for(self, obs: Mapping[str, Any]) -> tuple[PolicyRunner, bool]:
         values, tensors = _as_numpy(obs)
         if self._form.observes_env:
             if self._runner is None:
@@ -213,11 +219,15 @@ class KinbiPolicy:
                                   f"observation lacks: {', '.join(sorted(missing))}")
         self._check_values(values)
         if self._runner is None:
-            self._source = _ObservationSource(self.bundle.policy.action_dim,
+            # a vector policy keeps its int action_dim (docs/adding-a-policy.md)
+            self._source = _ObservationSource(cast(int, self.bundle.policy.action_dim),
                                               str(self.bundle.env_args.get("task", "?")))
             self._source.obs = values
-            self._runner = PolicyRunner(self.bundle, self._source, self._seed,
-                                        self._horizon, self.sampler)
+            # all of an env that a vector policy's runner reads (_ObservationSource's doc)
+            env = cast("BimanualTask", self._source)
+            self._runner = PolicyRunner(self.bundle, env, self._seed, self._horizon,
+                                        self.sampler)
+        assert self._source is not None  # made with the runner, in this branch only
         self._source.obs = values
         return self._runner, tensors
 
@@ -233,8 +243,10 @@ class KinbiPolicy:
             except KinbiError:
                 self._shapes = {}
             else:
-                self._shapes = {k: tuple(v.shape)
-                                for k, v in env.observation_space.spaces.items()}
+                # a Dict of one Box per observation key (BimanualTask's)
+                space = cast("spaces.Dict", env.observation_space)
+                boxes = cast("dict[str, spaces.Box]", space.spaces)
+                self._shapes = {k: tuple(v.shape) for k, v in boxes.items()}
                 env.close()
         return self._shapes
 
@@ -258,7 +270,7 @@ class KinbiPolicy:
                     f"observation (|x| <= {MAX_OBSERVATION:g})")
 
     @torch.no_grad()
-    def select_action(self, obs) -> np.ndarray | torch.Tensor:
+    def select_action(self, obs: Mapping[str, Any]) -> np.ndarray | torch.Tensor:
         """The action for observation ``obs``: the next of the queue, after predicting a
         chunk when it is empty. (A,) delta action in [-1, 1] or (2, 8) PoseTargets array."""
         runner, tensors = self._runner_for(obs)
@@ -269,7 +281,7 @@ class KinbiPolicy:
         return torch.from_numpy(action) if tensors else action
 
     @torch.no_grad()
-    def predict_action_chunk(self, obs) -> np.ndarray | torch.Tensor:
+    def predict_action_chunk(self, obs: Mapping[str, Any]) -> np.ndarray | torch.Tensor:
         """The chunk (T_p, A) or (T_p, 2, 8) predicted from the history and ``obs``; the
         queue, the history and the generator are left as they were."""
         runner, tensors = self._runner_for(obs)
@@ -286,7 +298,7 @@ class KinbiPolicy:
         return torch.from_numpy(chunk) if tensors else chunk
 
 
-def load_policy(path: str | Path, env=None, device: str = "cpu",
+def load_policy(path: str | Path, env: BimanualTask | None = None, device: str = "cpu",
                 action_horizon: int | None = None, seed: int = 0,
                 threads: int | None = 1) -> KinbiPolicy:
     """The checkpoint at ``path`` as a :class:`KinbiPolicy` (module doc).

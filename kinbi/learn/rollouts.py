@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -135,7 +136,9 @@ def lockstep(batch: Lockstep, seeds: list[int], video: VideoSlot
     live: dict[int, tuple[int, float]] = {}  # slot -> (seed, start time)
     digests = [hashlib.sha256() for _ in envs]  # of each slot's episode's actions
     out: list[dict] = []
-    timing = {"policy_s": 0.0, "sim_s": 0.0, "control_steps": 0, "policy_calls": 0}
+    # seconds and counts, and the video's error (text) where it was dropped
+    timing: dict[str, Any] = {"policy_s": 0.0, "sim_s": 0.0, "control_steps": 0,
+                              "policy_calls": 0}
 
     def start(slot: int) -> None:
         seed = pending.pop()

@@ -37,6 +37,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -70,6 +71,9 @@ from kinbi.learn.policies.base import Policy, PolicyConfig
 from kinbi.learn.policies.registry import data_form
 from kinbi.learn.tracking import LOG_COLUMNS, EpochLog, RunLog, check_tracker
 from kinbi.outputs import OutputLock, write_text_atomic
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 __all__ = [  # with what moved out and is still imported from here
     "LOG_COLUMNS", "RESIDENT_FRACTION", "RUN_FILES", "STATE_FILES", "MonitorBatches",
@@ -239,8 +243,9 @@ def _train(config: TrainConfig, progress: bool, rank: int, world: int,
         return Trainer(config, rank, world, device, allow_other_dataset).run(progress)
 
 
-def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema, opt, config: TrainConfig,
-          epoch: int, best: dict, device: torch.device, dataset_sha256: str) -> None:
+def _save(out: Path, bundle: PolicyBundle, sizes: dict, ema: dict[str, torch.Tensor] | None,
+          opt: torch.optim.Optimizer, config: TrainConfig, epoch: int, best: dict,
+          device: torch.device, dataset_sha256: str) -> None:
     """The trainer's commit of the checkpoint of ``epoch``
     (:func:`~kinbi.learn.checkpoint.commit_checkpoint` with ``config``'s JSON); looked up
     here at every commit, so that a test may stop a run right after one."""
@@ -281,7 +286,7 @@ class Trainer:
         self.loss_of = torch.compile(self.policy.training_loss) if config.compile \
             else self.policy.training_loss
         self.bundle = PolicyBundle(self.policy, data.normalizer, data.env_args, keys)
-        self.model = self.policy
+        self.model: torch.nn.Module = self.policy  # what the loss's gradient runs through
         if world > 1:  # all-reduces gradients
             self.model = torch.nn.parallel.DistributedDataParallel(
                 self.policy, device_ids=[device.index] if device.type == "cuda" else None)
@@ -320,7 +325,7 @@ class Trainer:
                 epoch_losses = self.train_epoch(epoch, bar)
                 rate = len(epoch_losses) * config.batch_size / (time.perf_counter() - t0)
                 self.losses.extend(epoch_losses)
-                if self.lead:
+                if log is not None:  # the lead rank's
                     self.end_epoch(epoch + 1, epoch_losses, rate, log)
         finally:
             self.tracked.close()
@@ -334,7 +339,7 @@ class Trainer:
                               weights_digest(self.policy))
         return self.summary()
 
-    def train_epoch(self, epoch: int, bar) -> list[float]:
+    def train_epoch(self, epoch: int, bar: tqdm) -> list[float]:
         """The optimiser steps of ``epoch`` (0-based), in its seeded order and noise; the
         steps' losses (the global batch's)."""
         config = self.config
@@ -388,6 +393,8 @@ class Trainer:
                   log: EpochLog) -> None:
         """After ``epoch`` (1-based) on rank 0: the monitor losses, the checkpoint, the
         periodic evaluation, the log row and curves (``rate``: samples/s)."""
+        if self.monitor is None:
+            raise ConfigError(f"Trainer.end_epoch runs on rank 0 only, not {self.rank}")
         self.monitored = self.monitor.losses(self.policy, self.ema, self.config.precision)
         self.commit(epoch)
         success = self.periodic_evaluation(epoch)

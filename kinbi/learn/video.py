@@ -19,9 +19,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kinbi.errors import ConfigError, KinbiError
 from kinbi.sim.render import CAMERA, OffscreenRenderer
+
+if TYPE_CHECKING:
+    from imageio.core.format import Format
 
 DEFAULT_SIZE = (640, 480)
 """Frame width and height [px]."""
@@ -90,14 +94,16 @@ class EpisodeVideo:
 
         self._staged = StagedFile(self.path, suffix=PART_SUFFIX)
         self._tmp = self._staged.tmp
-        self._writer = imageio.get_writer(self._tmp, format="FFMPEG", mode="I", fps=self.fps,
-                                          codec="libx264", macro_block_size=1,
-                                          ffmpeg_log_level="quiet")
+        self._writer: Format.Writer | None = imageio.get_writer(
+            self._tmp, format="FFMPEG", mode="I", fps=self.fps, codec="libx264",
+            macro_block_size=1, ffmpeg_log_level="quiet")
         self.frames = 0
 
     def frame(self, env) -> None:
         """Render the current state of ``env`` and append it; a failed write discards the
         video and raises :class:`VideoWriteError`."""
+        if self._writer is None:
+            raise ConfigError(f"--video {self.path}: frame() after close() or discard()")
         image = self._renderer.render(env.model, env.data)
         try:
             self._writer.append_data(image)
