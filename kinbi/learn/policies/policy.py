@@ -50,10 +50,11 @@ class Policy(nn.Module, abc.ABC):
     def training_inputs(self, batch: dict[str, Tensor],
                         generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """Everything the loss of ``batch`` needs that does not depend on the weights: the
-        checked inputs, the noise and flow times drawn from ``generator``, the noised
-        actions and the regression targets. Kept apart from :meth:`training_loss` so that a
-        trainer may draw them per seed and run the loss of several seeds' weights in one
-        call (:mod:`kinbi.learn.multiseed`) or compile it (no draw, no host sync inside)."""
+        checked inputs, the noise and flow times drawn from ``generator`` (the batch's one;
+        None: torch's global one), the noised actions and the regression targets. Kept apart
+        from :meth:`training_loss` so that a trainer may draw them per seed and run the loss
+        of several seeds' weights in one call (:mod:`kinbi.learn.multiseed`) or compile it
+        (no draw, no host sync inside)."""
 
     @abc.abstractmethod
     def training_loss(self, inputs: dict[str, Tensor]) -> Tensor:

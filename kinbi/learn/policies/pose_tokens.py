@@ -129,6 +129,7 @@ class FlowModel(Protocol):
 
     @property
     def encoder(self) -> Encoder:
+        """The encoder blocks and the head."""
         ...
 
 
