@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.kinbi-installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup system demo test lint bench clean
+.PHONY: setup system demo test typecheck lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -20,13 +20,13 @@ setup: $(STAMP) system
 
 # offscreen rendering on CPU (dataset image extraction, videos): OSMesa from apt;
 # headless Chromium for the viewer's browser test and screenshots: Debian's chromium;
-# a C compiler for ActionFlow's C sampler (kinbi/learn/native; torch fallback without one)
+# a C compiler for the C samplers (kinbi/learn/native; the torch step without one)
 system:
 	@if ! command -v cc >/dev/null 2>&1; then \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO=sudo; \
-	  else echo "note: no C compiler and no root: ActionFlow samples with torch"; exit 0; fi; \
+	  else echo "note: no C compiler and no root: policies sample with torch"; exit 0; fi; \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq gcc libc6-dev >/dev/null \
-	  || echo "note: could not install gcc: ActionFlow samples with torch"; \
+	  || echo "note: could not install gcc: policies sample with torch"; \
 	fi
 	@if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO=sudo; \
@@ -45,8 +45,13 @@ system:
 demo: setup
 	$(BIN)/python demos/expert_quad_insert.py
 
-test: setup
+# the type check first (mypy's basic mode over kinbi/, configured in pyproject.toml), then
+# the tests
+test: setup typecheck
 	$(BIN)/python -m pytest -q
+
+typecheck: setup
+	$(BIN)/mypy
 
 lint: setup
 	$(BIN)/ruff check kinbi tests demos
