@@ -46,6 +46,7 @@ class RunLog:
             return
         from torch.utils.tensorboard import SummaryWriter
 
+        _wait_past_existing_events(Path(out) / TB_DIR)
         # events are logged at the step count after each update (1, 2, ...): the first
         # this attempt logs is start_step + 1, from where an earlier attempt's are dropped
         self.writer = SummaryWriter(str(Path(out) / TB_DIR),
@@ -75,6 +76,23 @@ class RunLog:
         if self.writer is not None:
             self.writer.close()
             self.writer = None
+
+
+def _wait_past_existing_events(directory: Path) -> None:
+    """Sleep (at most a second) until the clock's whole second is past every event file's
+    in ``directory``. Readers take a run's files in name order, and a name is
+    ``events.out.tfevents.<second>.<host>.<pid>.<n>`` with the process's writer count ``n``
+    unpadded: a file opened in the same second by the same process could sort before an
+    earlier one (``...9`` after ``...10``) and its purge of the killed attempt's steps be
+    read first."""
+    import time
+
+    seconds = [int(p.name.split(".")[3]) for p in directory.glob("events.out.tfevents.*")
+               if p.name.split(".")[3].isdigit()]
+    if seconds:
+        delay = max(seconds) + 1 - time.time()
+        if delay > 0:
+            time.sleep(delay)
 
 
 LOG_COLUMNS = ("epoch", "step", "loss", "lr", "samples_per_s", "eval_success",

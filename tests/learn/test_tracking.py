@@ -42,7 +42,14 @@ def test_the_event_files_hold_the_logged_scalars(lift2, tmp_path):
     assert digest == WindowDataset(lift2, WindowConfig(4, 8, "vector")).content_sha256
 
 
-def test_a_resumed_run_continues_the_same_curves(lift2, tmp_path):
+@pytest.mark.parametrize("writers_before", [0, 8])
+def test_a_resumed_run_continues_the_same_curves(lift2, tmp_path, monkeypatch, writers_before):
+    """Also when the process's writer count crosses a digit between the killed attempt's
+    event file and the resumed one's (``...9`` and ``...10``: unpadded in the file names)."""
+    from tensorboard.summary.writer import event_file_writer
+
+    monkeypatch.setattr(event_file_writer, "_global_uid",
+                        event_file_writer.AtomicCounter(writers_before))
     full = tmp_path / "full"
     ref = train(TrainConfig(lift2, full, TINY, epochs=3, batch_size=16), progress=False)
     out = tmp_path / "resumed"
