@@ -14,6 +14,14 @@ K<k>-seed<s>`` so that one ``--logdir`` compares them all.
 A resumed run continues the same curves: the writer starts with ``purge_step`` at the
 resumed step, so events a killed attempt wrote past its last checkpoint are dropped by the
 reader and the steps it trains again appear once. ``"none"`` writes nothing.
+
+``"wandb"`` logs the same scalars, the configuration and the dataset's SHA-256 to Weights &
+Biases (the ``wandb`` extra: ``pip install 'kinbi[wandb]'``), **offline** unless
+``WANDB_MODE`` says otherwise (``wandb sync out/wandb/offline-run-*`` uploads a run later),
+in project ``WANDB_PROJECT`` (default ``kinbi``). The run's id is kept in ``out/wandb_id``,
+so a resumed training continues the same W&B run (``resume="allow"``); W&B keeps the first
+value logged at a step, so the steps a killed attempt logged past its last checkpoint keep
+that attempt's values (the same to float32 rounding: training is deterministic).
 """
 
 from __future__ import annotations
@@ -24,8 +32,9 @@ from pathlib import Path
 
 from kinbi.errors import UnknownNameError
 
-TRACKERS = ("tensorboard", "none")
+TRACKERS = ("tensorboard", "wandb", "none")
 TB_DIR = "tb"
+WANDB_ID = "wandb_id"
 
 
 def check_tracker(name: str) -> str:
@@ -34,39 +43,87 @@ def check_tracker(name: str) -> str:
     return name
 
 
-class RunLog:
-    """A run's scalars (module doc); ``start_step``: the optimiser steps already done (a
-    resume); ``config``: written once as text with ``dataset_sha256``."""
+class _TensorBoard:
+    """TensorBoard event files in ``out/tb`` (module doc)."""
 
-    def __init__(self, out: Path, tracker: str, start_step: int, config: dict,
-                 dataset_sha256: str):
-        check_tracker(tracker)
-        self.writer = None
-        if tracker == "none":
-            return
+    def __init__(self, out: Path, start_step: int, config: dict, dataset_sha256: str):
         from torch.utils.tensorboard import SummaryWriter
 
-        _wait_past_existing_events(Path(out) / TB_DIR)
+        _wait_past_existing_events(out / TB_DIR)
         # events are logged at the step count after each update (1, 2, ...): the first
         # this attempt logs is start_step + 1, from where an earlier attempt's are dropped
-        self.writer = SummaryWriter(str(Path(out) / TB_DIR),
+        self.writer = SummaryWriter(str(out / TB_DIR),
                                     purge_step=start_step + 1 if start_step else None)
         if not start_step:
             self.writer.add_text("config", "```\n" + json.dumps(config, indent=1) + "\n```", 0)
             self.writer.add_text("dataset_sha256", dataset_sha256, 0)
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        for tag, value in values.items():
+            self.writer.add_scalar(tag, value, step)
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class _WandB:
+    """A Weights & Biases run under ``out/wandb`` (module doc)."""
+
+    def __init__(self, out: Path, start_step: int, config: dict, dataset_sha256: str):
+        import os
+
+        from kinbi.exec.base import MissingExtraError
+        from kinbi.outputs import write_text_atomic
+
+        try:
+            import wandb
+        except ImportError:
+            raise MissingExtraError("--log wandb needs Weights & Biases: pip install "
+                                    "'kinbi[wandb]' (or --log tensorboard)") from None
+        id_file = out / WANDB_ID
+        run_id = id_file.read_text().strip() if id_file.exists() else wandb.util.generate_id()
+        if not id_file.exists():
+            write_text_atomic(id_file, run_id + "\n")
+        self.run = wandb.init(project=os.environ.get("WANDB_PROJECT", "kinbi"),
+                              dir=str(out), id=run_id, resume="allow",
+                              mode=os.environ.get("WANDB_MODE", "offline"),
+                              config=config | {"dataset_sha256": dataset_sha256})
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        self.run.log(values, step=step)
+
+    def flush(self) -> None:
+        pass  # the run's own process writes as it goes
+
+    def close(self) -> None:
+        self.run.finish()
+
+
+class RunLog:
+    """A run's scalars (module doc) in the ``tracker`` given; ``start_step``: the optimiser
+    steps already done (a resume); ``config``: written once with ``dataset_sha256``."""
+
+    def __init__(self, out: Path, tracker: str, start_step: int, config: dict,
+                 dataset_sha256: str):
+        check_tracker(tracker)
+        writers: dict[str, type[_TensorBoard] | type[_WandB]] = {"tensorboard": _TensorBoard,
+                                                                  "wandb": _WandB}
+        self.writer: _TensorBoard | _WandB | None = None
+        if tracker in writers:
+            self.writer = writers[tracker](Path(out), start_step, config, dataset_sha256)
 
     @property
     def active(self) -> bool:
         return self.writer is not None
 
     def scalars(self, step: int, values: dict[str, float | None]) -> None:
-        """``values`` (tag -> number; None: not measured, left out) at optimiser step
-        ``step`` (1-based: after it)."""
-        if self.writer is None:
-            return
-        for tag, value in values.items():
-            if value is not None:
-                self.writer.add_scalar(tag, float(value), step)
+        """``values`` (tag -> number, None: not measured) at optimiser step ``step``
+        (1-based: after it)."""
+        if self.writer is not None:
+            self.writer.scalars(step, {k: float(v) for k, v in values.items() if v is not None})
 
     def flush(self) -> None:
         if self.writer is not None:

@@ -110,7 +110,8 @@ class TrainConfig:
             first step compiles for ~20 s, then each step is 1.0-1.9x faster on CPU, see
             docs/policies.md; the same losses to float32 rounding, not bit for bit).
         log: experiment tracking beside ``log.csv``: ``tensorboard`` (event files in
-            ``out/tb``, :mod:`kinbi.learn.tracking`) or ``none``.
+            ``out/tb``, :mod:`kinbi.learn.tracking`), ``wandb`` (Weights & Biases, offline
+            unless ``WANDB_MODE`` says otherwise; the ``wandb`` extra) or ``none``.
     """
 
     dataset: Path

@@ -107,3 +107,67 @@ def test_log_csv_continues_under_its_own_header_and_begins_anew(tmp_path):
     assert list(csv.reader((tmp_path / "log.csv").open())) == [
         list(LOG_COLUMNS), ["1", "7", "2.000000", "1.000e-04", "8.0", "", "0.400000",
                             "0.300000"]]
+
+
+class _FakeWandb:
+    """The part of the ``wandb`` module the tracker uses, recording every call."""
+
+    def __init__(self):
+        self.inits: list[dict] = []
+        self.logged: list[tuple[int, dict]] = []
+        self.finished = 0
+        fake = self
+
+        class Run:
+            def log(self, values, step):
+                fake.logged.append((step, dict(values)))
+
+            def finish(self):
+                fake.finished += 1
+
+        class Util:
+            @staticmethod
+            def generate_id():
+                return "run0abc"
+
+        self.Run, self.util = Run, Util
+
+    def init(self, **kwargs):
+        self.inits.append(kwargs)
+        return self.Run()
+
+
+def test_wandb_logs_the_same_scalars_offline_and_a_resume_continues_its_run(
+        lift2, tmp_path, monkeypatch):
+    import sys
+
+    fake = _FakeWandb()
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    out = tmp_path / "wb"
+    r = train(TrainConfig(lift2, out, TINY, epochs=2, batch_size=16, log="wandb"),
+              progress=False)
+    (init,) = fake.inits
+    assert init["mode"] == "offline" and init["dir"] == str(out) and init["resume"] == "allow"
+    assert init["id"] == (out / "wandb_id").read_text().strip() == "run0abc"
+    assert init["config"]["dataset_sha256"] and init["config"]["epochs"] == 2
+    losses = [(s, v["train/loss"]) for s, v in fake.logged if "train/loss" in v]
+    assert [s for s, _ in losses] == list(range(1, r["steps"] + 1))
+    assert [v for _, v in losses] == pytest.approx(r["losses"], rel=1e-6)
+    assert any("monitor/ema_loss" in v for _, v in fake.logged) and fake.finished == 1
+    assert not (out / "tb").exists()
+    train(TrainConfig(lift2, out, TINY, epochs=3, batch_size=16, log="wandb"),
+          progress=False)  # resumed for a third epoch: the same W&B run, steps after it
+    assert [i["id"] for i in fake.inits] == ["run0abc", "run0abc"]
+    assert [s for s, v in fake.logged if "train/loss" in v][r["steps"]] == r["steps"] + 1
+
+
+def test_wandb_without_the_extra_is_one_typed_error(lift2, tmp_path, monkeypatch):
+    import sys
+
+    from kinbi.exec.base import MissingExtraError
+
+    monkeypatch.setitem(sys.modules, "wandb", None)  # import wandb raises ImportError
+    with pytest.raises(MissingExtraError, match=r"pip install 'kinbi\[wandb\]'"):
+        train(TrainConfig(lift2, tmp_path / "no", TINY, epochs=1, batch_size=16, log="wandb"),
+              progress=False)
