@@ -64,6 +64,15 @@ def torch_threads(n: int) -> Iterator[None]:
             torch.set_num_threads(before)
 
 
+def check_float32_cpu(policy: nn.Module) -> None:
+    """ConfigError unless every parameter and buffer of ``policy`` is on the CPU and every
+    floating one float32 (the C samplers read their memory directly)."""
+    for t in (*policy.parameters(), *policy.buffers()):
+        if t.device.type != "cpu" or (t.is_floating_point() and t.dtype != torch.float32):
+            raise ConfigError(f"the C sampler needs a float32 policy on the CPU, this one "
+                              f"has {t.dtype} on {t.device}; make a new sampler")
+
+
 class CFlowSampler:
     """ActionFlow / noIPA chunks from the C sampler (module doc).
 
@@ -86,10 +95,7 @@ class CFlowSampler:
         self._plan = self._pack()
 
     def _check(self) -> None:
-        for t in (*self.policy.parameters(), *self.policy.buffers()):
-            if t.device.type != "cpu" or (t.is_floating_point() and t.dtype != torch.float32):
-                raise ConfigError(f"the C sampler needs a float32 policy on the CPU, this one "
-                                  f"has {t.dtype} on {t.device}; make a new sampler")
+        check_float32_cpu(self.policy)
 
     def _pack(self) -> _Plan:
         policy = self.policy

@@ -72,6 +72,32 @@ PANEL = 16
 """Column-panel width of the packed weights (two AVX2 registers, one AVX-512 register)."""
 
 ISAS = ("avx2", "avx512")
+
+
+class KernelIsa:
+    """The instruction set a loaded kernel runs (``isa``): "avx512" where the CPU has
+    AVX-512F, else "avx2"; settable (e.g. to "avx2" to compare: both give identical
+    results). A kernel sets ``_avx512`` (the CPU has it) and calls :meth:`_choose_isa`."""
+
+    label = "native sampler"
+    _avx512: bool
+    _isa: str
+
+    def _choose_isa(self, avx512: bool) -> None:
+        self._avx512 = avx512
+        self._isa = "avx512" if avx512 else "avx2"
+
+    @property
+    def isa(self) -> str:
+        return self._isa
+
+    @isa.setter
+    def isa(self, value: str) -> None:
+        if value not in ISAS:
+            raise ConfigError(f"{self.label}: isa must be one of {ISAS}, got {value!r}")
+        if value == "avx512" and not self._avx512:
+            raise ConfigError(f"{self.label}: this CPU cannot run the AVX-512 kernels")
+        self._isa = value
 """The kernels' instruction sets, as :attr:`NativeSampler.isa` names them (the C code's
 numbering)."""
 
@@ -139,7 +165,7 @@ def _attention_weights(attn: nn.Module) -> tuple[Tensor, Tensor, Tensor, Tensor]
     raise ConfigError(f"the native sampler does not implement {type(attn).__name__} blocks")
 
 
-class NativeSampler:
+class NativeSampler(KernelIsa):
     """The packed encoder of one ActionFlow or noIPA policy (see the module doc).
 
     Args:
@@ -169,8 +195,7 @@ class NativeSampler:
         self.lib.kinbi_af_sample.argtypes = (
             [ctypes.c_void_p] * 3 + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 11
             + [ctypes.c_long, ctypes.c_int, ctypes.c_int])
-        self._avx512 = bool(self.lib.kinbi_af_avx512())
-        self._isa = "avx512" if self._avx512 else "avx2"
+        self._choose_isa(bool(self.lib.kinbi_af_avx512()))
         # the blocks it implements (their attention is checked next)
         blocks = cast("list[IPABlock | MHABlock]", list(encoder.blocks))
         attn = blocks[0].attn
@@ -230,20 +255,6 @@ class NativeSampler:
         self.weights = (ctypes.c_void_p * len(self.tensors))(
             *(t.data_ptr() for t in self.tensors))
         self._lock = threading.Lock()  # one chunk at a time: the workspace is shared
-
-    @property
-    def isa(self) -> str:
-        """The kernels in use: "avx512" where the CPU has AVX-512F, else "avx2" (settable,
-        e.g. to "avx2" to compare; both give identical results)."""
-        return self._isa
-
-    @isa.setter
-    def isa(self, value: str) -> None:
-        if value not in ISAS:
-            raise ConfigError(f"native sampler: isa must be one of {ISAS}, got {value!r}")
-        if value == "avx512" and not self._avx512:
-            raise ConfigError("native sampler: this CPU cannot run the AVX-512 kernels")
-        self._isa = value
 
     def _shapes(self) -> dict[str, tuple[int, ...]]:
         """Each input's shape for one scene (time0, t_emb and dt are shared by a batch)."""

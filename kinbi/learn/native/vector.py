@@ -35,8 +35,8 @@ import torch
 from torch import Tensor, nn
 
 from kinbi.errors import ConfigError, InvalidTargetError
-from kinbi.learn.inference.native import torch_threads
-from kinbi.learn.native.actionflow import ISAS, pack_linear, pad_bias
+from kinbi.learn.inference.native import check_float32_cpu, torch_threads
+from kinbi.learn.native.actionflow import ISAS, KernelIsa, pack_linear, pad_bias
 from kinbi.learn.native.build import load
 from kinbi.learn.nets.transformer import ConditionalTransformer
 from kinbi.learn.noise import Generators, normal
@@ -90,7 +90,7 @@ def _check_net(net: ConditionalTransformer) -> None:
         raise ConfigError("the C vector sampler needs the causal self-attention mask")
 
 
-class VectorKernel:
+class VectorKernel(KernelIsa):
     """The packed conditional transformer of one DP or FM policy (module doc).
 
     Args:
@@ -103,6 +103,8 @@ class VectorKernel:
             these sizes").
     """
 
+    label = "C vector sampler"
+
     def __init__(self, net: ConditionalTransformer, steps: int, update: str):
         self.lib = load("vector_sampler")
         self.lib.kinbi_vec_avx512.restype = ctypes.c_int
@@ -113,8 +115,7 @@ class VectorKernel:
         self.lib.kinbi_vec_sample.argtypes = (
             [ctypes.c_void_p] * 3 + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 5
             + [ctypes.c_long, ctypes.c_int, ctypes.c_int])
-        self._avx512 = bool(self.lib.kinbi_vec_avx512())
-        self._isa = "avx512" if self._avx512 else "avx2"
+        self._choose_isa(bool(self.lib.kinbi_vec_avx512()))
         _check_net(net)
         first, last = _obs_linears(net)
         layers: list[nn.TransformerDecoderLayer] = list(net.decoder.layers)
@@ -163,20 +164,6 @@ class VectorKernel:
         self.weights = (ctypes.c_void_p * len(self.tensors))(
             *(t.data_ptr() for t in self.tensors))
         self._lock = threading.Lock()  # one chunk at a time: the workspace is shared
-
-    @property
-    def isa(self) -> str:
-        """The kernels in use: "avx512" where the CPU has AVX-512F, else "avx2" (settable,
-        e.g. to "avx2" to compare; both give identical results)."""
-        return self._isa
-
-    @isa.setter
-    def isa(self, value: str) -> None:
-        if value not in ISAS:
-            raise ConfigError(f"C vector sampler: isa must be one of {ISAS}, got {value!r}")
-        if value == "avx512" and not self._avx512:
-            raise ConfigError("C vector sampler: this CPU cannot run the AVX-512 kernels")
-        self._isa = value
 
     def run(self, obs: Tensor, a0: Tensor, time_kv: Tensor, coef: Tensor, threads: int = 1
             ) -> Tensor:
@@ -304,10 +291,7 @@ class CVectorSampler:
         self._plan = self._pack()
 
     def _check(self) -> None:
-        for t in (*self.policy.parameters(), *self.policy.buffers()):
-            if t.device.type != "cpu" or (t.is_floating_point() and t.dtype != torch.float32):
-                raise ConfigError(f"the C sampler needs a float32 policy on the CPU, this one "
-                                  f"has {t.dtype} on {t.device}; make a new sampler")
+        check_float32_cpu(self.policy)
 
     def _pack(self) -> _Plan:
         config = self.policy.config
