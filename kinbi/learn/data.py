@@ -9,8 +9,9 @@ Two forms:
 
 * ``vector`` (Diffusion Policy, Flow Matching): ``obs`` (T_o, D) the low-dimensional
   observation keys concatenated in sorted order, every ``*_quat`` as the continuous 6-D
-  rotation code of :func:`~kinbi.learn.forms.observation_vector`, ``action`` (T_p, A)
-  delta actions;
+  rotation code of :func:`~kinbi.learn.forms.observation_vector`, followed, with
+  ``obs_frames="tcp"``, by their poses in each TCP's frame (:mod:`kinbi.learn.obs_frames`),
+  ``action`` (T_p, A) delta actions;
 * ``pose`` (ActionFlow): ``action_poses`` (T_p, 2, 8) per arm position, wxyz quaternion and
   gripper; ``obs_poses`` (T_o, N, 7) every observed pose of ``env.poses()`` (position, wxyz
   quaternion) and ``obs_features`` (T_o, N, F) their features, zero-padded to the longest.
@@ -38,6 +39,7 @@ from kinbi.data.replay import env_for
 from kinbi.data.store import DatasetError, demo_names, env_args, reading
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.learn.forms import FORMS, DataForm, get_form
+from kinbi.learn.obs_frames import OBS_FRAMES
 from kinbi.outputs import write_text_atomic
 
 if TYPE_CHECKING:
@@ -62,6 +64,8 @@ class WindowConfig:
         form: ``vector`` or ``pose``.
         demos: use the first ``demos`` demonstrations in seed order (``None``: all).
         obs_keys: low-dimensional keys of the vector form (``None``: all, sorted).
+        obs_frames: ``world`` (the keys as they are) or ``tcp`` (the keys and their poses
+            in each TCP's frame, :mod:`kinbi.learn.obs_frames`), vector form.
     """
 
     obs_horizon: int = 4
@@ -69,8 +73,11 @@ class WindowConfig:
     form: str = "vector"
     demos: int | None = None
     obs_keys: tuple[str, ...] | None = None
+    obs_frames: str = "world"
 
     def __post_init__(self) -> None:
+        if self.obs_frames not in OBS_FRAMES:
+            raise UnknownNameError("observation frames", self.obs_frames, OBS_FRAMES)
         if self.obs_horizon < 1 or self.pred_horizon < 1:
             raise ConfigError("obs_horizon and pred_horizon must be >= 1")
         if self.form not in FORMS:
@@ -230,13 +237,16 @@ class WindowDataset(torch.utils.data.Dataset):
         return h.hexdigest()
 
     def _normalizer(self) -> Normalizer:
-        """Statistics of these demos, read from or written to ``<file>.norm-<K>.json``.
+        """Statistics of these demos, read from or written to
+        ``<file>.norm-<K>-<form>.json`` (``...-vector-tcp.json`` for the TCP-frame
+        observations: another layout, kept beside the world frame's).
 
         The file is a cache: one that does not parse or whose stamp (demos, content hash)
         differs is recomputed and replaced, and where it cannot be written (a read-only
         dataset directory, a full disk) the statistics are used without it."""
+        frames = "" if self.config.obs_frames == "world" else f"-{self.config.obs_frames}"
         sidecar = self.path.with_name(f"{self.path.name}.norm-{len(self.episodes)}"
-                                      f"-{self.config.form}.json")
+                                      f"-{self.config.form}{frames}.json")
         stamp = {"demos": self.demo_names, "total": int(self.index.shape[0]),
                  "obs_layout": OBS_LAYOUT, "sha256": self.content_sha256}
         if sidecar.is_file():

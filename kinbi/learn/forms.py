@@ -27,6 +27,7 @@ from kinbi.data.store import DatasetError
 from kinbi.errors import UnknownNameError
 from kinbi.ik.actions import DeltaAction
 from kinbi.ik.targets import PoseTargets
+from kinbi.learn.obs_frames import base_keys, derived_value, is_derived, with_frames
 
 if TYPE_CHECKING:
     from kinbi.tasks.base import BimanualTask
@@ -52,9 +53,14 @@ def observation_vector(obs, keys, steps: int) -> np.ndarray:
     rotation code (:func:`quat_to_rot6d`): kinbi's w ≥ 0 quaternions jump to −q where w
     crosses 0, and a downward-pointing TCP sits right there (w ≈ 0.01), so a raw
     quaternion input flips sign within an episode for a fraction of a degree of rotation.
+    A TCP-relative key (``cup_pos@left``, :mod:`kinbi.learn.obs_frames`) is computed from
+    its base keys in ``obs``.
     """
     parts = []
     for k in keys:
+        if is_derived(k):
+            parts.append(derived_value(obs, k, steps))
+            continue
         x = np.asarray(obs[k]).reshape(steps, -1)
         parts.append(quat_to_rot6d(x) if k.endswith("_quat") and x.shape[1] == 4 else x)
     return np.concatenate(parts, axis=1)
@@ -152,10 +158,13 @@ class VectorForm(DataForm):
     observes_env = False
 
     def _keys(self, dataset, group) -> tuple[str, ...]:
-        return dataset.config.obs_keys or tuple(sorted(group["obs"]))
+        """The keys a policy of these windows reads: the config's or the demo's (sorted),
+        then the TCP-relative ones where the config asks for them."""
+        keys = dataset.config.obs_keys or tuple(sorted(group["obs"]))
+        return with_frames(keys, dataset.config.obs_frames)
 
     def step_counts(self, dataset, group, name: str) -> dict[str, int]:
-        keys = self._keys(dataset, group)
+        keys = base_keys(self._keys(dataset, group))
         missing = [k for k in keys if k not in group["obs"]]
         if missing:
             raise DatasetError(f"{dataset.path}: {name} has no observation {missing[0]!r} "
@@ -170,7 +179,7 @@ class VectorForm(DataForm):
                                f"{', '.join(sorted(set(keys) ^ set(first)))} unlike "
                                "the demos before it (one observation set per file)")
         dataset.obs_keys = keys
-        return {"obs": observation_vector({k: group["obs"][k][()] for k in keys},
+        return {"obs": observation_vector({k: group["obs"][k][()] for k in base_keys(keys)},
                                           keys, steps).astype(np.float32)}
 
     def window(self, episode, past, ahead):
@@ -190,14 +199,15 @@ class VectorForm(DataForm):
         task = getattr(env.task, "name", type(env.task).__name__)
         trained = bundle.env_args.get("task", "?")
         obs = env.observe()
-        need, have = set(bundle.obs_keys), set(obs)
+        need, have = set(base_keys(bundle.obs_keys)), set(obs)
         if need - have:
             return (f"the {policy.config.kind} policy (trained on {trained}) reads observation "
                     f"keys this {task} env lacks: missing {_names(need - have)}; the env has "
                     f"extra {_names(have - need)}")
         width = observation_vector(obs, bundle.obs_keys, 1).shape[1]
         if width != policy.obs_dim:
-            sizes = ", ".join(f"{k} {np.asarray(obs[k]).size}" for k in bundle.obs_keys)
+            sizes = ", ".join(f"{k} {np.asarray(obs[k]).size}"
+                              for k in base_keys(bundle.obs_keys))
             return (f"{task} observations give a vector of {width} values "
                     f"({sizes}), the policy takes {policy.obs_dim}")
         if env.action_dim != policy.action_dim:

@@ -23,7 +23,8 @@ actions are those of ``kinbi eval`` (:func:`kinbi.learn.evaluate.evaluate`), bit
 both run :class:`~kinbi.learn.runner.PolicyRunner` with the sampler of
 :func:`~kinbi.learn.inference.make_sampler`.
 
-Vector policies (Diffusion Policy, Flow Matching) read only the observation dict. Pose
+Vector policies (Diffusion Policy, Flow Matching) read only the observation dict (those
+trained with ``obs_frames="tcp"`` compute their TCP-relative keys from it). Pose
 policies (ActionFlow, noIPA) observe every object's SE(3) pose with its geometric features,
 which the dict does not carry: they read them from their env (the one
 :meth:`~KinbiPolicy.make_env` made, or given by ``load_policy(path, env=env)`` or
@@ -45,6 +46,7 @@ from kinbi.errors import ConfigError, KinbiError
 from kinbi.learn.checkpoint import CheckpointError, PolicyBundle
 from kinbi.learn.checkpoint import load_policy as load_bundle
 from kinbi.learn.inference import Sampler, make_sampler
+from kinbi.learn.obs_frames import base_keys
 from kinbi.learn.policies.registry import data_form
 from kinbi.learn.runner import PolicyRunner, check_fits, predict_chunks
 from kinbi.sim.lie import quat_to_matrix
@@ -213,7 +215,7 @@ class KinbiPolicy:
                                   "(load_policy(path, env=env), policy.bind(env) or "
                                   "env = policy.make_env())")
             return self._runner, tensors
-        missing = set(self.bundle.obs_keys) - set(values)
+        missing = set(base_keys(self.bundle.obs_keys)) - set(values)
         if missing:
             raise CheckpointError(f"the {self.kind} policy reads observation keys this "
                                   f"observation lacks: {', '.join(sorted(missing))}")
@@ -251,11 +253,12 @@ class KinbiPolicy:
         return self._shapes
 
     def _check_values(self, values: dict[str, np.ndarray]) -> None:
-        """InvalidObservationError unless every key the policy reads has the training
+        """InvalidObservationError unless every key the policy reads (the base keys of a
+        TCP-relative one: :func:`~kinbi.learn.obs_frames.base_keys`) has the training
         env's shape (a leading batch dimension of 1 allowed) and finite values of a
         physical size (|x| <= :data:`MAX_OBSERVATION`)."""
         shapes = self._expected_shapes()
-        for key in self.bundle.obs_keys:
+        for key in base_keys(self.bundle.obs_keys):
             x = values[key]
             want = shapes.get(key)
             if want is not None and x.shape not in (want, (1, *want)):

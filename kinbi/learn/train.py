@@ -150,6 +150,7 @@ class TrainConfig:
 
     def to_json(self) -> dict:
         d = asdict(self)
+        d["policy"] = self.policy.to_dict()  # its fields as policy.json writes them
         d["dataset"], d["out"] = str(self.dataset), str(self.out)
         return d
 
@@ -224,7 +225,8 @@ def training_windows(config: TrainConfig) -> WindowDataset:
     ``demos``); ConfigError when they make less than one batch."""
     pc = config.policy
     data = WindowDataset(config.dataset, WindowConfig(pc.obs_horizon, pc.pred_horizon,
-                                                      data_form(pc.kind).name, config.demos))
+                                                      data_form(pc.kind).name, config.demos,
+                                                      obs_frames=pc.obs_frames))
     if len(data) < config.batch_size:
         raise ConfigError(f"{config.dataset}: {len(data)} windows ({len(data.episodes)} "
                           f"demos), fewer than one batch of {config.batch_size}")

@@ -3,8 +3,9 @@
 The config is written flat (``policy.json``, the studies' cache keys, ``kinbi train``'s
 flags): :data:`SHARED_FIELDS` are read by every kind, each other field by the kinds whose
 registry entry lists it in ``options`` (:class:`~kinbi.learn.policies.kind.PolicyKind`;
-``ipa``: ActionFlow; ``noise``: ActionFlow and noIPA). :meth:`PolicyConfig.model_fields` is
-a model's identity: the fields its kind reads.
+``ipa``: ActionFlow; ``noise``: ActionFlow and noIPA; ``obs_frames``: Diffusion Policy and
+Flow Matching). :meth:`PolicyConfig.model_fields` is a model's identity: the fields its
+kind reads.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any
 
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.learn.nets.blocks import IPA_VARIANTS
+from kinbi.learn.obs_frames import OBS_FRAMES
 from kinbi.learn.policies.kind import POLICIES, policy_kind
 from kinbi.limits import MAX_HORIZON, MAX_LAYERS, MAX_POLICY_STEPS, MAX_WIDTH, check_count
 
@@ -26,10 +28,16 @@ SHARED_FIELDS = ("kind", "obs_horizon", "pred_horizon", "action_horizon", "d_emb
                  "layers", "dropout", "train_steps", "inference_steps")
 """The fields every kind reads; any other field is an option of the kinds that list it."""
 
-UNKEYED_VALUES = {"ipa": "points", "noise": "tcp"}
-"""Option values every model had before the option existed (the point IPA, the TCP prior):
-left out of :meth:`PolicyConfig.model_fields`, so that the identity of a model trained
-before the option is unchanged."""
+UNKEYED_VALUES = {"ipa": "points", "noise": "tcp", "obs_frames": "world"}
+"""Option values every model had before the option existed (the point IPA, the TCP prior,
+world-frame observations): left out of :meth:`PolicyConfig.model_fields`, so that the
+identity of a model trained before the option is unchanged."""
+
+UNWRITTEN_VALUES = {"obs_frames": "world"}
+"""Values of fields added after :meth:`PolicyConfig.to_dict` first wrote every field: left
+out of it, so that a checkpoint's ``policy.json`` and a run's ``train_state.json`` are
+byte for byte those written before the field (:meth:`PolicyConfig.from_dict` fills them
+in from the defaults)."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,9 @@ class PolicyConfig:
         ipa: ActionFlow's attention, :data:`IPA_VARIANTS` (``actionflow`` only; a
             checkpoint without the field holds ``points``, see :meth:`from_dict`).
         noise: the pose policies' initial-pose prior, :data:`NOISE_PRIORS`.
+        obs_frames: the vector policies' observations, ``world`` (the env's keys) or
+            ``tcp`` (those, then every object pose and the other TCP's pose in each
+            TCP's frame: ``cup_pos@left``, ...); ``dp`` and ``fm`` only.
     """
 
     kind: str = "fm"
@@ -65,6 +76,7 @@ class PolicyConfig:
     inference_steps: int = 25
     ipa: str = "thesis"
     noise: str = "tcp"
+    obs_frames: str = "world"
 
     def __post_init__(self) -> None:
         if self.kind not in POLICIES:
@@ -73,6 +85,13 @@ class PolicyConfig:
             raise UnknownNameError("IPA variant", self.ipa, IPA_VARIANTS)
         if self.noise not in NOISE_PRIORS:
             raise UnknownNameError("noise prior", self.noise, NOISE_PRIORS)
+        if self.obs_frames not in OBS_FRAMES:
+            raise UnknownNameError("observation frames", self.obs_frames, OBS_FRAMES)
+        if self.obs_frames != "world" and "obs_frames" not in policy_kind(self.kind).options:
+            takers = sorted(name for name, entry in POLICIES.items()
+                            if "obs_frames" in entry.options)
+            raise ConfigError(f"obs_frames={self.obs_frames!r} is an option of "
+                              f"{', '.join(takers)}; the {self.kind} policy does not read it")
         for name in ("obs_horizon", "pred_horizon", "action_horizon"):
             check_count(name, getattr(self, name), 1, MAX_HORIZON)
         if self.action_horizon > self.pred_horizon:
@@ -91,7 +110,9 @@ class PolicyConfig:
                               f"{self.train_steps}], got {self.inference_steps}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Every field but those at their :data:`UNWRITTEN_VALUES`."""
+        return {k: v for k, v in asdict(self).items()
+                if not (k in UNWRITTEN_VALUES and UNWRITTEN_VALUES[k] == v)}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PolicyConfig:
@@ -103,8 +124,9 @@ class PolicyConfig:
     def model_fields(self) -> dict:
         """:meth:`to_dict` with only the fields this kind reads (:data:`SHARED_FIELDS` and
         its entry's ``options``: no ``ipa`` outside ActionFlow, no ``noise`` outside the
-        pose kinds) and without the :data:`UNKEYED_VALUES` (point IPA, TCP noise): the
-        identity of a trained model (the studies' cache keys)."""
+        pose kinds, no ``obs_frames`` outside DP and FM) and without the
+        :data:`UNKEYED_VALUES` (point IPA, TCP noise, world frame): the identity of a
+        trained model (the studies' cache keys)."""
         read = set(SHARED_FIELDS) | set(policy_kind(self.kind).options)
         return {k: v for k, v in self.to_dict().items()
                 if k in read and not (k in UNKEYED_VALUES and UNKEYED_VALUES[k] == v)}
@@ -112,8 +134,9 @@ class PolicyConfig:
 
 OPTION_FIELDS = tuple(f.name for f in dataclasses.fields(PolicyConfig)
                       if f.name not in SHARED_FIELDS)
-"""The fields some kinds read and others not (``ipa``, ``noise``): what a policy name may
-set (:func:`config_from_name`) and a kind may list in its entry's ``options``."""
+"""The fields some kinds read and others not (``ipa``, ``noise``, ``obs_frames``): what a
+policy name may set (:func:`config_from_name`) and a kind may list in its entry's
+``options``."""
 
 
 def config_from_name(name: str, **fields: Any) -> PolicyConfig:

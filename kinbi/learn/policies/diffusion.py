@@ -79,6 +79,7 @@ class DiffusionPolicy(VectorPolicy):
 
 
 DIFFUSION = PolicyKind("dp", DiffusionPolicy, DiffusionPolicy.from_sizes, label="DP",
-                       short_label="DP", colour="#1f77b4", checks_obs_layout=True,
-                       native_sampler=True, eval_key=(("sampler", "native"),))
+                       short_label="DP", colour="#1f77b4", options=("obs_frames",),
+                       checks_obs_layout=True, native_sampler=True,
+                       eval_key=(("sampler", "native"),))
 """Diffusion Policy's registry entry."""

@@ -58,6 +58,7 @@ class FlowMatchingPolicy(VectorPolicy):
 
 FLOW_MATCHING = PolicyKind("fm", FlowMatchingPolicy, FlowMatchingPolicy.from_sizes,
                            label="FM", short_label="FM", colour="#ff7f0e",
+                           options=("obs_frames",),
                            checks_obs_layout=True, native_sampler=True,
                            eval_key=(("sampler", "native"),))
 """Flow Matching's registry entry."""
