@@ -12,7 +12,12 @@ cheaper steps trains 4x more of them. Variants (:data:`VARIANTS`), each against 
 * ``lr1e-3``: batch 128 at twice the lr;
 * ``nowarmup``: no learning-rate warm-up;
 * ``ta4``: T_a = 4 of the T_p = 8 predicted actions executed per prediction (the thesis: 1);
-* ``ta8``: T_a = 8 of T_p = 16 (Diffusion Policy's setting).
+* ``ta8``: T_a = 8 of T_p = 16 (Diffusion Policy's setting);
+* ``tcpobs``: the vector policies' observations with every object pose and the other TCP's
+  pose in each TCP's frame (``obs_frames="tcp"``, :mod:`kinbi.learn.obs_frames`): DP only
+  here (a variant is made only for the policies that read its fields,
+  :meth:`Variant.applies_to`), at DP's step cost (the wider observation changes only the
+  encoder's first layer).
 
 Each model is rolled out on validation seeds (200 000, ...), on which the recipe is chosen,
 and on the evaluation seeds (100 000, ...), which are reported.
@@ -23,7 +28,7 @@ Presets:
   ``base`` and ``b32`` variants (batch 16 and 8), 2 episodes on each seed range.
 * ``cpu``: ``lift``, ``handover_simple`` and ``transport`` (the long task), ``dp`` and
   ``actionflow``, 100 demos, 10 core-minutes per model, 30 validation and 50 evaluation
-  episodes. Per task about 16 x 10 min of training and ~1 h of rollouts: ~2 h on 2 cores.
+  episodes. Per task 19 x 10 min of training and ~1 h of rollouts: ~2 h on 2 cores.
 * ``budget``: the ``cpu`` preset's comparison (its cells and keys).
 * ``thesis``: the same variants at 2 core-hours per model on 1 000 demos (500 for
   ``transport``), 100 episodes on each seed range.
@@ -37,6 +42,8 @@ import kinbi.experiments.thesis_results as thesis
 from kinbi.experiments.compute import budget_steps
 from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.presets import CI_DEMOS, CI_EPISODES, CI_TRAIN, check_preset
+from kinbi.learn.policies.config import SHARED_FIELDS
+from kinbi.learn.policies.registry import policy_kind
 
 NAME = "recipe"
 TASKS = ("lift", "handover_simple", "transport")
@@ -56,11 +63,18 @@ BASE_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5)
 class Variant:
     """One recipe: :class:`~kinbi.experiments.plan.TrainSettings` fields (``train``) and
     :class:`~kinbi.learn.policies.base.PolicyConfig` fields (``policy``) that differ from
-    ``base``."""
+    ``base``. It is made only for the policies that read every one of its ``policy``
+    fields (:meth:`applies_to`)."""
 
     name: str
     train: tuple[tuple[str, int | float], ...] = ()
-    policy: tuple[tuple[str, int], ...] = ()
+    policy: tuple[tuple[str, int | str], ...] = ()
+
+    def applies_to(self, policy: str) -> bool:
+        """Whether the kind ``policy`` reads all of this variant's PolicyConfig fields (the
+        shared ones and its registry entry's ``options``: ``obs_frames`` only DP and FM)."""
+        read = set(SHARED_FIELDS) | set(policy_kind(policy).options)
+        return all(k in read for k, _ in self.policy)
 
     def batch(self, base: TrainSettings) -> int:
         return int(dict(self.train).get("batch_size", base.batch_size))
@@ -79,15 +93,17 @@ VARIANTS = (
     Variant("nowarmup", train=(("warmup_epochs", 0),)),
     Variant("ta4", policy=(("action_horizon", 4),)),
     Variant("ta8", policy=(("action_horizon", 8), ("pred_horizon", 16))),
+    Variant("tcpobs", policy=(("obs_frames", "tcp"),)),
 )
 
 def cells_for(tasks, policies, variants, demos: dict[str, int], seconds: float,
               base: TrainSettings, seed: int = 0) -> tuple[Cell, ...]:
-    """One cell per (task, policy, variant) at ``seconds`` of CPU per model."""
+    """One cell per (task, policy, variant the policy takes) at ``seconds`` of CPU per
+    model."""
     cells = []
     for task in tasks:
         for policy in policies:
-            for v in variants:
+            for v in (v for v in variants if v.applies_to(policy)):
                 steps = budget_steps(policy, v.pred_horizon(), v.batch(base), seconds)
                 cells.append(Cell(task, policy, demos[task], seed, step_budget=steps,
                                   variant=v.policy, train=v.train))
@@ -114,7 +130,8 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
     if preset in ("cpu", "budget"):
         demos = dict.fromkeys(TASKS, CPU_DEMOS)
         cells = cells_for(TASKS, POLICIES, VARIANTS, demos, CPU_BUDGET_SECONDS, BASE_TRAIN)
-        return Plan(NAME, preset, f"{len(VARIANTS)} recipes x {', '.join(POLICIES)} x "
+        return Plan(NAME, preset, f"{len(VARIANTS)} recipes (those a policy takes) x "
+                    f"{', '.join(POLICIES)} x "
                     f"{', '.join(TASKS)}, {CPU_DEMOS} demos, {CPU_BUDGET_SECONDS / 60:.0f} "
                     f"core-minutes per model, {CPU_VALIDATION_EPISODES} validation and "
                     f"{CPU_EPISODES} evaluation episodes (about 2 h per task on 2 cores)",

@@ -30,7 +30,12 @@ def test_ci_recipe_end_to_end(ci_out):
 
 def test_every_model_gets_the_same_cpu_time():
     p = plan("cpu")
-    assert len(p.cells) == 3 * 2 * len(VARIANTS)
+    # every variant for dp; all but tcpobs (obs_frames: a vector policy's) for actionflow
+    assert len(p.cells) == 3 * (2 * len(VARIANTS) - 1)
+    tcp = [c for c in p.cells if ("obs_frames", "tcp") in c.variant]
+    assert [(c.task, c.name) for c in tcp] == [(t, "dp[obs_frames=tcp]")
+                                               for t in ("lift", "handover_simple",
+                                                         "transport")]
     for cell in p.cells:
         settings = cell.settings(p.train)
         t_p = dict(cell.variant).get("pred_horizon", 8)
@@ -39,6 +44,7 @@ def test_every_model_gets_the_same_cpu_time():
     by_name = {c.name: c.step_budget for c in p.cells if c.task == "lift"}
     assert by_name["dp[batch_size=32]"] > 3 * by_name["dp"]
     assert by_name["dp[ema_power=0.0]"] == by_name["dp"]
+    assert by_name["dp[obs_frames=tcp]"] == by_name["dp"]  # DP's step cost
     assert [e.seed for e in p.evals] == [VALIDATION_SEED, None]
 
 
@@ -101,3 +107,15 @@ def test_the_figure_draws_cells_that_solved_every_episode(tmp_path):
     assert rows[0]["wilson95"][1] < rows[0]["mean"]  # the case that broke the figure
     out = recipe_figure(rows, tmp_path / "recipe.png", "recipe")
     assert out.stat().st_size > 1000
+
+
+def test_a_variant_is_made_only_for_the_policies_that_read_its_fields():
+    from kinbi.experiments.recipe import Variant, cells_for
+
+    tcp = Variant("tcpobs", policy=(("obs_frames", "tcp"),))
+    assert [tcp.applies_to(k) for k in ("dp", "fm", "actionflow", "noipa")] == \
+        [True, True, False, False]
+    assert Variant("ta4", policy=(("action_horizon", 4),)).applies_to("noipa")
+    cells = cells_for(("lift",), ("dp", "actionflow"), (Variant("base"), tcp),
+                      {"lift": 10}, 60.0, BASE_TRAIN)
+    assert [c.name for c in cells] == ["dp", "dp[obs_frames=tcp]", "actionflow"]

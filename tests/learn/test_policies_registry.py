@@ -1,5 +1,7 @@
 """The policy registry's entries: what every place that depends on a kind asks of it."""
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -45,9 +47,11 @@ def test_entries_say_what_depends_on_the_kind():
     # evaluations name it in their keys, ActionFlow's and noIPA's (always C) do not
     assert [dict(policy_kind(k).eval_key) for k in KINDS] == [{"sampler": "native"}] * 2 + \
         [{}] * 2
-    assert [policy_kind(k).options for k in KINDS] == [(), (), ("ipa", "noise"), ("noise",)]
-    assert set(SHARED_FIELDS) | set(OPTION_FIELDS) == set(PolicyConfig().to_dict())
-    assert OPTION_FIELDS == ("ipa", "noise")
+    assert [policy_kind(k).options for k in KINDS] == [("obs_frames",)] * 2 + \
+        [("ipa", "noise"), ("noise",)]
+    assert set(SHARED_FIELDS) | set(OPTION_FIELDS) == \
+        {f.name for f in dataclasses.fields(PolicyConfig)}
+    assert OPTION_FIELDS == ("ipa", "noise", "obs_frames")
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -77,14 +81,16 @@ def test_token_counts_of_the_bare_benchmark_twin():
 
 def test_model_identity_holds_the_fields_the_kind_reads():
     for kind in KINDS:
-        fields = PolicyConfig(kind=kind, ipa="thesis", noise="thesis").model_fields()
+        tcp = {"obs_frames": "tcp"} if "obs_frames" in policy_kind(kind).options else {}
+        fields = PolicyConfig(kind=kind, ipa="thesis", noise="thesis", **tcp).model_fields()
         assert set(fields) - set(SHARED_FIELDS) == set(policy_kind(kind).options)
     # the values of models trained before an option existed stay out of the identity
     assert "ipa" not in PolicyConfig(kind="actionflow", ipa="points").model_fields()
     assert "noise" not in PolicyConfig(kind="noipa", noise="tcp").model_fields()
+    assert "obs_frames" not in PolicyConfig(kind="dp", obs_frames="world").model_fields()
     assert config_from_name("actionflow[ipa=points,noise=thesis]").model_fields()["noise"] \
         == "thesis"
-    with pytest.raises(ConfigError, match="is not ipa=... or noise=..."):
+    with pytest.raises(ConfigError, match="is not ipa=... or noise=... or obs_frames=..."):
         config_from_name("fm[layers=2]")
 
 
