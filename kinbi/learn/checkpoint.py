@@ -214,7 +214,7 @@ def load_policy(directory: str | Path, use_ema: bool = True,
 # ---------------------------------------------------------------- training runs
 RUN_FILES = frozenset({"model.safetensors", "ema.safetensors", "policy.json", "log.csv",
                        "train_state.json", "train_state.safetensors", "best", "commit.json",
-                       "tb"})
+                       "tb", "wandb", "wandb_id"})
 """What a run directory holds (``*.tmp`` and ``*.next`` files of an interrupted write
 aside)."""
 

@@ -195,22 +195,25 @@ class SeedsTrainer:
         from tqdm import tqdm
 
         base, S = self.base, len(self.configs)
-        logs = []
-        for c in self.configs:
-            Path(c.out).mkdir(parents=True, exist_ok=True)
-            logs.append(EpochLog(Path(c.out), self.start_epoch))
-        self.tracked = [RunLog(Path(c.out), c.log, self.step, c.to_json(),
-                               self.data.content_sha256) for c in self.configs]
-        bar = tqdm(total=self.total, initial=self.step, unit="step", disable=not progress,
-                   desc=f"{base.policy.kind} x{S} seeds on {Path(base.dataset).name}")
-        try:
+        logs: list[EpochLog] = []
+        self.tracked = []
+        bar = None
+        try:  # whatever fails to start, the files opened before it are closed
+            for c in self.configs:
+                Path(c.out).mkdir(parents=True, exist_ok=True)
+                self.tracked.append(RunLog(Path(c.out), c.log, self.step, c.to_json(),
+                                           self.data.content_sha256))
+                logs.append(EpochLog(Path(c.out), self.start_epoch))
+            bar = tqdm(total=self.total, initial=self.step, unit="step", disable=not progress,
+                       desc=f"{base.policy.kind} x{S} seeds on {Path(base.dataset).name}")
             for epoch in range(self.start_epoch, base.epochs):
                 t0 = time.perf_counter()
                 epoch_losses = self.train_epoch(epoch, bar)
                 rate = len(epoch_losses[0]) * base.batch_size * S / (time.perf_counter() - t0)
                 self.end_epoch(epoch + 1, epoch_losses, rate, logs)
         finally:
-            bar.close()
+            if bar is not None:
+                bar.close()
             for log in logs:
                 log.close()
             for t in self.tracked:

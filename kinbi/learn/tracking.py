@@ -38,9 +38,28 @@ WANDB_ID = "wandb_id"
 
 
 def check_tracker(name: str) -> str:
+    """``name`` if it is a tracker that can run here: UnknownNameError for another name,
+    MissingExtraError for ``wandb`` without the ``wandb`` package (before any work)."""
     if name not in TRACKERS:
         raise UnknownNameError("tracker", name, TRACKERS)
+    if name == "wandb" and not _wandb_installed():
+        from kinbi.exec.base import MissingExtraError
+
+        raise MissingExtraError(WANDB_MISSING)
     return name
+
+
+WANDB_MISSING = ("--log wandb needs Weights & Biases: pip install 'kinbi[wandb]' (or --log "
+                 "tensorboard)")
+
+
+def _wandb_installed() -> bool:
+    import importlib.util
+    import sys
+
+    if "wandb" in sys.modules:  # imported already (or blocked: None)
+        return sys.modules["wandb"] is not None
+    return importlib.util.find_spec("wandb") is not None
 
 
 class _TensorBoard:
@@ -81,8 +100,7 @@ class _WandB:
         try:
             import wandb
         except ImportError:
-            raise MissingExtraError("--log wandb needs Weights & Biases: pip install "
-                                    "'kinbi[wandb]' (or --log tensorboard)") from None
+            raise MissingExtraError(WANDB_MISSING) from None
         id_file = out / WANDB_ID
         run_id = id_file.read_text().strip() if id_file.exists() else wandb.util.generate_id()
         if not id_file.exists():

@@ -316,13 +316,15 @@ class Trainer:
         from tqdm import tqdm
 
         config = self.config
-        log = EpochLog(self.out, self.start_epoch) if self.lead else None
-        self.tracked = RunLog(self.out, config.log if self.lead else "none", self.step,
-                              config.to_json(), self.data.content_sha256)
-        bar = tqdm(total=self.total, initial=self.step, unit="step",
-                   desc=f"{config.policy.kind} on {Path(config.dataset).name}",
-                   disable=not progress or not self.lead)
-        try:
+        log: EpochLog | None = None
+        bar = None
+        try:  # whatever fails to start, the files opened before it are closed
+            self.tracked = RunLog(self.out, config.log if self.lead else "none", self.step,
+                                  config.to_json(), self.data.content_sha256)
+            log = EpochLog(self.out, self.start_epoch) if self.lead else None
+            bar = tqdm(total=self.total, initial=self.step, unit="step",
+                       desc=f"{config.policy.kind} on {Path(config.dataset).name}",
+                       disable=not progress or not self.lead)
             for epoch in range(self.start_epoch, config.epochs):
                 t0 = time.perf_counter()
                 epoch_losses = self.train_epoch(epoch, bar)
@@ -332,7 +334,8 @@ class Trainer:
                     self.end_epoch(epoch + 1, epoch_losses, rate, log)
         finally:
             self.tracked.close()
-            bar.close()
+            if bar is not None:
+                bar.close()
             if log is not None:
                 log.close()
         if self.world > 1:

@@ -133,7 +133,10 @@ class _FakeWandb:
         self.Run, self.util = Run, Util
 
     def init(self, **kwargs):
+        from pathlib import Path
+
         self.inits.append(kwargs)
+        (Path(kwargs["dir"]) / "wandb").mkdir(exist_ok=True)  # as wandb.init(dir=...) does
         return self.Run()
 
 
@@ -171,3 +174,28 @@ def test_wandb_without_the_extra_is_one_typed_error(lift2, tmp_path, monkeypatch
     with pytest.raises(MissingExtraError, match=r"pip install 'kinbi\[wandb\]'"):
         train(TrainConfig(lift2, tmp_path / "no", TINY, epochs=1, batch_size=16, log="wandb"),
               progress=False)
+
+
+def test_a_wandb_run_killed_before_its_first_checkpoint_starts_again(lift2, tmp_path,
+                                                                     monkeypatch):
+    """W&B's files (out/wandb, out/wandb_id) are a run's own: a retry in the same --out is
+    not refused as a folder of foreign files, and continues the same W&B run."""
+    import sys
+
+    from kinbi.learn.train import Trainer
+
+    fake = _FakeWandb()
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    out = tmp_path / "wb"
+
+    def killed(self, epoch, bar):
+        raise KeyboardInterrupt
+    with monkeypatch.context() as m:
+        m.setattr(Trainer, "train_epoch", killed)
+        config = TrainConfig(lift2, out, TINY, epochs=1, batch_size=16, log="wandb")
+        with pytest.raises(KeyboardInterrupt):
+            train(config, progress=False)
+    assert not (out / "train_state.json").exists() and (out / "wandb_id").exists()
+    assert fake.finished == 1  # the tracker closed on the way out
+    train(config, progress=False)
+    assert [i["id"] for i in fake.inits] == ["run0abc", "run0abc"] and fake.finished == 2
