@@ -6,8 +6,8 @@ listing the valid ones. A registry may name an entry-point group (``kinbi.tasks`
 ``kinbi.arms``): the first lookup imports every entry point of that group, so that a user's
 own installed package (``[project.entry-points."kinbi.tasks"] mine = "my_pkg.tasks"``)
 brings its entries to the CLI and to every worker process without an edit to kinbi. An
-entry point names a module (imported for its registrations) or a callable (called once with
-the registry).
+entry point names a module, imported for its registrations (which go through the kind's own
+``register_*`` function, with its checks).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ class Registry(Generic[T]):
         self.group = group
         self._entries: dict[str, T] = {}
         self._plugins_loaded = group is None
+        self._plugin_error: ConfigError | None = None
 
     def register(self, name: str, entry: T, *, overwrite: bool = False) -> T:
         """Add ``entry`` under ``name`` and return it."""
@@ -75,15 +76,27 @@ class Registry(Generic[T]):
         return len(self._entries)
 
     def load_plugins(self) -> None:
-        """Import the entry points of ``group`` once (a broken one raises ConfigError)."""
+        """Import the modules the entry points of ``group`` name, once. Every one is tried;
+        if any fails (it does not import, or names something other than a module), the
+        ConfigError naming all that failed is raised now and on every later lookup, so
+        that a broken plugin is never mistaken for an unknown name."""
+        if self._plugin_error is not None:
+            raise self._plugin_error
         if self._plugins_loaded or self.group is None:  # no group: loaded from the start
             return
         self._plugins_loaded = True  # before loading: a plugin may look its registry up
+        failed = []
         for point in entry_points(group=self.group):
             try:
                 loaded = point.load()
-            except Exception as e:
-                raise ConfigError(f"entry point {point.name!r} of {self.group!r} "
-                                  f"({point.value}) failed to load: {e}") from e
-            if not isinstance(loaded, ModuleType) and callable(loaded):
-                loaded(self)
+            except Exception as e:  # noqa: BLE001 - whatever a plugin raises, say which
+                failed.append(f"{point.name!r} ({point.value}) failed to load: {e}")
+                continue
+            if not isinstance(loaded, ModuleType):
+                failed.append(f"{point.name!r} ({point.value}) names a "
+                              f"{type(loaded).__name__}, not a module: name the module "
+                              "that registers its entries")
+        if failed:
+            self._plugin_error = ConfigError(f"entry points of {self.group!r}: "
+                                             + "; ".join(failed))
+            raise self._plugin_error

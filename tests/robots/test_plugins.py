@@ -13,18 +13,15 @@ import kinbi
 from kinbi.exec import make_executor
 
 PLUGIN = textwrap.dedent('''
-    """A user's package: a gripper (through a hook) and an arm carrying it (a module)."""
+    """A user's package: a gripper and an arm carrying it, registered on import."""
     from dataclasses import replace
 
     from kinbi.robots.catalog.ur import UR5, UR5_FLANGE
-    from kinbi.robots.gripper import get_gripper
+    from kinbi.robots.gripper import get_gripper, register_gripper
     from kinbi.robots.spec import ArmNotes, register_arm
 
-
-    def grippers(registry):
-        registry.register("plugin_hand", replace(
-            get_gripper("panda_hand"), name="plugin_hand", description="a plugin's hand"))
-
+    register_gripper(replace(get_gripper("panda_hand"), name="plugin_hand",
+                             description="a plugin's hand"))
 
     PLUGIN_UR5 = register_arm(
         UR5_FLANGE.with_gripper("plugin_hand", name="plugin_ur5", spacer=0.03,
@@ -44,7 +41,7 @@ def plugin_path(tmp_path):
                                    "Version: 1.0\n")
     (dist / "entry_points.txt").write_text(
         "[kinbi.arms]\nmine = kinbi_test_arms\n\n"
-        "[kinbi.grippers]\nmine = kinbi_test_arms:grippers\n")
+        "[kinbi.grippers]\nmine = kinbi_test_arms\n")
     return tmp_path
 
 
