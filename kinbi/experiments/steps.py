@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from kinbi.errors import ConfigError
 from kinbi.experiments.cache import StepCache, StepResult
 from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
 from kinbi.experiments.provenance import dataset_sha256, rollouts_sha256
@@ -205,7 +206,8 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
     another arm type or tracker than the training data's (named in the key only when set,
     so the keys of evaluations on the training rig are those of before). ``policy``: the
     model's kind, whose registry entry may add its sampler to the key
-    (:attr:`~kinbi.learn.policies.kind.PolicyKind.eval_key`)."""
+    (:attr:`~kinbi.learn.policies.kind.PolicyKind.keys_sampler`: then the evaluation is
+    refused if another sampler ran, e.g. the C sampler fell back for the model's sizes)."""
     from kinbi.learn.evaluate import EvalConfig, parse_transform, run_evaluation
     from kinbi.learn.policies.registry import policy_kind
     from kinbi.tasks.base import JOINT_NOISE_DRAWS
@@ -224,8 +226,11 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
         # arms of fewer than 7 joints took fewer joint-noise draws before, so their scenes
         # differed from the Panda's for the same seed (kinbi.tasks.base.JOINT_NOISE_DRAWS)
         inputs["joint_noise_draws"] = JOINT_NOISE_DRAWS
-    if policy is not None:
-        inputs |= dict(policy_kind(policy).eval_key)
+    sampler = None
+    if policy is not None and policy_kind(policy).keys_sampler:
+        from kinbi.learn.inference.select import expected_sampler
+
+        sampler = inputs["sampler"] = expected_sampler(policy, device)
 
     def work(where: Path) -> dict:
         # the transform as an SE(3) (the identity where none): journals keep its entries
@@ -236,6 +241,11 @@ def eval_step(cache: StepCache, model: StepResult, train_task: str, setup: EvalS
                             journal=where / "shards")
         r = run_evaluation(config).to_json()
         r.pop("checkpoint", None)
+        if sampler is not None and r["sampler"] != sampler:
+            raise ConfigError(f"{label or model.key}: the evaluation ran the {r['sampler']} "
+                              f"sampler, where its cache key names {sampler} (the C sampler "
+                              "does not take this model's sizes: train a width that is a "
+                              "multiple of 16)")
         return r | {"setup": setup.label, "transform": transform, "task": task,
                     "backend": backend,
                     "outputs_sha256": rollouts_sha256(r)}

@@ -130,3 +130,21 @@ def test_unknown_or_unavailable_devices_are_refused():
             make_sampler(policy, "cuda:3")
     with pytest.raises(ConfigError, match="native_threads must be 1 or 2"):
         SamplerOptions(native_threads=4)
+
+
+def test_the_expected_sampler_is_what_runs(monkeypatch):
+    """What a study's DP / FM evaluation names in its key: the C sampler on the CPU where
+    the kernel builds, the eager step on a GPU (named, not present) or without a compiler."""
+    from kinbi.learn.inference import select
+    from kinbi.learn.native import build
+
+    for kind in KINDS:
+        expected = select.expected_sampler(kind, "cpu")
+        assert expected == ("native" if HAS_C else "eager")
+        assert sampler_in_use(make_sampler(_policy(kind))) == expected
+        assert select.expected_sampler(kind, "cuda:1") == "eager"
+
+    def unavailable(name):
+        raise build.NativeUnavailableError(f"{name}: no C compiler")
+    monkeypatch.setattr(build, "load", unavailable)
+    assert select.expected_sampler("dp", "cpu") == "eager"

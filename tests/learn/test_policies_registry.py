@@ -45,8 +45,7 @@ def test_entries_say_what_depends_on_the_kind():
     assert [policy_kind(k).native_sampler for k in KINDS] == [True, True, True, True]
     # DP and FM left TorchScript for the C sampler after results were cached: their
     # evaluations name it in their keys, ActionFlow's and noIPA's (always C) do not
-    assert [dict(policy_kind(k).eval_key) for k in KINDS] == [{"sampler": "native"}] * 2 + \
-        [{}] * 2
+    assert [policy_kind(k).keys_sampler for k in KINDS] == [True, True, False, False]
     assert [policy_kind(k).options for k in KINDS] == [("obs_frames",)] * 2 + \
         [("ipa", "noise"), ("noise",)]
     assert set(SHARED_FIELDS) | set(OPTION_FIELDS) == \

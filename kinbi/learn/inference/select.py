@@ -53,6 +53,29 @@ def make_sampler(policy: Policy, device: str | torch.device = "cpu",
     return EagerSampler(policy, device)
 
 
+NATIVE_KERNELS = {"pose": "actionflow_sampler", "vector": "vector_sampler"}
+"""The C kernel (``kinbi/learn/native/<name>.c``) of each data form's C sampler."""
+
+
+def expected_sampler(kind: str, device: str) -> str:
+    """The sampler :func:`make_sampler` picks by default for a float32 policy of ``kind`` on
+    ``device`` whose sizes its C sampler takes: ``native`` where the kind has a C sampler,
+    the device is the CPU and the kernel builds here, else ``eager``."""
+    from kinbi.learn.native.build import NativeUnavailableError, load
+
+    entry = policy_kind(kind)
+    kernel = NATIVE_KERNELS.get(entry.form.name)
+    where = str(device).strip().lower().split(":")[0]  # a GPU named need not be here
+    on_cpu = where == "cpu" or (where == "auto" and resolve_device(device).type == "cpu")
+    if not entry.native_sampler or kernel is None or not on_cpu:
+        return "eager"
+    try:
+        load(kernel)
+    except NativeUnavailableError:
+        return "eager"
+    return "native"
+
+
 def native_sampler(policy: Policy, threads: int = 1) -> Sampler:
     """The C sampler of ``policy``'s data form (:data:`NATIVE_SAMPLERS`); ConfigError for a
     form none implements, NativeUnavailableError where the kernel cannot be built."""

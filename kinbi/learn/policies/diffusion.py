@@ -81,5 +81,5 @@ class DiffusionPolicy(VectorPolicy):
 DIFFUSION = PolicyKind("dp", DiffusionPolicy, DiffusionPolicy.from_sizes, label="DP",
                        short_label="DP", colour="#1f77b4", options=("obs_frames",),
                        checks_obs_layout=True, native_sampler=True,
-                       eval_key=(("sampler", "native"),))
+                       keys_sampler=True)
 """Diffusion Policy's registry entry."""

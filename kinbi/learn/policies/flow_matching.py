@@ -60,5 +60,5 @@ FLOW_MATCHING = PolicyKind("fm", FlowMatchingPolicy, FlowMatchingPolicy.from_siz
                            label="FM", short_label="FM", colour="#ff7f0e",
                            options=("obs_frames",),
                            checks_obs_layout=True, native_sampler=True,
-                           eval_key=(("sampler", "native"),))
+                           keys_sampler=True)
 """Flow Matching's registry entry."""

@@ -52,10 +52,12 @@ class PolicyKind:
             (``obs_layout``), and one of another layout is refused.
         native_sampler: a C sampler runs it on the CPU (:mod:`kinbi.learn.inference.native`
             for the pose form, :mod:`kinbi.learn.native.vector` for the vector form).
-        eval_key: what a study's evaluation of it adds to its cache key: the sampler, for
-            kinds whose default sampler changed after results were cached (DP and FM went
-            from TorchScript traces to the C sampler: other last bits), so that no cached
-            evaluation is taken for one of the new sampler.
+        keys_sampler: a study's evaluation of it names in its cache key the sampler that
+            runs it (``native`` or ``eager``: :func:`~kinbi.learn.inference.select.
+            expected_sampler`), and is refused if another one ran: DP and FM went from
+            TorchScript traces to the C sampler after results were cached (other last
+            bits), so no evaluation cached with the trace, or with the eager fallback of a
+            machine without a compiler, is taken for one of the C sampler.
     """
 
     name: str
@@ -67,7 +69,7 @@ class PolicyKind:
     options: tuple[str, ...] = ()
     checks_obs_layout: bool = False
     native_sampler: bool = False
-    eval_key: tuple[tuple[str, str], ...] = ()
+    keys_sampler: bool = False
 
     @property
     def form(self) -> DataForm:
