@@ -233,9 +233,9 @@ class Plan:
     def limits(self, cell: Cell) -> str:
         """The pose limits ``cell`` is evaluated with (vector policies: ``none``, their delta
         actions are limited either way)."""
-        from kinbi.learn.policies.base import POSE_KINDS
+        from kinbi.learn.policies.registry import data_form
 
-        if cell.policy not in POSE_KINDS:
+        if data_form(cell.policy).name != "pose":
             return "none"
         return cell.pose_limits or self.pose_limits
 

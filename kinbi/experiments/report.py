@@ -22,7 +22,7 @@ from collections import Counter
 from pathlib import Path
 
 import kinbi.experiments.thesis_results as thesis
-from kinbi.learn.policies.registry import POLICIES, POSE_KINDS, policy_kind
+from kinbi.learn.policies.registry import POLICIES, data_form, policy_kind
 
 NOT_RUN = "not run yet"
 
@@ -124,12 +124,21 @@ def invariance_table(payload: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def _is_pose(policy: str) -> bool:
+    """A result row's policy (``actionflow[noise=thesis]``) is of a registered pose kind."""
+    from kinbi.errors import UnknownNameError
+
+    try:
+        return data_form(policy.split("[")[0]).name == "pose"
+    except UnknownNameError:  # a kind not registered here (a plugin's): not in the table
+        return False
+
+
 def variants_table(payload: dict | None = None) -> str:
     """The invariance study's ActionFlow and noIPA models, variants included (policy names
     such as ``actionflow[noise=thesis]``), on every evaluation setup: one row per model."""
     rows = payload["results"] if payload else []
-    names = list(dict.fromkeys(r["policy"] for r in rows
-                               if r["policy"].split("[")[0] in POSE_KINDS))
+    names = list(dict.fromkeys(r["policy"] for r in rows if _is_pose(r["policy"])))
     setups = list(dict.fromkeys(r["setup"] for r in rows))
     index = _index(payload)
     lines = ["| model | " + " | ".join(setups) + " |", "|---|" + "---:|" * len(setups)]
