@@ -34,7 +34,7 @@ POLICIES = ("actionflow", "actionflow[ipa=points]", "noipa")
 
 
 def _cpu_ms(fn, n: int, clock=time.process_time) -> list[float]:
-    fn()  # warm-up (packing, tracing)
+    fn()  # warm-up (packing, compiling)
     out = []
     for _ in range(n):
         c0 = clock()

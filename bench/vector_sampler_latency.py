@@ -22,7 +22,6 @@ import os
 import platform
 import statistics
 import time
-import warnings
 from pathlib import Path
 
 import torch
@@ -82,7 +81,6 @@ def main() -> None:
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 32])
     args = parser.parse_args()
     torch.set_num_threads(1)
-    warnings.simplefilter("ignore")  # torch.jit.trace's deprecation warnings
     results = {f"{kind}-b{B}": bench(kind, B, args.rounds)
                for kind in args.kinds for B in args.batches}
     meta = {"cpu": _cpu(), "cores": os.cpu_count(), "torch": torch.__version__,

@@ -59,7 +59,7 @@ CPU = torch.device("cpu")
 
 
 def _time(fn: Callable[[], object], repeats: int, device: torch.device = CPU) -> float:
-    fn()  # warm-up (and tracing)
+    fn()  # warm-up (packing or compiling)
     _sync(device)
     start = time.perf_counter()
     for _ in range(repeats):

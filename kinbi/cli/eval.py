@@ -20,12 +20,13 @@ EVAL_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
 by default; ``--transform`` as text."""
 SAMPLER_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
     SamplerOptions, exclude=("native_threads",),
-    help={"native": "sample actionflow / noipa chunks with their C sampler where it can be "
-                    "built (--no-native: the torch sampler, e.g. to compare with runs made "
-                    "before it)",
-          "compile": "torch.compile the sampler step (actionflow, noipa) where their C "
-                     "sampler cannot be built: ~2x faster chunks than the trace, ~1 min "
-                     "compile"})
+    help={"native": "sample chunks with the policy's C sampler where it can be built (every "
+                    "built-in kind; --no-native: the eager torch step, e.g. to compare with "
+                    "runs made before the C samplers: DP / FM's TorchScript trace gave the "
+                    "eager step's bits)",
+          "compile": "torch.compile the torch sampler step where no C sampler runs (a GPU, "
+                     "--no-native): faster chunks than the eager step after a compile of "
+                     "seconds to a minute per batch size"})
 """SamplerOptions' flags (``--native``, ``--compile``)."""
 
 

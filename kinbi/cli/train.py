@@ -8,7 +8,7 @@ from typing import Any, cast
 
 from kinbi.cli.flags import build, flags_of
 from kinbi.errors import ConfigError
-from kinbi.learn.policies.base import PolicyConfig
+from kinbi.learn.policies.base import KINDS, PolicyConfig
 from kinbi.learn.train import TrainConfig
 
 RUN_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
@@ -19,7 +19,8 @@ RUN_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
 """TrainConfig's flags; ``--out`` has a default here, ``--device`` is ``auto``."""
 POLICY_FLAGS: Any = flags_of(  # Any to mypy: its fields are made at run time
     PolicyConfig, rename={"kind": "policy"},
-    help={"policy": "dp, fm, actionflow or noipa",
+    help={"policy": "a registered policy kind: " + ", ".join(KINDS) + " (and any a "
+                    "package adds, docs/adding-a-policy.md)",
           "ipa": "actionflow's attention: thesis (section 8.4.4) or points (AlphaFold2's "
                  "point IPA)",
           "noise": "actionflow / noipa flow prior: tcp (around each TCP: equivariant) or "

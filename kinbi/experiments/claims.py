@@ -43,9 +43,9 @@ class Group:
     demos: tuple[int, ...] | None = None
 
     def label(self) -> str:
-        names = "+".join({"dp": "DP", "fm": "FM", "noipa": "noIPA",
-                          "actionflow": "AF"}[p] for p in self.policies)
-        return names
+        from kinbi.learn.policies.registry import policy_kind
+
+        return "+".join(policy_kind(p).short_label for p in self.policies)
 
 
 @dataclass(frozen=True)

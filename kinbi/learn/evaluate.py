@@ -126,8 +126,9 @@ class EvalResult:
 
 def _journal_key(config: EvalConfig) -> dict:
     """What a journal entry must share with an evaluation to stand for its episodes: the
-    config's fields that per-episode results depend on (not the seeds, the video, the
-    batch, nor where the shards ran), as JSON."""
+    config's fields that per-episode results depend on (not the seeds, whether a video is
+    recorded, the batch, nor where the shards ran), and the video's size (the first shard
+    records the video: a journal of another size is not taken for it), as JSON."""
     key = {"checkpoint": str(config.checkpoint), "task": config.task,
            "backend": config.backend, "transform": transform_entries(config.transform),
            "action_horizon": config.action_horizon, "video_size": config.video_size,
@@ -177,12 +178,12 @@ def _checked(config: EvalConfig) -> tuple[EvalConfig, Executor]:
         raise ConfigError("episodes and workers must be >= 1")
     if config.batch is not None and config.batch < 1:
         raise ConfigError(f"batch must be >= 1, got {config.batch}")
+    if config.pose_limits not in POSE_LIMITS:
+        raise UnknownNameError("pose limits", config.pose_limits, POSE_LIMITS)
     ex = make_executor(config.executor, config.workers, config.ray_address,
                        context="forkserver")
     if ex.runs_here:  # an unavailable device fails before any rollout
         config = replace(config, device=str(resolve_device(config.device)))
-    if config.pose_limits not in POSE_LIMITS:
-        raise UnknownNameError("pose limits", config.pose_limits, POSE_LIMITS)
     return config, ex
 
 

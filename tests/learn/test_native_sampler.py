@@ -1,7 +1,7 @@
 """The C sampler of ActionFlow and noIPA (kinbi.learn.native, run through
 kinbi.learn.inference): the same chunks as the torch sampler to float32 rounding, identical
 on one or two threads, equivariant (ActionFlow), following new weights, falling back with a
-warning, rejecting bad input, and faster than the trace. ActionFlow runs in both its
+warning, rejecting bad input, and faster than the torch step. ActionFlow runs in both its
 attention variants where that is cheap: the thesis's frame attention (``PolicyConfig``'s
 default ``ipa="thesis"``) and the point IPA (``ipa="points"``)."""
 

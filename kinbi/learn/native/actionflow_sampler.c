@@ -2,7 +2,7 @@
  * x86-64 with AVX2 and FMA; AVX-512F kernels, chosen at run time, where the CPU has them), on
  * one thread or split over two.
  *
- * It computes what kinbi.learn.policies.actionflow._Step computes K times, with the same
+ * It computes what kinbi.learn.policies.pose_tokens.FlowStep computes K times, with the same
  * weights (packed by kinbi/learn/native/actionflow.py): tokens s = s_fixed + t_emb[k], the
  * encoder blocks (kinbi.learn.nets.ipa), the linear head and the Euler update of eq. 8.15,
  * p <- p + R u_p dt, R <- R Exp(u_r dt). The blocks' attention is one of three modes
@@ -210,7 +210,7 @@ static void prepare_attention(Sampler *S, int l, int buf, int r0, int r1) {
 }
 
 /* FRAME's transforms of one homogeneous 4-vector x = (x3, x_w) by a token's frame (R
- * row-major, p), as kinbi.learn.nets.frame_attention.to_world / to_local: a query
+ * row-major, p), as kinbi.learn.nets.frame_attention.FrameAttention does: a query
  * (T^-1)^T x = (R x3, x_w - p . R x3) times a; a key or value T x = (R x3 + x_w p, x_w);
  * and an attention output back into the frame, T^-1 o = (R^T (o3 - o_w p), o_w). d[e stride]
  * is entry e of the result. */

@@ -238,8 +238,8 @@ def weights_key(modules: list[nn.Module]) -> list:
 @torch.no_grad()
 def step_inputs(policy: VectorPolicy) -> tuple[Tensor, Tensor]:
     """``(time_kv (K, L, 2D), coef (K, 5))`` of ``policy`` (module doc), computed by the
-    operations of the torch sampler (``VectorPolicy.sample_with``, ``cross_memory``,
-    ``ddim_step``)."""
+    operations of the torch sampler (``DiffusionPolicy.sample_with`` /
+    ``FlowMatchingPolicy.sample_with``, ``cross_memory``, ``ddim_step``)."""
     config, net = policy.config, policy.net
     coef = torch.zeros(config.inference_steps, 5, dtype=torch.float32)
     if UPDATES[policy.sampler_update] == _DDIM:

@@ -2,8 +2,9 @@
  * scenes (float32, x86-64 with AVX2 and FMA; AVX-512F products chosen at run time), on one
  * thread or split over two.
  *
- * It computes what kinbi.learn.policies.vector.VectorPolicy.sample_with computes with the
- * per-scene step (kinbi.learn.nets.transformer.ConditionalTransformer.decode_per_scene), on
+ * It computes what DiffusionPolicy.sample_with / FlowMatchingPolicy.sample_with
+ * (kinbi.learn.policies.diffusion, .flow_matching) compute with the per-scene step
+ * (kinbi.learn.nets.transformer.ConditionalTransformer.decode_per_scene), on
  * the same weights (packed by kinbi/learn/native/vector.py):
  * - once per chunk, the observation tokens e = W2 Mish(W1 obs + b1) + b2 + cond_pos[1:] and
  *   every decoder layer's cross-attention keys and values of them, [k v] = W_kv e + b_kv;
