@@ -26,7 +26,7 @@ def make_sampler(policy: Policy, device: str | torch.device = "cpu",
 
     1. A kind a C sampler runs (its registry entry's ``native_sampler``: every built-in
        kind), float32 on the CPU, ``options.native``: the C sampler of its data form
-       (:data:`NATIVE_SAMPLERS`); where it cannot be built or does not fit the model, one
+       (:func:`native_sampler`); where it cannot be built or does not fit the model, one
        :class:`NativeFallbackWarning` and on to 2.
     2. ``options.compile``: :class:`~kinbi.learn.inference.compiled.CompiledSampler`.
     3. Otherwise (a GPU, float64, ``native=False``, a fallback):
@@ -77,7 +77,8 @@ def expected_sampler(kind: str, device: str) -> str:
 
 
 def native_sampler(policy: Policy, threads: int = 1) -> Sampler:
-    """The C sampler of ``policy``'s data form (:data:`NATIVE_SAMPLERS`); ConfigError for a
+    """The C sampler of ``policy``'s data form (its kernel: :data:`NATIVE_KERNELS`);
+    ConfigError for a
     form none implements, NativeUnavailableError where the kernel cannot be built."""
     from kinbi.learn.inference.native import CFlowSampler
     from kinbi.learn.native.vector import CVectorSampler
