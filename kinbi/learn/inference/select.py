@@ -78,8 +78,8 @@ def expected_sampler(kind: str, device: str) -> str:
 
 def native_sampler(policy: Policy, threads: int = 1) -> Sampler:
     """The C sampler of ``policy``'s data form (its kernel: :data:`NATIVE_KERNELS`);
-    ConfigError for a
-    form none implements, NativeUnavailableError where the kernel cannot be built."""
+    ConfigError for a form none implements, NativeUnavailableError where the kernel cannot
+    be built."""
     from kinbi.learn.inference.native import CFlowSampler
     from kinbi.learn.native.vector import CVectorSampler
 
