@@ -43,7 +43,8 @@ class Collect(COLLECT_FLAGS):
         if r.retried:
             print(f"{self.out}: {r.retried} episode(s) ran again after their worker died",
                   file=sys.stderr)
+        past = f", {r.dropped} finished past the target and not kept" if r.dropped else ""
         print(f"{self.out}: {r.kept} demonstrations ({r.failures} failed of {r.tried} "
-              f"tried), {r.new_episodes} new in {r.seconds:.1f} s "
-              f"({r.episodes_per_minute:.1f} episodes/min)")
+              f"tried); {r.new_episodes} episodes run in {r.seconds:.1f} s "
+              f"({r.episodes_per_minute:.1f} episodes/min){past}")
         return 0

@@ -94,6 +94,9 @@ class CollectReport:
     """Part files found damaged or missing on resume; their seeds ran again."""
     retried: int = 0
     """Episodes that ran again because their worker process or node died."""
+    dropped: int = 0
+    """Episodes this run finished past the target (several workers: those still running
+    when the last demonstration needed came in), counted in ``new_episodes``, not kept."""
 
     @property
     def episodes_per_minute(self) -> float:
@@ -180,6 +183,7 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
                     yield s
                 s += 1
 
+        tried_before = len(writer.tried)
         next_seed = seeds()
         bar = tqdm(total=target, initial=min(len(writer.kept), target), unit="ep",
                    desc=f"{config.task} ({config.backend})", disable=not progress)
@@ -216,4 +220,5 @@ def collect(config: CollectConfig, progress: bool = True) -> CollectReport:
         return CollectReport(kept=len(writer.kept), tried=len(writer.tried),
                              failures=len(writer.failed),
                              seconds=time.perf_counter() - start, new_episodes=new,
-                             damaged=tuple(writer.damaged), retried=len(executor.retried))
+                             damaged=tuple(writer.damaged), retried=len(executor.retried),
+                             dropped=max(0, new - (len(writer.tried) - tried_before)))

@@ -206,3 +206,11 @@ def test_bad_collect_options_are_user_errors(tmp_path, capsys):
         status = main(["collect", *argv, "--episodes", "1", "--out", str(tmp_path / "x.h5")])
         assert status == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_episodes_past_the_target_are_counted_apart(tmp_path):
+    """With two workers the episode still running when the last demonstration needed
+    comes in finishes too: it is run (new_episodes) but not kept, and said so."""
+    r = collect(CollectConfig("lift", 3, tmp_path / "d.hdf5", workers=2), progress=False)
+    assert r.kept == r.tried == 3
+    assert r.new_episodes == r.tried + r.dropped and r.dropped in (0, 1)
