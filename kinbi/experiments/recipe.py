@@ -26,9 +26,11 @@ Presets:
 
 * ``ci``: ``lift``, ``fm`` and ``actionflow``, 2 demos, one epoch of the tiny network, the
   ``base`` and ``b32`` variants (batch 16 and 8), 2 episodes on each seed range.
-* ``cpu``: ``lift``, ``handover_simple`` and ``transport`` (the long task), ``dp`` and
-  ``actionflow``, 100 demos, 10 core-minutes per model, 30 validation and 50 evaluation
-  episodes. Per task 19 x 10 min of training and ~1 h of rollouts: ~2 h on 2 cores.
+* ``cpu``: ``lift`` and ``handover_simple`` with every variant at 10 core-minutes per
+  model, and the long task ``transport`` with the variants :data:`LONG_VARIANTS` at 30
+  core-minutes (at 10 a long task's models all fail alike: nothing to choose by), ``dp`` and
+  ``actionflow``, 100 demos, 30 validation and 50 evaluation episodes. Per short task 19 x
+  10 min of training and ~1 h of rollouts (~2 h on 2 cores); ``transport`` 9 x 30 min.
 * ``budget``: the ``cpu`` preset's comparison (its cells and keys).
 * ``thesis``: the same variants at 2 core-hours per model on 1 000 demos (500 for
   ``transport``), 100 episodes on each seed range.
@@ -50,6 +52,9 @@ TASKS = ("lift", "handover_simple", "transport")
 POLICIES = ("dp", "actionflow")
 CPU_DEMOS = 100
 CPU_BUDGET_SECONDS = 600.0
+LONG_TASK = "transport"
+LONG_BUDGET_SECONDS = 1800.0
+"""CPU seconds per model of the ``cpu`` preset on the long task."""
 THESIS_BUDGET_SECONDS = 7200.0
 VALIDATION_SEED = 200_000
 CPU_VALIDATION_EPISODES = 30
@@ -96,6 +101,11 @@ VARIANTS = (
     Variant("tcpobs", policy=(("obs_frames", "tcp"),)),
 )
 
+LONG_VARIANTS = tuple(v for v in VARIANTS if v.name in ("base", "b32", "lr1e-3", "ta4",
+                                                         "tcpobs"))
+"""The variants compared on the long task: the base, the two optimisation changes and the
+execution horizon that the short tasks left open, and the TCP-frame observations."""
+
 def cells_for(tasks, policies, variants, demos: dict[str, int], seconds: float,
               base: TrainSettings, seed: int = 0) -> tuple[Cell, ...]:
     """One cell per (task, policy, variant the policy takes) at ``seconds`` of CPU per
@@ -129,12 +139,17 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
                     train=CI_TRAIN)
     if preset in ("cpu", "budget"):
         demos = dict.fromkeys(TASKS, CPU_DEMOS)
-        cells = cells_for(TASKS, POLICIES, VARIANTS, demos, CPU_BUDGET_SECONDS, BASE_TRAIN)
+        short = tuple(t for t in TASKS if t != LONG_TASK)
+        cells = cells_for(short, POLICIES, VARIANTS, demos, CPU_BUDGET_SECONDS, BASE_TRAIN) \
+            + cells_for((LONG_TASK,), POLICIES, LONG_VARIANTS, demos, LONG_BUDGET_SECONDS,
+                        BASE_TRAIN)
         return Plan(NAME, preset, f"{len(VARIANTS)} recipes (those a policy takes) x "
-                    f"{', '.join(POLICIES)} x "
-                    f"{', '.join(TASKS)}, {CPU_DEMOS} demos, {CPU_BUDGET_SECONDS / 60:.0f} "
-                    f"core-minutes per model, {CPU_VALIDATION_EPISODES} validation and "
-                    f"{CPU_EPISODES} evaluation episodes (about 2 h per task on 2 cores)",
+                    f"{', '.join(POLICIES)} x {', '.join(short)} at "
+                    f"{CPU_BUDGET_SECONDS / 60:.0f} core-minutes per model, "
+                    f"{len(LONG_VARIANTS)} on {LONG_TASK} at "
+                    f"{LONG_BUDGET_SECONDS / 60:.0f}, {CPU_DEMOS} demos, "
+                    f"{CPU_VALIDATION_EPISODES} validation and {CPU_EPISODES} evaluation "
+                    "episodes (about 2 h per short task on 2 cores, 2.5 h for the long one)",
                     demos, cells, evals(CPU_VALIDATION_EPISODES, CPU_EPISODES), CPU_EPISODES,
                     train=BASE_TRAIN)
     demos = {t: thesis.TRAIN_DEMOS_SANITY[t] for t in TASKS}

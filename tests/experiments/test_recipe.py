@@ -10,7 +10,13 @@ from kinbi.errors import ConfigError
 from kinbi.experiments import run_study
 from kinbi.experiments.compute import STEP_SECONDS, budget_steps
 from kinbi.experiments.plan import Cell, TrainSettings
-from kinbi.experiments.recipe import BASE_TRAIN, VALIDATION_SEED, VARIANTS, plan
+from kinbi.experiments.recipe import (
+    BASE_TRAIN,
+    LONG_VARIANTS,
+    VALIDATION_SEED,
+    VARIANTS,
+    plan,
+)
 from kinbi.experiments.steps import train_config
 
 
@@ -30,8 +36,10 @@ def test_ci_recipe_end_to_end(ci_out):
 
 def test_every_model_gets_the_same_cpu_time():
     p = plan("cpu")
-    # every variant for dp; all but tcpobs (obs_frames: a vector policy's) for actionflow
-    assert len(p.cells) == 3 * (2 * len(VARIANTS) - 1)
+    # every variant for dp; all but tcpobs (obs_frames: a vector policy's) for actionflow;
+    # on the long task the LONG_VARIANTS at three times the CPU time
+    assert len(p.cells) == 2 * (2 * len(VARIANTS) - 1) + 2 * len(LONG_VARIANTS) - 1
+    assert {c.task for c in p.cells} == {"lift", "handover_simple", "transport"}
     tcp = [c for c in p.cells if ("obs_frames", "tcp") in c.variant]
     assert [(c.task, c.name) for c in tcp] == [(t, "dp[obs_frames=tcp]")
                                                for t in ("lift", "handover_simple",
@@ -40,7 +48,8 @@ def test_every_model_gets_the_same_cpu_time():
         settings = cell.settings(p.train)
         t_p = dict(cell.variant).get("pred_horizon", 8)
         seconds = cell.step_budget * STEP_SECONDS[(cell.policy, t_p, settings.batch_size)]
-        assert 599 < seconds <= 600, cell
+        budget = 1800 if cell.task == "transport" else 600
+        assert budget - 1 < seconds <= budget, cell
     by_name = {c.name: c.step_budget for c in p.cells if c.task == "lift"}
     assert by_name["dp[batch_size=32]"] > 3 * by_name["dp"]
     assert by_name["dp[ema_power=0.0]"] == by_name["dp"]
