@@ -39,7 +39,9 @@ constant decay 0.999 from the first step (no warm-up), which leaves 8-22 % of th
 initialisation in the evaluated weights of its 1 500-2 500-step runs."""
 BUDGET_TRAIN = TrainSettings(batch_size=32, lr=5e-4, warmup_epochs=5, compile=True)
 """The ``budget`` preset's recipe, provisional until the ``recipe`` study's ActionFlow and
-``handover_simple`` comparisons land (docs/policies.md): batch 32 buys 3.2x the optimiser
+``handover_simple`` comparisons land (docs/policies.md), then what
+:func:`~kinbi.experiments.recipe.chosen_recipes` chooses (on ``lift`` alone: batch 32 for
+both DP and ActionFlow): batch 32 buys 3.2x the optimiser
 steps of batch 128 per CPU second, and on ``lift`` DP at 10 core-minutes it gave 30/30 on the
 validation seeds (batch 128: 28/30, 64: 27/30, 32 at lr 2.5e-4: 27/30); lr 5e-4 and the
 EMA's warm-up as measured there; the loss compiled (1.2-1.9x faster steps, not in the

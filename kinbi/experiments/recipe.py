@@ -39,6 +39,7 @@ Presets:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import kinbi.experiments.thesis_results as thesis
 from kinbi.experiments.compute import budget_steps
@@ -157,3 +158,35 @@ def plan(preset: str, transforms: tuple[EvalSetup, ...] = ()) -> Plan:
     return Plan(NAME, preset, f"{len(VARIANTS)} recipes at 2 core-hours per model on the "
                 "thesis's demos, 100 validation and 100 evaluation episodes", demos, cells,
                 evals(100, 100), 100, train=BASE_TRAIN)
+
+
+def chosen_recipes(payload: dict) -> dict[str, str]:
+    """Per policy kind the recipe this study chooses, on the validation seeds only (fixed
+    before the comparisons it decides had landed). A task counts once every recipe trained
+    on it has its validation rate; the candidates are the recipes compared on every task
+    that counts (all ten on the short tasks; once the long task has landed, its five,
+    :data:`LONG_VARIANTS`); the choice is the highest validation success rate averaged over
+    those tasks, ties going to more optimiser steps (more learning per CPU-second), then to
+    ``base``. Returns ``{kind: policy name}`` (e.g. ``{"dp": "dp[batch_size=32]"}``), kinds
+    with no task that counts left out."""
+    rate = {(r["task"], r["policy"]): r["mean"] for r in payload.get("results", [])
+            if r["setup"] == "validation"}
+    steps = {(m["task"], m["policy"]): m["steps"] for m in payload.get("models", [])}
+    out = {}
+    for kind in dict.fromkeys(p.partition("[")[0] for _, p in steps):
+        trained = [(t, p) for t, p in steps if p.partition("[")[0] == kind]
+        tasks = [t for t in dict.fromkeys(t for t, _ in trained)
+                 if all((t, p) in rate for u, p in trained if u == t)]
+        names = [p for p in dict.fromkeys(p for _, p in trained)
+                 if tasks and all((t, p) in rate for t in tasks)]
+        if names:
+            out[kind] = max(names, key=partial(_score, rate, steps, tasks, kind))
+    return out
+
+
+def _score(rate: dict, steps: dict, tasks: list[str], kind: str, name: str
+           ) -> tuple[float, int, bool]:
+    """:func:`chosen_recipes`' order: mean validation rate over ``tasks``, then steps, then
+    being the base recipe."""
+    return (sum(rate[(t, name)] for t in tasks) / len(tasks),
+            sum(steps[(t, name)] for t in tasks), name == kind)

@@ -297,8 +297,12 @@ def compute_table(payload: dict | None = None) -> str:
 def recipe_table(payload: dict | None = None) -> str:
     """The recipe comparison: per task and policy each recipe's steps, its validation rate
     (seeds 200 000, ...: what a choice is made on) and its evaluation rate (100 000, ...:
-    what is reported), and the evaluation rate's difference to ``base``."""
+    what is reported), and the evaluation rate's difference to ``base``; the recipe the
+    study chooses per policy (:func:`~kinbi.experiments.recipe.chosen_recipes`) in bold."""
+    from kinbi.experiments.recipe import chosen_recipes
+
     index = _index(payload)
+    chosen = set(chosen_recipes(payload or {}).values())
     steps = {(m["task"], m["policy"]): m["steps"] for m in (payload or {}).get("models", [])}
     lines = ["| task | policy | recipe | steps | validation | evaluation | vs base |",
              "|---|---|---|---:|---:|---:|---:|"]
@@ -309,7 +313,9 @@ def recipe_table(payload: dict | None = None) -> str:
         val = _find(index, task, policy, "validation")
         delta = "—" if row is None or base is None or policy == kind else \
             f"{row['mean'] - base['mean']:+.2f}"
-        lines.append(f"| `{task}` | {short_label(kind)} | {rest.rstrip(']') or 'base'} | "
+        name = rest.rstrip("]") or "base"
+        name = f"**{name}** (chosen)" if policy in chosen else name
+        lines.append(f"| `{task}` | {short_label(kind)} | {name} | "
                      f"{n:,} | {fmt_kinbi(val)} | {fmt_kinbi(row)} | {delta} |")
     return "\n".join(lines)
 

@@ -128,3 +128,37 @@ def test_a_variant_is_made_only_for_the_policies_that_read_its_fields():
     cells = cells_for(("lift",), ("dp", "actionflow"), (Variant("base"), tcp),
                       {"lift": 10}, 60.0, BASE_TRAIN)
     assert [c.name for c in cells] == ["dp", "dp[obs_frames=tcp]", "actionflow"]
+
+
+def test_the_choice_is_made_on_validation_seeds_only():
+    """Highest mean validation rate over the tasks where every trained recipe has one,
+    among the recipes compared on all of them; ties to more steps, then to base;
+    evaluation rates play no part."""
+    from kinbi.experiments.recipe import chosen_recipes
+
+    def rows(task, policy, val, ev, steps):
+        return ([{"task": task, "policy": policy, "setup": "validation", "mean": val},
+                 {"task": task, "policy": policy, "setup": "train_task", "mean": ev}],
+                {"task": task, "policy": policy, "steps": steps})
+
+    def payload(parts):
+        return {"results": [r for p in parts for r in p[0]], "models": [p[1] for p in parts]}
+    short = [rows("lift", "dp", 0.9, 1.0, 100), rows("lift", "dp[lr=0.001]", 1.0, 0.5, 100),
+             rows("lift", "dp[batch_size=32]", 1.0, 0.5, 400),
+             rows("handover_simple", "dp", 1.0, 1.0, 100),
+             rows("handover_simple", "dp[lr=0.001]", 1.0, 1.0, 100),
+             rows("handover_simple", "dp[batch_size=32]", 0.9, 1.0, 400),
+             rows("lift", "actionflow", 1.0, 1.0, 10),
+             rows("lift", "actionflow[lr=0.001]", 1.0, 1.0, 10)]
+    # dp: lr 1e-3 averages 1.0 over lift and handover, b32 0.95, base 0.95; actionflow: a
+    # tie in rate and steps goes to base
+    assert chosen_recipes(payload(short)) == {"dp": "dp[lr=0.001]", "actionflow": "actionflow"}
+    # the long task landed with two of the recipes: they are the candidates, over 3 tasks
+    long = [rows("transport", "dp", 0.6, 0.0, 50), rows("transport", "dp[batch_size=32]",
+                                                        0.2, 0.9, 200)]
+    assert chosen_recipes(payload(short + long))["dp"] == "dp"  # 0.83 against 0.7
+    # a task some of whose recipes lack a validation rate does not count
+    partial = payload(short + long)
+    partial["results"] = [r for r in partial["results"]
+                          if (r["task"], r["policy"]) != ("transport", "dp")]
+    assert chosen_recipes(partial)["dp"] == "dp[lr=0.001]"
