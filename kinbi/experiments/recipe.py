@@ -167,7 +167,8 @@ def chosen_recipes(payload: dict) -> dict[str, str]:
     that counts (all ten on the short tasks; once the long task has landed, its five,
     :data:`LONG_VARIANTS`); the choice is the highest validation success rate averaged over
     those tasks, ties going to more optimiser steps (more learning per CPU-second), then to
-    ``base``. Returns ``{kind: policy name}`` (e.g. ``{"dp": "dp[batch_size=32]"}``), kinds
+    ``base``, then to the recipe first in the study's order (:data:`VARIANTS`, as the
+    models are listed). Returns ``{kind: policy name}`` (e.g. ``{"dp": "dp[batch_size=32]"}``), kinds
     with no task that counts left out."""
     rate = {(r["task"], r["policy"]): r["mean"] for r in payload.get("results", [])
             if r["setup"] == "validation"}
