@@ -168,8 +168,8 @@ def chosen_recipes(payload: dict) -> dict[str, str]:
     :data:`LONG_VARIANTS`); the choice is the highest validation success rate averaged over
     those tasks, ties going to more optimiser steps (more learning per CPU-second), then to
     ``base``, then to the recipe first in the study's order (:data:`VARIANTS`, as the
-    models are listed). Returns ``{kind: policy name}`` (e.g. ``{"dp": "dp[batch_size=32]"}``), kinds
-    with no task that counts left out."""
+    models are listed). Returns ``{kind: policy name}`` (e.g.
+    ``{"dp": "dp[batch_size=32]"}``), kinds with no task that counts left out."""
     rate = {(r["task"], r["policy"]): r["mean"] for r in payload.get("results", [])
             if r["setup"] == "validation"}
     steps = {(m["task"], m["policy"]): m["steps"] for m in payload.get("models", [])}
