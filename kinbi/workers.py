@@ -67,6 +67,7 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
     """Cancel what has not started and terminate the workers now (an interrupted command:
     running episodes are lost, finished ones are already written)."""
     processes = list((getattr(pool, "_processes", None) or {}).values())
+    results = getattr(pool, "_result_queue", None)  # shutdown forgets it
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         if process.is_alive():
@@ -77,6 +78,19 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
         if process.is_alive():
             process.kill()
             process.join(timeout=5)
+    _release_result_pipe(results)
+
+
+def _release_result_pipe(results: object) -> None:
+    """Close this process's writing end of a pool's result pipe ``results`` (a
+    ``SimpleQueue``; its workers are dead now), so that the pool's manager thread, which
+    the interpreter joins at exit, never waits for ever on a result that a terminated
+    worker was half-way through writing: its read ends in end-of-file, which it takes for
+    a broken pool, and it exits. (Seen under load, about once in 50 SIGTERMs: the manager
+    blocked in ``recv``, the interrupted command hung at exit.)"""
+    writer = getattr(results, "_writer", None)
+    if writer is not None and not writer.closed:
+        writer.close()
 
 
 @contextlib.contextmanager

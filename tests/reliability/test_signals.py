@@ -342,3 +342,32 @@ def test_a_killed_evaluation_leaves_no_process_behind(world):
     while _alive(family) and time.monotonic() < end:
         time.sleep(0.2)
     assert not _alive(family), "processes outlived a SIGKILLed evaluation"
+
+
+def _sleep_and_return(seconds):
+    time.sleep(seconds)
+    return seconds
+
+
+def test_stopped_pool_never_waits_on_a_half_written_result():
+    """A worker terminated half-way through writing its result leaves a partial message in
+    the result pipe; the pool's manager thread, blocked reading the rest of it, must still
+    end once the pool is stopped (the interpreter joins it at exit: a hung command)."""
+    import multiprocessing
+    import struct
+    from concurrent.futures import ProcessPoolExecutor
+
+    from kinbi.workers import stop_pool
+
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+    assert pool.submit(_sleep_and_return, 0.0).result(timeout=60) == 0.0
+    manager = pool._executor_manager_thread
+    running = pool.submit(_sleep_and_return, 30.0)
+    writer = pool._result_queue._writer
+    os.write(writer.fileno(), struct.pack("!i", 1000) + b"\x80" * 10)  # 10 of 1000 bytes
+    time.sleep(0.5)  # the manager is reading the rest now
+    assert manager.is_alive()
+    stop_pool(pool)
+    manager.join(timeout=20)
+    assert not manager.is_alive(), "the pool's manager thread still waits on the pipe"
+    assert running.done()
