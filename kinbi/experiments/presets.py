@@ -21,7 +21,7 @@
 
 from __future__ import annotations
 
-from kinbi.errors import UnknownNameError
+from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.experiments.compute import budget_steps
 from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
 
@@ -37,15 +37,22 @@ CPU_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5, ema_power=0.
 """The ``cpu`` preset as its results in docs/results.md were measured: with the EMA's
 constant decay 0.999 from the first step (no warm-up), which leaves 8-22 % of the random
 initialisation in the evaluated weights of its 1 500-2 500-step runs."""
-BUDGET_TRAIN = TrainSettings(batch_size=32, lr=5e-4, warmup_epochs=5, compile=True)
-"""The ``budget`` preset's recipe, provisional until the ``recipe`` study's ActionFlow and
-``handover_simple`` comparisons land (docs/policies.md), then what
-:func:`~kinbi.experiments.recipe.chosen_recipes` chooses (on ``lift`` alone: batch 32 for
-both DP and ActionFlow): batch 32 buys 3.2x the optimiser
-steps of batch 128 per CPU second, and on ``lift`` DP at 10 core-minutes it gave 30/30 on the
-validation seeds (batch 128: 28/30, 64: 27/30, 32 at lr 2.5e-4: 27/30); lr 5e-4 and the
-EMA's warm-up as measured there; the loss compiled (1.2-1.9x faster steps, not in the
-cache key)."""
+BUDGET_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5, compile=True)
+"""The ``budget`` preset's base recipe: the ``recipe`` study's base
+(:data:`~kinbi.experiments.recipe.BASE_TRAIN`: lr 5e-4, 5 warm-up epochs, the EMA's warm-up)
+with the loss compiled (1.2-1.9x faster steps, not in the cache key); each policy kind then
+trains with the study's chosen change to it (:data:`BUDGET_RECIPES`)."""
+BUDGET_RECIPES = {"dp": "lr1e-3", "fm": "lr1e-3", "actionflow": "b32", "noipa": "b32"}
+"""Per policy kind the ``recipe`` study's variant (:data:`~kinbi.experiments.recipe.VARIANTS`)
+that the budget preset trains with: what
+:func:`~kinbi.experiments.recipe.chosen_recipes` chose on the validation seeds of ``lift``
+and ``handover_simple`` (docs/policies.md). DP: lr 1e-3 (30/30 on both; the TCP-frame
+observations tied at 30/30 with as many steps and come later in the study's order, the
+last tie-break); ActionFlow: batch 32 (30/30 on both, the most optimiser steps of the five
+recipes that tied). The study compares DP and ActionFlow only; FM takes DP's choice (the
+same vector network and data), noIPA ActionFlow's (the same token network less IPA)."""
+BUDGET_KINDS_OF = {"dp": "dp", "fm": "dp", "actionflow": "actionflow", "noipa": "actionflow"}
+"""The recipe study's policy kind whose choice each kind follows (:data:`BUDGET_RECIPES`)."""
 BUDGET_SHORT_SECONDS = 1800.0
 """CPU seconds per model on ``lift``, ``handover_simple`` and ``place_ball`` (30 core-minutes)."""
 BUDGET_LONG_SECONDS = 7200.0
@@ -54,10 +61,18 @@ BUDGET_EPISODES = 50
 
 
 def budget_cell(task: str, policy: str, demos: int, seed: int, seconds: float,
-                settings: TrainSettings = BUDGET_TRAIN):
-    """A cell trained for ``seconds`` of one core with ``settings`` (T_p = 8)."""
-    steps = budget_steps(policy, 8, settings.batch_size, seconds, settings.compile)
-    return Cell(task, policy, demos, seed, step_budget=steps)
+                settings: TrainSettings = BUDGET_TRAIN, recipe: str | None = None) -> Cell:
+    """A cell trained for ``seconds`` of one core: ``settings`` changed by the ``recipe``
+    study's variant ``recipe`` (default: the kind's :data:`BUDGET_RECIPES`; ``"base"``:
+    none), its steps from the measured cost of one at the variant's batch and T_p."""
+    from kinbi.experiments.recipe import variant  # recipe imports this module
+
+    v = variant(BUDGET_RECIPES[policy] if recipe is None else recipe)
+    if not v.applies_to(policy):
+        raise ConfigError(f"recipe {v.name} sets {dict(v.policy)}, which {policy} does not read")
+    steps = budget_steps(policy, v.pred_horizon(), v.batch(settings), seconds,
+                         settings.compile)
+    return Cell(task, policy, demos, seed, step_budget=steps, variant=v.policy, train=v.train)
 
 
 THESIS_TRAIN = TrainSettings(batch_size=128, lr=1e-4, warmup_epochs=5,

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from functools import partial
 
 import kinbi.experiments.thesis_results as thesis
+from kinbi.errors import UnknownNameError
 from kinbi.experiments.compute import budget_steps
 from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.presets import CI_DEMOS, CI_EPISODES, CI_TRAIN, check_preset
@@ -106,6 +107,14 @@ LONG_VARIANTS = tuple(v for v in VARIANTS if v.name in ("base", "b32", "lr1e-3",
                                                          "tcpobs"))
 """The variants compared on the long task: the base, the two optimisation changes and the
 execution horizon that the short tasks left open, and the TCP-frame observations."""
+
+def variant(name: str) -> Variant:
+    """The recipe of :data:`VARIANTS` named ``name`` (UnknownNameError listing them)."""
+    for v in VARIANTS:
+        if v.name == name:
+            return v
+    raise UnknownNameError("recipe", name, [v.name for v in VARIANTS])
+
 
 def cells_for(tasks, policies, variants, demos: dict[str, int], seconds: float,
               base: TrainSettings, seed: int = 0) -> tuple[Cell, ...]:

@@ -56,10 +56,11 @@ BUDGET_SEEDS = 3
 
 
 def budget_cells() -> tuple[Cell, ...]:
-    """The ``budget`` preset's models (module docstring)."""
+    """The ``budget`` preset's models (module docstring), seed by seed (the runner trains
+    them in this order: seed 0 of every task and policy lands first, a whole table early)."""
     demos = thesis.TRAIN_DEMOS_SANITY
     short = tuple(budget_cell(t, p, demos[t], s, BUDGET_SHORT_SECONDS)
-                  for t in BUDGET_SHORT_TASKS for p in POLICIES for s in range(BUDGET_SEEDS))
+                  for s in range(BUDGET_SEEDS) for t in BUDGET_SHORT_TASKS for p in POLICIES)
     long = tuple(budget_cell(t, p, demos[t], 0, BUDGET_LONG_SECONDS)
                  for t in BUDGET_LONG_TASKS for p in BUDGET_LONG_POLICIES)
     return short + long

@@ -21,11 +21,13 @@ from kinbi.experiments.presets import (
     budget_cell,
 )
 from kinbi.experiments.schedule import run_plan
+from kinbi.learn.policies.base import KINDS
 from kinbi.experiments.steps import train_config
 
 
 def _seconds(cell, settings=BUDGET_TRAIN) -> float:
-    return cell.step_budget * COMPILED_STEP_SECONDS[(cell.policy, 8, settings.batch_size)]
+    batch = cell.settings(settings).batch_size
+    return cell.step_budget * COMPILED_STEP_SECONDS[(cell.policy, 8, batch)]
 
 
 def test_budget_sanity_cells_and_their_cpu_time():
@@ -39,6 +41,12 @@ def test_budget_sanity_cells_and_their_cpu_time():
     assert plan.collect == dict(thesis.TRAIN_DEMOS_SANITY)
     assert plan.eval_episodes == 50 and plan.eval_seed == 100_000 and plan.train.compile
     assert plan.train.ema_power > 0  # the fixed EMA
+    assert [(c.task, c.policy) for c in short[:12]] == [  # seed 0 of the whole table first
+        (t, p) for t in ("lift", "handover_simple", "place_ball") for p in KINDS]
+    names = {c.policy: c.name for c in plan.cells}
+    assert names == {"dp": "dp[lr=0.001]", "fm": "fm[lr=0.001]",
+                     "actionflow": "actionflow[batch_size=32]",
+                     "noipa": "noipa[batch_size=32]"}
     # the invariance study evaluates the same lift models (shared through the cache)
     inv = get_study("invariance").plan("budget", ())
     assert set(inv.cells) == {c for c in plan.cells if c.task == "lift"}
@@ -61,6 +69,7 @@ def test_ci_sized_budget_run_end_to_end(tmp_path, lift2):
                 (SAME_TASK,), 2, train=settings)
     config = train_config(cell, settings, lift2, tmp_path / "probe")
     assert config.compile and config.ema_power == 0.75 and config.batch_size == 32
+    assert config.lr == 1e-3  # FM's budget recipe
     datasets, models, chosen, evals = run_plan(plan, StepCache(tmp_path / "out"))
     record = models[cell].record
     assert record["steps"] >= cell.step_budget and record["final_ema_loss"] > 0
@@ -74,3 +83,42 @@ def test_budget_plans_are_sized_for_a_laptop(study):
     hours = sum(_seconds(c) if c.step_budget and study != "recipe" else 0
                 for c in plan.cells) / 3600
     assert hours <= 36 and plan.description
+
+
+def test_budget_base_is_the_recipe_studys_base_compiled():
+    from kinbi.experiments.recipe import BASE_TRAIN
+
+    assert BUDGET_TRAIN == replace(BASE_TRAIN, compile=True)
+
+
+def test_budget_recipes_are_what_the_recipe_study_chose_on_the_short_tasks():
+    """BUDGET_RECIPES is chosen_recipes' pick on the committed lift and handover_simple
+    results (validation seeds only); FM follows DP, noIPA follows ActionFlow."""
+    from pathlib import Path
+
+    from kinbi.experiments.presets import BUDGET_KINDS_OF, BUDGET_RECIPES
+    from kinbi.experiments.recipe import chosen_recipes, variant
+    from kinbi.experiments.report import merged_results
+
+    payload = merged_results(Path(__file__).parents[2] / "docs" / "results", "recipe")
+    assert payload is not None
+    short = {"lift", "handover_simple"}
+    payload = {"results": [r for r in payload["results"] if r["task"] in short],
+               "models": [m for m in payload["models"] if m["task"] in short]}
+    assert {m["task"] for m in payload["models"]} == short
+    chosen = chosen_recipes(payload)
+    for kind, recipe in BUDGET_RECIPES.items():
+        study_kind = BUDGET_KINDS_OF[kind]
+        assert budget_cell("lift", study_kind, 1, 0, 60.0).name == chosen[study_kind]
+        assert budget_cell("lift", kind, 1, 0, 60.0).name.partition("[")[2] == \
+            chosen[study_kind].partition("[")[2]
+        assert variant(recipe).applies_to(kind)
+
+
+def test_budget_cell_refuses_a_recipe_its_policy_cannot_take():
+    from kinbi.errors import ConfigError, UnknownNameError
+
+    with pytest.raises(ConfigError, match="actionflow does not read"):
+        budget_cell("lift", "actionflow", 1, 0, 60.0, recipe="tcpobs")
+    with pytest.raises(UnknownNameError, match="unknown recipe 'b16'"):
+        budget_cell("lift", "dp", 1, 0, 60.0, recipe="b16")
