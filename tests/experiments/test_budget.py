@@ -21,8 +21,8 @@ from kinbi.experiments.presets import (
     budget_cell,
 )
 from kinbi.experiments.schedule import run_plan
-from kinbi.learn.policies.base import KINDS
 from kinbi.experiments.steps import train_config
+from kinbi.learn.policies.base import KINDS
 
 
 def _seconds(cell, settings=BUDGET_TRAIN) -> float:
