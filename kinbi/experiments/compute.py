@@ -53,6 +53,17 @@ def budget_steps(policy: str, pred_horizon: int, batch: int, seconds: float,
     return max(1, int(seconds / cost))
 
 
+def cell_core_seconds(cell, plan_settings, steps: int) -> float | None:
+    """CPU seconds of one core that ``steps`` optimiser steps of ``cell`` (a
+    :class:`~kinbi.experiments.plan.Cell` trained with ``plan_settings`` and its own
+    changes) cost at the measured price of one step; None where none was measured."""
+    settings = cell.settings(plan_settings)
+    table = COMPILED_STEP_SECONDS if settings.compile else STEP_SECONDS
+    t_p = int(dict(cell.variant).get("pred_horizon", 8))
+    cost = table.get((cell.policy, t_p, settings.batch_size))
+    return None if cost is None else steps * cost
+
+
 def thesis_cell_steps(task: str, demos: int, epochs: int, batch: int = THESIS_BATCH) -> int:
     """Optimiser steps of one thesis model of ``task`` on ``demos`` demonstrations."""
     windows = thesis.DATASET_STEPS[task] * demos // thesis.DATASET_DEMOS[task]

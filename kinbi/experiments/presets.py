@@ -11,7 +11,8 @@
 * ``budget``: what one laptop can do in about a day and a half of two cores: the thesis's
   demonstrations, a fixed CPU time per model instead of a step count (its steps from the
   measured step cost, :func:`~kinbi.experiments.compute.budget_steps`), the training recipe
-  chosen by the ``recipe`` study on validation seeds (:data:`BUDGET_TRAIN`), 50 evaluation
+  chosen by the ``recipe`` study on validation seeds (:data:`BUDGET_TRAIN`, changed per
+  policy kind by :data:`BUDGET_RECIPES`), 50 evaluation
   episodes. Each study's docstring gives its cells and cost.
 * ``thesis``: the thesis's protocol (chapter 9, appendix B): 1 000 demonstrations (500 for
   ``transport``), 5 seeds of which the best 3 by periodic evaluation (10 rollouts, every

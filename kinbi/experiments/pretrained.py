@@ -14,13 +14,10 @@ from kinbi.learn.pretrained import CATALOGUE, HERE
 def _core_minutes(cell, plan, steps: int) -> float | None:
     """CPU minutes of one core the training took: its optimiser steps times the measured
     cost of one (:mod:`kinbi.experiments.compute`; None where no cost was measured)."""
-    from kinbi.experiments.compute import COMPILED_STEP_SECONDS, STEP_SECONDS
+    from kinbi.experiments.compute import cell_core_seconds
 
-    settings = cell.settings(plan.train)
-    table = COMPILED_STEP_SECONDS if settings.compile else STEP_SECONDS
-    t_p = int(dict(cell.variant).get("pred_horizon", 8))
-    cost = table.get((cell.policy, t_p, settings.batch_size))
-    return None if cost is None else round(steps * cost / 60, 1)
+    seconds = cell_core_seconds(cell, plan.train, steps)
+    return None if seconds is None else round(seconds / 60, 1)
 
 
 def build(study_out: Path, names_: tuple[str, ...] = (),

@@ -401,6 +401,13 @@ def tables_from(directory: Path, preset: str = "cpu") -> dict[str, str]:
               for name, (study, fn) in DOCUMENT_TABLES.items()}
     tables["claims"] = claims_table(merged_results(directory, "sanity", preset),
                                     merged_results(directory, "sample_efficiency", preset))
+    from kinbi.experiments.budget_report import budget_table
+
+    for study in ("sanity", "sample_efficiency"):  # the budget preset beside cpu's
+        budget = merged_results(directory, study, "budget")
+        tables[f"{study}_budget"] = budget_table(
+            study, merged_results(directory, study, "cpu"), budget)
+        tables[f"{study}_budget_below"] = below_thesis_table(budget)
     return tables
 
 
