@@ -8,7 +8,13 @@ names (``dp[lr=0.001]``) and are matched to the cpu and thesis columns by kind."
 from __future__ import annotations
 
 import kinbi.experiments.thesis_results as thesis
-from kinbi.experiments.report import NOT_IN_PRESET, NOT_RUN, fmt_kinbi, fmt_thesis, short_label
+from kinbi.experiments.table_format import (
+    NOT_IN_PRESET,
+    NOT_RUN,
+    fmt_kinbi,
+    fmt_thesis,
+    short_label,
+)
 
 
 def _kind(policy: str) -> str:

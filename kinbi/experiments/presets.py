@@ -22,9 +22,12 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from kinbi.errors import ConfigError, UnknownNameError
 from kinbi.experiments.compute import budget_steps
 from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
+from kinbi.experiments.variants import BASE_TRAIN, variant
 
 PRESETS = ("ci", "cpu", "budget", "thesis")
 
@@ -38,13 +41,13 @@ CPU_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5, ema_power=0.
 """The ``cpu`` preset as its results in docs/results.md were measured: with the EMA's
 constant decay 0.999 from the first step (no warm-up), which leaves 8-22 % of the random
 initialisation in the evaluated weights of its 1 500-2 500-step runs."""
-BUDGET_TRAIN = TrainSettings(batch_size=128, lr=5e-4, warmup_epochs=5, compile=True)
+BUDGET_TRAIN = replace(BASE_TRAIN, compile=True)
 """The ``budget`` preset's base recipe: the ``recipe`` study's base
-(:data:`~kinbi.experiments.recipe.BASE_TRAIN`: lr 5e-4, 5 warm-up epochs, the EMA's warm-up)
-with the loss compiled (1.2-1.9x faster steps, not in the cache key); each policy kind then
-trains with the study's chosen change to it (:data:`BUDGET_RECIPES`)."""
+(:data:`~kinbi.experiments.variants.BASE_TRAIN`: batch 128, lr 5e-4, 5 warm-up epochs, the
+EMA's warm-up) with the loss compiled (1.2-1.9x faster steps, not in the cache key); each
+policy kind then trains with the study's chosen change to it (:data:`BUDGET_RECIPES`)."""
 BUDGET_RECIPES = {"dp": "lr1e-3", "fm": "lr1e-3", "actionflow": "b32", "noipa": "b32"}
-"""Per policy kind the ``recipe`` study's variant (:data:`~kinbi.experiments.recipe.VARIANTS`)
+"""Per policy kind the ``recipe`` study's variant (:data:`~kinbi.experiments.variants.VARIANTS`)
 that the budget preset trains with: what
 :func:`~kinbi.experiments.recipe.chosen_recipes` chose on the validation seeds of ``lift``
 and ``handover_simple`` (docs/policies.md). DP: lr 1e-3 (30/30 on both; the TCP-frame
@@ -66,8 +69,6 @@ def budget_cell(task: str, policy: str, demos: int, seed: int, seconds: float,
     """A cell trained for ``seconds`` of one core: ``settings`` changed by the ``recipe``
     study's variant ``recipe`` (default: the kind's :data:`BUDGET_RECIPES`; ``"base"``:
     none), its steps from the measured cost of one at the variant's batch and T_p."""
-    from kinbi.experiments.recipe import variant  # recipe imports this module
-
     v = variant(BUDGET_RECIPES[policy] if recipe is None else recipe)
     if not v.applies_to(policy):
         raise ConfigError(f"recipe {v.name} sets {dict(v.policy)}, which {policy} does not read")

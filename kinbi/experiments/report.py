@@ -22,30 +22,15 @@ from collections import Counter
 from pathlib import Path
 
 import kinbi.experiments.thesis_results as thesis
-from kinbi.learn.policies.registry import POLICIES, data_form, policy_kind
-
-NOT_RUN = "not run yet"
-
-
-def short_label(kind: str) -> str:
-    """A policy kind's name in tables (its registry entry's), else the name itself."""
-    return policy_kind(kind).short_label if kind in POLICIES else kind
-
-
-def fmt_thesis(rate: thesis.Rate | None) -> str:
-    return "—" if rate is None else f"{rate.mean:.2f} [{rate.min:.2f}-{rate.max:.2f}]"
-
-
-def fmt_kinbi(row: dict | None) -> str:
-    """``mean (successes/rollouts; Wilson 95 % lo-hi)``, with ``[min-max]`` over seeds
-    where there are several."""
-    if row is None:
-        return NOT_RUN
-    lo, hi = row["wilson95"]
-    counts = f"({row['successes']}/{row['rollouts']}; {lo:.2f}-{hi:.2f})"
-    if len(row["seeds"]) == 1:
-        return f"{row['mean']:.2f} {counts}"
-    return f"{row['mean']:.2f} [{row['min']:.2f}-{row['max']:.2f}] {counts}"
+from kinbi.experiments.budget_report import budget_table
+from kinbi.experiments.table_format import (
+    NOT_IN_PRESET,
+    NOT_RUN,
+    fmt_kinbi,
+    fmt_thesis,
+    short_label,
+)
+from kinbi.learn.policies.registry import data_form
 
 
 def _index(payload: dict | None) -> dict[tuple, dict]:
@@ -72,10 +57,6 @@ def sanity_table(payload: dict | None = None) -> str:
                       fmt_kinbi(_find(index, task, p, "train_task"))]
         lines.append(f"| `{task}` | " + " | ".join(cells) + " |")
     return "\n".join(lines)
-
-
-NOT_IN_PRESET = "not in preset"
-"""A cell the preset does not run (the cpu preset's K = 1, 256, 1 000): no JSON is missing."""
 
 
 def sample_efficiency_table(payload: dict | None = None) -> str:
@@ -401,8 +382,6 @@ def tables_from(directory: Path, preset: str = "cpu") -> dict[str, str]:
               for name, (study, fn) in DOCUMENT_TABLES.items()}
     tables["claims"] = claims_table(merged_results(directory, "sanity", preset),
                                     merged_results(directory, "sample_efficiency", preset))
-    from kinbi.experiments.budget_report import budget_table
-
     for study in ("sanity", "sample_efficiency"):  # the budget preset beside cpu's
         budget = merged_results(directory, study, "budget")
         tables[f"{study}_budget"] = budget_table(

@@ -86,7 +86,7 @@ def test_budget_plans_are_sized_for_a_laptop(study):
 
 
 def test_budget_base_is_the_recipe_studys_base_compiled():
-    from kinbi.experiments.recipe import BASE_TRAIN
+    from kinbi.experiments.variants import BASE_TRAIN
 
     assert BUDGET_TRAIN == replace(BASE_TRAIN, compile=True)
 
@@ -97,8 +97,9 @@ def test_budget_recipes_are_what_the_recipe_study_chose_on_the_short_tasks():
     from pathlib import Path
 
     from kinbi.experiments.presets import BUDGET_KINDS_OF, BUDGET_RECIPES
-    from kinbi.experiments.recipe import chosen_recipes, variant
+    from kinbi.experiments.recipe import chosen_recipes
     from kinbi.experiments.report import merged_results
+    from kinbi.experiments.variants import variant
 
     payload = merged_results(Path(__file__).parents[2] / "docs" / "results", "recipe")
     assert payload is not None

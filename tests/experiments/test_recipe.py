@@ -119,7 +119,8 @@ def test_the_figure_draws_cells_that_solved_every_episode(tmp_path):
 
 
 def test_a_variant_is_made_only_for_the_policies_that_read_its_fields():
-    from kinbi.experiments.recipe import Variant, cells_for
+    from kinbi.experiments.recipe import cells_for
+    from kinbi.experiments.variants import Variant
 
     tcp = Variant("tcpobs", policy=(("obs_frames", "tcp"),))
     assert [tcp.applies_to(k) for k in ("dp", "fm", "actionflow", "noipa")] == \

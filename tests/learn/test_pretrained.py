@@ -23,7 +23,8 @@ def test_every_catalogued_policy_ships():
 def test_a_shipped_policy_loads_matches_its_hash_and_solves_its_task(name):
     record = provenance(name)
     bundle = load_policy(f"pretrained:{name}")
-    assert bundle.policy.config.kind == record["kind"] == CATALOGUE[name]["policy"]
+    assert bundle.policy.config.kind == record["kind"] == record["policy"].partition("[")[0]
+    assert {k: record[k] for k in CATALOGUE[name]} == CATALOGUE[name]  # built from its cell
     weights = load_file(str(HERE / name / "ema.safetensors"))
     assert tensors_sha256(weights) == record["weights_sha256"]
     assert record["success"]["episodes"] >= 50 and record["success"]["rate"] >= 0.8
