@@ -14,10 +14,11 @@ class PretrainedList:
     def run(self) -> int:
         from kinbi.learn.pretrained import names, provenance
 
+        width = max((len(n) for n in names()), default=0)
         for name in names():
             p = provenance(name)
             s = p["success"]
-            print(f"pretrained:{name:18s} {p['kind']:10s} {p['task']:15s} K={p['demos']:<5d}"
+            print(f"pretrained:{name:{width}s} {p['kind']:10s} {p['task']:15s} K={p['demos']:<5d}"
                   f" {p['steps']:>7,d} steps, {p['core_minutes']} core-min; "
                   f"{s['successes']}/{s['episodes']} on seeds {s['seeds']} "
                   f"({p['study']} study, {p['preset']} preset, seed {p['seed']})")

@@ -22,7 +22,10 @@ HERE = Path(__file__).parent
 PREFIX = "pretrained:"
 
 CATALOGUE = {
-    "dp-lift": {"study": "recipe", "preset": "cpu", "task": "lift", "policy": "dp", "seed": 0},
+    "dp-lift": {"study": "sanity", "preset": "budget", "task": "lift",
+                "policy": "dp[lr=0.001]", "seed": 0},
+    "fm-lift": {"study": "sanity", "preset": "budget", "task": "lift",
+                "policy": "fm[lr=0.001]", "seed": 0},
     "actionflow-lift": {"study": "recipe", "preset": "cpu", "task": "lift",
                         "policy": "actionflow", "seed": 0},
 }
