@@ -7,7 +7,7 @@ and objects) by a global transform moves its predicted chunk with it: the rate u
 transform is the rate without, episode for episode. A Diffusion Policy trained on the same
 data (``--policy dp``, or ``fm``) sees world coordinates and fails once the scene has moved.
 
-    python demos/policy_lift.py [--episodes 10] [--policy actionflow|dp|fm] \
+    python demos/policy_lift.py [--episodes 10] [--policy actionflow|noipa|dp|fm] \
         [--transform "0 -0.35 0 -90"]
 """
 
@@ -23,7 +23,7 @@ from kinbi.scripts import run_script
 @dataclass(frozen=True)
 class Args:
     policy: str = "actionflow"
-    """actionflow, dp or fm (pretrained:<policy>-lift)"""
+    """actionflow, noipa, dp or fm (pretrained:<policy>-lift)"""
     episodes: int = 10
     seed: int = 100_000
     """first rollout seed (100 000 and up: never a training demonstration)"""

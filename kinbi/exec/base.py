@@ -68,6 +68,8 @@ class Shard:
     handle: Any = None
     first: bool = False
     """Queued ahead of every shard not so marked (:meth:`Executor.submit`)."""
+    rank: int = 0
+    """Among shards of the same ``first``, queued ahead of those of a higher rank."""
 
 
 @dataclass(frozen=True)
@@ -151,17 +153,18 @@ class Executor(ABC):
 
     # ---------------------------------------------------------------- interface
     def submit(self, fn: Callable, args: tuple = (), tag: Hashable = None,
-               resources: Resources = CPU, first: bool = False) -> None:
+               resources: Resources = CPU, first: bool = False, rank: int = 0) -> None:
         """Queue ``fn(*args)`` (a module-level function, picklable arguments); it starts
         when fewer than ``workers`` shards run. ``tag`` comes back with its result.
         ``first``: ahead of the queued shards submitted without it (after those with it,
         in their order), e.g. a study's evaluations ahead of its remaining trainings, so
-        that results land while the rest trains."""
-        shard = Shard(tag, fn, tuple(args), resources, first=first)
-        if not first:
-            self._queue.append(shard)
-            return
-        at = next((i for i, s in enumerate(self._queue) if not s.first), len(self._queue))
+        that results land while the rest trains. ``rank``: among shards of the same
+        ``first``, ahead of those of a higher rank (e.g. a plan's order of its cells,
+        whichever task's data was ready first); equal ranks keep submission order."""
+        shard = Shard(tag, fn, tuple(args), resources, first=first, rank=rank)
+        key = (not first, rank)
+        at = next((i for i, s in enumerate(self._queue) if (not s.first, s.rank) > key),
+                  len(self._queue))
         self._queue.insert(at, shard)
 
     @property

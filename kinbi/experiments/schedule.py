@@ -93,10 +93,14 @@ def run_plan(plan: Plan, cache: StepCache, executor: Executor | None = None,
     evals: dict[tuple[Cell, str], StepResult] = {}
     groups = plan.seed_groups()
 
+    rank = {cell: i for i, cell in enumerate(plan.cells)}
+
     def submit(kind: str, tag, args: dict, resources=CPU) -> None:
-        # evaluations go ahead of queued trainings: a model's results land when it is done
+        # evaluations go ahead of queued trainings: a model's results land when it is done;
+        # trainings go in the plan's order of cells, whichever task's data came first
         ex.submit(run_step, (kind, root, talk, args, dry), tag=(kind, tag),
-                  resources=resources, first=kind == "eval")
+                  resources=resources, first=kind == "eval",
+                  rank=rank.get(tag, 0) if kind == "train" else 0)
 
     def evaluate(cell: Cell) -> None:
         for setup in plan.evals:

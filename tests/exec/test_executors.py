@@ -65,6 +65,17 @@ def test_shards_submitted_first_run_ahead_of_the_queue_in_their_order(workers):
     assert done == [0, 1, 2, 3, 4]
 
 
+def test_shards_queue_by_rank_within_first_and_by_submission_within_a_rank():
+    with make_executor("local", 1) as ex:
+        for tag, first, rank in [("t5", False, 5), ("t1", False, 1), ("t1b", False, 1),
+                                 ("e", True, 0), ("t0", False, 0), ("e2", True, 0),
+                                 ("t3", False, 3)]:
+            ex.submit(square, (1,), tag=tag, first=first, rank=rank)
+        assert [s.tag for s in ex._queue] == ["e", "e2", "t0", "t1", "t1b", "t3", "t5"]
+        assert sorted(tag for tag, _ in ex.as_completed()) == sorted(
+            ["e", "e2", "t0", "t1", "t1b", "t3", "t5"])
+
+
 def test_a_pool_maps_in_order_in_other_processes():
     with make_executor("local", 2, context="fork") as ex:
         assert ex.map(square, [(i,) for i in range(7)]) == [i * i for i in range(7)]

@@ -11,7 +11,7 @@ import kinbi.experiments.thesis_results as thesis
 from kinbi.experiments import get_study
 from kinbi.experiments.cache import StepCache
 from kinbi.experiments.compute import COMPILED_STEP_SECONDS
-from kinbi.experiments.plan import Plan
+from kinbi.experiments.plan import Cell, Plan
 from kinbi.experiments.presets import (
     BUDGET_LONG_SECONDS,
     BUDGET_SHORT_SECONDS,
@@ -123,3 +123,18 @@ def test_budget_cell_refuses_a_recipe_its_policy_cannot_take():
         budget_cell("lift", "actionflow", 1, 0, 60.0, recipe="tcpobs")
     with pytest.raises(UnknownNameError, match="unknown recipe 'b16'"):
         budget_cell("lift", "dp", 1, 0, 60.0, recipe="b16")
+
+
+def test_trainings_run_in_the_plans_order_of_cells_across_tasks(tmp_path):
+    """Seed by seed as the plan lists them, not task by task as the data lands: with one
+    worker, lift seed 0, then handover_simple seed 0, then lift seed 1."""
+    from kinbi.experiments.presets import CI_TRAIN
+
+    cells = (Cell("lift", "fm", 1, 0, epochs=1), Cell("handover_simple", "fm", 1, 0, epochs=1),
+             Cell("lift", "fm", 1, 1, epochs=1))
+    plan = Plan("sanity", "ci", "order", {"lift": 1, "handover_simple": 1}, cells,
+                (SAME_TASK,), 1, train=CI_TRAIN)
+    cache = StepCache(tmp_path / "out")
+    _, models, _, _ = run_plan(plan, cache)
+    trained = [key for kind, key in cache.executed if kind == "train"]
+    assert trained == [models[c].key for c in cells]

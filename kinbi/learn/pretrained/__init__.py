@@ -26,6 +26,8 @@ CATALOGUE = {
                 "policy": "dp[lr=0.001]", "seed": 0},
     "fm-lift": {"study": "sanity", "preset": "budget", "task": "lift",
                 "policy": "fm[lr=0.001]", "seed": 0},
+    "noipa-lift": {"study": "sanity", "preset": "budget", "task": "lift",
+                   "policy": "noipa[batch_size=32]", "seed": 0},
     "actionflow-lift": {"study": "recipe", "preset": "cpu", "task": "lift",
                         "policy": "actionflow", "seed": 0},
 }
