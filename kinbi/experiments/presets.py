@@ -25,7 +25,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 from kinbi.errors import ConfigError, UnknownNameError
-from kinbi.experiments.compute import budget_steps
 from kinbi.experiments.plan import Cell, EvalSetup, TrainSettings
 from kinbi.experiments.variants import BASE_TRAIN, variant
 
@@ -46,17 +45,19 @@ BUDGET_TRAIN = replace(BASE_TRAIN, compile=True)
 (:data:`~kinbi.experiments.variants.BASE_TRAIN`: batch 128, lr 5e-4, 5 warm-up epochs, the
 EMA's warm-up) with the loss compiled (1.2-1.9x faster steps, not in the cache key); each
 policy kind then trains with the study's chosen change to it (:data:`BUDGET_RECIPES`)."""
-BUDGET_RECIPES = {"dp": "lr1e-3", "fm": "lr1e-3", "actionflow": "b32", "noipa": "b32"}
-"""Per policy kind the ``recipe`` study's variant (:data:`~kinbi.experiments.variants.VARIANTS`)
-that the budget preset trains with: what
-:func:`~kinbi.experiments.recipe.chosen_recipes` chose on the validation seeds of ``lift``
-and ``handover_simple`` (docs/policies.md). DP: lr 1e-3 (30/30 on both; the TCP-frame
-observations tied at 30/30 with as many steps and come later in the study's order, the
-last tie-break); ActionFlow: batch 32 (30/30 on both, the most optimiser steps of the five
-recipes that tied). The study compares DP and ActionFlow only; FM takes DP's choice (the
-same vector network and data), noIPA ActionFlow's (the same token network less IPA)."""
+BUDGET_CHOICES = {"dp": "lr1e-3", "actionflow": "b32"}
+"""The ``recipe`` study's variant (:data:`~kinbi.experiments.variants.VARIANTS`) for each
+kind it compares: what :func:`~kinbi.experiments.recipe.chosen_recipes` chose on the
+validation seeds of ``lift`` and ``handover_simple`` (docs/policies.md). DP: lr 1e-3 (30/30
+on both; the TCP-frame observations tied at 30/30 with as many steps and come later in the
+study's order, the last tie-break); ActionFlow: batch 32 (30/30 on both, the most optimiser
+steps of the five recipes that tied)."""
 BUDGET_KINDS_OF = {"dp": "dp", "fm": "dp", "actionflow": "actionflow", "noipa": "actionflow"}
-"""The recipe study's policy kind whose choice each kind follows (:data:`BUDGET_RECIPES`)."""
+"""The compared kind whose choice each kind follows: the study compares DP and ActionFlow
+only; FM takes DP's (the same vector network and data), noIPA ActionFlow's (the same token
+network less IPA)."""
+BUDGET_RECIPES = {kind: BUDGET_CHOICES[of] for kind, of in BUDGET_KINDS_OF.items()}
+"""Per policy kind the variant the budget preset trains it with."""
 BUDGET_SHORT_SECONDS = 1800.0
 """CPU seconds per model on ``lift``, ``handover_simple`` and ``place_ball`` (30 core-minutes)."""
 BUDGET_LONG_SECONDS = 7200.0
@@ -72,9 +73,7 @@ def budget_cell(task: str, policy: str, demos: int, seed: int, seconds: float,
     v = variant(BUDGET_RECIPES[policy] if recipe is None else recipe)
     if not v.applies_to(policy):
         raise ConfigError(f"recipe {v.name} sets {dict(v.policy)}, which {policy} does not read")
-    steps = budget_steps(policy, v.pred_horizon(), v.batch(settings), seconds,
-                         settings.compile)
-    return Cell(task, policy, demos, seed, step_budget=steps, variant=v.policy, train=v.train)
+    return v.cell(task, policy, demos, seed, seconds, settings)
 
 
 THESIS_TRAIN = TrainSettings(batch_size=128, lr=1e-4, warmup_epochs=5,

@@ -41,7 +41,6 @@ from __future__ import annotations
 from functools import partial
 
 import kinbi.experiments.thesis_results as thesis
-from kinbi.experiments.compute import budget_steps
 from kinbi.experiments.plan import Cell, EvalSetup, Plan, TrainSettings
 from kinbi.experiments.presets import CI_DEMOS, CI_EPISODES, CI_TRAIN, check_preset
 from kinbi.experiments.variants import (  # the recipes (below the presets, which use them)
@@ -67,14 +66,9 @@ def cells_for(tasks, policies, variants, demos: dict[str, int], seconds: float,
               base: TrainSettings, seed: int = 0) -> tuple[Cell, ...]:
     """One cell per (task, policy, variant the policy takes) at ``seconds`` of CPU per
     model."""
-    cells = []
-    for task in tasks:
-        for policy in policies:
-            for v in (v for v in variants if v.applies_to(policy)):
-                steps = budget_steps(policy, v.pred_horizon(), v.batch(base), seconds)
-                cells.append(Cell(task, policy, demos[task], seed, step_budget=steps,
-                                  variant=v.policy, train=v.train))
-    return tuple(cells)
+    return tuple(v.cell(task, policy, demos[task], seed, seconds, base)
+                 for task in tasks for policy in policies
+                 for v in variants if v.applies_to(policy))
 
 
 def evals(validation: int, evaluation: int) -> tuple[EvalSetup, ...]:

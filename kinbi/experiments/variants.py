@@ -7,7 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from kinbi.errors import UnknownNameError
-from kinbi.experiments.plan import TrainSettings
+from kinbi.experiments.compute import budget_steps
+from kinbi.experiments.plan import Cell, TrainSettings
 from kinbi.learn.policies.config import SHARED_FIELDS
 from kinbi.learn.policies.registry import policy_kind
 
@@ -37,6 +38,16 @@ class Variant:
 
     def pred_horizon(self) -> int:
         return int(dict(self.policy).get("pred_horizon", 8))
+
+    def cell(self, task: str, policy: str, demos: int, seed: int, seconds: float,
+             base: TrainSettings) -> Cell:
+        """``policy`` on ``task`` with this recipe on top of ``base``, for ``seconds`` of
+        one core: its steps from the measured cost of one at this recipe's batch and T_p
+        (compiled where ``base`` compiles)."""
+        steps = budget_steps(policy, self.pred_horizon(), self.batch(base), seconds,
+                             base.compile)
+        return Cell(task, policy, demos, seed, step_budget=steps, variant=self.policy,
+                    train=self.train)
 
 
 VARIANTS = (
