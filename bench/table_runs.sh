@@ -7,14 +7,16 @@
 #   nice -n 19 bench/table_runs.sh OUT                   # every task, all four policies
 #   nice -n 19 bench/table_runs.sh OUT sanity:lift,place_ball:actionflow sanity:transport
 #
-# A part is STUDY[@PRESET]:TASK[,TASK...][:POLICY[,POLICY...]] (no preset: cpu; no policies:
-# all four); its JSON is named after its study, preset, tasks, then its policies. The long
+# A part is STUDY[@PRESET]:TASK[,TASK...][:POLICY[,POLICY...][:SEED[,SEED...]]] (no preset:
+# cpu; no policies: all four, also written as an empty field; no seeds: all); its JSON is
+# named after its study, preset, tasks, then its policies and seeds (`-seeds0`), so that the
+# part with every seed sorts after it and wins in the report. The long
 # runs of the budget preset and the recipe study, one after the other:
 #
 #   nice -n 19 bench/table_runs.sh OUT recipe:lift recipe:handover_simple \
-#       sanity@budget:lift,handover_simple,place_ball \
+#       sanity@budget:lift,handover_simple,place_ball::0 recipe:transport \
 #       sanity@budget:pick_place,hinged_bin,quad_insert,transport \
-#       sample_efficiency@budget:pick_place recipe:transport
+#       sanity@budget:lift,handover_simple,place_ball sample_efficiency@budget:pick_place
 # KINBI_WORKERS: models trained at a time
 # (default 2). KINBI_SRC: a checkout to run (default: this one); it is brought to the commit
 # of KINBI_REV (if set) before each part, so that a long run picks up committed fixes.
@@ -40,7 +42,7 @@ out=$(cd "$out" && pwd)
 # sys.path, so from anywhere else another checkout's kinbi (an editable install's) could run
 cd "$src" || exit 1
 for part in "${parts[@]}"; do
-  IFS=: read -r study tasks policies <<<"$part"
+  IFS=: read -r study tasks policies seeds <<<"$part"
   preset=cpu
   if [[ $study == *@* ]]; then preset=${study#*@}; study=${study%@*}; fi
   if [ -n "${KINBI_REV:-}" ]; then git -C "$src" checkout -q --detach "$KINBI_REV"; fi
@@ -48,7 +50,8 @@ for part in "${parts[@]}"; do
         --tasks ${tasks//,/ })
   name=$preset-${tasks//,/-}
   if [ -n "$policies" ]; then args+=(--policies ${policies//,/ }); name+=-${policies//,/-}; fi
-  echo "== $(date -u +%FT%TZ) $study ($preset) $tasks ${policies:-all}"
+  if [ -n "$seeds" ]; then args+=(--seeds ${seeds//,/ }); name+=-seeds${seeds//,/-}; fi
+  echo "== $(date -u +%FT%TZ) $study ($preset) $tasks ${policies:-all} seeds ${seeds:-all}"
   if PYTHONPATH="$src" "$python" -m kinbi.cli "${args[@]}"; then
     cp "$out/$study.json" "$out/results/$study-$name.json"
   else

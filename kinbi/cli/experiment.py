@@ -36,6 +36,9 @@ class Experiment:
     """run only these tasks of the study (default: all; the rest can follow later, cached)"""
     policies: tuple[str, ...] = ()
     """run only these policies of the study (default: all)"""
+    seeds: tuple[int, ...] = ()
+    """run only these training seeds of the study (default: all), e.g. seed 0 of every cell
+    before the rest"""
     device: str = "cpu"
     """where models train and run (auto, cpu, cuda, cuda:N, mps); cpu and auto without a
     GPU share the cache, other devices get their own steps (other bits)"""
@@ -63,7 +66,7 @@ class Experiment:
         try:
             r = run_study(self.name, self.preset, out, workers=self.workers,
                           transforms=self.transform, say=say, tasks=self.tasks,
-                          policies=self.policies, device=self.device,
+                          policies=self.policies, seeds=self.seeds, device=self.device,
                           executor=self.executor, ray_address=self.ray_address,
                           dry_run=self.dry_run)
         except KeyboardInterrupt as exc:

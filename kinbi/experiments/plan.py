@@ -239,22 +239,33 @@ class Plan:
             return "none"
         return cell.pose_limits or self.pose_limits
 
-    def subset(self, tasks: tuple[str, ...] = (), policies: tuple[str, ...] = ()) -> Plan:
-        """This plan restricted to ``tasks`` and ``policies`` (empty: all of them); the
-        cells keep their settings, so their cache keys, and results, are the full plan's."""
-        for kind, wanted, have in (("task", tasks, {c.task for c in self.cells}),
-                                   ("policy", policies, {c.policy for c in self.cells})):
+    def subset(self, tasks: tuple[str, ...] = (), policies: tuple[str, ...] = (),
+               seeds: tuple[int, ...] = ()) -> Plan:
+        """This plan restricted to ``tasks``, ``policies`` and training ``seeds`` (empty: all
+        of them); the cells keep their settings, so their cache keys, and results, are the
+        full plan's. A plan that keeps its best seeds (``keep_seeds``) refuses a seed subset,
+        which would change the seeds it chooses among."""
+        choices: tuple[tuple[str, tuple, set], ...] = (  # names (str) or seeds (int)
+            ("task", tasks, {c.task for c in self.cells}),
+            ("policy", policies, {c.policy for c in self.cells}),
+            ("seed", seeds, {c.seed for c in self.cells}))
+        for kind, wanted, have in choices:
             unknown = sorted(set(wanted) - have)
             if unknown:
                 raise ConfigError(f"{self.study} ({self.preset}) has no {kind} "
                                   f"{', '.join(map(repr, unknown))}; it has: "
-                                  f"{', '.join(sorted(have))}")
-        if not tasks and not policies:
+                                  f"{', '.join(map(str, sorted(have)))}")
+        if seeds and self.keep_seeds is not None:
+            raise ConfigError(f"{self.study} ({self.preset}) evaluates the best "
+                              f"{self.keep_seeds} seeds of each model; a subset of its seeds "
+                              "would change which (run all of them)")
+        if not tasks and not policies and not seeds:
             return self
         cells = tuple(c for c in self.cells if (not tasks or c.task in tasks)
-                      and (not policies or c.policy in policies))
-        only = " and ".join(f"{k} {', '.join(v)}" for k, v in (("tasks", tasks),
-                                                               ("policies", policies)) if v)
+                      and (not policies or c.policy in policies)
+                      and (not seeds or c.seed in seeds))
+        only = " and ".join(f"{k} {', '.join(map(str, v))}" for k, v in (
+            ("tasks", tasks), ("policies", policies), ("seeds", seeds)) if v)
         return replace(self, cells=cells, description=f"{self.description}; only {only}",
                        collect={t: n for t, n in self.collect.items()
                                 if t in {c.task for c in cells}})

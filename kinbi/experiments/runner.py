@@ -83,8 +83,9 @@ def link_tensorboard_runs(out: Path, models: dict) -> None:
 
 
 def _checked_plan(name: str, preset: str, out: Path, transforms: tuple[str, ...],
-                  tasks: tuple[str, ...], policies: tuple[str, ...], device: str,
-                  executor: Executor, dry_run: bool) -> tuple[Study, Plan]:
+                  tasks: tuple[str, ...], policies: tuple[str, ...],
+                  seeds: tuple[int, ...], device: str, executor: Executor,
+                  dry_run: bool) -> tuple[Study, Plan]:
     """The study and the plan :func:`run_study` runs, every argument checked before any
     step (a device missing here refused where the executor runs its steps here)."""
     from kinbi.learn.devices import resolve_device
@@ -97,7 +98,7 @@ def _checked_plan(name: str, preset: str, out: Path, transforms: tuple[str, ...]
         raise ConfigError(f"study {name!r} evaluates on its training tasks only; --transform "
                           "applies to: invariance")
     plan = study.plan(preset, tuple(EvalSetup.from_text(t) for t in transforms)) \
-        .subset(tuple(tasks), tuple(policies))
+        .subset(tuple(tasks), tuple(policies), tuple(seeds))
     if not dry_run:
         check_writable_dir(out)  # a file there, no way to write: one line, before any step
     elif out.exists() and not out.is_dir():
@@ -142,13 +143,14 @@ def _model_rows(plan: Plan, models: dict, chosen: list, trained: dict) -> list[d
 def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
               transforms: tuple[str, ...] = (),
               say: Callable[[str], None] | None = None, tasks: tuple[str, ...] = (),
-              policies: tuple[str, ...] = (), device: str = "cpu", executor: str = "local",
+              policies: tuple[str, ...] = (), seeds: tuple[int, ...] = (),
+              device: str = "cpu", executor: str = "local",
               ray_address: str | None = None, dry_run: bool = False) -> dict:
     """Run study ``name`` at ``preset`` under ``out`` (see the module docstring) and return
     what ``out/<study>.json`` holds. ``transforms``: ``"x y z yaw_deg"`` texts replacing the
     study's extra evaluation transforms (studies without transforms refuse them).
-    ``tasks``, ``policies``: run only these cells of the study (empty: all); the rest of the
-    study can follow later through the same cache. ``device``: where models train and
+    ``tasks``, ``policies``, ``seeds``: run only these cells of the study (empty: all); the
+    rest of the study can follow later through the same cache. ``device``: where models train and
     run (steps off the CPU have their own cache keys). ``executor``: where the steps run
     (:mod:`kinbi.experiments.schedule`: ``local`` processes, or Ray tasks on the cluster at
     ``ray_address``, ``out`` then on storage every node reads); keys and results do not
@@ -161,8 +163,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     # nothing starts before run_plan enters it (a dry run never does)
     ex = make_executor(executor, workers, ray_address, context="spawn")
     out = Path(out)
-    study, plan = _checked_plan(name, preset, out, transforms, tasks, policies, device, ex,
-                                dry_run)
+    study, plan = _checked_plan(name, preset, out, transforms, tasks, policies, seeds, device,
+                                ex, dry_run)
     cache = StepCache(out, say=say, dry=dry_run)
     start = time.perf_counter()
     if say:

@@ -138,3 +138,25 @@ def test_trainings_run_in_the_plans_order_of_cells_across_tasks(tmp_path):
     _, models, _, _ = run_plan(plan, cache)
     trained = [key for kind, key in cache.executed if kind == "train"]
     assert trained == [models[c].key for c in cells]
+
+
+def test_the_part_with_every_seed_wins_over_its_seed_0_part(tmp_path):
+    """bench/table_runs.sh names a seed subset's JSON ``...-seeds0.json``: it sorts before
+    the same part with every seed, whose rows then replace its rows in the report."""
+    import json
+
+    from kinbi.experiments.report import merged_results
+
+    def part(name: str, seeds: list[int], successes: int) -> None:
+        row = {"task": "lift", "policy": "dp", "demos": 1000, "setup": "train_task",
+               "successes": successes, "seeds": len(seeds)}
+        models = [{"task": "lift", "policy": "dp", "demos": 1000, "seed": s} for s in seeds]
+        (tmp_path / name).write_text(json.dumps({"study": "sanity", "preset": "budget",
+                                                 "results": [row], "models": models}))
+
+    part("sanity-budget-lift-place_ball-seeds0.json", [0], 50)
+    part("sanity-budget-lift-place_ball.json", [0, 1, 2], 148)
+    merged = merged_results(tmp_path, "sanity", "budget")
+    assert merged is not None
+    assert [r["successes"] for r in merged["results"]] == [148]
+    assert sorted(m["seed"] for m in merged["models"]) == [0, 1, 2]

@@ -34,6 +34,9 @@ def test_cli_adds_a_transform_and_reuses_everything_else(invariance_run, ci_out,
      "sanity (ci) has no task 'transport'; it has: lift"),
     (["experiment", "sanity", "--preset", "ci", "--policies", "bc", "fm"],
      "has no policy 'bc'; it has: actionflow, fm"),
+    (["experiment", "sanity", "--preset", "ci", "--seeds", "3"],
+     "sanity (ci) has no seed 3; it has: 0"),
+    (["experiment", "sanity", "--preset", "ci", "--seeds", "zero"], "--seeds"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(argv, message, tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path / "out")]) == 2

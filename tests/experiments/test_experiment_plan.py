@@ -119,6 +119,18 @@ def test_a_subset_keeps_the_cells_of_the_full_plan():
     assert full.subset() is full
 
 
+def test_a_seed_subset_keeps_those_seeds_and_refuses_where_seeds_are_chosen():
+    full = get_study("sanity").plan("budget", ())
+    first = full.subset(("lift",), (), (0,))
+    assert {c.seed for c in first.cells} == {0} and len(first.cells) == 4
+    assert set(first.cells) <= set(full.cells) and "only tasks lift and seeds 0" \
+        in first.description
+    with pytest.raises(ConfigError, match="no seed 7; it has: 0, 1, 2"):
+        full.subset((), (), (7,))
+    with pytest.raises(ConfigError, match="best 3 seeds"):  # the thesis keeps 3 of 5 seeds
+        get_study("sanity").plan("thesis", ()).subset((), (), (0,))
+
+
 def test_variant_cells_train_their_variant_and_are_named_by_it(tmp_path):
     from kinbi.data.collect import CollectConfig, collect
     from kinbi.experiments.plan import Cell, Plan
