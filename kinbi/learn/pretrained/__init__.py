@@ -30,6 +30,11 @@ CATALOGUE = {
                    "policy": "noipa[batch_size=32]", "seed": 0},
     "actionflow-lift": {"study": "recipe", "preset": "cpu", "task": "lift",
                         "policy": "actionflow", "seed": 0},
+    "actionflow-handover_simple": {"study": "sanity", "preset": "budget",
+                                   "task": "handover_simple",
+                                   "policy": "actionflow[batch_size=32]", "seed": 0},
+    "noipa-handover_simple": {"study": "sanity", "preset": "budget", "task": "handover_simple",
+                              "policy": "noipa[batch_size=32]", "seed": 0},
 }
 """name -> the study cell it is copied from (the policy as the study names it)."""
 
