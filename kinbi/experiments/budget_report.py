@@ -3,7 +3,8 @@
 core-hours (steps times the measured cost of one, :mod:`kinbi.experiments.compute`) and
 the thesis's steps for the same cell over the budget's. Rows are the budget plan's cells,
 so a model not run yet shows as such; the budget's policies carry their recipe in their
-names (``dp[lr=0.001]``) and are matched to the cpu and thesis columns by kind."""
+names (``dp[lr=0.001]``) and are matched to the cpu and thesis columns by kind. A model
+measured on fewer seeds than the plan trains (a part run with ``--seeds``) says so."""
 
 from __future__ import annotations
 
@@ -51,6 +52,10 @@ def budget_table(study: str, cpu: dict | None, budget: dict | None) -> str:
     lines = ["| task | policy | K | thesis | kinbi cpu | kinbi budget | budget recipe | "
              "steps | core-h per model | thesis steps / budget steps |",
              "|---|---|---:|---:|---:|---:|---|---:|---:|---:|"]
+    planned_seeds: dict[tuple, int] = {}
+    for c in plan.cells:
+        planned_seeds[(c.task, c.name, c.demos)] = planned_seeds.get((c.task, c.name, c.demos),
+                                                                     0) + 1
     for cell in dict.fromkeys(c for c in plan.cells if c.seed == 0):
         same_k = None if study == "sanity" else cell.demos  # C.1: cpu trained K = 100
         cpu_row = _row(cpu, cell.task, cell.policy, same_k)
@@ -60,11 +65,15 @@ def budget_table(study: str, cpu: dict | None, budget: dict | None) -> str:
         seconds = cell_core_seconds(cell, plan.train, int(mean)) if mean else None
         ref = thesis_model_steps(cell.task, cell.demos if study != "sanity" else None)
         recipe = cell.name.partition("[")[2].rstrip("]") or "base"
+        budget_row = _row(budget, cell.task, cell.policy, cell.demos)
+        planned = planned_seeds[(cell.task, cell.name, cell.demos)]
+        partial = (f", {len(budget_row['seeds'])} of {planned} seeds so far"
+                   if budget_row and len(budget_row["seeds"]) < planned else "")
         lines.append(
             f"| `{cell.task}` | {short_label(cell.policy)} | {cell.demos} | "
             f"{fmt_thesis(_thesis_rate(study, cell.task, cell.policy, cell.demos))} | "
             f"{fmt_kinbi(cpu_row) if cpu_row or in_cpu else NOT_IN_PRESET} | "
-            f"{fmt_kinbi(_row(budget, cell.task, cell.policy, cell.demos))} | {recipe} | "
+            f"{fmt_kinbi(budget_row)}{partial} | {recipe} | "
             + (f"{mean:,.0f}" if mean else NOT_RUN) + " | "
             + (f"{seconds / 3600:.2f}" if seconds else "—") + " | "
             + (f"{ref / mean:,.0f}x" if mean else "—") + " |")

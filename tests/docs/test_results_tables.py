@@ -93,7 +93,8 @@ def test_failure_reasons_are_bucketed_by_their_numbers():
 def test_budget_tables_put_each_budget_model_beside_cpu_and_the_thesis():
     """One row per budget model, matched to the cpu preset and the thesis by kind (the
     budget's names carry their recipe); steps, core-hours and the thesis's step ratio from
-    the model records; a K the cpu preset does not plan reads 'not in preset'."""
+    the model records; a K the cpu preset does not plan reads 'not in preset'; a model
+    measured on fewer seeds than planned says how many."""
     from kinbi.experiments.budget_report import budget_table
     from kinbi.experiments.compute import COMPILED_STEP_SECONDS, thesis_model_steps
     from kinbi.experiments.report import NOT_IN_PRESET, merged_results
@@ -104,17 +105,22 @@ def test_budget_tables_put_each_budget_model_beside_cpu_and_the_thesis():
            "rollouts": 100, "wilson95": [0.90, 0.98]}
     models = [{"task": "lift", "policy": "dp[lr=0.001]", "demos": 1000, "seed": s,
                "steps": n} for s, n in ((0, 70000), (1, 72000))]
-    table = budget_table("sanity", cpu, {"results": [row], "models": models})
+    long_row = {**row, "task": "transport", "policy": "actionflow[batch_size=32]",
+                "demos": 500, "seeds": [0]}  # the one seed the plan trains
+    table = budget_table("sanity", cpu, {"results": [row, long_row], "models": models})
     lines = table.splitlines()
     assert len(lines) == 2 + 3 * 4 + 4 * 2  # header, the short tasks x 4, the long x 2
     dp = next(line for line in lines if line.startswith("| `lift` | DP |"))
     cells = [c.strip() for c in dp.split("|")[1:-1]]
     assert cells[3] == "0.99 [0.98-1.00]" and cells[4] == "0.10 (2/20; 0.03-0.30)"
-    assert cells[5] == "0.96 [0.94-0.98] (96/100; 0.90-0.98)" and cells[6] == "lr=0.001"
+    assert cells[5] == "0.96 [0.94-0.98] (96/100; 0.90-0.98), 2 of 3 seeds so far"
+    assert cells[6] == "lr=0.001"
     assert cells[7] == "71,000"
     assert float(cells[8]) == pytest.approx(71000 * COMPILED_STEP_SECONDS[("dp", 8, 128)]
                                             / 3600, abs=0.006)
     assert cells[9] == f"{thesis_model_steps('lift') / 71000:,.0f}x"
+    af = next(line for line in lines if line.startswith("| `transport` | AF |"))
+    assert "(96/100; 0.90-0.98) |" in af and "so far" not in af
     fm = next(line for line in lines if line.startswith("| `lift` | FM |"))
     assert fm.count(NOT_RUN) == 2  # its budget rate and steps
     c2 = budget_table("sample_efficiency", merged_results(DOCS / "results",
