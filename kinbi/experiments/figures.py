@@ -25,19 +25,35 @@ THESIS_STYLE: dict[str, Any] = {"alpha": 0.45, "hatch": "///", "edgecolor": "bla
                                 "linewidth": 0.5}
 
 
-def colour(kind: str, default: str = "grey") -> str:
-    """A policy kind's colour (its registry entry's), ``default`` for another name."""
+def _kind(name: str) -> str:
+    """The policy kind of a study's policy name (``dp[lr=0.001]`` -> ``dp``)."""
+    return name.partition("[")[0]
+
+
+def colour(name: str, default: str = "grey") -> str:
+    """A policy's colour: its kind's registry entry's (``dp[lr=0.001]`` is drawn as
+    ``dp``), ``default`` for another name."""
+    kind = _kind(name)
     return policy_kind(kind).colour if kind in POLICIES else default
 
 
-def label(kind: str) -> str:
-    """A policy kind's name in figures (its registry entry's), else the name itself."""
-    return policy_kind(kind).label if kind in POLICIES else kind
+def label(name: str) -> str:
+    """A policy's name in figures: its kind's registry label, then its recipe if any
+    (``DP [lr=0.001]``); another name as it is."""
+    kind, bracket, recipe = name.partition("[")
+    if kind not in POLICIES:
+        return name
+    return policy_kind(kind).label + (f" [{recipe}" if bracket else "")
 
 
-def _policies(rows: list[dict]) -> list[str]:
+def _policies(rows: list[dict], recipes: bool = False) -> list[str]:
+    """The thesis's policies present in ``rows``, in its order; with ``recipes`` also
+    their recipes' names (the budget preset's ``dp[lr=0.001]``), after their kind's."""
     present = {r["policy"] for r in rows}
-    return [p for p in ORDER if p in present]
+    if not recipes:
+        return [p for p in ORDER if p in present]
+    return sorted((p for p in present if _kind(p) in ORDER),
+                  key=lambda p: (ORDER.index(_kind(p)), p != _kind(p), p))
 
 
 def _whisker(row_or_rate) -> tuple[float, list[list[float]]]:
@@ -95,12 +111,12 @@ def sanity_figure(rows: list[dict], path: Path, title: str) -> Path:
     """Figure 9.1: success per task (groups) and policy (bars)."""
     tasks = [t for t in thesis.SANITY_TASKS if any(r["task"] == t for r in rows)]
     tasks += sorted({r["task"] for r in rows} - set(tasks))
-    policies = _policies(rows)
+    policies = _policies(rows, recipes=True)  # a recipe beside its kind's thesis rate
     fig = Figure(figsize=(max(5.0, 1.6 * len(tasks)), 3.6))
     ax = fig.add_subplot()
     grouped = [r | {"group": r["task"]} for r in rows]
     drew = _grouped_bars(ax, tasks, grouped, policies,
-                         lambda t, p: thesis.thesis_rate("sanity", t, p))
+                         lambda t, p: thesis.thesis_rate("sanity", t, _kind(p)))
     ax.set_title(title, fontsize=9)
     _legend(ax, policies, drew)
     return _save(fig, path)
@@ -166,13 +182,13 @@ def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
     the thesis's curves dashed and lighter."""
     tasks = [t for t in thesis.SAMPLE_EFFICIENCY_TASKS if any(r["task"] == t for r in rows)]
     tasks += sorted({r["task"] for r in rows} - set(tasks))
-    policies = _policies(rows)
+    policies = _policies(rows, recipes=True)
     fig = Figure(figsize=(4.0 * len(tasks), 3.4))
     axes = fig.subplots(1, len(tasks), squeeze=False)[0]
     drew_thesis = False
     for ax, task in zip(axes, tasks, strict=True):
         for policy in policies:
-            ref = thesis.SAMPLE_EFFICIENCY.get(task, {}).get(policy)
+            ref = thesis.SAMPLE_EFFICIENCY.get(task, {}).get(_kind(policy))
             if ref:
                 ks = sorted(ref)
                 ax.plot(ks, [ref[k].mean for k in ks], "--", color=colour(policy), alpha=0.5,

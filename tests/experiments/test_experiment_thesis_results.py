@@ -84,6 +84,25 @@ def test_figures_of_complete_studies(tmp_path):
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
 
 
+def test_a_figure_of_recipes_draws_each_beside_its_kinds_thesis_rate(tmp_path):
+    """The budget preset's policies carry their recipe (``dp[lr=0.001]``): the sanity and
+    sample-efficiency figures draw them in their kind's colour, beside its thesis rate,
+    labelled with the recipe (a figure of recipe names alone once had no bars at all)."""
+    from kinbi.experiments import figures
+
+    names = ["noipa[batch_size=32]", "dp[lr=0.001]", "dp", "actionflow[batch_size=32]"]
+    rows = [{"task": "lift", "policy": p, "demos": k, "setup": "train_task", "mean": 0.9,
+             "min": 0.8, "max": 1.0} for p in names for k in (16, 64)]
+    assert figures._policies(rows, recipes=True) == [
+        "dp", "dp[lr=0.001]", "noipa[batch_size=32]", "actionflow[batch_size=32]"]  # its order
+    assert figures._policies(rows) == ["dp"]  # 9.3's figures: the thesis's names only
+    assert figures.label("dp[lr=0.001]") == figures.label("dp") + " [lr=0.001]"
+    assert figures.colour("dp[lr=0.001]") == figures.colour("dp") != "grey"
+    for draw in (figures.sanity_figure, figures.sample_efficiency_figure):
+        path = draw(rows, tmp_path / f"{draw.__name__}.png", "budget")
+        assert path.stat().st_size > 20_000
+
+
 def test_report_tables(invariance_run):
     from kinbi.experiments.report import (
         NOT_IN_PRESET,
