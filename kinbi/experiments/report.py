@@ -186,6 +186,8 @@ def below_thesis_table(payload: dict | None = None) -> str:
     """Every cell whose Wilson interval lies below the thesis's smallest single-model rate,
     with the evidence the JSONs hold: the episodes' failure reasons (most frequent first),
     the final training loss and how much it still fell in the last fifth of the run."""
+    from kinbi.learn.evaluate import wilson_interval
+
     if not payload:
         return "(no cells measured yet)"
     models = {(m["task"], m["policy"], m["demos"]): m for m in payload.get("models", [])}
@@ -199,7 +201,9 @@ def below_thesis_table(payload: dict | None = None) -> str:
             thesis.SANITY_TASKS.index(r["task"]) if r["task"] in thesis.SANITY_TASKS else 99,
             r["demos"], r["policy"])):
         ref = r.get("thesis")
-        if not ref or r["wilson95"][1] >= ref["min"]:
+        # the interval from the counts: a JSON written before wilson_interval's exact ends
+        # holds 0.9999999999999999 for n of n
+        if not ref or wilson_interval(r["successes"], r["rollouts"])[1] >= ref["min"]:
             continue
         m = models.get((r["task"], r["policy"], r["demos"]), {})
         drop = loss_drop(m.get("loss_curve") or [])
@@ -211,7 +215,7 @@ def below_thesis_table(payload: dict | None = None) -> str:
             f"{m.get('steps', '?')} | "
             + (f"{m['final_loss']:.3f}" if "final_loss" in m else "?")
             + f" | {'?' if drop is None else f'{drop:.0%}'} | {top or '?'} |")
-    return "\n".join(lines)
+    return "\n".join(lines) if len(lines) > 2 else "(none of the measured cells)"
 
 
 def _grouped(reasons: Counter[str]) -> Counter[str]:

@@ -52,14 +52,17 @@ __all__ = ["DEFAULT_BATCH", "EvalConfig", "EvalResult", "RolloutJob", "evaluate"
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % for z = 1.96)."""
+    """Wilson score interval of a binomial proportion (95 % for z = 1.96); its ends are
+    exactly 0 at no success and 1 at all successes (the formula's value, which rounding
+    would otherwise put a hair inside)."""
     if n == 0:
         return (0.0, 1.0)
     p = successes / n
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    return (0.0 if successes == 0 else max(0.0, centre - half),
+            1.0 if successes == n else min(1.0, centre + half))
 
 
 @dataclass(frozen=True)

@@ -72,6 +72,20 @@ def test_figures_and_the_evidence_of_cells_below_the_thesis(tmp_path):
         assert (f"| `{r['task']}` | {name} |" in table) == below, (r["task"], name)
 
 
+def test_all_successes_never_fall_below_a_thesis_rate_of_one():
+    """n of n reaches the thesis's 1.00 even where the JSON's interval was written a hair
+    below 1 (wilson_interval before its ends were exact); 45 of 50 does not."""
+    from kinbi.experiments.report import below_thesis_table
+
+    def row(policy, successes):
+        return {"task": "lift", "policy": policy, "demos": 1000, "successes": successes,
+                "rollouts": 50, "wilson95": [0.9, 0.9999999999999999],
+                "thesis": {"mean": 1.0, "min": 1.0, "max": 1.0}}
+
+    table = below_thesis_table({"results": [row("fm", 50), row("dp", 45)]})
+    assert "| `lift` | DP |" in table and "| `lift` | FM |" not in table
+
+
 def test_failure_reasons_are_bucketed_by_their_numbers():
     from collections import Counter
 

@@ -104,13 +104,15 @@ def test_pretrained_policies_are_copied_from_a_studys_cache(ci_out, tmp_path):
 
 
 def test_the_figure_draws_cells_that_solved_every_episode(tmp_path):
-    """At 30/30 and 50/50 the Wilson interval's upper end is 1 only to rounding: the
-    figure's whiskers are clipped at zero length (matplotlib refuses negative ones)."""
+    """The JSONs written before wilson_interval's ends were exact hold an upper end a hair
+    below 1 at 30/30 and 50/50: the figure's whiskers are clipped at zero length
+    (matplotlib refuses negative ones)."""
     from kinbi.experiments.figures import recipe_figure
     from kinbi.learn.evaluate import wilson_interval
 
     rows = [{"task": "lift", "policy": policy, "setup": setup, "mean": float(solved),
-             "wilson95": list(wilson_interval(n * solved, n))}
+             "wilson95": [wilson_interval(n * solved, n)[0],
+                          0.9999999999999999 if solved else wilson_interval(0, n)[1]]}
             for policy, solved in (("actionflow", True), ("actionflow[lr=0.001]", False))
             for setup, n in (("train_task", 50), ("validation", 30))]
     assert rows[0]["wilson95"][1] < rows[0]["mean"]  # the case that broke the figure

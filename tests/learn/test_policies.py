@@ -108,6 +108,8 @@ def test_corrupt_checkpoint_and_too_small_dataset(lift2, tmp_path, capsys):
 
 
 def test_wilson_interval_and_transform_parsing():
+    assert wilson_interval(50, 50)[1] == 1.0 and wilson_interval(0, 50)[0] == 0.0  # exact
+    assert wilson_interval(50, 50)[0] == pytest.approx(0.9287, abs=1e-4)
     lo, hi = wilson_interval(90, 100)
     assert lo == pytest.approx(0.8256, abs=1e-3) and hi == pytest.approx(0.9448, abs=1e-3)
     assert wilson_interval(0, 10)[0] == 0.0
