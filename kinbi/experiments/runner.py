@@ -200,8 +200,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     title = (f"kinbi {name} ({preset} preset)"
              + (f" vs thesis section {study.section}" if study.section else "") + "\n"
              + textwrap.fill(plan.description, 100))
+    atomic_json(out / f"{name}.json", payload)  # first: a figure that fails loses no rate
     study.figure(rows, out / f"{name}.png", title)
-    atomic_json(out / f"{name}.json", payload)
     if say:
         say(f"{out / (name + '.json')}, {out / (name + '.png')}: {len(rows)} rates; "
             f"{len(cache.executed)} steps run, {len(cache.cached)} from the cache")
