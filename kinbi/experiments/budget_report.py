@@ -16,16 +16,13 @@ from kinbi.experiments.table_format import (
     fmt_thesis,
     short_label,
 )
-
-
-def _kind(policy: str) -> str:
-    return policy.partition("[")[0]
+from kinbi.learn.policies.config import kind_of
 
 
 def _row(payload: dict | None, task: str, kind: str, demos: int | None) -> dict | None:
     """The evaluation row of ``kind`` on ``task`` at K = ``demos`` (None: the largest K)."""
     rows = [r for r in (payload or {}).get("results", [])
-            if r["task"] == task and _kind(r["policy"]) == kind and r["setup"] == "train_task"
+            if r["task"] == task and kind_of(r["policy"]) == kind and r["setup"] == "train_task"
             and (demos is None or r["demos"] == demos)]
     return max(rows, key=lambda r: r["demos"]) if rows else None
 
@@ -52,10 +49,7 @@ def budget_table(study: str, cpu: dict | None, budget: dict | None) -> str:
     lines = ["| task | policy | K | thesis | kinbi cpu | kinbi budget | budget recipe | "
              "steps | core-h per model | thesis steps / budget steps |",
              "|---|---|---:|---:|---:|---:|---|---:|---:|---:|"]
-    planned_seeds: dict[tuple, int] = {}
-    for c in plan.cells:
-        planned_seeds[(c.task, c.name, c.demos)] = planned_seeds.get((c.task, c.name, c.demos),
-                                                                     0) + 1
+    seed_groups = plan.seed_groups()
     for cell in dict.fromkeys(c for c in plan.cells if c.seed == 0):
         same_k = None if study == "sanity" else cell.demos  # C.1: cpu trained K = 100
         cpu_row = _row(cpu, cell.task, cell.policy, same_k)
@@ -66,7 +60,7 @@ def budget_table(study: str, cpu: dict | None, budget: dict | None) -> str:
         ref = thesis_model_steps(cell.task, cell.demos if study != "sanity" else None)
         recipe = cell.name.partition("[")[2].rstrip("]") or "base"
         budget_row = _row(budget, cell.task, cell.policy, cell.demos)
-        planned = planned_seeds[(cell.task, cell.name, cell.demos)]
+        planned = len(seed_groups[(cell.task, cell.name, cell.demos)])
         partial = (f", {len(budget_row['seeds'])} of {planned} seeds so far"
                    if budget_row and len(budget_row["seeds"]) < planned else "")
         lines.append(

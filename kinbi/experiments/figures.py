@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 import kinbi.experiments.thesis_results as thesis
+from kinbi.learn.policies.config import kind_of
 from kinbi.learn.policies.registry import POLICIES, policy_kind
 from kinbi.outputs import atomic_path
 
@@ -25,15 +26,10 @@ THESIS_STYLE: dict[str, Any] = {"alpha": 0.45, "hatch": "///", "edgecolor": "bla
                                 "linewidth": 0.5}
 
 
-def _kind(name: str) -> str:
-    """The policy kind of a study's policy name (``dp[lr=0.001]`` -> ``dp``)."""
-    return name.partition("[")[0]
-
-
 def colour(name: str, default: str = "grey") -> str:
     """A policy's colour: its kind's registry entry's (``dp[lr=0.001]`` is drawn as
     ``dp``), ``default`` for another name."""
-    kind = _kind(name)
+    kind = kind_of(name)
     return policy_kind(kind).colour if kind in POLICIES else default
 
 
@@ -52,8 +48,8 @@ def _policies(rows: list[dict], recipes: bool = False) -> list[str]:
     present = {r["policy"] for r in rows}
     if not recipes:
         return [p for p in ORDER if p in present]
-    return sorted((p for p in present if _kind(p) in ORDER),
-                  key=lambda p: (ORDER.index(_kind(p)), p != _kind(p), p))
+    return sorted((p for p in present if kind_of(p) in ORDER),
+                  key=lambda p: (ORDER.index(kind_of(p)), p != kind_of(p), p))
 
 
 def _whisker(row_or_rate) -> tuple[float, list[list[float]]]:
@@ -116,7 +112,7 @@ def sanity_figure(rows: list[dict], path: Path, title: str) -> Path:
     ax = fig.add_subplot()
     grouped = [r | {"group": r["task"]} for r in rows]
     drew = _grouped_bars(ax, tasks, grouped, policies,
-                         lambda t, p: thesis.thesis_rate("sanity", t, _kind(p)))
+                         lambda t, p: thesis.thesis_rate("sanity", t, kind_of(p)))
     ax.set_title(title, fontsize=9)
     _legend(ax, policies, drew)
     return _save(fig, path)
@@ -188,7 +184,7 @@ def sample_efficiency_figure(rows: list[dict], path: Path, title: str) -> Path:
     drew_thesis = False
     for ax, task in zip(axes, tasks, strict=True):
         for policy in policies:
-            ref = thesis.SAMPLE_EFFICIENCY.get(task, {}).get(_kind(policy))
+            ref = thesis.SAMPLE_EFFICIENCY.get(task, {}).get(kind_of(policy))
             if ref:
                 ks = sorted(ref)
                 ax.plot(ks, [ref[k].mean for k in ks], "--", color=colour(policy), alpha=0.5,

@@ -48,6 +48,7 @@ from kinbi.experiments.variants import (  # the recipes (below the presets, whic
     LONG_VARIANTS,
     VARIANTS,
 )
+from kinbi.learn.policies.config import kind_of
 
 NAME = "recipe"
 TASKS = ("lift", "handover_simple", "transport")
@@ -124,8 +125,8 @@ def chosen_recipes(payload: dict) -> dict[str, str]:
             if r["setup"] == "validation"}
     steps = {(m["task"], m["policy"]): m["steps"] for m in payload.get("models", [])}
     out = {}
-    for kind in dict.fromkeys(p.partition("[")[0] for _, p in steps):
-        trained = [(t, p) for t, p in steps if p.partition("[")[0] == kind]
+    for kind in dict.fromkeys(kind_of(p) for _, p in steps):
+        trained = [(t, p) for t, p in steps if kind_of(p) == kind]
         tasks = [t for t in dict.fromkeys(t for t, _ in trained)
                  if all((t, p) in rate for u, p in trained if u == t)]
         names = [p for p in dict.fromkeys(p for _, p in trained)

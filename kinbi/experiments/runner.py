@@ -150,8 +150,8 @@ def run_study(name: str, preset: str, out: str | Path, workers: int = 1,
     what ``out/<study>.json`` holds. ``transforms``: ``"x y z yaw_deg"`` texts replacing the
     study's extra evaluation transforms (studies without transforms refuse them).
     ``tasks``, ``policies``, ``seeds``: run only these cells of the study (empty: all); the
-    rest of the study can follow later through the same cache. ``device``: where models train and
-    run (steps off the CPU have their own cache keys). ``executor``: where the steps run
+    rest of the study can follow later through the same cache. ``device``: where models
+    train and run (steps off the CPU have their own cache keys). ``executor``: where the steps run
     (:mod:`kinbi.experiments.schedule`: ``local`` processes, or Ray tasks on the cluster at
     ``ray_address``, ``out`` then on storage every node reads); keys and results do not
     depend on it. ``dry_run``: run and write nothing; say where every step stands and

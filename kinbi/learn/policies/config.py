@@ -139,6 +139,12 @@ policy name may set (:func:`config_from_name`) and a kind may list in its entry'
 ``options``."""
 
 
+def kind_of(name: str) -> str:
+    """The policy kind a policy name names (``dp[lr=0.001]`` -> ``dp``; the grammar of
+    :func:`config_from_name`)."""
+    return name.partition("[")[0]
+
+
 def config_from_name(name: str, **fields: Any) -> PolicyConfig:
     """The config a policy name gives: a kind (``actionflow``) or a kind with fields that
     differ from the defaults (``actionflow[ipa=points,noise=thesis]``, as the studies name
